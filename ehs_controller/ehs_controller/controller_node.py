@@ -1,0 +1,123 @@
+"""ROS node of the backstepping force controller and its reference generator.
+
+Gains ``k1``, ``k2``, ``k3`` are parameters, settable at runtime (use
+``set_parameters_atomically`` to change all three as one: refused as a whole, applied from the
+next sample). The reference is evaluated at the sample's stamp relative to sample 0 of the
+episode, and published on ``ehs/reference`` with the sample it belongs to.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from ehs_interfaces.msg import Reference as ReferenceMsg
+from ehs_interfaces.msg import State, ValveCommand
+from ehs_interfaces.srv import Reset
+from ehs_plant_sim import topics
+from ehs_plant_sim.model import ReducedModel
+from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
+from ehs_plant_sim.ros_common import (LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
+                                      stamp_ns)
+from rclpy.node import Node
+
+from .backstepping import BacksteppingController, Gains
+from .reference import ReferenceSignal
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Reference and valve limit."""
+
+    reference: str = setting('step:1000', 'step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | '
+                             'ramp:F0:F1:T (forces in N)', read_only=False)
+    voltage_limit_v: float = positive(10.0, 'valve command limit +/- [V]', 1e3)
+
+    def cross_checks(self) -> list[str]:
+        """The reference spec must parse."""
+        try:
+            ReferenceSignal.parse(self.reference)
+        except ParameterError as exc:
+            return [str(exc)]
+        return []
+
+
+class ControllerNode(Node):
+    """Subscribes to states, publishes valve commands and the reference."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(topics.CONTROLLER_NODE, **kwargs)
+        self._plant = RecordParameters(self, PlantParameters())
+        self._gains = RecordParameters(self, Gains(), on_change=self._set_gains)
+        self._opts = RecordParameters(self, ControllerOptions(), on_change=self._set_reference)
+        self.law = BacksteppingController(ReducedModel.from_parameters(self._plant.value),
+                                          self._gains.value, self._opts.value.voltage_limit_v)
+        self.reference = ReferenceSignal.parse(self._opts.value.reference)
+        self._pub_cmd = self.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+        self._pub_ref = self.create_publisher(ReferenceMsg, topics.REFERENCE, LOOP_QOS)
+        self.create_subscription(State, topics.STATE, self._on_state, LOOP_QOS)
+        self.create_service(Reset, topics.CONTROLLER_RESET, self._on_reset)
+        self._cmd = ValveCommand()
+        self._ref = ReferenceMsg()
+        self._origin_ns: int | None = None
+        self._last_sample = -1
+        self.counts = {'samples': 0, 'safe_holds': 0, 'saturated': 0, 'repeated': 0,
+                       'gain_changes': 0}
+        self._diag = Diagnostics(self, self._diag_values)
+
+    def _diag_values(self) -> dict:
+        g = self.law.gains
+        return {**self.counts, 'k1': g.k1, 'k2': g.k2, 'k3': g.k3,
+                'reference': self.reference.spec}
+
+    def _set_gains(self, gains: Gains) -> None:
+        self.law.set_gains(gains)
+        self.counts['gain_changes'] += 1
+
+    def _set_reference(self, opts: ControllerOptions) -> None:
+        self.reference = ReferenceSignal.parse(opts.reference)
+
+    def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
+        self._origin_ns = None
+        self._last_sample = -1
+        res.success, res.message = True, 'controller reset'
+        return res
+
+    def _on_state(self, s: State) -> None:
+        cmd, ref = self._cmd, self._ref
+        if s.sample == self._last_sample:
+            self.counts['repeated'] += 1
+            self._pub_cmd.publish(cmd)
+            return
+        self._last_sample = s.sample
+        t_ns = stamp_ns(s.header)
+        if s.sample == 0 or self._origin_ns is None:
+            self._origin_ns = t_ns  # the reference starts with the episode's sample 0
+        r = self.reference.at((t_ns - self._origin_ns) * 1e-9)
+        ref.header = s.header
+        ref.sample = s.sample
+        (ref.force_n, ref.force_rate_n_per_s, ref.force_accel_n_per_s2,
+         ref.force_jerk_n_per_s3) = r
+        cmd.header = s.header
+        cmd.sample = s.sample
+        x = (s.x1_force_n, s.x2_force_rate_n_per_s, s.x3_net_force_n)
+        if not s.valid or not all(math.isfinite(v) and abs(v) < 1e9 for v in x):
+            self.counts['safe_holds'] += 1
+            self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: bad state, holding 0 V')
+            cmd.voltage_v = cmd.u_v = 0.0
+            cmd.saturated, cmd.safe_hold = False, True
+        else:
+            out = self.law.compute(*x, r)
+            cmd.voltage_v, cmd.u_v, cmd.saturated = out
+            cmd.safe_hold = False
+            self.counts['saturated'] += out.saturated
+        self.counts['samples'] += 1
+        self._diag.stamp_ns = t_ns
+        self._pub_ref.publish(ref)
+        self._pub_cmd.publish(cmd)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_controller controller``."""
+    sys.exit(run_nodes([ControllerNode], args))

@@ -1,0 +1,56 @@
+"""The force-rate differentiator of the measured mode: x2 from sampled force.
+
+Two stages:
+
+1. The three-point backward difference (BDF2), x2[k] = (3 F[k] - 4 F[k-1] + F[k-2]) / (2 T):
+   exact for quadratics and without the half-period lag of the plain difference quotient.
+   The lag matters: at a 1 ms period the paper's high-gain law, fed the plain quotient or any
+   low-passed derivative (tried down to a 450 Hz corner), chatters against the valve limits,
+   while fed BDF2 it settles like it does on the true states (noise off).
+2. An optional first-order low-pass, H(s) = 1/(tau s + 1), tau = 1/(2 pi cutoff_hz), discretised
+   with the bilinear (Tustin) transform by scipy; ``cutoff_hz = 0`` (the default) turns it off.
+   It trades noise on x2 for phase lag.
+"""
+from __future__ import annotations
+
+import math
+
+from scipy.signal import cont2discrete
+
+from ehs_plant_sim.parameters import ParameterError
+
+
+class FilteredDerivative:
+    """BDF2 derivative of the input [unit/s], optionally low-passed."""
+
+    def __init__(self, period_s: float, cutoff_hz: float = 0.0) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ParameterError(f'period must be > 0 s, got {period_s}')
+        if not (math.isfinite(cutoff_hz) and 0 <= cutoff_hz < 0.5 / period_s):
+            raise ParameterError(f'derivative cutoff must be 0 (off) or in (0, {0.5 / period_s:g})'
+                                 f' Hz (below Nyquist), got {cutoff_hz}')
+        self.period_s = period_s
+        self.cutoff_hz = cutoff_hz
+        self._b0, self._b1, self._a1 = 1.0, 0.0, 0.0
+        if cutoff_hz > 0:
+            tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+            num, den, _ = cont2discrete(([1.0], [tau, 1.0]), period_s, method='bilinear')
+            b = [float(v) for v in num.ravel()]
+            a = [float(v) for v in den.ravel()]
+            self._b0, self._b1, self._a1 = b[0] / a[0], b[1] / a[0], a[1] / a[0]
+        self._f1 = self._f2 = 0.0     # F[k-1], F[k-2]
+        self._d1 = self._y1 = 0.0     # raw and filtered derivative at k-1
+        self._inv2t = 1.0 / (2.0 * period_s)
+
+    def reset(self, value: float) -> None:
+        """Start from a signal that has been constant at ``value`` (derivative 0)."""
+        self._f1 = self._f2 = value
+        self._d1 = self._y1 = 0.0
+
+    def update(self, value: float) -> float:
+        """Feed one sample; return the derivative [input unit / s]."""
+        d = (3.0 * value - 4.0 * self._f1 + self._f2) * self._inv2t
+        self._f2, self._f1 = self._f1, value
+        y = self._b0 * d + self._b1 * self._d1 - self._a1 * self._y1
+        self._d1, self._y1 = d, y
+        return y

@@ -1,0 +1,67 @@
+"""State estimation from sensors ("measured" mode of the paper).
+
+x1 is the load-cell force, x2 its derivative (:mod:`.differentiator`), x3 = P1*A1 - P2*A2 from the two
+pressure transducers. The Kalman mode implements the same :class:`StateSource` interface.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Protocol
+
+from ehs_plant_sim.parameters import PlantParameters
+
+from .differentiator import FilteredDerivative
+
+# Readings beyond these are treated as sensor faults, not as states [N], [Pa].
+ABSURD_FORCE_N = 1.0e7
+ABSURD_PRESSURE_PA = 1.0e10
+
+
+class StateEstimate(NamedTuple):
+    """One sample of the state vector handed to the controller."""
+
+    x1_force_n: float
+    x2_force_rate_n_per_s: float
+    x3_net_force_n: float
+    estimated: bool
+    innovation_n: float = 0.0
+    variance: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def reading_problem(force_n: float, p1_pa: float, p2_pa: float) -> str | None:
+    """Why a sensor sample is unusable (non-finite or absurd), or None."""
+    for name, v, lim in (('force', force_n, ABSURD_FORCE_N), ('p1', p1_pa, ABSURD_PRESSURE_PA),
+                         ('p2', p2_pa, ABSURD_PRESSURE_PA)):
+        if not math.isfinite(v):
+            return f'{name} is not finite ({v})'
+        if abs(v) > lim:
+            return f'{name} is absurd ({v:g}, limit {lim:g})'
+    return None
+
+
+class StateSource(Protocol):
+    """What the observer node needs from an estimator."""
+
+    def reset(self, initial_force_n: float) -> None: ...
+
+    def update(self, force_n: float, p1_pa: float, p2_pa: float,
+               voltage_v: float) -> StateEstimate: ...
+
+
+class MeasuredStates:
+    """x1 and x3 from sensors, x2 from a filtered derivative of x1."""
+
+    def __init__(self, params: PlantParameters, period_s: float, cutoff_hz: float = 0.0) -> None:
+        self._a1 = params.area_head_m2
+        self._a2 = params.area_rod_m2
+        self.derivative = FilteredDerivative(period_s, cutoff_hz)
+
+    def reset(self, initial_force_n: float) -> None:
+        """Forget the history; the rig rests at ``initial_force_n``."""
+        self.derivative.reset(initial_force_n)
+
+    def update(self, force_n: float, p1_pa: float, p2_pa: float,
+               voltage_v: float = 0.0) -> StateEstimate:
+        """States for one sensor sample (the valve command is not needed in this mode)."""
+        return StateEstimate(force_n, self.derivative.update(force_n),
+                             p1_pa * self._a1 - p2_pa * self._a2, False)

@@ -1,0 +1,179 @@
+"""The thin ROS shell shared by every node: QoS, parameters from records, diagnostics, spin.
+
+Parameters are declared from the frozen dataclasses of the pure core, with descriptors built
+from their bounds (ranges, read-only flags, descriptions with units). A change is validated
+as a whole record before it is accepted and applied after (pre/post callbacks), so a refused
+value never reaches the core.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .parameters import Bound, ParameterError, problems
+from .topics import DIAGNOSTICS
+
+# Loop topics: reliable, so that a lockstep sample is never dropped; a deep history so that
+# the recorder can fall behind for a while without losing anything.
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Episode status: the last one is kept for late joiners.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _descriptor(name: str, f: dataclasses.Field, value: Any) -> ParameterDescriptor:
+    bound: Bound | None = f.metadata.get('bound')
+    d = ParameterDescriptor(name=name, description=bound.doc if bound else '',
+                            read_only=bool(f.metadata.get('read_only', True)))
+    if bound is not None and not isinstance(value, bool):
+        if isinstance(value, int) and math.isfinite(bound.lo) and math.isfinite(bound.hi):
+            d.integer_range = [IntegerRange(from_value=int(bound.lo), to_value=int(bound.hi),
+                                            step=0)]
+        elif isinstance(value, float) and math.isfinite(bound.lo) and math.isfinite(bound.hi):
+            d.floating_point_range = [FloatingPointRange(from_value=float(bound.lo),
+                                                         to_value=float(bound.hi), step=0.0)]
+    return d
+
+
+class RecordParameters:
+    """ROS parameters mirroring one frozen dataclass record, validated as a whole."""
+
+    def __init__(self, node: Node, record: Any, prefix: str = '',
+                 on_change: Callable[[Any], None] | None = None) -> None:
+        self._node = node
+        self._prefix = prefix
+        self._names = {prefix + f.name: f.name for f in dataclasses.fields(record)}
+        self.on_change = on_change
+        values = {}
+        for f in dataclasses.fields(record):
+            name = prefix + f.name
+            default = getattr(record, f.name)
+            p = node.declare_parameter(name, default, _descriptor(name, f, default))
+            values[f.name] = p.value
+        candidate = dataclasses.replace(record, **values)
+        reasons = problems(candidate)
+        if reasons:
+            raise ParameterError(f'{node.get_name()}: refused start-up parameters: '
+                                 + '; '.join(reasons))
+        self.value = candidate
+        self._pending: Any = None
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._apply)
+
+    def _candidate(self, params: list) -> Any:
+        changes = {self._names[p.name]: p.value for p in params if p.name in self._names}
+        if not changes:
+            return None
+        return dataclasses.replace(self.value, **changes)
+
+    def _validate(self, params: list) -> SetParametersResult:
+        self._pending = None
+        try:
+            candidate = self._candidate(params)
+        except TypeError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if candidate is None:
+            return SetParametersResult(successful=True)
+        reasons = problems(candidate)
+        if reasons:
+            return SetParametersResult(successful=False, reason='; '.join(reasons))
+        self._pending = candidate
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: list) -> None:
+        if self._pending is None or not any(p.name in self._names for p in params):
+            return
+        self.value, self._pending = self._pending, None
+        if self.on_change is not None:
+            self.on_change(self.value)
+
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus for the node on ``diagnostics`` once a second (wall)."""
+
+    def __init__(self, node: Node, values: Callable[[], dict[str, Any]],
+                 period_s: float = 1.0) -> None:
+        self._node = node
+        self._values = values
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self.level = DiagnosticStatus.OK
+        self.message = 'ok'
+        self.stamp_ns = 0
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def set(self, level: bytes, message: str) -> None:
+        """Set the status level (DiagnosticStatus.OK/WARN/ERROR) and message."""
+        self.level, self.message = level, message
+
+    def publish(self) -> None:
+        """Publish now (also called by the timer); stamped with the last sample time."""
+        msg = DiagnosticArray()
+        set_stamp(msg.header, self.stamp_ns)
+        st = DiagnosticStatus(level=self.level, name=self._node.get_fully_qualified_name(),
+                              message=self.message, hardware_id='ehs')
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in self._values().items()]
+        msg.status = [st]
+        self._pub.publish(msg)
+
+
+def set_time(time_msg: Any, stamp_ns: int) -> None:
+    """Write a time in nanoseconds into a builtin_interfaces/Time."""
+    time_msg.sec, time_msg.nanosec = divmod(stamp_ns, 1_000_000_000)
+
+
+def set_stamp(header: Any, stamp_ns: int) -> None:
+    """Write a time in nanoseconds into a std_msgs/Header."""
+    set_time(header.stamp, stamp_ns)
+
+
+def stamp_ns(header: Any) -> int:
+    """A std_msgs/Header's stamp in nanoseconds."""
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def make_executor(context: Any = None) -> Any:
+    """The executor every node runs under: EventsExecutor unless EHS_EXECUTOR=single.
+
+    The events executor cuts the per-callback overhead of rclpy severalfold, which is what
+    bounds the lockstep loop; the single-threaded one is kept for comparison.
+    """
+    if os.environ.get('EHS_EXECUTOR', 'events') == 'single':
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """Create nodes in this process and spin them until shutdown (Jazzy idiom)."""
+    rclpy.init(args=args)
+    nodes: list[Node] = []
+    code = 0
+    try:
+        nodes = [f() for f in factories]
+        executor = make_executor()
+        for n in nodes:
+            executor.add_node(n)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as exc:
+        print(f'error: {exc}', flush=True)
+        code = 2
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return code

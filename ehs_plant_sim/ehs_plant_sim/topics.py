@@ -1,0 +1,48 @@
+"""Topic and service names of the graph and its time base: one place for every node.
+
+All names are relative, so a whole graph runs under a namespace (``--ros-args -r __ns:=/rig1``)
+beside another one. Bags store the names as below with a leading slash, without the namespace.
+"""
+from __future__ import annotations
+
+MEASUREMENT = 'ehs/measurement'
+STATE = 'ehs/state'
+REFERENCE = 'ehs/reference'
+VALVE_COMMAND = 'ehs/valve_command'
+GROUND_TRUTH = 'ehs/ground_truth'
+EPISODE_STATUS = 'ehs/episode_status'
+CLOCK = 'clock'
+DIAGNOSTICS = 'diagnostics'
+
+PLANT_RESET = 'ehs/plant/reset'
+PLANT_START = 'ehs/plant/start_episode'
+OBSERVER_RESET = 'ehs/observer/reset'
+CONTROLLER_RESET = 'ehs/controller/reset'
+RECORDER_START = 'ehs/recorder/start'
+RECORDER_STOP = 'ehs/recorder/stop'
+
+# Node names (the controller's parameters live at <ns>/controller).
+PLANT_NODE = 'plant_sim'
+OBSERVER_NODE = 'observer'
+CONTROLLER_NODE = 'controller'
+RECORDER_NODE = 'recorder'
+
+# Topics with one message per sample: an episode of N samples has N of each.
+PER_SAMPLE_TOPICS = (MEASUREMENT, STATE, REFERENCE, VALVE_COMMAND, GROUND_TRUTH)
+
+# Topic -> ROS type, for the recorder and the bag readers.
+TOPIC_TYPES = {
+    MEASUREMENT: 'ehs_interfaces/msg/Measurement',
+    STATE: 'ehs_interfaces/msg/State',
+    REFERENCE: 'ehs_interfaces/msg/Reference',
+    VALVE_COMMAND: 'ehs_interfaces/msg/ValveCommand',
+    GROUND_TRUTH: 'ehs_interfaces/msg/GroundTruth',
+    EPISODE_STATUS: 'ehs_interfaces/msg/EpisodeStatus',
+    CLOCK: 'rosgraph_msgs/msg/Clock',
+    DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+}
+
+
+def sample_time_ns(sample: int, period_s: float) -> int:
+    """Simulated time of sample k [ns]; the plant stamps with it and the twin uses it too."""
+    return round(sample * period_s * 1e9)

@@ -1,0 +1,20 @@
+"""All nodes of the graph in one process under the events executor (same topics and bags).
+
+DDS still carries every message, but between nodes of one process a round trip costs ~30 us
+instead of ~500 us between processes, so the lockstep loop runs several times faster.
+"""
+from __future__ import annotations
+
+import sys
+
+from ehs_controller.controller_node import ControllerNode
+from ehs_observer.observer_node import ObserverNode
+from ehs_plant_sim.plant_node import PlantNode
+from ehs_plant_sim.ros_common import run_nodes
+
+from .recorder_node import RecorderNode
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_pso_tuner composed_graph``."""
+    sys.exit(run_nodes([PlantNode, ObserverNode, ControllerNode, RecorderNode], args))

@@ -1,0 +1,84 @@
+"""What one episode is (its options) and what it produced (sampled arrays), without ROS."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ehs_controller.backstepping import Gains
+from ehs_controller.reference import ReferenceSignal
+from ehs_plant_sim.parameters import ParameterError, PlantParameters, SimulationSettings
+
+from .metrics import EpisodeMetrics, episode_metrics
+
+DEFAULT_CUTOFF_HZ = 0.0  # derivative low-pass off: see ehs_observer.differentiator
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """The options of one episode (``./ehs episode`` flags)."""
+
+    gains: Gains = field(default_factory=Gains)
+    reference: str = 'step:1000'
+    duration_s: float = 2.0
+    period_s: float = 1e-3
+    noise: bool = True
+    seed: int = 0
+    mode: str = 'measured'
+    derivative_cutoff_hz: float = DEFAULT_CUTOFF_HZ
+
+    def __post_init__(self) -> None:
+        ReferenceSignal.parse(self.reference)
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ParameterError(f'duration must be > 0 s, got {self.duration_s}')
+        if not (math.isfinite(self.period_s) and 0 < self.period_s <= 0.1):
+            raise ParameterError(f'period must be in (0, 0.1] s, got {self.period_s}')
+        if self.duration_s / self.period_s > 1e7:
+            raise ParameterError('more than 1e7 samples: use a longer period or a shorter episode')
+        if self.mode not in ('measured',):
+            raise ParameterError(f"mode must be 'measured', got {self.mode!r}")
+        if self.seed < 0:
+            raise ParameterError(f'seed must be >= 0, got {self.seed}')
+
+    @property
+    def samples(self) -> int:
+        """Samples in the episode, t = 0 ... duration inclusive."""
+        return int(round(self.duration_s / self.period_s)) + 1
+
+    def simulation(self, base: SimulationSettings | None = None) -> SimulationSettings:
+        """Simulation settings with this episode's period, noise and seed."""
+        import dataclasses
+        return dataclasses.replace(base or SimulationSettings(), period_s=self.period_s,
+                                   noise=self.noise, seed=self.seed)
+
+
+@dataclass
+class EpisodeData:
+    """Per-sample arrays of one episode, aligned by sample index (length = samples)."""
+
+    t_s: np.ndarray
+    force_n: np.ndarray          # measured (noisy) force
+    p1_pa: np.ndarray
+    p2_pa: np.ndarray
+    x1_n: np.ndarray             # state handed to the controller
+    x2_n_per_s: np.ndarray
+    x3_n: np.ndarray
+    reference_n: np.ndarray
+    voltage_v: np.ndarray
+    true_force_n: np.ndarray     # noise-free (NaN where no ground truth was recorded)
+    notes: list[str] = field(default_factory=list)
+
+    @classmethod
+    def empty(cls, n: int) -> EpisodeData:
+        """Arrays of NaN to be filled sample by sample."""
+        return cls(*(np.full(n, np.nan) for _ in range(10)))
+
+    def metrics(self) -> EpisodeMetrics:
+        """Performance figures against the reference, on the measured force (as on the rig)."""
+        return episode_metrics(self.t_s, self.force_n, self.reference_n)
+
+
+def plant_parameters() -> PlantParameters:
+    """The rig parameters episodes run with (Table 1)."""
+    return PlantParameters()

@@ -1,0 +1,286 @@
+"""Start the ROS graph as processes and drive episodes through it.
+
+Deployments: ``separate`` (one process per node, as ``ros2 run`` starts them; how a rig runs)
+and ``composed`` (all nodes in one process under the events executor). Either way the same
+node classes, topics and bags. :class:`EpisodeRunner` is a node of its own in the calling
+process: it waits for discovery, sets gains through the controller's parameter service,
+resets the nodes, records the episode and waits for the plant to say it is over.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from ehs_interfaces.msg import EpisodeStatus
+from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
+from ehs_plant_sim import topics
+from ehs_plant_sim.ros_common import LATCHED_QOS, make_executor
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.node import Node
+
+from .bag_io import read_episode
+from .episode import EpisodeData, EpisodeSpec
+
+NODES = {  # node name -> (package, executable)
+    topics.PLANT_NODE: ('ehs_plant_sim', 'plant_sim'),
+    topics.OBSERVER_NODE: ('ehs_observer', 'observer'),
+    topics.CONTROLLER_NODE: ('ehs_controller', 'controller'),
+    topics.RECORDER_NODE: ('ehs_pso_tuner', 'recorder'),
+}
+
+
+class GraphError(RuntimeError):
+    """The graph could not run the episode; the message names the node or link at fault."""
+
+
+def executable(package: str, name: str) -> str:
+    """Path of a node executable through the ament index, as ``ros2 run`` finds it."""
+    path = Path(get_package_prefix(package)) / 'lib' / package / name
+    if not os.access(path, os.X_OK):
+        raise GraphError(f'no executable {name} in package {package} ({path})')
+    return str(path)
+
+
+def shared_params_file() -> str:
+    """The Table 1 parameter file every node loads."""
+    return str(Path(get_package_share_directory('ehs_plant_sim')) / 'config' / 'ehs_params.yaml')
+
+
+def episode_params(spec: EpisodeSpec) -> dict:
+    """``ros__parameters`` for the graph's nodes that carry this episode's options."""
+    g = spec.gains
+    return {
+        '/**': {'ros__parameters': {'period_s': spec.period_s}},
+        f'/**/{topics.PLANT_NODE}': {'ros__parameters': {'noise': spec.noise, 'seed': spec.seed}},
+        f'/**/{topics.OBSERVER_NODE}': {'ros__parameters': {
+            'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)}},
+        f'/**/{topics.CONTROLLER_NODE}': {'ros__parameters': {
+            'k1': float(g.k1), 'k2': float(g.k2), 'k3': float(g.k3),
+            'reference': spec.reference}},
+    }
+
+
+@dataclass
+class GraphProcesses:
+    """The node processes of one graph instance."""
+
+    namespace: str = ''
+    deployment: str = 'separate'
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
+
+    def start(self, spec: EpisodeSpec) -> None:
+        """Start every node with the shared parameter file and this episode's options."""
+        if self.deployment not in ('separate', 'composed'):
+            raise GraphError(f"deployment must be 'separate' or 'composed', got {self.deployment}")
+        params = self.log_dir / 'episode_params.yaml'
+        params.write_text(yaml.safe_dump(episode_params(spec)))
+        ros_args = ['--ros-args', '--params-file', shared_params_file(),
+                    '--params-file', str(params), '--log-level', 'warn']
+        if self.namespace:
+            ros_args += ['-r', f'__ns:={self.namespace}']
+        units = ({'composed_graph': ('ehs_pso_tuner', 'composed_graph')}
+                 if self.deployment == 'composed' else NODES)
+        for name, (pkg, exe) in units.items():
+            log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 (kept for the process)
+            self.procs[name] = subprocess.Popen([executable(pkg, exe), *ros_args], stdout=log,
+                                                stderr=subprocess.STDOUT, start_new_session=True)
+
+    def dead(self) -> dict[str, int]:
+        """Processes that have exited, with their return codes."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def log_tail(self, name: str, lines: int = 8) -> str:
+        """The end of a process's output, for error messages."""
+        path = self.log_dir / f'{name}.log'
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:]) if path.exists() \
+            else ''
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGINT every process, then SIGKILL what is left after ``timeout_s``."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+@dataclass
+class EpisodeResult:
+    """What one graph episode produced."""
+
+    bag: Path
+    data: EpisodeData
+    samples: int
+    wall_s: float
+    counts: dict[str, int]
+
+
+class EpisodeRunner(Node):
+    """Drives episodes on one running graph instance (namespace)."""
+
+    def __init__(self, processes: GraphProcesses | None = None, namespace: str = '') -> None:
+        super().__init__('episode_runner', namespace=namespace or '/')
+        self.processes = processes
+        self._executor = make_executor()
+        self._executor.add_node(self)
+        ctl = f'{topics.CONTROLLER_NODE}/set_parameters_atomically'
+        self._set_params = self.create_client(SetParametersAtomically, ctl)
+        self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
+        self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
+        self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
+        self._ctl_reset = self.create_client(Reset, topics.CONTROLLER_RESET)
+        self._rec_start = self.create_client(StartRecording, topics.RECORDER_START)
+        self._rec_stop = self.create_client(StopRecording, topics.RECORDER_STOP)
+        self._status: EpisodeStatus | None = None
+        self.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, self._on_status,
+                                 LATCHED_QOS)
+
+    def _on_status(self, msg: EpisodeStatus) -> None:
+        self._status = msg
+
+    def _check_alive(self) -> None:
+        if self.processes is None:
+            return
+        dead = self.processes.dead()
+        if dead:
+            name, code = next(iter(dead.items()))
+            raise GraphError(f'node process {name} exited with code {code}:\n'
+                             f'{self.processes.log_tail(name)}')
+
+    def _spin_until(self, done, timeout_s: float, what: str) -> None:  # noqa: ANN001
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            self._check_alive()
+            if time.monotonic() > deadline:
+                raise GraphError(f'timed out after {timeout_s:g} s waiting for {what}')
+            self._executor.spin_once(timeout_sec=0.02)
+
+    def _call(self, client, request, timeout_s: float = 10.0):  # noqa: ANN001, ANN202
+        future = client.call_async(request)
+        self._spin_until(future.done, timeout_s, f'an answer from {client.srv_name}')
+        return future.result()
+
+    def wait_ready(self, timeout_s: float = 60.0) -> None:
+        """Wait until every service answers and every loop link is matched (discovery)."""
+        clients = [self._set_params, self._plant_reset, self._plant_start, self._obs_reset,
+                   self._ctl_reset, self._rec_start, self._rec_stop]
+        self._spin_until(lambda: all(c.service_is_ready() for c in clients), timeout_s,
+                         'the graph services (' + ', '.join(
+                             c.srv_name for c in clients if not c.service_is_ready()) + ')')
+        # Each loop topic needs its consumer in the loop and the recorder.
+        links = {topics.MEASUREMENT: 2, topics.STATE: 2, topics.VALVE_COMMAND: 2,
+                 topics.REFERENCE: 1, topics.GROUND_TRUTH: 1}
+        self._spin_until(lambda: all(self.count_subscribers(t) >= n and self.count_publishers(t)
+                                     >= 1 for t, n in links.items()), timeout_s,
+                         'the loop topics to be matched')
+
+    def set_gains(self, k1: float, k2: float, k3: float) -> None:
+        """Set the controller's gains as one atomic parameter change; raise with its reason."""
+        req = SetParametersAtomically.Request()
+        req.parameters = [Parameter(name=n, value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=float(v)))
+            for n, v in (('k1', k1), ('k2', k2), ('k3', k3))]
+        res = self._call(self._set_params, req).result
+        if not res.successful:
+            raise GraphError(f'controller refused gains ({k1:g}, {k2:g}, {k3:g}): {res.reason}')
+
+    def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
+                    timeout_s: float | None = None) -> EpisodeResult:
+        """One episode: gains, resets, record, run, stop recording, read the bag back."""
+        t_start = time.monotonic()
+        g = spec.gains
+        self.set_gains(g.k1, g.k2, g.k3)
+        for client in (self._plant_reset, self._obs_reset, self._ctl_reset):
+            res = self._call(client, Reset.Request(initial_force_n=initial_force_n))
+            if not res.success:
+                raise GraphError(f'{client.srv_name} refused the reset: {res.message}')
+        res = self._call(self._rec_start, StartRecording.Request(bag_path=str(bag)))
+        if not res.success:
+            raise GraphError(f'recorder refused to start: {res.message}')
+        self._status = None
+        start = self._call(self._plant_start, StartEpisode.Request(duration_s=spec.duration_s))
+        if not start.success:
+            self._stop_recording(0, force=True)
+            raise GraphError(f'plant refused to start: {start.message}')
+        n = start.samples
+        limit = timeout_s if timeout_s is not None else 60.0 + n * 0.05
+        self._spin_until(lambda: self._status is not None and
+                         self._status.status != EpisodeStatus.RUNNING, limit,
+                         'the plant to end the episode')
+        status = self._status
+        counts = self._stop_recording(n, force=False)
+        if status.status == EpisodeStatus.FAILED:
+            raise GraphError(self._explain(status, counts))
+        data = read_episode(bag)
+        return EpisodeResult(bag, data, n, time.monotonic() - t_start, counts)
+
+    def _stop_recording(self, n: int, force: bool, wait_s: float = 10.0) -> dict[str, int]:
+        deadline = time.monotonic() + wait_s
+        while True:
+            late = force or time.monotonic() > deadline
+            res = self._call(self._rec_stop, StopRecording.Request(expected_samples=n,
+                                                                   force=late))
+            if res.success:
+                return dict(zip(res.topics, res.counts))
+            if late:
+                raise GraphError(f'recorder could not close the bag: {res.message}')
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def _explain(self, status: EpisodeStatus, counts: dict[str, int]) -> str:
+        """Name the node that fell silent, from process states and what the recorder heard."""
+        reason = status.reason
+        if 'no valve command' not in reason:
+            return f'episode failed: {reason}'
+        if self.processes is not None and (dead := self.processes.dead()):
+            who = ', '.join(f'{n} (exit code {c})' for n, c in dead.items())
+            return f'episode failed: {reason}; silent node: {who} exited'
+        m, s = counts.get(topics.MEASUREMENT, 0), counts.get(topics.STATE, 0)
+        v = counts.get(topics.VALVE_COMMAND, 0)
+        who = topics.OBSERVER_NODE if s < m else topics.CONTROLLER_NODE if v < s else '?'
+        ns = self.get_namespace().rstrip('/')
+        return (f'episode failed: {reason}; silent node: {ns}/{who} (recorded {m} measurements, '
+                f'{s} states, {v} valve commands)')
+
+    def close(self) -> None:
+        """Destroy the runner node."""
+        self._executor.remove_node(self)
+        self.destroy_node()
+
+
+def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
+                      deployment: str = 'separate', ready_timeout_s: float = 90.0
+                      ) -> EpisodeResult:
+    """Start a graph, run one episode into ``bag``, stop the graph (rclpy must be initialised)."""
+    procs = GraphProcesses(namespace=namespace, deployment=deployment)
+    runner = None
+    try:
+        procs.start(spec)
+        runner = EpisodeRunner(procs, namespace)
+        runner.wait_ready(ready_timeout_s)
+        return runner.run_episode(spec, bag)
+    finally:
+        if runner is not None:
+            runner.close()
+        procs.stop()
+
+
+def init_ros() -> None:
+    """rclpy.init() once, with DDS discovery kept on this machine unless the user chose."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if not rclpy.ok():
+        rclpy.init()

@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ehs_pso_tuner</name>
+  <version>0.1.0</version>
+  <description>Episode runner, bag recorder, metrics and (later) the PSO tuner.</description>
+  <maintainer email="ehs@example.org">EHS maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>ehs_interfaces</exec_depend>
+  <exec_depend>ehs_plant_sim</exec_depend>
+  <exec_depend>ehs_controller</exec_depend>
+  <exec_depend>ehs_observer</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

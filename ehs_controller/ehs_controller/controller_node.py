@@ -79,6 +79,9 @@ class ControllerNode(Node):
         self.reference = ReferenceSignal.parse(opts.reference)
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
+        if not math.isfinite(req.initial_force_n):
+            res.success, res.message = False, 'initial force must be finite (no change made)'
+            return res
         self._origin_ns = None
         self._last_sample = -1
         res.success, res.message = True, 'controller reset'
@@ -114,8 +117,8 @@ class ControllerNode(Node):
             self.counts['saturated'] += out.saturated
         self.counts['samples'] += 1
         self._diag.stamp_ns = t_ns
+        self._pub_cmd.publish(cmd)  # first: the plant is waiting for it
         self._pub_ref.publish(ref)
-        self._pub_cmd.publish(cmd)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -7,6 +7,7 @@ with ``valid = false`` for that sample, so the lockstep loop goes on and the con
 """
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass
 
@@ -68,6 +69,9 @@ class ObserverNode(Node):
         self.source.reset(self._initial_force_n)
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
+        if not math.isfinite(req.initial_force_n):
+            res.success, res.message = False, 'initial force must be finite (no change made)'
+            return res
         self._initial_force_n = req.initial_force_n
         self.source.reset(req.initial_force_n)
         self._last_sample = -1

@@ -13,7 +13,7 @@
     spring_stiffness_n_per_m: 200000.0  # load spring stiffness ks [N/m]
     stroke_m: 0.02  # allowed piston travel either side of xp = 0 [m] (not in Table 1)
     period_s: 0.001  # control (sample) period [s]
-    max_substep_s: 2.0e-05  # largest RK4 step inside one period [s]
+    max_substep_s: 5.0e-05  # largest RK4 step inside one period [s]
     voltage_limit_v: 10.0  # valve command saturation +/- [V]
     valve_lag: false  # first-order valve lag on (the paper neglects it)
     valve_bandwidth_hz: 100.0  # valve lag corner frequency [Hz]

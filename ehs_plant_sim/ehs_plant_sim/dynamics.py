@@ -86,8 +86,11 @@ def plant_rhs(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: boo
 
 @njit(cache=True)
 def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: bool,
-                dt: float, steps: int) -> None:
-    """Advance ``x`` in place by ``steps`` classical RK4 steps of ``dt`` [s] at constant command."""
+                dt: float, steps: int, stroke_m: float) -> bool:
+    """Advance ``x`` in place by ``steps`` classical RK4 steps of ``dt`` [s] at constant command.
+
+    Returns False if the piston left +/- ``stroke_m`` or a pressure stopped being finite.
+    """
     k1 = np.empty(5)
     k2 = np.empty(5)
     k3 = np.empty(5)
@@ -109,6 +112,7 @@ def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: b
             x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     if not lag:
         x[4] = vcmd
+    return abs(x[0]) < stroke_m and math.isfinite(x[2]) and math.isfinite(x[3])
 
 
 def rest_state(p: PlantParameters, s: SimulationSettings, force_n: float) -> np.ndarray:

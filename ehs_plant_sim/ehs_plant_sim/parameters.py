@@ -142,7 +142,7 @@ class SimulationSettings:
     """How the simulated rig runs: clock, integration, valve options and sensor noise."""
 
     period_s: float = positive(1e-3, 'control (sample) period [s]', 1.0)
-    max_substep_s: float = positive(2e-5, 'largest RK4 step inside one period [s]', 1e-3)
+    max_substep_s: float = positive(5e-5, 'largest RK4 step inside one period [s]', 1e-3)
     voltage_limit_v: float = positive(10.0, 'valve command saturation +/- [V]', 1e3)
     valve_lag: bool = setting(False, 'first-order valve lag on (the paper neglects it)')
     valve_bandwidth_hz: float = positive(100.0, 'valve lag corner frequency [Hz]', 1e5)

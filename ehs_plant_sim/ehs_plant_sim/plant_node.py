@@ -93,13 +93,16 @@ class PlantNode(Node):
 
     # -- services ---------------------------------------------------------------------------
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
+        # Checked before anything changes: a refused reset (NaN is the runner's probe) is
+        # harmless even when it arrives during an episode.
+        f0 = req.initial_force_n
+        if not (math.isfinite(f0) and abs(f0) < self._params.value.max_force_n):
+            res.success = False
+            res.message = f'initial force {f0} N refused (need |F| < {self._params.value.max_force_n:g} N)'
+            return res
         if self._running:
             self._finish(EpisodeStatus.FAILED, 'reset during the episode')
-        try:
-            self.sim.reset(req.initial_force_n)
-        except PlantFault as exc:
-            res.success, res.message = False, str(exc)
-            return res
+        self.sim.reset(f0)
         self._held_v, self._held_sample = 0.0, -1
         res.success, res.message = True, f'at rest at {req.initial_force_n:g} N'
         return res
@@ -141,17 +144,18 @@ class PlantNode(Node):
         m = self._msg
         set_stamp(m.header, t_ns)
         m.sample, m.force_n, m.p1_pa, m.p2_pa = k, s.force_n, s.p1_pa, s.p2_pa
+        # The measurement goes first: it starts the loop's critical path; clock and ground truth
+        # are only for the recorder and sim-time followers.
+        self._pub_meas.publish(m)
         set_time(self._clock_msg.clock, t_ns)
         self._pub_clock.publish(self._clock_msg)
         if self._opts.value.publish_ground_truth:
             g = self._truth
             set_stamp(g.header, t_ns)
-            tr = sim.truth()
             (g.xp_m, g.vp_m_per_s, g.p1_pa, g.p2_pa, g.x1_force_n, g.x2_force_rate_n_per_s,
-             g.x3_net_force_n, g.valve_voltage_v) = tr
+             g.x3_net_force_n, g.valve_voltage_v) = sim.truth()
             g.sample = k
             self._pub_truth.publish(g)
-        self._pub_meas.publish(m)
         self._diag.stamp_ns = t_ns
         self.counts['samples_published'] += 1
         self._pending_since = self._last_sent = time.monotonic()

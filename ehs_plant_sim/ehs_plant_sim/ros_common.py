@@ -24,9 +24,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from .parameters import Bound, ParameterError, problems
 from .topics import DIAGNOSTICS
 
-# Loop topics: reliable, so that a lockstep sample is never dropped; a deep history so that
-# the recorder can fall behind for a while without losing anything.
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+# Loop topics: reliable, so that a lockstep sample is never dropped; a history deep enough
+# that the recorder can fall behind by a few hundred samples without losing any.
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 # Episode status: the last one is kept for late joiners.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -166,7 +166,10 @@ def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
-        executor.spin()
+        # spin_once in a loop, not spin(): the EventsExecutor of the Jazzy wheel (rclpy 7.1.6)
+        # never answers services from spin(), while spin_once serves them.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as exc:

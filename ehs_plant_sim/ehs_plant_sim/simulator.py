@@ -78,6 +78,8 @@ class PlantSimulator:
         self._steps = settings.substeps()
         self._dt = settings.period_s / self._steps
         self._limit = settings.voltage_limit_v
+        self._lag, self._orifice = settings.valve_lag, settings.orifice_valve
+        self._stroke = params.stroke_m
         self.x = rest_state(params, settings, 0.0)
         self.sample = 0
         self._noise = SensorNoise(settings.seed, 0.0, 0.0, False)
@@ -124,11 +126,9 @@ class PlantSimulator:
 
         Raises :class:`PlantFault` if the piston leaves its stroke or a state stops being finite.
         """
-        rk4_advance(self.x, self.saturate(voltage_v), self._coeffs, self.settings.valve_lag,
-                    self.settings.orifice_valve, self._dt, self._steps)
+        ok = rk4_advance(self.x, self.saturate(voltage_v), self._coeffs, self._lag,
+                         self._orifice, self._dt, self._steps, self._stroke)
         self.sample += 1
-        xp = self.x[0]
-        if not (abs(xp) < self.params.stroke_m and math.isfinite(self.x[2])
-                and math.isfinite(self.x[3])):
+        if not ok:
             raise PlantFault(f'piston left its stroke or state diverged at t = {self.time_s:.4f} s '
-                             f'(xp = {xp:.4g} m, stroke +/-{self.params.stroke_m:g} m)')
+                             f'(xp = {self.x[0]:.4g} m, stroke +/-{self.params.stroke_m:g} m)')

@@ -60,6 +60,7 @@ def cmd_episode(a: argparse.Namespace) -> int:
     spec = _spec(a)
     if a.twin:
         from .twin import run_twin
+        run_twin(EpisodeSpec(duration_s=spec.period_s * 3))  # compile the numba kernels first
         t0 = time.perf_counter()
         data = run_twin(spec)
         wall = time.perf_counter() - t0
@@ -80,14 +81,14 @@ def cmd_episode(a: argparse.Namespace) -> int:
         except GraphError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 1
-        data, wall = res.data, res.wall_s
-        where = f'bag: {bag}'
+        data, wall = res.data, res.loop_wall_s
+        where = f'bag: {bag}  (episode with set-up and bag read-back: {res.wall_s:.2f} s wall)'
     m = data.metrics()
     print(f'episode {spec.reference}, gains {spec.gains.k1:g},{spec.gains.k2:g},'
           f'{spec.gains.k3:g}, period {spec.period_s * 1e3:g} ms, noise '
           f'{"on" if spec.noise else "off"}, seed {spec.seed}')
     print(format_metrics(m))
-    print(f'  wall time           {wall:12.3f} s   (real-time factor '
+    print(f'  loop wall time      {wall:12.3f} s   (real-time factor '
           f'{m.duration_s / wall if wall > 0 else float("inf"):.2f}x)')
     for note in data.notes:
         print(f'  note: {note}')

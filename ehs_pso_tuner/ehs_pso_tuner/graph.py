@@ -22,9 +22,10 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
 from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LATCHED_QOS, make_executor
+from ehs_plant_sim.ros_common import LATCHED_QOS
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from .bag_io import read_episode
@@ -36,6 +37,10 @@ NODES = {  # node name -> (package, executable)
     topics.CONTROLLER_NODE: ('ehs_controller', 'controller'),
     topics.RECORDER_NODE: ('ehs_pso_tuner', 'recorder'),
 }
+
+
+# separate: one process per node (as ros2 run starts them); composed: every node in one.
+DEPLOYMENTS = ('separate', 'composed')
 
 
 class GraphError(RuntimeError):
@@ -80,7 +85,7 @@ class GraphProcesses:
 
     def start(self, spec: EpisodeSpec) -> None:
         """Start every node with the shared parameter file and this episode's options."""
-        if self.deployment not in ('separate', 'composed'):
+        if self.deployment not in DEPLOYMENTS:
             raise GraphError(f"deployment must be 'separate' or 'composed', got {self.deployment}")
         params = self.log_dir / 'episode_params.yaml'
         params.write_text(yaml.safe_dump(episode_params(spec)))
@@ -126,7 +131,8 @@ class EpisodeResult:
     bag: Path
     data: EpisodeData
     samples: int
-    wall_s: float
+    wall_s: float        # whole episode: gains, resets, loop, closing and reading the bag [s]
+    loop_wall_s: float   # from the plant's start to its end of episode [s]
     counts: dict[str, int]
 
 
@@ -136,7 +142,9 @@ class EpisodeRunner(Node):
     def __init__(self, processes: GraphProcesses | None = None, namespace: str = '') -> None:
         super().__init__('episode_runner', namespace=namespace or '/')
         self.processes = processes
-        self._executor = make_executor()
+        # The runner only waits on services and one status topic, so the plain executor is
+        # enough here (and its spin_once(timeout) is what the waits are built on).
+        self._executor = SingleThreadedExecutor()
         self._executor.add_node(self)
         ctl = f'{topics.CONTROLLER_NODE}/set_parameters_atomically'
         self._set_params = self.create_client(SetParametersAtomically, ctl)
@@ -176,18 +184,47 @@ class EpisodeRunner(Node):
         return future.result()
 
     def wait_ready(self, timeout_s: float = 60.0) -> None:
-        """Wait until every service answers and every loop link is matched (discovery)."""
-        clients = [self._set_params, self._plant_reset, self._plant_start, self._obs_reset,
-                   self._ctl_reset, self._rec_start, self._rec_stop]
-        self._spin_until(lambda: all(c.service_is_ready() for c in clients), timeout_s,
-                         'the graph services (' + ', '.join(
-                             c.srv_name for c in clients if not c.service_is_ready()) + ')')
+        """Wait until every service answers and every loop link is matched (discovery).
+
+        A service counts as ready once it has answered a harmless probe request: the server
+        being discovered is not enough, since its reply can still be lost while the reply
+        path is being matched.
+        """
+        deadline = time.monotonic() + timeout_s
+        # Every probe is refused without effect, so that one delivered late is harmless.
+        nan = float('nan')
+        probes = [(self._set_params, SetParametersAtomically.Request()),
+                  (self._plant_reset, Reset.Request(initial_force_n=nan)),
+                  (self._obs_reset, Reset.Request(initial_force_n=nan)),
+                  (self._ctl_reset, Reset.Request(initial_force_n=nan)),
+                  (self._plant_start, StartEpisode.Request(duration_s=0.0)),
+                  (self._rec_start, StartRecording.Request(bag_path='')),
+                  (self._rec_stop, StopRecording.Request(expected_samples=2**63, force=False))]
+        for client, request in probes:
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise GraphError(f'timed out after {timeout_s:g} s waiting for '
+                                     f'{client.srv_name} to answer')
+                self._spin_until(lambda c=client: c.service_is_ready(), left,
+                                 f'the service {client.srv_name}')
+                future = client.call_async(request)
+                try:
+                    self._spin_until(future.done, min(1.0, left), client.srv_name)
+                    break
+                except GraphError:
+                    self._check_alive()
+                    client.remove_pending_request(future)
         # Each loop topic needs its consumer in the loop and the recorder.
         links = {topics.MEASUREMENT: 2, topics.STATE: 2, topics.VALVE_COMMAND: 2,
                  topics.REFERENCE: 1, topics.GROUND_TRUTH: 1}
         self._spin_until(lambda: all(self.count_subscribers(t) >= n and self.count_publishers(t)
-                                     >= 1 for t, n in links.items()), timeout_s,
-                         'the loop topics to be matched')
+                                     >= 1 for t, n in links.items()),
+                         max(0.1, deadline - time.monotonic()), 'the loop topics to be matched')
+        if self.count_publishers(topics.MEASUREMENT) > 1:
+            raise GraphError(f'more than one plant publishes {self.resolve_topic_name(topics.MEASUREMENT)}'
+                             ': another graph runs in this ROS domain and namespace; use another '
+                             '--namespace or ROS_DOMAIN_ID')
 
     def set_gains(self, k1: float, k2: float, k3: float) -> None:
         """Set the controller's gains as one atomic parameter change; raise with its reason."""
@@ -218,16 +255,18 @@ class EpisodeRunner(Node):
             self._stop_recording(0, force=True)
             raise GraphError(f'plant refused to start: {start.message}')
         n = start.samples
+        t_loop = time.monotonic()
         limit = timeout_s if timeout_s is not None else 60.0 + n * 0.05
         self._spin_until(lambda: self._status is not None and
                          self._status.status != EpisodeStatus.RUNNING, limit,
                          'the plant to end the episode')
         status = self._status
+        loop_wall = time.monotonic() - t_loop
         counts = self._stop_recording(n, force=False)
         if status.status == EpisodeStatus.FAILED:
             raise GraphError(self._explain(status, counts))
         data = read_episode(bag)
-        return EpisodeResult(bag, data, n, time.monotonic() - t_start, counts)
+        return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts)
 
     def _stop_recording(self, n: int, force: bool, wait_s: float = 10.0) -> dict[str, int]:
         deadline = time.monotonic() + wait_s

@@ -55,6 +55,9 @@ class RecorderNode(Node):
         if self._bag is not None:
             res.success, res.message = False, f'already recording into {self._bag.path}'
             return res
+        if not req.bag_path:
+            res.success, res.message = False, 'bag_path is empty'
+            return res
         try:
             self._bag = EpisodeBagWriter(req.bag_path, self.get_namespace())
         except (BagError, OSError) as exc:

@@ -6,12 +6,15 @@ law, and the plant holds the resulting voltage for one period.
 """
 from __future__ import annotations
 
+import numpy as np
+
 from ehs_controller.backstepping import BacksteppingController
 from ehs_controller.reference import ReferenceSignal
 from ehs_observer.measured import MeasuredStates
 from ehs_plant_sim.model import ReducedModel
 from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
+from ehs_plant_sim.topics import sample_time_ns
 
 from .episode import EpisodeData, EpisodeSpec
 
@@ -26,32 +29,30 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
     controller = BacksteppingController(ReducedModel.from_parameters(params), spec.gains,
                                         settings.voltage_limit_v)
     reference = ReferenceSignal.parse(spec.reference)
+    notes: list[str] = []
     n = spec.samples
-    data = EpisodeData.empty(n)
     f0 = reference.initial_force_n
     plant.reset(f0)
     observer.reset(f0)
     period = spec.period_s
-    cols = (data.t_s, data.force_n, data.p1_pa, data.p2_pa, data.x1_n, data.x2_n_per_s,
-            data.x3_n, data.reference_n, data.voltage_v, data.true_force_n)
     ks = params.spring_stiffness_n_per_m
+    x = plant.x
+    rows = []
     for k in range(n):
-        t = k * period
+        t = sample_time_ns(k, period) * 1e-9  # as the controller node computes it from stamps
         meas = plant.measure()
-        true_force = ks * plant.x[0]
+        true_force = ks * x[0]
         st = observer.update(meas.force_n, meas.p1_pa, meas.p2_pa)
         ref = reference.at(t)
         out = controller.compute(st.x1_force_n, st.x2_force_rate_n_per_s, st.x3_net_force_n, ref)
-        for col, v in zip(cols, (t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
-                                 st.x2_force_rate_n_per_s, st.x3_net_force_n, ref.force_n,
-                                 out.voltage_v, true_force)):
-            col[k] = v
+        rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
+                     st.x2_force_rate_n_per_s, st.x3_net_force_n, ref.force_n, out.voltage_v,
+                     true_force))
         if k == n - 1:
             break
         try:
             plant.advance(out.voltage_v)
         except PlantFault as exc:
-            data.notes.append(str(exc))
-            data.__init__(*(c[:k + 1] for c in cols), notes=data.notes)  # type: ignore[misc]
+            notes.append(str(exc))
             break
-    return data
+    return EpisodeData(*np.array(rows).T, notes=notes)

@@ -1,0 +1,132 @@
+"""The plant simulator against an independent solution of eqs 1-5 (scipy solve_ivp, Radau)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from ehs_plant_sim.dynamics import rest_state
+from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
+from ehs_plant_sim.simulator import PlantSimulator
+
+P = PlantParameters()
+
+
+def reference_rhs(p: PlantParameters, s: SimulationSettings, vin: float):
+    """Eqs 1-5 with the PAPER-NOTES corrections, written out again from the paper."""
+    gamma = p.area_head_m2 / p.area_rod_m2
+
+    def f(_t: float, y: np.ndarray) -> np.ndarray:
+        xp, vp, p1, p2 = y
+        if vp > 0:       # extending: eqs 4-5 first branch
+            q1, q2 = p.valve_flow_gain_m3_per_s_v * vin, p.valve_flow_gain_m3_per_s_v * vin / gamma
+        elif vp < 0:     # retracting: second branch
+            q1, q2 = gamma * p.valve_flow_gain_m3_per_s_v * vin, p.valve_flow_gain_m3_per_s_v * vin
+        else:            # at rest the simulator takes the extending branch
+            q1, q2 = p.valve_flow_gain_m3_per_s_v * vin, p.valve_flow_gain_m3_per_s_v * vin / gamma
+        v1 = p.volume_head_m3 + p.area_head_m2 * xp
+        v2 = p.volume_rod_m3 - p.area_rod_m2 * xp     # rod-end chamber shrinks (notes item 4)
+        return np.array([
+            vp,
+            (p1 * p.area_head_m2 - p2 * p.area_rod_m2 - p.viscous_damping_n_s_per_m * vp
+             - p.spring_stiffness_n_per_m * xp) / p.piston_mass_kg,
+            p.bulk_modulus_pa / v1 * (q1 - p.area_head_m2 * vp),
+            p.bulk_modulus_pa / v2 * (p.area_rod_m2 * vp - q2),
+        ])
+    return f
+
+
+def varied_command(k: int, period_s: float) -> float:
+    """Steps, a sweep and reversals within +/- 10 V (held for one period each)."""
+    t = k * period_s
+    return float(np.clip(2.0 + 6.0 * math.sin(2 * math.pi * 2 * t) + 3.0 * math.sin(2 * math.pi * 17 * t)
+                         + (4.0 if 0.2 < t < 0.3 else 0.0), -10, 10))
+
+
+@pytest.mark.parametrize('period_s', [1e-3, 5e-4])
+def test_trajectory_matches_solve_ivp(period_s: float) -> None:
+    s = SimulationSettings(period_s=period_s, noise=False)
+    sim = PlantSimulator(P, s)
+    sim.reset(0.0)
+    y = rest_state(P, s, 0.0)[:4]
+    n = int(round(0.5 / period_s))
+    ours, ref = [], []
+    for k in range(n):
+        v = varied_command(k, period_s)
+        sim.advance(v)
+        sol = solve_ivp(reference_rhs(P, s, v), (0.0, period_s), y, method='Radau',
+                        rtol=1e-10, atol=[1e-12, 1e-10, 1e-2, 1e-2])
+        assert sol.success, sol.message
+        y = sol.y[:, -1]
+        ours.append(sim.truth().x1_force_n)
+        ref.append(P.spring_stiffness_n_per_m * y[0])
+    ours, ref = np.array(ours), np.array(ref)
+    force_range = ref.max() - ref.min()
+    assert force_range > 500.0, 'the command should move the piston a fair way'
+    worst = np.max(np.abs(ours - ref))
+    print(f'worst error {worst:.3g} N of a {force_range:.4g} N range')
+    assert worst <= 1e-3 * force_range, f'worst error {worst:.3g} N of {force_range:.4g} N range'
+
+
+def test_rest_state_is_an_equilibrium() -> None:
+    s = SimulationSettings(noise=False)
+    sim = PlantSimulator(P, s)
+    sim.reset(1000.0)
+    for _ in range(200):
+        sim.advance(0.0)
+    tr = sim.truth()
+    assert tr.x1_force_n == pytest.approx(1000.0, abs=1e-6)
+    assert tr.x3_net_force_n == pytest.approx(1000.0, abs=1e-6)
+
+
+def test_steady_flow_gives_the_valve_limited_speed() -> None:
+    """At +10 V the piston speed tends to Kv*V/A1 minus what the spring compresses (notes)."""
+    s = SimulationSettings(noise=False)
+    sim = PlantSimulator(P, s)
+    sim.reset(0.0)
+    for _ in range(20):
+        sim.advance(10.0)
+    # Flow into the head end at rest-ish pressures is Kv*10 V = 3.7e-5 m^3/s: 29.5 mm/s at most.
+    vmax = P.valve_flow_gain_m3_per_s_v * 10.0 / P.area_head_m2
+    assert 0.5 * vmax < sim.truth().vp_m_per_s <= 1.05 * vmax
+
+
+def test_saturation_and_bad_command() -> None:
+    sim = PlantSimulator(P, SimulationSettings(noise=False))
+    assert sim.saturate(25.0) == 10.0
+    assert sim.saturate(-25.0) == -10.0
+    assert sim.saturate(float('nan')) == 0.0
+
+
+def _mean_force(**options: bool) -> float:
+    sim = PlantSimulator(P, SimulationSettings(noise=False, **options))
+    sim.reset(0.0)
+    forces = []
+    for _ in range(30):
+        sim.advance(5.0)
+        forces.append(sim.truth().x1_force_n)
+    return float(np.mean(forces))
+
+
+def test_valve_lag_delays_the_response() -> None:
+    base, lagged = _mean_force(), _mean_force(valve_lag=True)
+    # A 100 Hz lag (tau = 1.6 ms) delays the ramp by about tau: ~1.6 ms of 5 V flow.
+    assert 0.8 * base < lagged < base
+
+
+def test_orifice_valve_depends_on_pressure() -> None:
+    base, orifice = _mean_force(), _mean_force(orifice_valve=True)
+    assert abs(orifice - base) > 0.05 * base
+
+
+def test_noise_is_seeded_and_switchable() -> None:
+    def first_readings(seed: int, noise: bool) -> list[float]:
+        sim = PlantSimulator(P, SimulationSettings(noise=noise, seed=seed))
+        sim.reset(0.0)
+        return [sim.measure().force_n for _ in range(2000)]
+    a, b, c = first_readings(3, True), first_readings(3, True), first_readings(4, True)
+    assert a == b and a != c
+    assert np.std(a) == pytest.approx(10.0, rel=0.1)
+    assert first_readings(3, False) == [0.0] * 2000

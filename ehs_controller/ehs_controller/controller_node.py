@@ -19,7 +19,7 @@ from ehs_plant_sim import topics
 from ehs_plant_sim.model import ReducedModel
 from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
 from ehs_plant_sim.ros_common import (LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
-                                      stamp_ns)
+                                      stamp_ns, unmatched_links)
 from rclpy.node import Node
 
 from .backstepping import BacksteppingController, Gains
@@ -56,7 +56,7 @@ class ControllerNode(Node):
         self.reference = ReferenceSignal.parse(self._opts.value.reference)
         self._pub_cmd = self.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
         self._pub_ref = self.create_publisher(ReferenceMsg, topics.REFERENCE, LOOP_QOS)
-        self.create_subscription(State, topics.STATE, self._on_state, LOOP_QOS)
+        self._sub = self.create_subscription(State, topics.STATE, self._on_state, LOOP_QOS)
         self.create_service(Reset, topics.CONTROLLER_RESET, self._on_reset)
         self._cmd = ValveCommand()
         self._ref = ReferenceMsg()
@@ -81,6 +81,11 @@ class ControllerNode(Node):
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
+            return res
+        rec = int(req.expect_recorder)
+        waiting = unmatched_links({self._pub_cmd: 1 + rec, self._pub_ref: rec}, {self._sub: 1})
+        if waiting:
+            res.success, res.not_ready, res.message = False, True, waiting
             return res
         self._origin_ns = None
         self._last_sample = -1

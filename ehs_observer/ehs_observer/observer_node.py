@@ -16,7 +16,8 @@ from ehs_interfaces.msg import Measurement, State
 from ehs_interfaces.srv import Reset
 from ehs_plant_sim import topics
 from ehs_plant_sim.parameters import PlantParameters, positive, setting
-from ehs_plant_sim.ros_common import LOOP_QOS, Diagnostics, RecordParameters, run_nodes
+from ehs_plant_sim.ros_common import (LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
+                                      unmatched_links)
 from rclpy.node import Node
 
 from .measured import MeasuredStates, StateSource, reading_problem
@@ -52,7 +53,8 @@ class ObserverNode(Node):
         self._opts = RecordParameters(self, ObserverOptions(), on_change=self._rebuild)
         self.source: StateSource = self._make_source()
         self._pub = self.create_publisher(State, topics.STATE, LOOP_QOS)
-        self.create_subscription(Measurement, topics.MEASUREMENT, self._on_measurement, LOOP_QOS)
+        self._sub = self.create_subscription(Measurement, topics.MEASUREMENT,
+                                             self._on_measurement, LOOP_QOS)
         self.create_service(Reset, topics.OBSERVER_RESET, self._on_reset)
         self._out = State()
         self._last_sample = -1
@@ -71,6 +73,10 @@ class ObserverNode(Node):
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
+            return res
+        waiting = unmatched_links({self._pub: 1 + int(req.expect_recorder)}, {self._sub: 1})
+        if waiting:
+            res.success, res.not_ready, res.message = False, True, waiting
             return res
         self._initial_force_n = req.initial_force_n
         self.source.reset(req.initial_force_n)

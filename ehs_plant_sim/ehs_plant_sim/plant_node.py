@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock
 from . import topics
 from .parameters import PlantParameters, SimulationSettings, positive, setting
 from .ros_common import (LATCHED_QOS, LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
-                         set_stamp, set_time)
+                         set_stamp, set_time, unmatched_links)
 from .simulator import PlantFault, PlantSimulator
 
 
@@ -62,7 +62,8 @@ class PlantNode(Node):
         self._pub_truth = self.create_publisher(GroundTruth, topics.GROUND_TRUTH, LOOP_QOS)
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, LOOP_QOS)
         self._pub_status = self.create_publisher(EpisodeStatus, topics.EPISODE_STATUS, LATCHED_QOS)
-        self.create_subscription(ValveCommand, topics.VALVE_COMMAND, self._on_command, LOOP_QOS)
+        self._sub_cmd = self.create_subscription(ValveCommand, topics.VALVE_COMMAND,
+                                                 self._on_command, LOOP_QOS)
         self.create_service(Reset, topics.PLANT_RESET, self._on_reset)
         self.create_service(StartEpisode, topics.PLANT_START, self._on_start)
         self._running = False
@@ -99,6 +100,13 @@ class PlantNode(Node):
         if not (math.isfinite(f0) and abs(f0) < self._params.value.max_force_n):
             res.success = False
             res.message = f'initial force {f0} N refused (need |F| < {self._params.value.max_force_n:g} N)'
+            return res
+        rec = int(req.expect_recorder)
+        waiting = unmatched_links({self._pub_meas: 1 + rec, self._pub_clock: rec,
+                                   self._pub_truth: rec if self._opts.value.publish_ground_truth
+                                   else 0}, {self._sub_cmd: 1})
+        if waiting:
+            res.success, res.not_ready, res.message = False, True, waiting
             return res
         if self._running:
             self._finish(EpisodeStatus.FAILED, 'reset during the episode')

@@ -129,6 +129,19 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+def unmatched_links(publishers: dict[Any, int], subscriptions: dict[Any, int]) -> str | None:
+    """Which publishers/subscriptions have fewer matched peers than required, or None.
+
+    DDS matches each pair of endpoints on both sides independently, so a node checks its own
+    ends before an episode: a sample sent before its reader matched would be lost.
+    """
+    short = [f'{p.topic_name} ({p.get_subscription_count()}/{n} subscribers)'
+             for p, n in publishers.items() if p.get_subscription_count() < n]
+    short += [f'{s.topic_name} ({s.get_publisher_count()}/{n} publishers)'
+              for s, n in subscriptions.items() if s.get_publisher_count() < n]
+    return 'waiting for ' + ', '.join(short) if short else None
+
+
 def set_time(time_msg: Any, stamp_ns: int) -> None:
     """Write a time in nanoseconds into a builtin_interfaces/Time."""
     time_msg.sec, time_msg.nanosec = divmod(stamp_ns, 1_000_000_000)

@@ -66,8 +66,10 @@ def cmd_episode(a: argparse.Namespace) -> int:
         wall = time.perf_counter() - t0
         where = 'in-process twin (no bag)'
         if a.bag:
+            from .bag_io import read_episode
             from .twin_bag import write_twin_bag
             write_twin_bag(data, Path(a.bag), spec)
+            data = read_episode(a.bag)  # print what the bag holds, as for the graph
             where = f'twin, bag: {a.bag}'
     else:
         from .graph import GraphError, init_ros, run_graph_episode

@@ -13,6 +13,7 @@ import signal
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -237,18 +238,20 @@ class EpisodeRunner(Node):
             raise GraphError(f'controller refused gains ({k1:g}, {k2:g}, {k3:g}): {res.reason}')
 
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
-                    timeout_s: float | None = None) -> EpisodeResult:
-        """One episode: gains, resets, record, run, stop recording, read the bag back."""
+                    timeout_s: float | None = None,
+                    on_started: Callable[[int], None] | None = None) -> EpisodeResult:
+        """One episode: gains, resets, record, run, stop recording, read the bag back.
+
+        ``on_started(samples)`` is called once the plant has accepted the start.
+        """
         t_start = time.monotonic()
         g = spec.gains
         self.set_gains(g.k1, g.k2, g.k3)
         for client in (self._plant_reset, self._obs_reset, self._ctl_reset):
-            res = self._call(client, Reset.Request(initial_force_n=initial_force_n))
-            if not res.success:
-                raise GraphError(f'{client.srv_name} refused the reset: {res.message}')
-        res = self._call(self._rec_start, StartRecording.Request(bag_path=str(bag)))
-        if not res.success:
-            raise GraphError(f'recorder refused to start: {res.message}')
+            self._call_until_ready(client, Reset.Request(initial_force_n=initial_force_n,
+                                                         expect_recorder=True), 'reset')
+        self._call_until_ready(self._rec_start, StartRecording.Request(bag_path=str(bag)),
+                               'start recording')
         self._status = None
         start = self._call(self._plant_start, StartEpisode.Request(duration_s=spec.duration_s))
         if not start.success:
@@ -256,6 +259,8 @@ class EpisodeRunner(Node):
             raise GraphError(f'plant refused to start: {start.message}')
         n = start.samples
         t_loop = time.monotonic()
+        if on_started is not None:
+            on_started(n)
         limit = timeout_s if timeout_s is not None else 60.0 + n * 0.05
         self._spin_until(lambda: self._status is not None and
                          self._status.status != EpisodeStatus.RUNNING, limit,
@@ -267,6 +272,17 @@ class EpisodeRunner(Node):
             raise GraphError(self._explain(status, counts))
         data = read_episode(bag)
         return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts)
+
+    def _call_until_ready(self, client, request, what: str, timeout_s: float = 30.0):  # noqa: ANN001, ANN202
+        """Call until the node stops answering not_ready (its links are matched)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            res = self._call(client, request)
+            if res.success:
+                return res
+            if not res.not_ready or time.monotonic() > deadline:
+                raise GraphError(f'{client.srv_name} refused to {what}: {res.message}')
+            self._executor.spin_once(timeout_sec=0.05)
 
     def _stop_recording(self, n: int, force: bool, wait_s: float = 10.0) -> dict[str, int]:
         deadline = time.monotonic() + wait_s

@@ -14,7 +14,7 @@ from ehs_interfaces.msg import (EpisodeStatus, GroundTruth, Measurement, Referen
                                 ValveCommand)
 from ehs_interfaces.srv import StartRecording, StopRecording
 from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS, Diagnostics, run_nodes
+from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS, Diagnostics, run_nodes, unmatched_links
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -34,10 +34,12 @@ class RecorderNode(Node):
         self._bag: EpisodeBagWriter | None = None
         self.bags_written = 0
         self.dropped_outside = 0
+        self._subs = {}
         for name, msgtype in _TYPES.items():
             qos = LATCHED_QOS if name == topics.EPISODE_STATUS else (
                 10 if name == topics.DIAGNOSTICS else LOOP_QOS)
-            self.create_subscription(msgtype, name, self._writer_for(name), qos, raw=True)
+            self._subs[name] = self.create_subscription(msgtype, name, self._writer_for(name),
+                                                        qos, raw=True)
         self.create_service(StartRecording, topics.RECORDER_START, self._on_start)
         self.create_service(StopRecording, topics.RECORDER_STOP, self._on_stop)
         self._diag = Diagnostics(self, lambda: {
@@ -57,6 +59,11 @@ class RecorderNode(Node):
             return res
         if not req.bag_path:
             res.success, res.message = False, 'bag_path is empty'
+            return res
+        waiting = unmatched_links({}, {self._subs[t]: 1 for t in (*topics.PER_SAMPLE_TOPICS,
+                                                                   topics.CLOCK)})
+        if waiting:
+            res.success, res.not_ready, res.message = False, True, waiting
             return res
         try:
             self._bag = EpisodeBagWriter(req.bag_path, self.get_namespace())

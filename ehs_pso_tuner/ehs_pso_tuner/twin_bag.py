@@ -1,0 +1,45 @@
+"""Write a twin episode into a bag with the same topics and types as the graph's recorder."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ehs_plant_sim import topics
+from ehs_plant_sim.topics import sample_time_ns
+
+from .bag_io import EpisodeBagWriter, typestore
+from .episode import EpisodeData, EpisodeSpec
+
+
+def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
+    """Serialize the twin's samples (rosbags CDR) into a rosbag2/MCAP directory."""
+    ts = typestore()
+    t = ts.types
+    Header, Time = t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time']
+    writer = EpisodeBagWriter(path)
+    try:
+        for k in range(len(data.t_s)):
+            ns = sample_time_ns(k, spec.period_s)
+            h = Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                       frame_id='')
+            msgs = {
+                topics.CLOCK: t['rosgraph_msgs/msg/Clock'](clock=h.stamp),
+                topics.MEASUREMENT: t['ehs_interfaces/msg/Measurement'](
+                    header=h, sample=k, force_n=data.force_n[k], p1_pa=data.p1_pa[k],
+                    p2_pa=data.p2_pa[k]),
+                topics.STATE: t['ehs_interfaces/msg/State'](
+                    header=h, sample=k, x1_force_n=data.x1_n[k],
+                    x2_force_rate_n_per_s=data.x2_n_per_s[k], x3_net_force_n=data.x3_n[k],
+                    estimated=False, valid=True, innovation_n=0.0, variance=np.zeros(3)),
+                topics.REFERENCE: t['ehs_interfaces/msg/Reference'](
+                    header=h, sample=k, force_n=data.reference_n[k], force_rate_n_per_s=0.0,
+                    force_accel_n_per_s2=0.0, force_jerk_n_per_s3=0.0),
+                topics.VALVE_COMMAND: t['ehs_interfaces/msg/ValveCommand'](
+                    header=h, sample=k, voltage_v=data.voltage_v[k], u_v=0.0, saturated=False,
+                    safe_hold=False),
+            }
+            for name, msg in msgs.items():
+                writer.write(name, ts.serialize_cdr(msg, topics.TOPIC_TYPES[name]), ns)
+    finally:
+        writer.close()

@@ -1,0 +1,174 @@
+"""The pure core: parameters, control law, reference, differentiator, metrics (no ROS)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from ehs_controller.backstepping import BacksteppingController, Gains, Reference
+from ehs_controller.reference import ReferenceSignal
+from ehs_observer.differentiator import FilteredDerivative
+from ehs_plant_sim.model import ReducedModel
+from ehs_plant_sim.parameters import (ParameterError, PlantParameters, SimulationSettings,
+                                      parameter_file_text, replace_validated, validated)
+from ehs_pso_tuner.metrics import episode_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ReducedModel.from_parameters(PlantParameters())
+
+
+@pytest.mark.parametrize('change, words', [
+    ({'piston_mass_kg': -5.0}, 'piston_mass_kg must be > 0'),
+    ({'volume_head_m3': 0.0}, 'volume_head_m3 must be > 0'),
+    ({'bulk_modulus_pa': float('nan')}, 'must be finite'),
+    ({'stroke_m': 0.03}, 'rod-end chamber would vanish'),
+])
+def test_bad_plant_parameters_are_refused_with_a_reason(change: dict, words: str) -> None:
+    with pytest.raises(ParameterError, match=words):
+        replace_validated(PlantParameters(), **change)
+
+
+def test_bad_simulation_settings_are_refused() -> None:
+    with pytest.raises(ParameterError, match='period_s must be > 0'):
+        replace_validated(SimulationSettings(), period_s=0.0)
+    with pytest.raises(ParameterError, match='unknown setting'):
+        replace_validated(SimulationSettings(), perod_s=1e-3)
+
+
+def test_table1_coefficients_match_the_notes() -> None:
+    """PAPER-NOTES 1: psi1 = 100, psi2 = 4e4, phi1(0) = 568.9, B = phi2(0) = 3.352e5."""
+    assert MODEL.psi1_per_s == pytest.approx(100.0)
+    assert MODEL.psi2_per_s2 == pytest.approx(4e4)
+    assert MODEL.phi1(0.0) == pytest.approx(568.9, rel=1e-3)
+    assert MODEL.phi2(0.0) == pytest.approx(3.352e5, rel=1e-3)
+
+
+def test_parameter_file_is_generated_from_the_records() -> None:
+    committed = (ROOT / 'ehs_plant_sim' / 'config' / 'ehs_params.yaml').read_text()
+    assert committed == parameter_file_text(), 'regenerate it: ./ehs params > ...ehs_params.yaml'
+
+
+@pytest.mark.parametrize('text', ['1,2', '1,2,x', '1,-2,3', '0,1,1', 'inf,1,1'])
+def test_bad_gains_are_refused(text: str) -> None:
+    with pytest.raises(ParameterError):
+        Gains.parse(text)
+
+
+def test_gain_swap_is_all_or_nothing() -> None:
+    law = BacksteppingController(MODEL, Gains(1.0, 2.0, 3.0))
+    with pytest.raises(ParameterError):
+        law.set_gains(Gains(5.0, -1.0, 5.0))
+    assert law.gains == Gains(1.0, 2.0, 3.0)
+
+
+def test_backstepping_error_dynamics_are_the_designed_cascade() -> None:
+    """On the continuous reduced model (eq 11) under eq 12 the errors obey
+
+        e1' = -k1 e1 + e2,   e2' = -k2 e2 + psi2 e3,   e3' = -k3 e3
+
+    (the paper's V' = -sum k_i e_i^2 drops the cross terms e1 e2 and psi2 e2 e3, but the
+    cascade is stable for any k_i > 0). Checked along a solve_ivp trajectory.
+    """
+    gains = Gains(40.0, 30.0, 20.0)
+    law = BacksteppingController(MODEL, gains, voltage_limit_v=1e9)
+    ref = Reference(1000.0)
+    k1, k2, k3 = gains.k1, gains.k2, gains.k3
+    psi1, psi2 = MODEL.psi1_per_s, MODEL.psi2_per_s2
+
+    def f(_t: float, x: np.ndarray) -> list[float]:
+        return list(MODEL.derivatives(*x, law.law(*x, ref)))
+
+    def errors(x: np.ndarray) -> np.ndarray:
+        x1, x2, x3 = x
+        e1 = x1 - ref.force_n
+        e2 = x2 + k1 * e1
+        x3d = (psi2 * x1 + psi1 * x2 - k1 * x2 - k2 * e2) / psi2
+        return np.array([e1, e2, x3 - x3d])
+
+    sol = solve_ivp(f, (0.0, 1.0), [0.0, 0.0, 0.0], method='Radau', rtol=1e-10, atol=1e-8,
+                    dense_output=True)
+    assert sol.success
+    assert sol.y[0, -1] == pytest.approx(1000.0, abs=0.5)
+    e0 = errors(sol.sol(0.0))
+    h = 1e-6
+    for t in np.linspace(0.02, 0.3, 8):
+        e = errors(sol.sol(t))
+        de = (errors(sol.sol(t + h)) - errors(sol.sol(t - h))) / (2 * h)
+        expected = np.array([-k1 * e[0] + e[1], -k2 * e[1] + psi2 * e[2], -k3 * e[2]])
+        np.testing.assert_allclose(de, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+        assert e[2] == pytest.approx(e0[2] * math.exp(-k3 * t), rel=1e-4)
+
+
+def test_law_converts_u_to_valve_voltage_by_direction() -> None:
+    assert MODEL.voltage_from_u(2.0, 1.0) == 2.0
+    assert MODEL.voltage_from_u(2.0, -1.0) == pytest.approx(2.0 / MODEL.area_ratio)
+    assert MODEL.u_from_voltage(MODEL.voltage_from_u(3.0, -5.0), -5.0) == pytest.approx(3.0)
+
+
+def test_non_finite_state_gives_zero_volts() -> None:
+    law = BacksteppingController(MODEL, Gains())
+    out = law.compute(float('nan'), 0.0, 0.0, Reference(1000.0))
+    assert out.voltage_v == 0.0
+
+
+@pytest.mark.parametrize('spec', ['sine:500:200:2', 'ramp:0:1000:0.5'])
+def test_reference_derivatives_are_consistent(spec: str) -> None:
+    sig = ReferenceSignal.parse(spec)
+    h = 1e-6
+    for t in (0.05, 0.13, 0.31):
+        r0, r1 = sig.at(t - h), sig.at(t + h)
+        for i in range(3):
+            assert sig.at(t)[i + 1] == pytest.approx((r1[i] - r0[i]) / (2 * h), rel=1e-4, abs=1e-3)
+
+
+def test_square_and_step_references() -> None:
+    sq = ReferenceSignal.parse('square:200:1000:1')
+    assert [sq.at(t).force_n for t in (0.0, 0.49, 0.5, 0.99, 1.0)] == [1000, 1000, 200, 200, 1000]
+    assert ReferenceSignal.parse('step:1000').at(0.0) == Reference(1000.0)
+    for bad in ('pulse:1', 'step:', 'square:1:2', 'sine:0:1:-1', 'step:nan'):
+        with pytest.raises(ParameterError):
+            ReferenceSignal.parse(bad)
+
+
+def test_bdf2_differentiator_is_exact_for_quadratics() -> None:
+    d = FilteredDerivative(1e-3)
+    d.reset(0.0)
+    t = np.arange(50) * 1e-3
+    f = 3.0 + 200.0 * t + 4000.0 * t ** 2  # starts moving at t = 0
+    out = [d.update(v) for v in f]
+    assert out[10:] == pytest.approx(list(200.0 + 8000.0 * t[10:]), rel=1e-9)
+
+
+def test_low_pass_corner_has_its_gain() -> None:
+    period, fc = 1e-3, 20.0
+    d = FilteredDerivative(period, fc)
+    d.reset(0.0)
+    t = np.arange(4000) * period
+    w = 2 * math.pi * fc
+    out = np.array([d.update(math.sin(w * ti)) for ti in t])[2000:]
+    # |H| at the corner is w/sqrt(2) for a low-passed derivative of sin(w t).
+    assert np.max(np.abs(out)) == pytest.approx(w / math.sqrt(2), rel=0.03)
+    with pytest.raises(ParameterError):
+        FilteredDerivative(period, 600.0)
+
+
+def test_itae_of_a_constant_error() -> None:
+    t = np.linspace(0.0, 2.0, 2001)
+    m = episode_metrics(t, np.full_like(t, 990.0), np.full_like(t, 1000.0))
+    assert m.itae_n_s2 == pytest.approx(10.0 * 2.0 ** 2 / 2, rel=1e-9)
+    assert m.iae_n_s == pytest.approx(20.0, rel=1e-9)
+    assert m.steady_state_error_n == pytest.approx(10.0)
+
+
+def test_rise_time_and_overshoot_of_a_known_response() -> None:
+    t = np.linspace(0.0, 3.0, 30001)
+    tau = 0.2
+    y = 1000.0 * (1 - np.exp(-t / tau))
+    m = episode_metrics(t, y, np.full_like(t, 1000.0))
+    assert m.rise_time_s == pytest.approx(tau * math.log(9), abs=2e-4)  # 10 % -> 90 %
+    assert m.overshoot_pct == 0.0
+    y2 = 1000.0 * (1 + 0.2 * np.exp(-t) * np.sin(10 * t))
+    assert episode_metrics(t, y2, np.full_like(t, 1000.0)).overshoot_pct > 10.0

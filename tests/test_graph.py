@@ -1,0 +1,116 @@
+"""The ROS graph as real processes: equals the twin, records readable bags, refuses bad gains,
+and names a silent node. Each test graph runs under its own namespace in this run's domain."""
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ehs_controller.backstepping import Gains
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.graph import EpisodeRunner, GraphError, GraphProcesses
+from ehs_pso_tuner.twin import run_twin
+
+SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.5, noise=True, seed=7)
+
+
+def _graph(deployment: str, namespace: str):
+    procs = GraphProcesses(namespace=namespace, deployment=deployment)
+    procs.start(SPEC)
+    runner = EpisodeRunner(procs, namespace)
+    try:
+        runner.wait_ready(120.0)
+        yield procs, runner
+    finally:
+        runner.close()
+        procs.stop()
+
+
+@pytest.fixture(scope='module')
+def separate(ros):
+    yield from _graph('separate', '/sep')
+
+
+@pytest.fixture(scope='module')
+def composed(ros):
+    yield from _graph('composed', '/comp')
+
+
+def _assert_equals_twin(runner: EpisodeRunner, bag: Path) -> None:
+    res = runner.run_episode(SPEC, bag)
+    twin = run_twin(SPEC)
+    assert res.samples == SPEC.samples == len(twin.force_n) == len(res.data.force_n)
+    np.testing.assert_array_less(np.abs(res.data.force_n - twin.force_n), 1e-6)
+    np.testing.assert_array_less(np.abs(res.data.true_force_n - twin.true_force_n), 1e-6)
+    assert res.data.metrics().itae_n_s2 == pytest.approx(twin.metrics().itae_n_s2, abs=1e-9)
+    assert not res.data.notes
+
+
+def test_separate_processes_equal_the_twin(separate, tmp_path: Path) -> None:
+    _assert_equals_twin(separate[1], tmp_path / 'sep')
+
+
+def test_composed_equals_the_twin(composed, tmp_path: Path) -> None:
+    _assert_equals_twin(composed[1], tmp_path / 'comp')
+
+
+def test_bag_reads_back_with_mcap(separate, tmp_path: Path) -> None:
+    """The recorder writes with rosbags; mcap + mcap-ros2-support read it from its schemas."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    bag = tmp_path / 'readback'
+    res = separate[1].run_episode(SPEC, bag)
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['storage_identifier'] == 'mcap'
+    files = list(bag.glob('*.mcap'))
+    assert len(files) == 1
+    forces, encodings = {}, set()
+    with files[0].open('rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages(
+                topics=['/ehs/measurement']):
+            encodings.add(schema.encoding)
+            forces.setdefault(decoded.sample, decoded.force_n)
+            assert message.log_time == decoded.header.stamp.sec * 10**9 + \
+                decoded.header.stamp.nanosec  # stamped in simulated time
+    assert encodings == {'ros2msg'}
+    got = np.array([forces[k] for k in range(res.samples)])
+    np.testing.assert_array_equal(got, res.data.force_n)
+
+
+def test_bad_gains_are_refused_and_the_old_ones_stay(separate) -> None:
+    from rcl_interfaces.srv import GetParameters
+    runner = separate[1]
+    runner.set_gains(1500.0, 400.0, 90.0)
+    with pytest.raises(GraphError, match=r'k2 out of range'):   # rclpy's descriptor range
+        runner.set_gains(1000.0, -5.0, 80.0)
+    with pytest.raises(GraphError, match=r'k3 must be > 0'):    # our validation: strictly > 0
+        runner.set_gains(1000.0, 5.0, 0.0)
+    with pytest.raises(GraphError, match=r'k1 out of range.*nan'):
+        runner.set_gains(float('nan'), 5.0, 1.0)
+    client = runner.create_client(GetParameters, 'controller/get_parameters')
+    res = runner._call(client, GetParameters.Request(names=['k1', 'k2', 'k3']))
+    assert [v.double_value for v in res.values] == [1500.0, 400.0, 90.0]
+
+
+def test_silent_controller_is_named_and_nothing_hangs(separate, tmp_path: Path) -> None:
+    """Runs last on this graph: it kills the controller."""
+    procs, runner = separate
+    ctl = procs.procs.pop('controller')
+    runner.processes = None  # judge from the plant and the recorder alone, as on a rig
+
+    def kill_controller(_samples: int) -> None:
+        os.killpg(ctl.pid, signal.SIGKILL)
+        ctl.wait(10)
+
+    t0 = time.monotonic()
+    with pytest.raises(GraphError, match=r'no valve command for sample \d+ within 2 s.*'
+                                         r'silent node: /sep/controller'):
+        runner.run_episode(SPEC, tmp_path / 'silent', on_started=kill_controller)
+    assert time.monotonic() - t0 < 30.0

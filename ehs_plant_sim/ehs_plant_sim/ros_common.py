@@ -17,6 +17,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -61,7 +62,11 @@ class RecordParameters:
         for f in dataclasses.fields(record):
             name = prefix + f.name
             default = getattr(record, f.name)
-            p = node.declare_parameter(name, default, _descriptor(name, f, default))
+            try:
+                p = node.declare_parameter(name, default, _descriptor(name, f, default))
+            except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+                raise ParameterError(f'{node.get_name()}: refused start-up parameter {name}: '
+                                     f'{exc}') from None
             values[f.name] = p.value
         candidate = dataclasses.replace(record, **values)
         reasons = problems(candidate)

@@ -1,0 +1,124 @@
+"""Nodes in this process with a private context: parameters and hostile input."""
+from __future__ import annotations
+
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from ehs_controller.controller_node import ControllerNode
+from ehs_interfaces.msg import Measurement, State, ValveCommand
+from ehs_observer.observer_node import ObserverNode
+from ehs_plant_sim import topics
+from ehs_plant_sim.parameters import ParameterError
+from ehs_plant_sim.plant_node import PlantNode
+from ehs_plant_sim.ros_common import LOOP_QOS
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def test_plant_refuses_bad_parameters_at_start(context) -> None:
+    with pytest.raises(ParameterError, match='piston_mass_kg out of range'):
+        PlantNode(context=context, namespace='/bad',
+                  parameter_overrides=[Parameter('piston_mass_kg', value=-5.0)])
+    with pytest.raises(ParameterError, match='volume_rod_m3 must be > 0'):
+        PlantNode(context=context, namespace='/bad',
+                  parameter_overrides=[Parameter('volume_rod_m3', value=0.0)])
+    with pytest.raises(ParameterError, match='period_s must be > 0'):
+        PlantNode(context=context, namespace='/bad',
+                  parameter_overrides=[Parameter('period_s', value=0.0)])
+
+
+def test_runtime_parameter_changes_are_validated(context) -> None:
+    node = ControllerNode(context=context, namespace='/params')
+    try:
+        res = node.set_parameters_atomically([Parameter('k1', value=3000.0),
+                                              Parameter('k2', value=0.0)])
+        assert not res.successful and 'k2 must be > 0' in res.reason
+        assert node.law.gains.k1 == 2000.0  # nothing of the refused set applied
+        assert node.set_parameters_atomically([Parameter('k1', value=3000.0),
+                                               Parameter('k2', value=10.0)]).successful
+        assert (node.law.gains.k1, node.law.gains.k2) == (3000.0, 10.0)
+        bad = node.set_parameters([Parameter('reference', value='pulse:3')])[0]
+        assert not bad.successful and 'reference kind' in bad.reason
+        ro = node.set_parameters([Parameter('piston_mass_kg', value=6.0)])[0]
+        assert not ro.successful  # physical parameters are read-only at runtime
+    finally:
+        node.destroy_node()
+
+
+def _spin_until(executor, cond, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    assert cond(), 'timed out'
+
+
+@pytest.mark.parametrize('bad', [float('nan'), float('inf'), 1e12])
+def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
+    ns = '/hostile'
+    obs = ObserverNode(context=context, namespace=ns)
+    ctl = ControllerNode(context=context, namespace=ns)
+    probe = rclpy.create_node('probe', namespace=ns, context=context)
+    ex = SingleThreadedExecutor(context=context)
+    for n in (obs, ctl, probe):
+        ex.add_node(n)
+    states: list[State] = []
+    cmds: list[ValveCommand] = []
+    pub = probe.create_publisher(Measurement, topics.MEASUREMENT, LOOP_QOS)
+    probe.create_subscription(State, topics.STATE, states.append, LOOP_QOS)
+    probe.create_subscription(ValveCommand, topics.VALVE_COMMAND, cmds.append, LOOP_QOS)
+    try:
+        _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
+        _spin_until(ex, lambda: ctl._pub_cmd.get_subscription_count() >= 1
+                    and obs._pub.get_subscription_count() >= 2)
+        pub.publish(Measurement(sample=0, force_n=0.0, p1_pa=1e6, p2_pa=1e6))
+        _spin_until(ex, lambda: len(cmds) >= 1)
+        pub.publish(Measurement(sample=1, force_n=bad, p1_pa=1e6, p2_pa=1e6))
+        _spin_until(ex, lambda: len(cmds) >= 2)
+        assert states[1].valid is False
+        assert states[1].x1_force_n == 0.0
+        assert cmds[1].voltage_v == 0.0 and cmds[1].safe_hold
+        assert obs.counts['rejected'] == 1 and ctl.counts['safe_holds'] == 1
+        pub.publish(Measurement(sample=2, force_n=10.0, p1_pa=1e6, p2_pa=1e6))
+        _spin_until(ex, lambda: len(cmds) >= 3)
+        assert states[2].valid and not cmds[2].safe_hold  # still running
+    finally:
+        for n in (obs, ctl, probe):
+            n.destroy_node()
+
+
+def test_plant_holds_zero_volts_on_a_bad_command(context) -> None:
+    ns = '/badcmd'
+    plant = PlantNode(context=context, namespace=ns,
+                      parameter_overrides=[Parameter('noise', value=False)])
+    probe = rclpy.create_node('probe', namespace=ns, context=context)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(plant)
+    ex.add_node(probe)
+    got: list[Measurement] = []
+    probe.create_subscription(Measurement, topics.MEASUREMENT, got.append, LOOP_QOS)
+    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+    try:
+        _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1
+                    and pub.get_subscription_count() >= 1)
+        from ehs_interfaces.srv import StartEpisode
+        plant._on_start(StartEpisode.Request(duration_s=0.003), StartEpisode.Response())
+        _spin_until(ex, lambda: len(got) >= 1)
+        pub.publish(ValveCommand(sample=0, voltage_v=float('nan')))
+        _spin_until(ex, lambda: len(got) >= 2)
+        assert plant.counts['commands_rejected'] == 1
+        assert plant.sim.truth().valve_voltage_v == 0.0
+        assert got[1].force_n == pytest.approx(0.0, abs=1e-9)
+    finally:
+        plant.destroy_node()
+        probe.destroy_node()

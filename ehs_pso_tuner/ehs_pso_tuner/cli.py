@@ -58,6 +58,7 @@ def _default_bag(kind: str) -> Path:
 def cmd_episode(a: argparse.Namespace) -> int:
     """Run one episode on the graph (or the twin), print its metrics from the bag."""
     spec = _spec(a)
+    bag = None
     if a.twin:
         from .twin import run_twin
         run_twin(EpisodeSpec(duration_s=spec.period_s * 3))  # compile the numba kernels first
@@ -95,6 +96,14 @@ def cmd_episode(a: argparse.Namespace) -> int:
     for note in data.notes:
         print(f'  note: {note}')
     print(where)
+    plot_dir = Path(a.bag) if a.bag else (bag if not a.twin else None)
+    if a.plot and plot_dir is not None:
+        from .plots import plot_episode
+        png = plot_episode(data, plot_dir / 'episode.png',
+                           f'{spec.reference}, k = {spec.gains.k1:g}, {spec.gains.k2:g}, '
+                           f'{spec.gains.k3:g}; {spec.period_s * 1e3:g} ms; noise '
+                           f'{"on" if spec.noise else "off"}; ITAE {m.itae_n_s2:.1f} N s^2')
+        print(f'figure: {png}')
     if a.json:
         Path(a.json).write_text(json.dumps(m.as_dict(), indent=2))
     return 1 if data.notes and any('stroke' in n for n in data.notes) else 0
@@ -131,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--composed', action='store_true', help='all nodes in one process')
     e.add_argument('--twin', action='store_true', help='in-process twin, no DDS')
     e.add_argument('--json', help='also write the metrics to this JSON file')
+    e.add_argument('--no-plot', dest='plot', action='store_false',
+                   help='do not write episode.png next to the bag')
     e.set_defaults(func=cmd_episode)
     r = sub.add_parser('run', help='start one node: ehs run PACKAGE EXECUTABLE [--ros-args ...]')
     r.add_argument('package')

@@ -172,3 +172,14 @@ def test_rise_time_and_overshoot_of_a_known_response() -> None:
     assert m.overshoot_pct == 0.0
     y2 = 1000.0 * (1 + 0.2 * np.exp(-t) * np.sin(10 * t))
     assert episode_metrics(t, y2, np.full_like(t, 1000.0)).overshoot_pct > 10.0
+
+
+def test_square_wave_metrics_use_the_step_at_t0() -> None:
+    """A square wave starting high steps from rest at t = 0; figures are of that first level."""
+    t = np.linspace(0.0, 1.0, 1001)
+    r = np.where(t < 0.5, 1000.0, 200.0)
+    y = np.minimum(t / 0.1, 1.0) * 1000.0
+    y[t >= 0.5] = 200.0
+    m = episode_metrics(t, y, r)
+    assert m.rise_time_s == pytest.approx(0.08, abs=2e-3)
+    assert m.steady_state_error_n == pytest.approx(0.0, abs=1e-9)

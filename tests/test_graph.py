@@ -41,10 +41,10 @@ def composed(ros):
     yield from _graph('composed', '/comp')
 
 
-def _assert_equals_twin(runner: EpisodeRunner, bag: Path) -> None:
-    res = runner.run_episode(SPEC, bag)
-    twin = run_twin(SPEC)
-    assert res.samples == SPEC.samples == len(twin.force_n) == len(res.data.force_n)
+def _assert_equals_twin(runner: EpisodeRunner, bag: Path, spec: EpisodeSpec = SPEC) -> None:
+    res = runner.run_episode(spec, bag)
+    twin = run_twin(spec)
+    assert res.samples == spec.samples == len(twin.force_n) == len(res.data.force_n)
     np.testing.assert_array_less(np.abs(res.data.force_n - twin.force_n), 1e-6)
     np.testing.assert_array_less(np.abs(res.data.true_force_n - twin.true_force_n), 1e-6)
     assert res.data.metrics().itae_n_s2 == pytest.approx(twin.metrics().itae_n_s2, abs=1e-9)
@@ -57,6 +57,14 @@ def test_separate_processes_equal_the_twin(separate, tmp_path: Path) -> None:
 
 def test_composed_equals_the_twin(composed, tmp_path: Path) -> None:
     _assert_equals_twin(composed[1], tmp_path / 'comp')
+
+
+def test_kalman_mode_switched_at_runtime_equals_the_twin(separate, tmp_path: Path) -> None:
+    """The same running graph, observer switched to kalman by a parameter, square wave."""
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=3, mode='kalman',
+                       reference='square:200:1000:4')
+    _assert_equals_twin(separate[1], tmp_path / 'kalman', spec)
+    _assert_equals_twin(separate[1], tmp_path / 'measured-again', SPEC)
 
 
 def test_bag_reads_back_with_mcap(separate, tmp_path: Path) -> None:

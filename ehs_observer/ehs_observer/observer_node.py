@@ -1,9 +1,17 @@
 """ROS node turning measurements into the controller's state vector.
 
-Mode ``measured``: x1 from the load cell, x2 from :mod:`.differentiator`, x3 from the
-pressures. Bad samples (non-finite, absurd) are not passed on: the node publishes a State
-with ``valid = false`` for that sample, so the lockstep loop goes on and the controller holds
-0 V. A repeated sample index (a retransmission) gets the previous answer, unchanged.
+Modes (parameter ``mode``, switchable at runtime; the controller does not care which):
+
+- ``measured``: x1 from the load cell, x2 from :mod:`.differentiator`, x3 from the pressures.
+- ``kalman``: only the force and the valve command are used; x2, x3 are estimated by the
+  Kalman observer of :mod:`.kalman`. The command held during the last period (sample k-1)
+  is needed for sample k: a measurement that overtakes its command is held until it arrives.
+
+Bad samples (non-finite, absurd) are not passed on: the node publishes a State with
+``valid = false`` for that sample, so the lockstep loop goes on and the controller holds 0 V.
+The same happens while the Kalman observer has diverged (innovation beyond
+``divergence_sigma`` for ``divergence_samples`` in a row), reported as an ERROR on
+``diagnostics`` until the next reset. A repeated sample index gets the previous answer.
 """
 from __future__ import annotations
 
@@ -12,24 +20,25 @@ import sys
 from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from ehs_interfaces.msg import Measurement, State
+from ehs_interfaces.msg import Measurement, State, ValveCommand
 from ehs_interfaces.srv import Reset
 from ehs_plant_sim import topics
-from ehs_plant_sim.parameters import PlantParameters, positive, setting
+from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
 from ehs_plant_sim.ros_common import (LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
-                                      unmatched_links)
+                                      stamp_ns, unmatched_links)
 from rclpy.node import Node
 
-from .measured import MeasuredStates, StateSource, reading_problem
-
-MODES = ('measured',)
+from .kalman import KalmanSettings, KalmanStates
+from .measured import StateSource, reading_problem
+from .sources import MODES, make_source
 
 
 @dataclass(frozen=True)
 class ObserverOptions:
-    """Observer settings (the Kalman mode adds its own)."""
+    """Observer settings; the Kalman design settings are a record of their own."""
 
-    mode: str = setting('measured', 'measured (sensors + differentiator)', read_only=False)
+    mode: str = setting('measured', 'measured (sensors + differentiator) | kalman (force + '
+                        'valve command)', read_only=False)
     period_s: float = positive(1e-3, 'sample period [s] (must match the plant)', 1.0)
     derivative_cutoff_hz: float = setting(
         0.0, 'low-pass corner on the force derivative [Hz], 0 = off', 0.0, 1e6, read_only=False)
@@ -45,54 +54,108 @@ class ObserverOptions:
 
 
 class ObserverNode(Node):
-    """Subscribes to measurements, publishes states."""
+    """Subscribes to measurements and valve commands, publishes states."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__(topics.OBSERVER_NODE, **kwargs)
         self._plant = RecordParameters(self, PlantParameters())
-        self._opts = RecordParameters(self, ObserverOptions(), on_change=self._rebuild)
+        self._kalman = RecordParameters(self, KalmanSettings(), on_change=self._rebuild,
+                                        check=lambda k: self._design_problem(None, k))
+        self._opts = RecordParameters(self, ObserverOptions(), on_change=self._rebuild,
+                                      check=lambda o: self._design_problem(o, None))
         self.source: StateSource = self._make_source()
         self._pub = self.create_publisher(State, topics.STATE, LOOP_QOS)
         self._sub = self.create_subscription(Measurement, topics.MEASUREMENT,
                                              self._on_measurement, LOOP_QOS)
+        self._sub_cmd = self.create_subscription(ValveCommand, topics.VALVE_COMMAND,
+                                                 self._on_command, LOOP_QOS)
         self.create_service(Reset, topics.OBSERVER_RESET, self._on_reset)
         self._out = State()
         self._last_sample = -1
+        self._cmd_sample = -1
+        self._cmd_voltage = 0.0
+        self._waiting: Measurement | None = None
         self._initial_force_n = 0.0
-        self.counts = {'samples': 0, 'rejected': 0, 'repeated': 0}
+        self.counts = {'samples': 0, 'rejected': 0, 'repeated': 0, 'held_for_command': 0,
+                       'diverged_samples': 0}
         self._diag = Diagnostics(self, lambda: {**self.counts, 'mode': self._opts.value.mode})
+
+    # -- configuration -----------------------------------------------------------------------
+    def _design_problem(self, opts: ObserverOptions | None,
+                        kalman: KalmanSettings | None) -> str | None:
+        # During start-up the other record may not be declared yet: use its defaults.
+        o = opts or (self._opts.value if hasattr(self, '_opts') else ObserverOptions())
+        k = kalman or (self._kalman.value if hasattr(self, '_kalman') else KalmanSettings())
+        if o.mode != 'kalman' and kalman is not None:
+            o = ObserverOptions(mode='kalman', period_s=o.period_s)  # check the design anyway
+        try:
+            make_source(o.mode, self._plant.value, o.period_s, o.derivative_cutoff_hz, k)
+        except ParameterError as exc:
+            return f'refused, keeping the last good design: {exc}'
+        return None
 
     def _make_source(self) -> StateSource:
         o = self._opts.value
-        return MeasuredStates(self._plant.value, o.period_s, o.derivative_cutoff_hz)
+        return make_source(o.mode, self._plant.value, o.period_s, o.derivative_cutoff_hz,
+                           self._kalman.value)
 
-    def _rebuild(self, _opts: ObserverOptions) -> None:
+    def _rebuild(self, _record: object) -> None:
+        last = self._out
         self.source = self._make_source()
         self.source.reset(self._initial_force_n)
+        if isinstance(self.source, KalmanStates) and self._last_sample >= 0 and last.valid:
+            # Switched on mid-episode: carry on from the states the controller last got.
+            self.source.start_from(last.x1_force_n, last.x2_force_rate_n_per_s,
+                                   last.x3_net_force_n)
+        self.get_logger().info(f'state source: {self._opts.value.mode}')
 
+    # -- services ---------------------------------------------------------------------------
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
             return res
-        waiting = unmatched_links({self._pub: 1 + int(req.expect_recorder)}, {self._sub: 1})
+        waiting = unmatched_links({self._pub: 1 + int(req.expect_recorder)},
+                                  {self._sub: 1, self._sub_cmd: 1})
         if waiting:
             res.success, res.not_ready, res.message = False, True, waiting
             return res
         self._initial_force_n = req.initial_force_n
         self.source.reset(req.initial_force_n)
-        self._last_sample = -1
+        self._last_sample = self._cmd_sample = -1
+        self._cmd_voltage = 0.0
+        self._waiting = None
+        self._diag.set(DiagnosticStatus.OK, 'ok')
         res.success, res.message = True, f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
         return res
 
+    # -- the loop ---------------------------------------------------------------------------
+    def _on_command(self, c: ValveCommand) -> None:
+        v = c.voltage_v
+        self._cmd_sample = c.sample
+        self._cmd_voltage = v if math.isfinite(v) and abs(v) < 1e6 else 0.0  # as the plant does
+        w = self._waiting
+        if w is not None and w.sample == c.sample + 1:
+            self._waiting = None
+            self._process(w)
+
     def _on_measurement(self, m: Measurement) -> None:
-        out = self._out
         if m.sample == self._last_sample:
             self.counts['repeated'] += 1
-            self._pub.publish(out)
+            self._pub.publish(self._out)
             return
+        needs_command = isinstance(self.source, KalmanStates) and m.sample > 0
+        if needs_command and self._cmd_sample != m.sample - 1:
+            self.counts['held_for_command'] += 1
+            self._waiting = m
+            return
+        self._process(m)
+
+    def _process(self, m: Measurement) -> None:
+        out = self._out
         self._last_sample = m.sample
         out.header = m.header
         out.sample = m.sample
+        voltage = self._cmd_voltage if m.sample > 0 else 0.0
         problem = reading_problem(m.force_n, m.p1_pa, m.p2_pa)
         if problem is not None:
             self.counts['rejected'] += 1
@@ -100,13 +163,22 @@ class ObserverNode(Node):
             out.x1_force_n = out.x2_force_rate_n_per_s = out.x3_net_force_n = 0.0
             out.valid = False
         else:
-            est = self.source.update(m.force_n, m.p1_pa, m.p2_pa, 0.0)
+            est = self.source.update(m.force_n, m.p1_pa, m.p2_pa, voltage)
             out.x1_force_n, out.x2_force_rate_n_per_s, out.x3_net_force_n = est[:3]
-            out.estimated, out.innovation_n, out.variance = est.estimated, est.innovation_n, \
-                list(est.variance)
+            out.estimated, out.innovation_n = est.estimated, est.innovation_n
+            out.variance = list(est.variance)
             out.valid = True
+            if getattr(self.source, 'diverged', False):
+                self.counts['diverged_samples'] += 1
+                out.valid = False
+                if self._diag.level != DiagnosticStatus.ERROR:
+                    self._diag.set(DiagnosticStatus.ERROR, f'Kalman observer diverged at sample '
+                                   f'{m.sample} (innovation {est.innovation_n:.1f} N): holding '
+                                   '0 V until reset')
+                    self.get_logger().error(self._diag.message)
+                    self._diag.publish()
         self.counts['samples'] += 1
-        self._diag.stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        self._diag.stamp_ns = stamp_ns(m.header)
         self._pub.publish(out)
 
 

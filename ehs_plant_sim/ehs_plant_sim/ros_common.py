@@ -53,8 +53,10 @@ class RecordParameters:
     """ROS parameters mirroring one frozen dataclass record, validated as a whole."""
 
     def __init__(self, node: Node, record: Any, prefix: str = '',
-                 on_change: Callable[[Any], None] | None = None) -> None:
+                 on_change: Callable[[Any], None] | None = None,
+                 check: Callable[[Any], str | None] | None = None) -> None:
         self._node = node
+        self._check = check
         self._prefix = prefix
         self._names = {prefix + f.name: f.name for f in dataclasses.fields(record)}
         self.on_change = on_change
@@ -69,7 +71,7 @@ class RecordParameters:
                                      f'{exc}') from None
             values[f.name] = p.value
         candidate = dataclasses.replace(record, **values)
-        reasons = problems(candidate)
+        reasons = self._problems(candidate)
         if reasons:
             raise ParameterError(f'{node.get_name()}: refused start-up parameters: '
                                  + '; '.join(reasons))
@@ -77,6 +79,12 @@ class RecordParameters:
         self._pending: Any = None
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
+
+    def _problems(self, candidate: Any) -> list[str]:
+        reasons = problems(candidate)
+        if not reasons and self._check is not None and (why := self._check(candidate)):
+            reasons.append(why)
+        return reasons
 
     def _candidate(self, params: list) -> Any:
         changes = {self._names[p.name]: p.value for p in params if p.name in self._names}
@@ -92,7 +100,7 @@ class RecordParameters:
             return SetParametersResult(successful=False, reason=str(exc))
         if candidate is None:
             return SetParametersResult(successful=True)
-        reasons = problems(candidate)
+        reasons = self._problems(candidate)
         if reasons:
             return SetParametersResult(successful=False, reason='; '.join(reasons))
         self._pending = candidate

@@ -29,7 +29,8 @@ def _add_episode_options(p: argparse.ArgumentParser) -> None:
     p.add_argument('--period', type=float, default=1e-3, help='control period [s]')
     p.add_argument('--noise', choices=('on', 'off'), default='on', help='sensor noise')
     p.add_argument('--seed', type=int, default=0, help='noise seed')
-    p.add_argument('--mode', choices=('measured',), default='measured', help='state source')
+    p.add_argument('--mode', choices=('measured', 'kalman'), default='measured',
+                   help='state source: sensors + differentiator, or the Kalman observer')
     p.add_argument('--cutoff', type=float, default=DEFAULT_CUTOFF_HZ,
                    help='low-pass corner on the force derivative [Hz], 0 = off')
 

@@ -36,8 +36,8 @@ class EpisodeSpec:
             raise ParameterError(f'period must be in (0, 0.1] s, got {self.period_s}')
         if self.duration_s / self.period_s > 1e7:
             raise ParameterError('more than 1e7 samples: use a longer period or a shorter episode')
-        if self.mode not in ('measured',):
-            raise ParameterError(f"mode must be 'measured', got {self.mode!r}")
+        if self.mode not in ('measured', 'kalman'):
+            raise ParameterError(f"mode must be 'measured' or 'kalman', got {self.mode!r}")
         if self.seed < 0:
             raise ParameterError(f'seed must be >= 0, got {self.seed}')
 

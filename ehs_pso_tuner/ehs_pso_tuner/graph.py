@@ -147,8 +147,10 @@ class EpisodeRunner(Node):
         # enough here (and its spin_once(timeout) is what the waits are built on).
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self)
-        ctl = f'{topics.CONTROLLER_NODE}/set_parameters_atomically'
-        self._set_params = self.create_client(SetParametersAtomically, ctl)
+        self._set_params = {n: self.create_client(SetParametersAtomically,
+                                                  f'{n}/set_parameters_atomically')
+                            for n in (topics.CONTROLLER_NODE, topics.OBSERVER_NODE,
+                                      topics.PLANT_NODE)}
         self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
         self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
         self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
@@ -194,7 +196,7 @@ class EpisodeRunner(Node):
         deadline = time.monotonic() + timeout_s
         # Every probe is refused without effect, so that one delivered late is harmless.
         nan = float('nan')
-        probes = [(self._set_params, SetParametersAtomically.Request()),
+        probes = [*((c, SetParametersAtomically.Request()) for c in self._set_params.values()),
                   (self._plant_reset, Reset.Request(initial_force_n=nan)),
                   (self._obs_reset, Reset.Request(initial_force_n=nan)),
                   (self._ctl_reset, Reset.Request(initial_force_n=nan)),
@@ -227,15 +229,33 @@ class EpisodeRunner(Node):
                              ': another graph runs in this ROS domain and namespace; use another '
                              '--namespace or ROS_DOMAIN_ID')
 
+    def set_parameters(self, node: str, values: dict[str, float | bool | int | str],
+                       what: str) -> None:
+        """Set parameters of one node as one atomic change; raise with the node's reason."""
+        req = SetParametersAtomically.Request()
+        req.parameters = [Parameter(name=n, value=_parameter_value(v)) for n, v in values.items()]
+        res = self._call(self._set_params[node], req).result
+        if not res.successful:
+            raise GraphError(f'{node} refused {what}: {res.reason}')
+
     def set_gains(self, k1: float, k2: float, k3: float) -> None:
         """Set the controller's gains as one atomic parameter change; raise with its reason."""
-        req = SetParametersAtomically.Request()
-        req.parameters = [Parameter(name=n, value=ParameterValue(
-            type=ParameterType.PARAMETER_DOUBLE, double_value=float(v)))
-            for n, v in (('k1', k1), ('k2', k2), ('k3', k3))]
-        res = self._call(self._set_params, req).result
-        if not res.successful:
-            raise GraphError(f'controller refused gains ({k1:g}, {k2:g}, {k3:g}): {res.reason}')
+        self.set_parameters(topics.CONTROLLER_NODE, {'k1': float(k1), 'k2': float(k2),
+                                                      'k3': float(k3)},
+                            f'gains ({k1:g}, {k2:g}, {k3:g})')
+
+    def configure(self, spec: EpisodeSpec) -> None:
+        """Apply an episode's runtime options to the running nodes (the period is fixed)."""
+        g = spec.gains
+        self.set_parameters(topics.CONTROLLER_NODE, {'k1': float(g.k1), 'k2': float(g.k2),
+                                                      'k3': float(g.k3),
+                                                      'reference': spec.reference},
+                            f'gains ({g.k1:g}, {g.k2:g}, {g.k3:g}) / reference {spec.reference}')
+        self.set_parameters(topics.OBSERVER_NODE, {
+            'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)},
+            f'mode {spec.mode}')
+        self.set_parameters(topics.PLANT_NODE, {'noise': spec.noise, 'seed': int(spec.seed)},
+                            'noise/seed')
 
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
                     timeout_s: float | None = None,
@@ -245,8 +265,7 @@ class EpisodeRunner(Node):
         ``on_started(samples)`` is called once the plant has accepted the start.
         """
         t_start = time.monotonic()
-        g = spec.gains
-        self.set_gains(g.k1, g.k2, g.k3)
+        self.configure(spec)
         for client in (self._plant_reset, self._obs_reset, self._ctl_reset):
             self._call_until_ready(client, Reset.Request(initial_force_n=initial_force_n,
                                                          expect_recorder=True), 'reset')
@@ -315,6 +334,16 @@ class EpisodeRunner(Node):
         """Destroy the runner node."""
         self._executor.remove_node(self)
         self.destroy_node()
+
+
+def _parameter_value(v: float | bool | int | str) -> ParameterValue:
+    if isinstance(v, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
+    if isinstance(v, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
+    if isinstance(v, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+    return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=v)
 
 
 def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',

@@ -23,7 +23,7 @@ class EpisodeMetrics:
     itse_n2_s2: float          # integral t*e^2 dt [N^2 s^2]
     rise_time_s: float         # 10 % -> 90 % of the first step [s]
     overshoot_pct: float       # peak beyond the first step's target, % of the step
-    steady_state_error_n: float  # mean of r - y over the last 10 % of the first step's span [N]
+    steady_state_error_n: float  # mean of r - y over the last 10 % of the first level [N]
     samples: int
     duration_s: float
 
@@ -37,16 +37,17 @@ class EpisodeMetrics:
                 'itse': self.itse_n2_s2}[kind]
 
 
-def _first_step(r: np.ndarray) -> tuple[int, int] | None:
-    """(index where the reference first changes, index where it changes next or the end)."""
-    change = np.flatnonzero(np.abs(np.diff(r)) > 0)
-    if len(change) == 0:
-        # A reference that is constant from t = 0 is a step from the rest force at t = 0.
-        return (0, len(r))
-    start = int(change[0]) + 1
-    nxt = change[change >= start]
-    end = int(nxt[0]) + 1 if len(nxt) else len(r)
-    return (start, end)
+def _first_step(r: np.ndarray, initial_force_n: float) -> tuple[int, int]:
+    """(first index of the first step's target level, index where the level changes next).
+
+    The episode starts with the rig at rest at ``initial_force_n``: a reference that differs
+    from it at t = 0 (a step at t = 0, a square wave starting high) steps at t = 0.
+    """
+    change = np.flatnonzero(np.abs(np.diff(r)) > 0) + 1   # indices where a new level starts
+    if r[0] != initial_force_n or len(change) == 0:
+        return (0, int(change[0]) if len(change) else len(r))
+    start = int(change[0])
+    return (start, int(change[1]) if len(change) > 1 else len(r))
 
 
 def episode_metrics(t_s: np.ndarray, force_n: np.ndarray, reference_n: np.ndarray,
@@ -67,20 +68,17 @@ def episode_metrics(t_s: np.ndarray, force_n: np.ndarray, reference_n: np.ndarra
     ise = float(np.trapezoid(e * e, t))
     itse = float(np.trapezoid(t * e * e, t))
     rise = over = sse = float('nan')
-    span = _first_step(r)
-    if span is not None:
-        i0, i1 = span
-        before = r[i0 - 1] if i0 > 0 else initial_force_n
-        target = r[i0]
-        step = target - before
-        if step != 0.0:
-            ys = (y[i0:i1] - before) / step     # normalised 0 -> 1
-            ts = t[i0:i1]
-            hit10 = np.flatnonzero(ys >= 0.1)
-            hit90 = np.flatnonzero(ys >= 0.9)
-            if len(hit10) and len(hit90):
-                rise = float(ts[hit90[0]] - ts[hit10[0]])
-            over = float(max(0.0, (ys.max() - 1.0) * 100.0)) if len(ys) else float('nan')
-            tail = max(1, (i1 - i0) // 10)
-            sse = float(np.mean(e[i1 - tail:i1]))
+    i0, i1 = _first_step(r, initial_force_n)
+    before = r[i0 - 1] if i0 > 0 else initial_force_n
+    step = r[i0] - before
+    if step != 0.0:
+        ys = (y[i0:i1] - before) / step     # normalised: 0 before, 1 at the target
+        ts = t[i0:i1]
+        hit10 = np.flatnonzero(ys >= 0.1)
+        hit90 = np.flatnonzero(ys >= 0.9)
+        if len(hit10) and len(hit90):
+            rise = float(ts[hit90[0]] - ts[hit10[0]])
+        over = float(max(0.0, (ys.max() - 1.0) * 100.0))
+        tail = max(1, (i1 - i0) // 10)
+        sse = float(np.mean(e[i1 - tail:i1]))
     return EpisodeMetrics(itae, iae, ise, itse, rise, over, sse, len(t), float(t[-1]))

@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ehs_controller.backstepping import BacksteppingController
+from ehs_controller.backstepping import BacksteppingController, ControlOutput
 from ehs_controller.reference import ReferenceSignal
-from ehs_observer.measured import MeasuredStates
+from ehs_observer.sources import make_source
 from ehs_plant_sim.model import ReducedModel
 from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_plant_sim.topics import sample_time_ns
 
 from .episode import EpisodeData, EpisodeSpec
+
+SAFE_HOLD = ControlOutput(0.0, 0.0, False)
 
 
 def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
@@ -25,7 +27,7 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
     params = params or PlantParameters()
     settings = spec.simulation(base)
     plant = PlantSimulator(params, settings)
-    observer = MeasuredStates(params, spec.period_s, spec.derivative_cutoff_hz)
+    observer = make_source(spec.mode, params, spec.period_s, spec.derivative_cutoff_hz)
     controller = BacksteppingController(ReducedModel.from_parameters(params), spec.gains,
                                         settings.voltage_limit_v)
     reference = ReferenceSignal.parse(spec.reference)
@@ -38,13 +40,19 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
     ks = params.spring_stiffness_n_per_m
     x = plant.x
     rows = []
+    voltage = 0.0  # the command held before the episode
     for k in range(n):
         t = sample_time_ns(k, period) * 1e-9  # as the controller node computes it from stamps
         meas = plant.measure()
         true_force = ks * x[0]
-        st = observer.update(meas.force_n, meas.p1_pa, meas.p2_pa)
+        st = observer.update(meas.force_n, meas.p1_pa, meas.p2_pa, voltage)
         ref = reference.at(t)
-        out = controller.compute(st.x1_force_n, st.x2_force_rate_n_per_s, st.x3_net_force_n, ref)
+        if getattr(observer, 'diverged', False):
+            out = SAFE_HOLD  # as the controller does when the observer flags its state invalid
+        else:
+            out = controller.compute(st.x1_force_n, st.x2_force_rate_n_per_s,
+                                     st.x3_net_force_n, ref)
+        voltage = out.voltage_v
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, ref.force_n, out.voltage_v,
                      true_force))

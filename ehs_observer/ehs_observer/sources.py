@@ -1,0 +1,19 @@
+"""Build the state source of a mode; the observer node and the twin both use this."""
+from __future__ import annotations
+
+from ehs_plant_sim.parameters import ParameterError, PlantParameters
+
+from .kalman import KalmanSettings, KalmanStates
+from .measured import MeasuredStates, StateSource
+
+MODES = ('measured', 'kalman')
+
+
+def make_source(mode: str, params: PlantParameters, period_s: float, cutoff_hz: float = 0.0,
+                kalman: KalmanSettings | None = None) -> StateSource:
+    """The estimator for ``mode``; raises :class:`ParameterError` if it cannot be designed."""
+    if mode == 'measured':
+        return MeasuredStates(params, period_s, cutoff_hz)
+    if mode == 'kalman':
+        return KalmanStates(params, period_s, kalman or KalmanSettings())
+    raise ParameterError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')

@@ -115,6 +115,13 @@ class PlantSimulator:
                      p.spring_stiffness_n_per_m * vp, p1 * p.area_head_m2 - p2 * p.area_rod_m2,
                      veff)
 
+    def true_states(self) -> tuple[float, float, float]:
+        """Noise-free (x1 [N], x2 [N/s], x3 [N]) at the current sample (cheaper than truth())."""
+        x, p = self.x, self.params
+        ks = p.spring_stiffness_n_per_m
+        return (ks * float(x[0]), ks * float(x[1]),
+                float(x[2]) * p.area_head_m2 - float(x[3]) * p.area_rod_m2)
+
     def saturate(self, voltage_v: float) -> float:
         """The command the valve can follow: limited to +/- voltage_limit_v, 0 V if not finite."""
         if not math.isfinite(voltage_v):

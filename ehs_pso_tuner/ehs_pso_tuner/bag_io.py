@@ -97,7 +97,8 @@ _COLUMNS = {
                    ('x3_n', 'x3_net_force_n')),
     topics.REFERENCE: (('reference_n', 'force_n'),),
     topics.VALVE_COMMAND: (('voltage_v', 'voltage_v'),),
-    topics.GROUND_TRUTH: (('true_force_n', 'x1_force_n'),),
+    topics.GROUND_TRUTH: (('true_force_n', 'x1_force_n'), ('true_x2_n_per_s', 'x2_force_rate_n_per_s'),
+                          ('true_x3_n', 'x3_net_force_n')),
 }
 
 
@@ -149,9 +150,7 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
     # Samples without a measurement cannot be scored; keep the complete prefix.
     ok = ~(np.isnan(data.t_s) | np.isnan(data.force_n) | np.isnan(data.reference_n))
     if not ok.all():
-        last = int(np.argmin(ok)) if not ok.all() else n
-        data = EpisodeData(*(getattr(data, c)[:last] for c in
-                             ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n',
-                              'reference_n', 'voltage_v', 'true_force_n')), notes=data.notes)
+        last = int(np.argmin(ok))
+        data = data.head(last)
         data.notes.append(f'scored the first {last} complete samples')
     return data

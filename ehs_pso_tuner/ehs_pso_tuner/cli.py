@@ -12,11 +12,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ehs_controller.backstepping import Gains
 from ehs_plant_sim.parameters import ParameterError
 
 from .episode import DEFAULT_CUTOFF_HZ, EpisodeSpec
 from .metrics import EpisodeMetrics
+
+ESTIMATE_TRANSIENT_S = 0.5  # state errors are reported after this start-up transient
 
 ROOT = Path(os.environ.get('EHS_ROOT', Path.cwd()))
 
@@ -88,12 +92,16 @@ def cmd_episode(a: argparse.Namespace) -> int:
         data, wall = res.data, res.loop_wall_s
         where = f'bag: {bag}  (episode with set-up and bag read-back: {res.wall_s:.2f} s wall)'
     m = data.metrics()
-    print(f'episode {spec.reference}, gains {spec.gains.k1:g},{spec.gains.k2:g},'
+    print(f'episode {spec.reference}, mode {spec.mode}, gains {spec.gains.k1:g},{spec.gains.k2:g},'
           f'{spec.gains.k3:g}, period {spec.period_s * 1e3:g} ms, noise '
           f'{"on" if spec.noise else "off"}, seed {spec.seed}')
     print(format_metrics(m))
     print(f'  loop wall time      {wall:12.3f} s   (real-time factor '
           f'{m.duration_s / wall if wall > 0 else float("inf"):.2f}x)')
+    if spec.mode == 'kalman' or not np.all(np.isnan(data.true_x2_n_per_s)):
+        rms2, rms3 = data.estimation_rms(after_s=ESTIMATE_TRANSIENT_S)
+        print(f'  state error RMS     x2 {rms2:10.1f} N/s, x3 {rms3:8.1f} N   (t >= '
+              f'{ESTIMATE_TRANSIENT_S:g} s, against the ground truth)')
     for note in data.notes:
         print(f'  note: {note}')
     print(where)
@@ -130,6 +138,49 @@ def cmd_params(_a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_design(a: argparse.Namespace) -> int:
+    """Print the linearised model, the observer gains and the poles for the parameter file."""
+    import dataclasses
+
+    import yaml
+
+    from ehs_observer.kalman import KalmanSettings, design
+    from ehs_plant_sim.parameters import PlantParameters, replace_validated
+
+    np.set_printoptions(precision=5, suppress=False, linewidth=100)
+    path = Path(a.params) if a.params else None
+    params, kalman = PlantParameters(), KalmanSettings(linearisation=a.linearisation)
+    period = a.period
+    if path is not None:
+        values = yaml.safe_load(path.read_text()).get('/**', {}).get('ros__parameters', {})
+        plant_names = {f.name for f in dataclasses.fields(PlantParameters)}
+        kalman_names = {f.name for f in dataclasses.fields(KalmanSettings)}
+        params = replace_validated(params, **{k: v for k, v in values.items() if k in plant_names})
+        kalman = replace_validated(kalman, **{k: v for k, v in values.items() if k in kalman_names})
+        period = float(values.get('period_s', period))
+    if a.operating_force is not None:
+        kalman = replace_validated(kalman, operating_force_n=a.operating_force)
+    d = design(params, kalman, period)
+    x1op = 0.0 if kalman.linearisation == 'eq13' else kalman.operating_force_n
+    print(f'parameters: {path or "Table 1 defaults"}; linearisation {kalman.linearisation} at '
+          f'x1 = {x1op:g} N, x2 = {kalman.operating_force_rate_n_per_s:g} N/s; '
+          f'q = {kalman.process_noise_v:g} V, r = {kalman.measurement_noise_n:g} N; '
+          f'T = {period * 1e3:g} ms')
+    print('A =\n', d.a)
+    print('B =', d.b.ravel(), '  C =', d.c.ravel())
+    print('plant poles [rad/s]:', np.round(d.plant_poles(), 3))
+    print('continuous Kalman gain K (eqs 16-17):', d.k_continuous.ravel(),
+          '  (the paper prints [0.0589 0.173 -0.395]: 0.0589 is a misprint of 0.589)')
+    print('continuous observer poles [rad/s]:', np.round(d.observer_poles(), 3))
+    print('discrete (ZOH) Ad =\n', d.ad)
+    print('Bd =', d.bd.ravel())
+    print('discrete Kalman gain L:', d.l_discrete.ravel())
+    print('discrete error poles |z|:', np.round(np.abs(d.discrete_poles()), 6),
+          ' -> equivalent [rad/s]:', np.round(np.log(d.discrete_poles().astype(complex)) / period, 3))
+    print('steady-state posterior std [N, N/s, N]:', np.sqrt(np.diag(d.p_post)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -149,6 +200,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('executable')
     r.add_argument('args', nargs=argparse.REMAINDER)
     r.set_defaults(func=cmd_run)
+    d = sub.add_parser('design', help='print the observer design for a parameter file')
+    d.add_argument('--params', help='a ros__parameters YAML (default: Table 1)')
+    d.add_argument('--period', type=float, default=1e-3, help='sample period [s]')
+    d.add_argument('--linearisation', choices=('exact', 'eq13'), default='exact')
+    d.add_argument('--operating-force', type=float, help='x1op [N] (default 1000)')
+    d.set_defaults(func=cmd_design)
     pp = sub.add_parser('params', help='print the shared Table 1 parameter file')
     pp.set_defaults(func=cmd_params)
     return p

@@ -67,16 +67,35 @@ class EpisodeData:
     reference_n: np.ndarray
     voltage_v: np.ndarray
     true_force_n: np.ndarray     # noise-free (NaN where no ground truth was recorded)
+    true_x2_n_per_s: np.ndarray
+    true_x3_n: np.ndarray
     notes: list[str] = field(default_factory=list)
+
+    COLUMNS = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
+               'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n')
 
     @classmethod
     def empty(cls, n: int) -> EpisodeData:
         """Arrays of NaN to be filled sample by sample."""
-        return cls(*(np.full(n, np.nan) for _ in range(10)))
+        return cls(*(np.full(n, np.nan) for _ in cls.COLUMNS))
+
+    def head(self, n: int) -> EpisodeData:
+        """The first ``n`` samples."""
+        return EpisodeData(*(getattr(self, c)[:n] for c in self.COLUMNS), notes=list(self.notes))
+
+    def estimation_rms(self, after_s: float = 0.0) -> tuple[float, float]:
+        """RMS of x2 - true x2 [N/s] and x3 - true x3 [N] from ``after_s`` on (NaN if no truth)."""
+        keep = self.t_s >= after_s
+        e2 = self.x2_n_per_s[keep] - self.true_x2_n_per_s[keep]
+        e3 = self.x3_n[keep] - self.true_x3_n[keep]
+        return (float(np.sqrt(np.mean(e2 * e2))), float(np.sqrt(np.mean(e3 * e3))))
 
     def metrics(self) -> EpisodeMetrics:
         """Performance figures against the reference, on the measured force (as on the rig)."""
         return episode_metrics(self.t_s, self.force_n, self.reference_n)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
 
 
 def plant_parameters() -> PlantParameters:

@@ -37,14 +37,12 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
     plant.reset(f0)
     observer.reset(f0)
     period = spec.period_s
-    ks = params.spring_stiffness_n_per_m
-    x = plant.x
     rows = []
     voltage = 0.0  # the command held before the episode
     for k in range(n):
         t = sample_time_ns(k, period) * 1e-9  # as the controller node computes it from stamps
         meas = plant.measure()
-        true_force = ks * x[0]
+        true_x1, true_x2, true_x3 = plant.true_states()
         st = observer.update(meas.force_n, meas.p1_pa, meas.p2_pa, voltage)
         ref = reference.at(t)
         if getattr(observer, 'diverged', False):
@@ -55,7 +53,7 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
         voltage = out.voltage_v
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, ref.force_n, out.voltage_v,
-                     true_force))
+                     true_x1, true_x2, true_x3))
         if k == n - 1:
             break
         try:

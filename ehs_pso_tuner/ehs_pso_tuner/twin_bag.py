@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ehs_plant_sim import topics
+from ehs_plant_sim.parameters import PlantParameters
 from ehs_plant_sim.topics import sample_time_ns
 
 from .bag_io import EpisodeBagWriter, typestore
@@ -18,6 +19,8 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
     t = ts.types
     Header, Time = t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time']
     writer = EpisodeBagWriter(path)
+    ks = PlantParameters().spring_stiffness_n_per_m
+    nan = float('nan')  # the twin keeps no chamber pressures of the truth
     try:
         for k in range(len(data.t_s)):
             ns = sample_time_ns(k, spec.period_s)
@@ -35,6 +38,12 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
                 topics.REFERENCE: t['ehs_interfaces/msg/Reference'](
                     header=h, sample=k, force_n=data.reference_n[k], force_rate_n_per_s=0.0,
                     force_accel_n_per_s2=0.0, force_jerk_n_per_s3=0.0),
+                topics.GROUND_TRUTH: t['ehs_interfaces/msg/GroundTruth'](
+                    header=h, sample=k, xp_m=data.true_force_n[k] / ks,
+                    vp_m_per_s=data.true_x2_n_per_s[k] / ks, p1_pa=nan, p2_pa=nan,
+                    x1_force_n=data.true_force_n[k],
+                    x2_force_rate_n_per_s=data.true_x2_n_per_s[k],
+                    x3_net_force_n=data.true_x3_n[k], valve_voltage_v=data.voltage_v[k]),
                 topics.VALVE_COMMAND: t['ehs_interfaces/msg/ValveCommand'](
                     header=h, sample=k, voltage_v=data.voltage_v[k], u_v=0.0, saturated=False,
                     safe_hold=False),

@@ -1,0 +1,110 @@
+"""The Kalman observer: design against the paper, convergence, bad settings, divergence."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.linalg as la
+
+from ehs_controller.backstepping import Gains
+from ehs_observer.kalman import KalmanSettings, KalmanStates, _detectable, design
+from ehs_plant_sim.parameters import ParameterError, PlantParameters
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.twin import run_twin
+
+P = PlantParameters()
+
+
+def test_table1_gives_the_papers_gain_with_its_linearisation() -> None:
+    """Eq 18 with 0.0589 read as 0.589 (PAPER-NOTES 2), to three significant figures."""
+    d = design(P, KalmanSettings(linearisation='eq13'), 1e-3)
+    np.testing.assert_allclose(d.a[2, 1], -568.9, rtol=1e-4)
+    np.testing.assert_allclose(d.b[2, 0], 3.352e5, rtol=1e-3)
+    k = d.k_continuous.ravel()
+    assert [float(f'{v:.3g}') for v in k] == [0.590, 0.174, -0.395]
+    # Not eq 14: with the printed matrices the same computation gives a gain ~1e-4 (notes).
+    poles = np.sort_complex(d.observer_poles())
+    assert poles[-1].real == pytest.approx(-0.59, abs=0.01)
+
+
+def test_exact_linearisation_at_1000_n() -> None:
+    d = design(P, KalmanSettings(), 1e-3)  # default: exact at x1 = 1000 N
+    assert d.a[2, 1] == pytest.approx(-554.2, rel=1e-3)
+    assert d.k_continuous.ravel()[2] == pytest.approx(-0.370, abs=5e-4)
+
+
+def test_gain_solves_the_riccati_equation() -> None:
+    d = design(P, KalmanSettings(), 1e-3)
+    q = 0.01 ** 2 * d.b @ d.b.T
+    p = la.solve_continuous_are(d.a.T, d.c.T, q, np.array([[100.0]]))
+    residual = d.a @ p + p @ d.a.T - p @ d.c.T @ d.c @ p / 100.0 + q
+    assert np.max(np.abs(residual)) < 1e-6 * np.max(np.abs(q))
+    assert np.all(np.abs(d.discrete_poles()) < 1.0)
+
+
+@pytest.mark.parametrize('change, words', [
+    ({'measurement_noise_n': 0.0}, 'positive definite'),
+    ({'process_noise_v': -1.0}, 'semi-definite'),
+    ({'operating_force_n': 5000.0}, 'outside the stroke'),
+])
+def test_impossible_designs_are_refused(change: dict, words: str) -> None:
+    with pytest.raises(ParameterError, match=words):
+        design(P, dataclasses.replace(KalmanSettings(), **change), 1e-3)
+
+
+def test_detectability_check() -> None:
+    a = np.diag([-1.0, 2.0, -3.0])
+    assert not _detectable(a, np.array([[1.0, 0.0, 0.0]]))   # the unstable mode is hidden
+    assert _detectable(a, np.array([[0.0, 1.0, 0.0]]))
+
+
+def _spec(noise: bool, reference: str = 'step:1000') -> EpisodeSpec:
+    return EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, noise=noise, seed=5,
+                       mode='kalman', reference=reference)
+
+
+TRANSIENT_S = 0.3  # after each reference edge the ~760 Hz hydraulic ringing has died out
+
+
+def _settled_errors(d) -> tuple[float, float]:
+    """Worst RMS of x2, x3 estimation errors over the settled part of each half-period."""
+    worst2 = worst3 = 0.0
+    for start in (0.0, 0.5, 1.0, 1.5):
+        keep = (d.t_s >= start + TRANSIENT_S) & (d.t_s < start + 0.5)
+        e2 = d.x2_n_per_s[keep] - d.true_x2_n_per_s[keep]
+        e3 = d.x3_n[keep] - d.true_x3_n[keep]
+        worst2 = max(worst2, float(np.sqrt(np.mean(e2 * e2))))
+        worst3 = max(worst3, float(np.sqrt(np.mean(e3 * e3))))
+    return worst2, worst3
+
+
+@pytest.mark.parametrize('reference', ['step:1000', 'square:200:1000:1'])
+def test_estimates_converge_without_noise(reference: str) -> None:
+    d = run_twin(_spec(False, reference))
+    rms2, rms3 = _settled_errors(d)
+    assert rms2 < 1.0 and rms3 < 5.0, (rms2, rms3)   # of ~10 kN/s and 800 N swings
+    assert not d.notes
+
+
+@pytest.mark.parametrize('reference', ['step:1000', 'square:200:1000:1'])
+def test_estimates_stay_bounded_with_noise(reference: str) -> None:
+    d = run_twin(_spec(True, reference))
+    rms2, rms3 = _settled_errors(d)
+    assert rms2 < 5.0 and rms3 < 10.0, (rms2, rms3)
+    assert d.metrics().steady_state_error_n == pytest.approx(0.0, abs=5.0)
+
+
+def test_a_wrong_measurement_is_declared_divergence() -> None:
+    k = KalmanStates(P, 1e-3, KalmanSettings(divergence_samples=50))
+    k.reset(0.0)
+    for _ in range(100):
+        k.update(0.0)
+    assert not k.diverged
+    for _ in range(49):
+        k.update(3000.0)  # the load cell says 3 kN, nothing drove it there
+    assert not k.diverged
+    k.update(3000.0)
+    assert k.diverged
+    k.reset(0.0)
+    assert not k.diverged

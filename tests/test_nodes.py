@@ -122,3 +122,60 @@ def test_plant_holds_zero_volts_on_a_bad_command(context) -> None:
     finally:
         plant.destroy_node()
         probe.destroy_node()
+
+
+def test_kalman_divergence_is_reported_and_the_valve_held_at_zero(context) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    ns = '/diverge'
+    obs = ObserverNode(context=context, namespace=ns, parameter_overrides=[
+        Parameter('mode', value='kalman'), Parameter('divergence_samples', value=20)])
+    ctl = ControllerNode(context=context, namespace=ns)
+    probe = rclpy.create_node('probe', namespace=ns, context=context)
+    ex = SingleThreadedExecutor(context=context)
+    for n in (obs, ctl, probe):
+        ex.add_node(n)
+    states: list[State] = []
+    cmds: list[ValveCommand] = []
+    diags: list[DiagnosticArray] = []
+    pub = probe.create_publisher(Measurement, topics.MEASUREMENT, LOOP_QOS)
+    probe.create_subscription(State, topics.STATE, states.append, LOOP_QOS)
+    probe.create_subscription(ValveCommand, topics.VALVE_COMMAND, cmds.append, LOOP_QOS)
+    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
+    try:
+        _spin_until(ex, lambda: pub.get_subscription_count() >= 1
+                    and ctl._pub_cmd.get_subscription_count() >= 2
+                    and obs._pub.get_subscription_count() >= 2)
+        for k in range(40):
+            # The load cell jumps to 3 kN at sample 10 with nothing driving it: a broken sensor.
+            pub.publish(Measurement(sample=k, force_n=0.0 if k < 10 else 3000.0))
+            _spin_until(ex, lambda k=k: len(cmds) >= k + 1)
+        # (Before the jump the model already drifts from the unmoved load cell: the law asks
+        # for 10 V that nothing delivers, so misses may start a little before sample 10.)
+        first_bad = next(s.sample for s in states if not s.valid)
+        assert all(s.estimated for s in states)
+        assert 10 <= first_bad <= 10 + 20 - 1
+        assert not any(s.valid for s in states if s.sample >= first_bad)
+        assert cmds[-1].voltage_v == 0.0 and cmds[-1].safe_hold
+        _spin_until(ex, lambda: any(st.level == DiagnosticStatus.ERROR and 'diverged' in st.message
+                                    for d in diags for st in d.status))
+    finally:
+        for n in (obs, ctl, probe):
+            n.destroy_node()
+
+
+def test_impossible_observer_design_is_refused_and_the_old_one_kept(context) -> None:
+    obs = ObserverNode(context=context, namespace='/design',
+                       parameter_overrides=[Parameter('mode', value='kalman')])
+    try:
+        before = obs.source
+        res = obs.set_parameters([Parameter('measurement_noise_n', value=0.0)])[0]
+        assert not res.successful and 'positive definite' in res.reason
+        res = obs.set_parameters([Parameter('operating_force_n', value=1e5)])[0]
+        assert not res.successful and 'outside the stroke' in res.reason
+        assert obs.source is before
+        assert obs.set_parameters([Parameter('process_noise_v', value=0.1)])[0].successful
+        assert obs.source is not before and obs.source.settings.process_noise_v == 0.1
+        assert obs.set_parameters([Parameter('mode', value='measured')])[0].successful
+        assert not obs.set_parameters([Parameter('mode', value='magic')])[0].successful
+    finally:
+        obs.destroy_node()

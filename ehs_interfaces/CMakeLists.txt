@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ValveCommand.msg"
   "msg/GroundTruth.msg"
   "msg/EpisodeStatus.msg"
+  "msg/TuningEvaluation.msg"
   "srv/Reset.srv"
   "srv/StartEpisode.srv"
   "srv/StartRecording.srv"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -181,6 +182,118 @@ def cmd_design(a: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_printer(stream=sys.stderr):  # noqa: ANN001, ANN202
+    """Progress on a terminal: iteration, best fitness, episodes per second, ETA."""
+    tty = stream.isatty()
+    state = {'last': 0.0}
+
+    def show(iteration: int, iterations: int, best: float, new: int, wall: float) -> None:
+        now = time.monotonic()
+        last = iteration >= iterations
+        if not tty and not last and now - state['last'] < 10.0:
+            return
+        state['last'] = now
+        rate = new / wall if wall > 0 else 0.0
+        eta = ''
+        if new and iteration:
+            eta = f'ETA {(iterations - iteration) * wall / iteration:6.0f} s'
+        line = (f'iteration {iteration:4d}/{iterations}  best {best:12.4f}  '
+                f'{rate:6.2f} episodes/s  {eta}')
+        stream.write(('\r' + line) if tty else line + '\n')
+        if tty and last:
+            stream.write('\n')
+        stream.flush()
+    return show
+
+
+def cmd_tune(a: argparse.Namespace) -> int:
+    """A PSO tuning session on the graph (or the twin); every episode recorded and scored."""
+    from .pso import PsoSettings
+    from .session import SessionError, TuningSettings, run_session
+
+    if a.resume and a.session:
+        print('error: give the session either with --session or as --resume SESSION',
+              file=sys.stderr)
+        return 2
+    session = Path(a.resume or a.session or _default_bag('session'))
+    lo = tuple(float(v) for v in a.lower.split(','))
+    hi = tuple(float(v) for v in a.upper.split(','))
+    settings = TuningSettings(
+        reference=a.reference, duration_s=a.duration, period_s=a.period, noise=a.noise == 'on',
+        seed=a.seed, mode=a.mode, derivative_cutoff_hz=a.cutoff, fitness=a.fitness,
+        pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
+                        seed=a.pso_seed, lower=lo, upper=hi,
+                        max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
+        backend='twin' if a.twin else 'graph', deployment='composed' if a.composed else
+        'separate', workers=a.workers, twin_bags=a.twin_bags)
+    if settings.backend == 'graph':
+        from .evaluators import GraphEvaluator
+        from .graph import init_ros
+        init_ros()
+        factory = GraphEvaluator
+    else:
+        from .evaluators import TwinEvaluator
+        factory = TwinEvaluator
+    print(f'{"resuming" if a.resume else "tuning"} session {session} ({settings.backend}'
+          f'{", " + settings.deployment + f", {settings.workers} worker(s)" if settings.backend == "graph" else ""})',
+          file=sys.stderr, flush=True)
+    try:
+        r = run_session(session, settings, factory, resume=bool(a.resume),
+                        progress=_progress_printer())
+    except SessionError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    k = r.best_gains
+    print(f'best gains     k1 = {k[0]:.2f}, k2 = {k[1]:.3f}, k3 = {k[2]:.3f}')
+    print(f'best fitness   {r.best_fitness:.4f} ({settings.fitness}, pbest {settings.pso.pbest})')
+    print(f'evaluations    {r.evaluations} ({r.new_evaluations} in this run, {r.penalties} '
+          f'penalised), {r.iterations} iterations')
+    print(f'wall time      {r.wall_s:.1f} s')
+    print(f'session        {session}  (episodes/, log/, evaluations.jsonl, summary.json)')
+    return 0 if math.isfinite(r.best_fitness) and r.penalties < r.evaluations else 1
+
+
+def cmd_score(a: argparse.Namespace) -> int:
+    """Recompute fitness from bags; for a session, check every logged fitness against its bag."""
+    from .bag_io import BagError, read_episode
+    from .session import SETTINGS_FILE, TuningSettings, fitness_of, read_log
+
+    path = Path(a.path)
+    if (path / SETTINGS_FILE).exists():
+        settings = TuningSettings.from_json(json.loads((path / SETTINGS_FILE).read_text()))
+        entries = read_log(path)
+        checked = bad = missing = 0
+        t0 = time.perf_counter()
+        for e in entries:
+            if not e.bag:
+                missing += 1
+                continue
+            try:
+                f, _status = fitness_of(read_episode(path / e.bag), settings)
+            except BagError as exc:
+                print(f'  {e.bag}: {exc}')
+                bad += 1
+                continue
+            checked += 1
+            if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):
+                bad += 1
+                print(f'  {e.bag}: logged {e.fitness!r}, bag gives {f!r}')
+        print(f'{path}: {len(entries)} evaluations, {checked} re-scored from their bags in '
+              f'{time.perf_counter() - t0:.1f} s, {bad} disagree or unreadable, {missing} '
+              'without a bag')
+        return 1 if bad else 0
+    try:
+        data = read_episode(path)
+    except BagError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    print(f'{path}:')
+    print(format_metrics(data.metrics()))
+    for note in data.notes:
+        print(f'  note: {note}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -206,6 +319,29 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument('--linearisation', choices=('exact', 'eq13'), default='exact')
     d.add_argument('--operating-force', type=float, help='x1op [N] (default 1000)')
     d.set_defaults(func=cmd_design)
+    t = sub.add_parser('tune', help='a PSO tuning session (graph by default, --twin in-process)')
+    _add_episode_options(t)
+    t.add_argument('--particles', type=int, default=5)
+    t.add_argument('--iterations', type=int, default=250)
+    t.add_argument('--pbest', choices=('personal', 'iteration'), default='personal',
+                   help="personal: standard PSO; iteration: the paper's best of the iteration")
+    t.add_argument('--pso-seed', type=int, default=0, help='seed of the swarm')
+    t.add_argument('--lower', default='0,0,0', help='lower bounds of k1,k2,k3 (kept > 0)')
+    t.add_argument('--upper', default='15000,500,100', help='upper bounds of k1,k2,k3')
+    t.add_argument('--max-velocity', type=float, default=0.0,
+                   help='velocity clamp as a fraction of each range (0 = off)')
+    t.add_argument('--stall', type=int, default=0, help='stop after N iterations without gain')
+    t.add_argument('--fitness', choices=('itae', 'iae', 'ise', 'itse'), default='itae')
+    t.add_argument('--workers', type=int, default=1, help='graph instances in parallel')
+    t.add_argument('--composed', action='store_true', help='each graph in one process')
+    t.add_argument('--twin', action='store_true', help='episodes in-process, no DDS')
+    t.add_argument('--twin-bags', action='store_true', help='with --twin: record bags too')
+    t.add_argument('--session', help='new session directory (default bags/session-...)')
+    t.add_argument('--resume', metavar='SESSION', help='continue this session')
+    t.set_defaults(func=cmd_tune)
+    sc = sub.add_parser('score', help='recompute fitness from a bag or a whole session')
+    sc.add_argument('path')
+    sc.set_defaults(func=cmd_score)
     pp = sub.add_parser('params', help='print the shared Table 1 parameter file')
     pp.set_defaults(func=cmd_params)
     return p

@@ -48,6 +48,17 @@ class GraphError(RuntimeError):
     """The graph could not run the episode; the message names the node or link at fault."""
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGKILL when the process that started it dies (Linux).
+
+    A tuner killed with SIGKILL must not leave its graph running: a resumed session would
+    find a second plant on the same topics.
+    """
+    import ctypes
+    pr_set_pdeathsig = 1
+    ctypes.CDLL('libc.so.6', use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
 def executable(package: str, name: str) -> str:
     """Path of a node executable through the ament index, as ``ros2 run`` finds it."""
     path = Path(get_package_prefix(package)) / 'lib' / package / name
@@ -99,7 +110,8 @@ class GraphProcesses:
         for name, (pkg, exe) in units.items():
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 (kept for the process)
             self.procs[name] = subprocess.Popen([executable(pkg, exe), *ros_args], stdout=log,
-                                                stderr=subprocess.STDOUT, start_new_session=True)
+                                                stderr=subprocess.STDOUT, start_new_session=True,
+                                                preexec_fn=_die_with_parent)
 
     def dead(self) -> dict[str, int]:
         """Processes that have exited, with their return codes."""

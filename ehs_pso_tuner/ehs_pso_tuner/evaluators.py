@@ -1,0 +1,143 @@
+"""Where a session's episodes run: in the twin, or on one or more graph instances."""
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from ehs_controller.backstepping import Gains
+
+from .graph import EpisodeRunner, GraphError, GraphProcesses
+from .session import Candidate, Outcome, TuningSettings, fitness_of
+from .twin import run_twin
+
+MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets the penalty
+
+
+class TwinEvaluator:
+    """Episodes in-process (same core code, no DDS); bags only if asked for."""
+
+    def __init__(self, settings: TuningSettings) -> None:
+        self.settings = settings
+
+    def evaluate(self, candidates: list[Candidate], session: Path,
+                 done: Callable[[Candidate, Outcome], None]) -> None:
+        """Run each candidate in turn."""
+        for c in candidates:
+            t0 = time.perf_counter()
+            spec = self.settings.episode(Gains(*c.gains))
+            data = run_twin(spec)
+            bag = ''
+            if self.settings.twin_bags:
+                from .bag_io import read_episode
+                from .twin_bag import write_twin_bag
+                path = session / c.bag_name
+                shutil.rmtree(path, ignore_errors=True)
+                write_twin_bag(data, path, spec)
+                data, bag = read_episode(path), c.bag_name
+            f, status = fitness_of(data, self.settings)
+            done(c, Outcome(f, status, bag, time.perf_counter() - t0))
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
+class _Worker:
+    """One graph instance under its own namespace, restartable."""
+
+    def __init__(self, settings: TuningSettings, namespace: str) -> None:
+        self.settings = settings
+        self.namespace = namespace
+        self.procs: GraphProcesses | None = None
+        self.runner: EpisodeRunner | None = None
+        self.restarts = 0
+
+    def start(self) -> None:
+        spec = self.settings.episode(Gains())
+        self.procs = GraphProcesses(namespace=self.namespace, deployment=self.settings.deployment)
+        self.procs.start(spec)
+        self.runner = EpisodeRunner(self.procs, self.namespace)
+        self.runner.wait_ready(120.0)
+
+    def stop(self) -> None:
+        if self.runner is not None:
+            self.runner.close()
+        if self.procs is not None:
+            self.procs.stop()
+        self.runner = self.procs = None
+
+    def restart(self) -> None:
+        self.stop()
+        self.restarts += 1
+        self.start()
+
+    def run(self, c: Candidate, session: Path) -> Outcome:
+        """One episode, retried on a fresh instance when a node dies or falls silent."""
+        spec = self.settings.episode(Gains(*c.gains))
+        path = session / c.bag_name
+        reason = ''
+        for attempt in range(1 + MAX_RETRIES):
+            shutil.rmtree(path, ignore_errors=True)
+            t0 = time.perf_counter()
+            try:
+                if self.runner is None:
+                    self.start()
+                res = self.runner.run_episode(spec, path)
+            except GraphError as exc:
+                reason = str(exc)
+                if 'episode failed' in reason and 'silent node' not in reason:
+                    # The plant ended the episode (piston out of its stroke): a result.
+                    return Outcome(self.settings.penalty, f'penalty: {reason}', c.bag_name,
+                                   time.perf_counter() - t0)
+                if attempt < MAX_RETRIES:
+                    self.restart()
+                continue
+            f, status = fitness_of(res.data, self.settings)
+            return Outcome(f, status, c.bag_name, time.perf_counter() - t0)
+        return Outcome(self.settings.penalty, f'penalty: failed on {1 + MAX_RETRIES} graph '
+                       f'instances: {reason.splitlines()[0] if reason else "?"}', '', 0.0)
+
+
+class GraphEvaluator:
+    """Episodes over the real ROS graph; ``workers`` instances run episodes in parallel."""
+
+    def __init__(self, settings: TuningSettings) -> None:
+        self.settings = settings
+        self.workers = [_Worker(settings, f'/tune{i}') for i in range(settings.workers)]
+        for w in self.workers:
+            w.start()
+        self._pool = ThreadPoolExecutor(max_workers=len(self.workers)) \
+            if len(self.workers) > 1 else None
+
+    def evaluate(self, candidates: list[Candidate], session: Path,
+                 done: Callable[[Candidate, Outcome], None]) -> None:
+        """Dispatch the candidates to free instances; ``done`` is called as each finishes."""
+        if self._pool is None:
+            for c in candidates:
+                done(c, self.workers[0].run(c, session))
+            return
+        queue = list(candidates)
+        free = list(self.workers)
+        pending = {}
+        while queue or pending:
+            while queue and free:
+                w, c = free.pop(0), queue.pop(0)
+                pending[self._pool.submit(w.run, c, session)] = (w, c)
+            finished = next(iter(_wait_any(pending)))
+            w, c = pending.pop(finished)
+            free.append(w)
+            done(c, finished.result())
+
+    def close(self) -> None:
+        """Stop every instance."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+        for w in self.workers:
+            w.stop()
+
+
+def _wait_any(futures: dict) -> set:
+    from concurrent.futures import FIRST_COMPLETED, wait
+    return wait(list(futures), return_when=FIRST_COMPLETED).done

@@ -1,0 +1,362 @@
+"""Tuning sessions: the PSO driving episodes, a durable log, resume, and the session bag.
+
+A session is a directory (under ``bags/`` by default):
+
+    settings.json        what the session runs with (written once; a resume reads it back)
+    evaluations.jsonl    one line per finished evaluation, flushed to the OS as it ends: the
+                         record a resume replays (a SIGKILL of the tuner loses at most the
+                         episode that was running; no fsync, so a power cut may lose more)
+    episodes/itNNNN_pK/  the episode bags (rosbag2, MCAP)
+    log/                 the session bag: /ehs/tuning/evaluation (ehs_interfaces/TuningEvaluation,
+                         one per evaluation, stamped with its wall-clock end) and
+                         /ehs/tuning/settings (std_msgs/String, the settings as JSON); rewritten
+                         from evaluations.jsonl whenever a run of the session ends
+    summary.json, tuning.png
+
+Resume replays the log through a fresh swarm with the same seed: every logged evaluation must
+be exactly the position the swarm asks for again (checked), its fitness is told back, and
+evaluation goes on where the log ends. Episodes run with the same noise seed (common random
+numbers), so the fitness is a function of the gains alone and a resumed, a parallel and a
+serial session give the same result.
+
+Fitness: ITAE (eq 21) by default on the measured force, or IAE, ISE, ITSE. An episode that
+fails (plant fault, piston out of its stroke, a silent node, a timeout), whose force exceeds
+``force_limit_n``, or whose fitness is not finite gets ``penalty`` (default 1e9, far above any
+real score: |e| <= 4 kN over 2 s gives ITAE <= 8000 N s^2) and its reason is logged.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from ehs_controller.backstepping import Gains
+from ehs_plant_sim.parameters import ParameterError
+
+from .episode import EpisodeData, EpisodeSpec
+from .metrics import FITNESS_KINDS
+from .pso import ParticleSwarm, PsoSettings
+
+SETTINGS_FILE = 'settings.json'
+LOG_FILE = 'evaluations.jsonl'
+PENALTY = 1e9
+
+
+class SessionError(RuntimeError):
+    """A session cannot start or resume; the message says why."""
+
+
+@dataclass(frozen=True)
+class TuningSettings:
+    """Everything a session runs with (episode options, fitness, PSO, backend)."""
+
+    reference: str = 'step:1000'
+    duration_s: float = 2.0
+    period_s: float = 1e-3
+    noise: bool = True
+    seed: int = 0                 # noise seed of every episode
+    mode: str = 'measured'
+    derivative_cutoff_hz: float = 0.0
+    fitness: str = 'itae'
+    penalty: float = PENALTY
+    force_limit_n: float = 3600.0  # 90 % of the force at the end of the stroke
+    pso: PsoSettings = field(default_factory=PsoSettings)
+    backend: str = 'graph'         # graph | twin
+    deployment: str = 'separate'
+    workers: int = 1
+    twin_bags: bool = False
+
+    def __post_init__(self) -> None:
+        if self.fitness not in FITNESS_KINDS:
+            raise ParameterError(f'fitness must be one of {", ".join(FITNESS_KINDS)}')
+        if self.backend not in ('graph', 'twin'):
+            raise ParameterError("backend must be 'graph' or 'twin'")
+        if self.workers < 1:
+            raise ParameterError('workers must be >= 1')
+        if not (math.isfinite(self.penalty) and self.penalty > 0):
+            raise ParameterError('penalty must be a finite number > 0')
+        self.episode(Gains())  # validates the episode options
+
+    def episode(self, gains: Gains) -> EpisodeSpec:
+        """The episode spec for one candidate."""
+        return EpisodeSpec(gains=gains, reference=self.reference, duration_s=self.duration_s,
+                           period_s=self.period_s, noise=self.noise, seed=self.seed,
+                           mode=self.mode, derivative_cutoff_hz=self.derivative_cutoff_hz)
+
+    def to_json(self) -> dict:
+        """JSON-able dict."""
+        d = asdict(self)
+        d['pso'] = self.pso.as_dict()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> TuningSettings:
+        """Back from :meth:`to_json`."""
+        d = dict(d)
+        pso = dict(d.pop('pso'))
+        pso['lower'], pso['upper'] = tuple(pso['lower']), tuple(pso['upper'])
+        return cls(pso=PsoSettings(**pso), **d)
+
+    # The settings that decide the result; the backend and the workers do not.
+    RESULT_KEYS = ('reference', 'duration_s', 'period_s', 'noise', 'seed', 'mode',
+                   'derivative_cutoff_hz', 'fitness', 'penalty', 'force_limit_n', 'pso')
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One evaluation to run."""
+
+    index: int
+    iteration: int
+    particle: int
+    gains: tuple[float, float, float]
+
+    @property
+    def bag_name(self) -> str:
+        """Episode bag directory, relative to the session."""
+        return f'episodes/it{self.iteration:04d}_p{self.particle}'
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What evaluating a candidate gave."""
+
+    fitness: float
+    status: str = 'ok'
+    bag: str = ''
+    wall_s: float = 0.0
+
+
+class Evaluator(Protocol):
+    """Runs candidates: serially or in parallel, on the graph or in the twin."""
+
+    def evaluate(self, candidates: list[Candidate], session: Path,
+                 done: Callable[[Candidate, Outcome], None]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def fitness_of(data: EpisodeData, s: TuningSettings) -> tuple[float, str]:
+    """(fitness, status) of an episode's samples, with the documented penalties."""
+    if data.notes and any('stroke' in n or 'diverged' in n for n in data.notes):
+        return s.penalty, 'penalty: ' + '; '.join(data.notes)
+    if len(data) < s.episode(Gains()).samples:
+        return s.penalty, f'penalty: only {len(data)} samples'
+    peak = float(np.nanmax(np.abs(data.force_n))) if len(data) else math.inf
+    if not math.isfinite(peak) or peak > s.force_limit_n:
+        return s.penalty, f'penalty: force reached {peak:.0f} N (limit {s.force_limit_n:g} N)'
+    f = data.metrics().fitness(s.fitness)
+    if not math.isfinite(f):
+        return s.penalty, f'penalty: {s.fitness} is {f}'
+    return f, 'ok'
+
+
+@dataclass
+class LogEntry:
+    """One line of evaluations.jsonl."""
+
+    evaluation: int
+    iteration: int
+    particle: int
+    gains: list[float]
+    fitness: float
+    status: str
+    bag: str
+    wall_s: float
+    best_fitness: float
+    best_gains: list[float]
+    ended_unix_s: float
+
+
+def read_log(session: Path) -> list[LogEntry]:
+    """The logged evaluations; a torn last line (killed mid-write) is ignored."""
+    path = session / LOG_FILE
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(LogEntry(**json.loads(line)))
+        except (json.JSONDecodeError, TypeError):
+            break
+    return out
+
+
+class SessionLog:
+    """Appends evaluations, flushed to the OS per line (survives a SIGKILL of the tuner)."""
+
+    def __init__(self, session: Path, entries: list[LogEntry]) -> None:
+        self.entries = list(entries)
+        self._f = open(session / LOG_FILE, 'a')  # noqa: SIM115 (kept open for the session)
+        self.best = min(((e.fitness, e.gains) for e in entries), default=(math.inf, []))
+
+    def append(self, c: Candidate, o: Outcome) -> LogEntry:
+        """Log one finished evaluation."""
+        if o.fitness < self.best[0]:
+            self.best = (o.fitness, list(c.gains))
+        e = LogEntry(c.index, c.iteration, c.particle, list(c.gains), o.fitness, o.status, o.bag,
+                     o.wall_s, self.best[0], self.best[1], time.time())
+        self._f.write(json.dumps(asdict(e)) + '\n')
+        self._f.flush()
+        self.entries.append(e)
+        return e
+
+    def close(self) -> None:
+        """Close the file."""
+        self._f.close()
+
+
+@dataclass
+class SessionResult:
+    """How a session ended."""
+
+    best_gains: tuple[float, float, float]
+    best_fitness: float
+    evaluations: int
+    new_evaluations: int
+    iterations: int
+    wall_s: float
+    penalties: int
+
+
+def _check_settings(session: Path, settings: TuningSettings, resume: bool) -> TuningSettings:
+    """New session: write the settings. Resume: the saved ones, with this run's backend."""
+    path = session / SETTINGS_FILE
+    if resume:
+        if not path.exists():
+            raise SessionError(f'{session} is not a tuning session (no {SETTINGS_FILE})')
+        saved = TuningSettings.from_json(json.loads(path.read_text()))
+        # How to run (backend, workers) may change on resume; what decides the result may not.
+        return dataclasses.replace(saved, backend=settings.backend,
+                                   deployment=settings.deployment, workers=settings.workers,
+                                   twin_bags=settings.twin_bags)
+    if session.exists() and any(session.iterdir()):
+        raise SessionError(f'{session} exists and is not empty: use --resume to continue it, or '
+                           'choose a new --session')
+    session.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(settings.to_json(), indent=2))
+    return settings
+
+
+def _replay(pso: ParticleSwarm, entries: list[LogEntry]) -> dict[tuple[int, int], LogEntry]:
+    """Tell the swarm every complete logged iteration; return the entries of a partial one."""
+    by_key = {(e.iteration, e.particle): e for e in entries}
+    n = pso.settings.particles
+    while not pso.done:
+        it = pso.swarm.iteration
+        got = [by_key.get((it, p)) for p in range(n)]
+        if any(g is None for g in got):
+            break
+        x = pso.ask()
+        for p, e in enumerate(got):
+            if not np.allclose(x[p], e.gains, rtol=0, atol=0):
+                raise SessionError(f'the log does not match the swarm at iteration {it}, particle '
+                                   f'{p}: logged {e.gains}, asked {list(x[p])} (settings or code '
+                                   'changed since the session started?)')
+        pso.tell([e.fitness for e in got])
+    it = pso.swarm.iteration
+    return {k: e for k, e in by_key.items() if k[0] == it}
+
+
+def run_session(session: Path, settings: TuningSettings, evaluator_factory: Callable[
+        [TuningSettings], Evaluator], *, resume: bool = False,
+        progress: Callable[[int, int, float, int, float], None] | None = None) -> SessionResult:
+    """Run (or resume) a session to its end; returns the best gains and the counts."""
+    t0 = time.monotonic()
+    settings = _check_settings(session, settings, resume)
+    entries = read_log(session)
+    pso = ParticleSwarm(settings.pso)
+    partial = _replay(pso, entries)
+    logged = {(e.iteration, e.particle) for e in entries}
+    # Bags of episodes that never made it into the log (killed mid-episode) are stale.
+    episodes = session / 'episodes'
+    if episodes.exists():
+        keep = {e.bag for e in entries}
+        for d in episodes.iterdir():
+            if f'episodes/{d.name}' not in keep:
+                shutil.rmtree(d, ignore_errors=True)
+    log = SessionLog(session, entries)
+    evaluator = evaluator_factory(settings) if not pso.done else None
+    new = 0
+    try:
+        n = settings.pso.particles
+        while not pso.done:
+            it = pso.swarm.iteration
+            x = pso.ask()
+            results: dict[int, float] = {p: e.fitness for (i, p), e in partial.items() if i == it}
+            todo = [Candidate(len(log.entries) + k, it, p, tuple(float(v) for v in x[p]))
+                    for k, p in enumerate(p for p in range(n) if (it, p) not in logged)]
+
+            def done(c: Candidate, o: Outcome) -> None:
+                nonlocal new
+                log.append(Candidate(len(log.entries), c.iteration, c.particle, c.gains), o)
+                results[c.particle] = o.fitness
+                new += 1
+
+            if todo:
+                evaluator.evaluate(todo, session, done)
+            pso.tell([results[p] for p in range(n)])
+            partial = {}
+            if progress is not None:
+                progress(pso.swarm.iteration, settings.pso.iterations, pso.best[1], new,
+                         time.monotonic() - t0)
+    finally:
+        log.close()
+        if evaluator is not None:
+            evaluator.close()
+        write_session_bag(session, settings)
+    best_x, best_f = pso.best
+    result = SessionResult(tuple(float(v) for v in best_x), best_f, len(log.entries), new,
+                           pso.swarm.iteration, time.monotonic() - t0,
+                           sum(1 for e in log.entries if e.status != 'ok'))
+    (session / 'summary.json').write_text(json.dumps({
+        **asdict(result), 'pbest': settings.pso.pbest, 'fitness': settings.fitness,
+        'backend': settings.backend, 'deployment': settings.deployment,
+        'workers': settings.workers}, indent=2))
+    return result
+
+
+def write_session_bag(session: Path, settings: TuningSettings) -> Path:
+    """(Re)write log/ from evaluations.jsonl: one TuningEvaluation per evaluation + settings."""
+    from .bag_io import typestore
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    entries = read_log(session)
+    out = session / 'log'
+    tmp = session / 'log.tmp'
+    shutil.rmtree(tmp, ignore_errors=True)
+    ts = typestore()
+    t = ts.types
+    writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    try:
+        c_eval = writer.add_connection('/ehs/tuning/evaluation',
+                                       'ehs_interfaces/msg/TuningEvaluation', typestore=ts)
+        c_set = writer.add_connection('/ehs/tuning/settings', 'std_msgs/msg/String', typestore=ts)
+        first = int((entries[0].ended_unix_s if entries else time.time()) * 1e9)
+        writer.write(c_set, first, ts.serialize_cdr(t['std_msgs/msg/String'](
+            data=json.dumps(settings.to_json())), 'std_msgs/msg/String'))
+        for e in entries:
+            ns = int(e.ended_unix_s * 1e9)
+            msg = t['ehs_interfaces/msg/TuningEvaluation'](
+                header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+                    sec=ns // 10**9, nanosec=ns % 10**9), frame_id=''),
+                iteration=e.iteration, particle=e.particle, evaluation=e.evaluation,
+                gains=np.array(e.gains), fitness=e.fitness, fitness_kind=settings.fitness,
+                status=e.status, best_fitness=e.best_fitness,
+                best_gains=np.array(e.best_gains or [math.nan] * 3),
+                pbest_mode=settings.pso.pbest, bag=e.bag, wall_s=e.wall_s)
+            writer.write(c_eval, ns, ts.serialize_cdr(msg, 'ehs_interfaces/msg/TuningEvaluation'))
+    finally:
+        writer.close()
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.rename(out)
+    return out

@@ -1,0 +1,147 @@
+"""Tuning sessions: the graph equals the twin, workers equal serial, resume after SIGKILL,
+retry on a dead plant, score checks the log, and the session bag reads back."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
+from ehs_pso_tuner.pso import PsoSettings
+from ehs_pso_tuner.session import Candidate, TuningSettings, read_log, run_session
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = TuningSettings(duration_s=0.3, mode='kalman', noise=True, seed=2,
+                       pso=PsoSettings(particles=3, iterations=2, seed=11))
+
+
+def _results(session: Path) -> dict[tuple[int, int], tuple[list[float], float]]:
+    return {(e.iteration, e.particle): (e.gains, e.fitness) for e in read_log(session)}
+
+
+@pytest.fixture(scope='module')
+def twin_reference(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp('twin') / 'session'
+    run_session(path, SMALL, TwinEvaluator)
+    return path
+
+
+def test_twin_session_log_and_bag(twin_reference: Path) -> None:
+    from rosbags.highlevel import AnyReader
+    from ehs_pso_tuner.bag_io import typestore
+    entries = read_log(twin_reference)
+    assert len(entries) == 6
+    assert [e.best_fitness for e in entries] == list(np.minimum.accumulate(
+        [e.fitness for e in entries]))
+    with AnyReader([twin_reference / 'log'], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == '/ehs/tuning/evaluation']
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(conns)]
+    assert [(m.iteration, m.particle, m.fitness) for m in msgs] == \
+        [(e.iteration, e.particle, e.fitness) for e in entries]
+    assert msgs[0].pbest_mode == 'personal' and msgs[0].fitness_kind == 'itae'
+
+
+def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: Path,
+                                                                 twin_reference: Path) -> None:
+    serial, parallel = tmp_path / 'serial', tmp_path / 'parallel'
+    run_session(serial, SMALL, GraphEvaluator)
+    from dataclasses import replace
+    run_session(parallel, replace(SMALL, workers=2), GraphEvaluator)
+    ref = _results(twin_reference)
+    for path in (serial, parallel):
+        got = _results(path)
+        assert got.keys() == ref.keys()
+        for key, (gains, fitness) in ref.items():
+            assert got[key][0] == gains
+            assert got[key][1] == pytest.approx(fitness, rel=1e-9, abs=1e-9)
+    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(serial)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and '6 re-scored' in out.stdout, out.stdout + out.stderr
+
+
+def test_score_finds_a_log_that_disagrees_with_its_bags(ros, tmp_path: Path) -> None:
+    session = tmp_path / 's'
+    from dataclasses import replace
+    run_session(session, replace(SMALL, twin_bags=True), TwinEvaluator)
+    log = session / 'evaluations.jsonl'
+    lines = log.read_text().splitlines()
+    first = json.loads(lines[0])
+    first['fitness'] += 1.0
+    log.write_text('\n'.join([json.dumps(first), *lines[1:]]) + '\n')
+    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(session)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1 and '1 disagree' in out.stdout, out.stdout
+
+
+def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: Path) -> None:
+    """Kill the tuner (and with it its graph) in the middle of an episode, resume, compare."""
+    session = tmp_path / 'killed'
+    args = [sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--particles', '3',
+            '--iterations', '2', '--duration', '0.3', '--mode', 'kalman', '--seed', '2',
+            '--pso-seed', '11', '--session', str(session)]
+    env = {**os.environ, 'ROS_DOMAIN_ID': str((int(os.environ['ROS_DOMAIN_ID']) + 7) % 90 + 10)}
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        # Wait for two logged evaluations and the third episode's bag being written.
+        while time.monotonic() < deadline:
+            if len(read_log(session)) >= 2 and (session / 'episodes' / 'it0000_p2').exists():
+                break
+            assert proc.poll() is None, proc.stdout.read().decode()
+            time.sleep(0.01)
+        else:
+            pytest.fail('the session never reached its third episode')
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    before = read_log(session)
+    assert 2 <= len(before) < 6
+    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--resume',
+                          str(session)], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    after = read_log(session)
+    assert len(after) == 6
+    assert [(e.iteration, e.particle, e.fitness) for e in after[:len(before)]] == \
+        [(e.iteration, e.particle, e.fitness) for e in before]   # nothing re-run or lost
+    ref = _results(twin_reference)
+    got = _results(session)
+    for key, (gains, fitness) in ref.items():
+        assert got[key][0] == gains and got[key][1] == pytest.approx(fitness, rel=1e-9)
+    summary = json.loads((session / 'summary.json').read_text())
+    assert summary['new_evaluations'] == 6 - len(before)
+
+
+def test_a_dead_plant_is_retried_on_a_fresh_instance(ros, tmp_path: Path,
+                                                     twin_reference: Path) -> None:
+    from dataclasses import replace
+    settings = replace(SMALL, pso=PsoSettings(particles=1, iterations=1, seed=11))
+    ev = GraphEvaluator(settings)
+    try:
+        worker = ev.workers[0]
+        real = worker.runner.run_episode
+
+        def run_and_kill_plant(spec, bag, **kw):  # noqa: ANN001, ANN003, ANN202
+            plant = worker.procs.procs['plant_sim']
+            worker.runner.run_episode = real  # only the first attempt
+            return real(spec, bag, on_started=lambda _n: os.killpg(plant.pid, signal.SIGKILL),
+                        **kw)
+
+        worker.runner.run_episode = run_and_kill_plant
+        gains = tuple(read_log(twin_reference)[0].gains)
+        outcomes = []
+        ev.evaluate([Candidate(0, 0, 0, gains)], tmp_path, lambda c, o: outcomes.append(o))
+        assert worker.restarts == 1
+        assert outcomes[0].status == 'ok'
+        assert outcomes[0].fitness == pytest.approx(read_log(twin_reference)[0].fitness,
+                                                    rel=1e-9)
+    finally:
+        ev.close()

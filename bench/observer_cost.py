@@ -28,7 +28,7 @@ def main() -> None:
         source.reset(1000.0)
         update = source.update
         t0 = time.perf_counter()
-        for f, v in zip(force, volts):
+        for f, v in zip(force, volts, strict=True):
             update(f, 1e6, 1e6, v)
         results[name] = (time.perf_counter() - t0) / a.samples * 1e6
     print(f'observer update, mean of {a.samples} samples: kalman {results["kalman"]:.2f} us '

@@ -12,8 +12,13 @@ from ehs_controller.backstepping import BacksteppingController, Gains, Reference
 from ehs_controller.reference import ReferenceSignal
 from ehs_observer.differentiator import FilteredDerivative
 from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import (ParameterError, PlantParameters, SimulationSettings,
-                                      parameter_file_text, replace_validated, validated)
+from ehs_plant_sim.parameters import (
+    ParameterError,
+    PlantParameters,
+    SimulationSettings,
+    parameter_file_text,
+    replace_validated,
+)
 from ehs_pso_tuner.metrics import episode_metrics
 
 ROOT = Path(__file__).resolve().parents[1]

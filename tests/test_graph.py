@@ -81,7 +81,7 @@ def test_bag_reads_back_with_mcap(separate, tmp_path: Path) -> None:
     forces, encodings = {}, set()
     with files[0].open('rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages(
+        for schema, _channel, message, decoded in reader.iter_decoded_messages(
                 topics=['/ehs/measurement']):
             encodings.add(schema.encoding)
             forces.setdefault(decoded.sample, decoded.force_n)

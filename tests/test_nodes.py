@@ -5,12 +5,12 @@ import time
 
 import pytest
 import rclpy
+from ehs_interfaces.msg import Measurement, State, ValveCommand
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from ehs_controller.controller_node import ControllerNode
-from ehs_interfaces.msg import Measurement, State, ValveCommand
 from ehs_observer.observer_node import ObserverNode
 from ehs_plant_sim import topics
 from ehs_plant_sim.parameters import ParameterError

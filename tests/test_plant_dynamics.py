@@ -41,7 +41,8 @@ def reference_rhs(p: PlantParameters, s: SimulationSettings, vin: float):
 def varied_command(k: int, period_s: float) -> float:
     """Steps, a sweep and reversals within +/- 10 V (held for one period each)."""
     t = k * period_s
-    return float(np.clip(2.0 + 6.0 * math.sin(2 * math.pi * 2 * t) + 3.0 * math.sin(2 * math.pi * 17 * t)
+    return float(np.clip(2.0 + 6.0 * math.sin(2 * math.pi * 2 * t)
+                         + 3.0 * math.sin(2 * math.pi * 17 * t)
                          + (4.0 if 0.2 < t < 0.3 else 0.0), -10, 10))
 
 

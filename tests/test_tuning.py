@@ -35,6 +35,7 @@ def twin_reference(tmp_path_factory) -> Path:
 
 def test_twin_session_log_and_bag(twin_reference: Path) -> None:
     from rosbags.highlevel import AnyReader
+
     from ehs_pso_tuner.bag_io import typestore
     entries = read_log(twin_reference)
     assert len(entries) == 6

@@ -15,12 +15,19 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Reference as ReferenceMsg
 from ehs_interfaces.msg import State, ValveCommand
 from ehs_interfaces.srv import Reset
+from rclpy.node import Node
+
 from ehs_plant_sim import topics
 from ehs_plant_sim.model import ReducedModel
 from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
-from ehs_plant_sim.ros_common import (LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
-                                      stamp_ns, unmatched_links)
-from rclpy.node import Node
+from ehs_plant_sim.ros_common import (
+    LOOP_QOS,
+    Diagnostics,
+    RecordParameters,
+    run_nodes,
+    stamp_ns,
+    unmatched_links,
+)
 
 from .backstepping import BacksteppingController, Gains
 from .reference import ReferenceSignal

@@ -3,9 +3,10 @@
 Design (all with scipy, never the printed eq 14; see PAPER-NOTES 1-2):
 
 - Linearisation of eq 11 about an operating point (x1op, x2op), with u_op = 0 (at rest no flow):
-  A = [[0, 1, 0], [-psi2, -psi1, psi2], [-phi1'(x1op)*x2op, -phi1(x1op), 0]], B = [0, 0, phi2(x1op)],
-  C = [1, 0, 0]. ``linearisation='eq13'`` evaluates phi1, phi2 at x1 = 0 instead, which is the
-  paper's own simplification (ks*V01 + A1*x1 ~ ks*V01) and reproduces its K (eq 18).
+  A = [[0, 1, 0], [-psi2, -psi1, psi2], [-phi1'(x1op)*x2op, -phi1(x1op), 0]],
+  B = [0, 0, phi2(x1op)], C = [1, 0, 0]. ``linearisation='eq13'`` evaluates phi1, phi2 at
+  x1 = 0 instead, which is the paper's own simplification (ks*V01 + A1*x1 ~ ks*V01) and
+  reproduces its K (eq 18).
 - Continuous gain (eqs 16-17): K = P C^T R^-1 with P from the estimator Riccati equation,
   Q = q^2 B B^T, R = r^2 (q = 0.01 V on the command, r = 10 N on the force).
 - What runs at the sample period T is the steady-state discrete Kalman filter of the

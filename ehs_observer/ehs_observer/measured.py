@@ -1,7 +1,8 @@
 """State estimation from sensors ("measured" mode of the paper).
 
-x1 is the load-cell force, x2 its derivative (:mod:`.differentiator`), x3 = P1*A1 - P2*A2 from the two
-pressure transducers. The Kalman mode implements the same :class:`StateSource` interface.
+x1 is the load-cell force, x2 its derivative (:mod:`.differentiator`), x3 = P1*A1 - P2*A2
+from the two pressure transducers. The Kalman mode (:mod:`.kalman`) implements the same
+:class:`StateSource` interface.
 """
 from __future__ import annotations
 

@@ -22,11 +22,18 @@ from dataclasses import dataclass
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Measurement, State, ValveCommand
 from ehs_interfaces.srv import Reset
+from rclpy.node import Node
+
 from ehs_plant_sim import topics
 from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
-from ehs_plant_sim.ros_common import (LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
-                                      stamp_ns, unmatched_links)
-from rclpy.node import Node
+from ehs_plant_sim.ros_common import (
+    LOOP_QOS,
+    Diagnostics,
+    RecordParameters,
+    run_nodes,
+    stamp_ns,
+    unmatched_links,
+)
 
 from .kalman import KalmanSettings, KalmanStates
 from .measured import StateSource, reading_problem
@@ -125,7 +132,8 @@ class ObserverNode(Node):
         self._cmd_voltage = 0.0
         self._waiting = None
         self._diag.set(DiagnosticStatus.OK, 'ok')
-        res.success, res.message = True, f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
+        res.success = True
+        res.message = f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
         return res
 
     # -- the loop ---------------------------------------------------------------------------

@@ -24,8 +24,16 @@ from rosgraph_msgs.msg import Clock
 
 from . import topics
 from .parameters import PlantParameters, SimulationSettings, positive, setting
-from .ros_common import (LATCHED_QOS, LOOP_QOS, Diagnostics, RecordParameters, run_nodes,
-                         set_stamp, set_time, unmatched_links)
+from .ros_common import (
+    LATCHED_QOS,
+    LOOP_QOS,
+    Diagnostics,
+    RecordParameters,
+    run_nodes,
+    set_stamp,
+    set_time,
+    unmatched_links,
+)
 from .simulator import PlantFault, PlantSimulator
 
 
@@ -99,7 +107,8 @@ class PlantNode(Node):
         f0 = req.initial_force_n
         if not (math.isfinite(f0) and abs(f0) < self._params.value.max_force_n):
             res.success = False
-            res.message = f'initial force {f0} N refused (need |F| < {self._params.value.max_force_n:g} N)'
+            res.message = (f'initial force {f0} N refused (need |F| < '
+                           f'{self._params.value.max_force_n:g} N)')
             return res
         rec = int(req.expect_recorder)
         waiting = unmatched_links({self._pub_meas: 1 + rec, self._pub_clock: rec,

@@ -97,7 +97,8 @@ _COLUMNS = {
                    ('x3_n', 'x3_net_force_n')),
     topics.REFERENCE: (('reference_n', 'force_n'),),
     topics.VALVE_COMMAND: (('voltage_v', 'voltage_v'),),
-    topics.GROUND_TRUTH: (('true_force_n', 'x1_force_n'), ('true_x2_n_per_s', 'x2_force_rate_n_per_s'),
+    topics.GROUND_TRUTH: (('true_force_n', 'x1_force_n'),
+                          ('true_x2_n_per_s', 'x2_force_rate_n_per_s'),
                           ('true_x3_n', 'x3_net_force_n')),
 }
 
@@ -142,7 +143,7 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
         got = rows[name]
         for k, vals in got.items():
             if k < n:
-                for (col, _f), v in zip(cols, vals):
+                for (col, _f), v in zip(cols, vals, strict=True):
                     getattr(data, col)[k] = v
         missing = n - len([k for k in got if k < n])
         if missing:

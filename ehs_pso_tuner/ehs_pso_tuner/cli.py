@@ -177,7 +177,8 @@ def cmd_design(a: argparse.Namespace) -> int:
     print('Bd =', d.bd.ravel())
     print('discrete Kalman gain L:', d.l_discrete.ravel())
     print('discrete error poles |z|:', np.round(np.abs(d.discrete_poles()), 6),
-          ' -> equivalent [rad/s]:', np.round(np.log(d.discrete_poles().astype(complex)) / period, 3))
+          ' -> equivalent [rad/s] (aliased at this rate):',
+          np.round(np.log(d.discrete_poles().astype(complex)) / period, 3))
     print('steady-state posterior std [N, N/s, N]:', np.sqrt(np.diag(d.p_post)))
     return 0
 
@@ -234,9 +235,10 @@ def cmd_tune(a: argparse.Namespace) -> int:
     else:
         from .evaluators import TwinEvaluator
         factory = TwinEvaluator
-    print(f'{"resuming" if a.resume else "tuning"} session {session} ({settings.backend}'
-          f'{", " + settings.deployment + f", {settings.workers} worker(s)" if settings.backend == "graph" else ""})',
-          file=sys.stderr, flush=True)
+    how = (f'graph, {settings.deployment}, {settings.workers} worker(s)'
+           if settings.backend == 'graph' else 'twin')
+    print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
+          flush=True)
     try:
         r = run_session(session, settings, factory, resume=bool(a.resume),
                         progress=_progress_printer())

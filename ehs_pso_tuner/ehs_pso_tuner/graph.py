@@ -22,12 +22,13 @@ import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
-from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LATCHED_QOS
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+
+from ehs_plant_sim import topics
+from ehs_plant_sim.ros_common import LATCHED_QOS
 
 from .bag_io import read_episode
 from .episode import EpisodeData, EpisodeSpec
@@ -237,7 +238,8 @@ class EpisodeRunner(Node):
                                      >= 1 for t, n in links.items()),
                          max(0.1, deadline - time.monotonic()), 'the loop topics to be matched')
         if self.count_publishers(topics.MEASUREMENT) > 1:
-            raise GraphError(f'more than one plant publishes {self.resolve_topic_name(topics.MEASUREMENT)}'
+            name = self.resolve_topic_name(topics.MEASUREMENT)
+            raise GraphError(f'more than one plant publishes {name}'
                              ': another graph runs in this ROS domain and namespace; use another '
                              '--namespace or ROS_DOMAIN_ID')
 
@@ -322,7 +324,7 @@ class EpisodeRunner(Node):
             res = self._call(self._rec_stop, StopRecording.Request(expected_samples=n,
                                                                    force=late))
             if res.success:
-                return dict(zip(res.topics, res.counts))
+                return dict(zip(res.topics, res.counts, strict=True))
             if late:
                 raise GraphError(f'recorder could not close the bag: {res.message}')
             self._executor.spin_once(timeout_sec=0.05)

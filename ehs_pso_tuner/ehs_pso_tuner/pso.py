@@ -94,7 +94,7 @@ class Swarm:
 
 
 class ParticleSwarm:
-    """Ask/tell PSO. ``ask()`` gives the positions of the current iteration; ``tell(f)`` moves on."""
+    """Ask/tell PSO: ``ask()`` gives this iteration's positions, ``tell(f)`` moves the swarm."""
 
     def __init__(self, settings: PsoSettings) -> None:
         self.settings = s = settings

@@ -10,13 +10,20 @@ from __future__ import annotations
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from ehs_interfaces.msg import (EpisodeStatus, GroundTruth, Measurement, Reference, State,
-                                ValveCommand)
+from ehs_interfaces.msg import (
+    EpisodeStatus,
+    GroundTruth,
+    Measurement,
+    Reference,
+    State,
+    ValveCommand,
+)
 from ehs_interfaces.srv import StartRecording, StopRecording
-from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS, Diagnostics, run_nodes, unmatched_links
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+
+from ehs_plant_sim import topics
+from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS, Diagnostics, run_nodes, unmatched_links
 
 from .bag_io import BagError, EpisodeBagWriter
 

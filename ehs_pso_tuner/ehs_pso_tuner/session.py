@@ -295,7 +295,7 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
             todo = [Candidate(len(log.entries) + k, it, p, tuple(float(v) for v in x[p]))
                     for k, p in enumerate(p for p in range(n) if (it, p) not in logged)]
 
-            def done(c: Candidate, o: Outcome) -> None:
+            def done(c: Candidate, o: Outcome, results: dict[int, float] = results) -> None:
                 nonlocal new
                 log.append(Candidate(len(log.entries), c.iteration, c.particle, c.gains), o)
                 results[c.particle] = o.fitness
@@ -326,8 +326,9 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
 
 def write_session_bag(session: Path, settings: TuningSettings) -> Path:
     """(Re)write log/ from evaluations.jsonl: one TuningEvaluation per evaluation + settings."""
-    from .bag_io import typestore
     from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from .bag_io import typestore
 
     entries = read_log(session)
     out = session / 'log'

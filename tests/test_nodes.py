@@ -63,10 +63,10 @@ def _spin_until(executor, cond, timeout_s: float = 10.0) -> None:
     assert cond(), 'timed out'
 
 
-@pytest.mark.parametrize('bad', [float('nan'), float('inf'), 1e12])
-def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
-    ns = '/hostile'
-    obs = ObserverNode(context=context, namespace=ns)
+def _observer_and_controller(context, ns: str, observer_overrides: list | None = None):  # noqa: ANN001, ANN202
+    """Observer and controller nodes with a probe node that feeds and watches them."""
+    obs = ObserverNode(context=context, namespace=ns,
+                       parameter_overrides=observer_overrides or [])
     ctl = ControllerNode(context=context, namespace=ns)
     probe = rclpy.create_node('probe', namespace=ns, context=context)
     ex = SingleThreadedExecutor(context=context)
@@ -77,6 +77,12 @@ def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
     pub = probe.create_publisher(Measurement, topics.MEASUREMENT, LOOP_QOS)
     probe.create_subscription(State, topics.STATE, states.append, LOOP_QOS)
     probe.create_subscription(ValveCommand, topics.VALVE_COMMAND, cmds.append, LOOP_QOS)
+    return obs, ctl, probe, ex, pub, states, cmds
+
+
+@pytest.mark.parametrize('bad', [float('nan'), float('inf'), 1e12])
+def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
+    obs, ctl, probe, ex, pub, states, cmds = _observer_and_controller(context, '/hostile')
     try:
         _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
         _spin_until(ex, lambda: ctl._pub_cmd.get_subscription_count() >= 1
@@ -126,20 +132,9 @@ def test_plant_holds_zero_volts_on_a_bad_command(context) -> None:
 
 def test_kalman_divergence_is_reported_and_the_valve_held_at_zero(context) -> None:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    ns = '/diverge'
-    obs = ObserverNode(context=context, namespace=ns, parameter_overrides=[
+    obs, ctl, probe, ex, pub, states, cmds = _observer_and_controller(context, '/diverge', [
         Parameter('mode', value='kalman'), Parameter('divergence_samples', value=20)])
-    ctl = ControllerNode(context=context, namespace=ns)
-    probe = rclpy.create_node('probe', namespace=ns, context=context)
-    ex = SingleThreadedExecutor(context=context)
-    for n in (obs, ctl, probe):
-        ex.add_node(n)
-    states: list[State] = []
-    cmds: list[ValveCommand] = []
     diags: list[DiagnosticArray] = []
-    pub = probe.create_publisher(Measurement, topics.MEASUREMENT, LOOP_QOS)
-    probe.create_subscription(State, topics.STATE, states.append, LOOP_QOS)
-    probe.create_subscription(ValveCommand, topics.VALVE_COMMAND, cmds.append, LOOP_QOS)
     probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
     try:
         _spin_until(ex, lambda: pub.get_subscription_count() >= 1

@@ -296,6 +296,18 @@ def cmd_score(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(a: argparse.Namespace) -> int:
+    """Write the paper's figures and a Markdown report for a session."""
+    from .report import ReportError, write_report
+    try:
+        path = write_report(Path(a.session))
+    except ReportError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    print(f'report: {path}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -344,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser('score', help='recompute fitness from a bag or a whole session')
     sc.add_argument('path')
     sc.set_defaults(func=cmd_score)
+    rp = sub.add_parser('report', help="a session's figures (the paper's Figs 5-10) and report")
+    rp.add_argument('session')
+    rp.set_defaults(func=cmd_report)
     pp = sub.add_parser('params', help='print the shared Table 1 parameter file')
     pp.set_defaults(func=cmd_params)
     return p

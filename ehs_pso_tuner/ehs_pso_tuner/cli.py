@@ -308,6 +308,36 @@ def cmd_report(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(a: argparse.Namespace) -> int:
+    """Publish a bag's messages at the recorded pace (or --rate times it), with clock."""
+    from .bag_io import BagError
+    from .graph import init_ros
+    from .replay import BagPlayer
+
+    init_ros()
+    topics = a.topics.split(',') if a.topics else None
+    try:
+        player = BagPlayer(Path(a.bag), rate=a.rate, topics=topics, start_s=a.start,
+                           namespace=a.namespace)
+    except BagError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    print(f'replaying {len(player.rows)} messages of {a.bag} on {len(player.pubs)} topics at '
+          f'{a.rate:g}x', file=sys.stderr)
+    try:
+        while True:
+            stats = player.play()
+            late = np.array(stats.lateness_s) * 1e6
+            print(f'published {stats.messages} messages in {stats.duration_s:.2f} s; lateness '
+                  f'median {np.median(late):.0f} us, p99 {np.percentile(late, 99):.0f} us')
+            if not a.loop:
+                return 0
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        player.destroy_node()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -356,6 +386,14 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser('score', help='recompute fitness from a bag or a whole session')
     sc.add_argument('path')
     sc.set_defaults(func=cmd_score)
+    pl = sub.add_parser('replay', help="play a bag back on its topics (like ros2 bag play --clock)")
+    pl.add_argument('bag')
+    pl.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
+    pl.add_argument('--topics', help='comma-separated topics to play (default all)')
+    pl.add_argument('--start', type=float, default=0.0, help='skip the first S seconds')
+    pl.add_argument('--loop', action='store_true', help='play again and again')
+    pl.add_argument('--namespace', default='', help='publish under this namespace')
+    pl.set_defaults(func=cmd_replay)
     rp = sub.add_parser('report', help="a session's figures (the paper's Figs 5-10) and report")
     rp.add_argument('session')
     rp.set_defaults(func=cmd_report)

@@ -1,0 +1,109 @@
+"""Play a bag back into a live graph at its recorded pace, like ``ros2 bag play --clock``.
+
+Every connection of the bag is published on its topic (made relative, so ``--namespace``
+applies) with its recorded type, as the recorded serialized bytes. ``clock`` is published
+from the bag when it holds one, otherwise from the messages' log times, so nodes with
+``use_sim_time`` follow it. Works for any rosbag2 MCAP bag whose types are known to this
+install (the project's, and the standard ones).
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from rclpy.node import Node
+from rosbags.highlevel import AnyReader
+from rosgraph_msgs.msg import Clock
+
+from .bag_io import BagError, typestore
+
+
+@dataclass
+class ReplayStats:
+    """What a replay did, and how late it published [s]."""
+
+    messages: int
+    lateness_s: list[float]
+    duration_s: float
+
+
+def message_class(msgtype: str) -> type:
+    """The Python class of ``pkg/msg/Name`` from this install."""
+    pkg, kind, name = msgtype.split('/')
+    try:
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+    except (ImportError, AttributeError):
+        raise BagError(f'message type {msgtype} is not installed here') from None
+
+
+def _load(path: Path, topics: list[str] | None, start_s: float) -> tuple[list, dict]:
+    if not (path / 'metadata.yaml').is_file():
+        raise BagError(f'{path} is not a rosbag2 directory (no metadata.yaml)')
+    try:
+        with AnyReader([path], default_typestore=typestore()) as reader:
+            conns = [c for c in reader.connections
+                     if topics is None or c.topic in topics or c.topic.lstrip('/') in topics]
+            if not conns:
+                raise BagError(f'{path} has none of the topics {topics}')
+            t0 = reader.start_time
+            rows = [(ts, c.topic, bytes(raw)) for c, ts, raw in reader.messages(conns)
+                    if ts >= t0 + start_s * 1e9]
+            types = {c.topic: c.msgtype for c in conns}
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds)
+        raise BagError(f'cannot read {path}: {exc}') from exc
+    rows.sort(key=lambda r: r[0])
+    return rows, types
+
+
+class BagPlayer(Node):
+    """A node that publishes a bag's messages at the recorded pace."""
+
+    def __init__(self, bag: Path, *, rate: float = 1.0, topics: list[str] | None = None,
+                 start_s: float = 0.0, namespace: str = '') -> None:
+        super().__init__('bag_player', namespace=namespace or '/')
+        if not rate > 0:
+            raise BagError(f'rate must be > 0, got {rate}')
+        self.rate = rate
+        self.rows, types = _load(bag, topics, start_s)
+        if not self.rows:
+            raise BagError(f'{bag} has no messages after {start_s:g} s')
+        self.pubs = {t: self.create_publisher(message_class(ty), t.lstrip('/'), 1000)
+                     for t, ty in types.items()}
+        self._has_clock = any(t.lstrip('/') == 'clock' for t in types)
+        self._clock_pub = None if self._has_clock else self.create_publisher(Clock, 'clock', 10)
+
+    def wait_for_subscribers(self, topic: str, count: int, timeout_s: float) -> bool:
+        """Wait (spinning nothing) until ``topic`` has ``count`` matched subscribers."""
+        pub = self.pubs.get(topic) or self.pubs.get('/' + topic.lstrip('/'))
+        deadline = time.monotonic() + timeout_s
+        while pub is not None and pub.get_subscription_count() < count:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def play(self) -> ReplayStats:
+        """Publish every message at its time; returns the lateness of each publication."""
+        t_bag0 = self.rows[0][0]
+        wall0 = time.perf_counter()
+        late = []
+        last_clock = -1
+        clock = Clock()
+        for ts, topic, raw in self.rows:
+            due = wall0 + (ts - t_bag0) * 1e-9 / self.rate
+            while True:
+                left = due - time.perf_counter()
+                if left <= 0:
+                    break
+                time.sleep(left - 0.0005 if left > 0.001 else 0)
+            if self._clock_pub is not None and ts != last_clock:
+                clock.clock.sec, clock.clock.nanosec = divmod(ts, 1_000_000_000)
+                self._clock_pub.publish(clock)
+                last_clock = ts
+            self.pubs[topic].publish(raw)
+            late.append(time.perf_counter() - due)
+        return ReplayStats(len(self.rows), late, time.perf_counter() - wall0)

@@ -1,0 +1,166 @@
+"""Replay into a live observer (offline re-estimation), and bags readable without this project."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rclpy.executors import SingleThreadedExecutor
+
+from ehs_controller.backstepping import Gains
+from ehs_plant_sim import topics
+from ehs_plant_sim.ros_common import LOOP_QOS
+from ehs_pso_tuner.bag_io import BagError, read_episode
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.graph import executable, shared_params_file
+from ehs_pso_tuner.replay import BagPlayer
+from ehs_pso_tuner.twin import run_twin
+from ehs_pso_tuner.twin_bag import write_twin_bag
+
+SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.3, noise=True, seed=4,
+                   mode='kalman')
+
+
+@pytest.fixture(scope='module')
+def kalman_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp('bags') / 'kalman'
+    write_twin_bag(run_twin(SPEC), path, SPEC)
+    return path
+
+
+def _reestimate(bag: Path, extra: list[str], ns: str) -> np.ndarray:
+    """Replay force and valve command into a fresh observer process; return its x2 per sample."""
+    from ehs_interfaces.msg import State
+    proc = subprocess.Popen([executable('ehs_observer', 'observer'), '--ros-args',
+                             '--params-file', shared_params_file(), '-p', 'mode:=kalman',
+                             *extra, '-r', f'__ns:={ns}'], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    node = rclpy.create_node('probe', namespace=ns)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    got: dict[int, float] = {}
+    node.create_subscription(State, topics.STATE,
+                             lambda m: got.setdefault(m.sample, m.x2_force_rate_n_per_s),
+                             LOOP_QOS)
+    player = BagPlayer(bag, topics=['/ehs/measurement', '/ehs/valve_command'], namespace=ns)
+    from ehs_interfaces.srv import Reset
+    reset = node.create_client(Reset, topics.OBSERVER_RESET)
+    try:
+        # The observer's own reset answers not_ready until its state publisher sees us and its
+        # subscriptions see the player: the handshake the episode runner uses too.
+        deadline = time.monotonic() + 60
+        while True:
+            assert time.monotonic() < deadline, 'observer never got ready'
+            assert proc.poll() is None
+            if reset.service_is_ready():
+                future = reset.call_async(Reset.Request(initial_force_n=0.0))
+                while not future.done() and time.monotonic() < deadline:
+                    ex.spin_once(timeout_sec=0.05)
+                if future.done() and future.result().success:
+                    break
+            ex.spin_once(timeout_sec=0.05)
+        stats = player.play()
+        n = SPEC.samples
+        while len(got) < n and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        assert stats.messages == 2 * n
+        return np.array([got[k] for k in range(n)])
+    finally:
+        player.destroy_node()
+        node.destroy_node()
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_replay_into_the_observer_reproduces_the_recorded_estimates(ros, kalman_bag: Path) -> None:
+    recorded = read_episode(kalman_bag)
+    same = _reestimate(kalman_bag, [], '/replay_same')
+    np.testing.assert_array_equal(same, recorded.x2_n_per_s)
+    other = _reestimate(kalman_bag, ['-p', 'process_noise_v:=0.3'], '/replay_other')
+    assert np.max(np.abs(other - recorded.x2_n_per_s)) > 1.0   # other settings, other estimate
+    err_same = np.sqrt(np.mean((same - recorded.true_x2_n_per_s)[100:] ** 2))
+    err_other = np.sqrt(np.mean((other - recorded.true_x2_n_per_s)[100:] ** 2))
+    assert np.isfinite(err_same) and np.isfinite(err_other)
+
+
+def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
+    player = BagPlayer(kalman_bag, topics=['/ehs/measurement'], rate=2.0, namespace='/pace')
+    try:
+        stats = player.play()
+    finally:
+        player.destroy_node()
+    assert stats.duration_s == pytest.approx(SPEC.duration_s / 2.0, abs=0.05)
+    assert np.median(stats.lateness_s) < 2e-3
+
+
+def test_replay_refuses_what_is_not_a_bag(ros, tmp_path: Path) -> None:
+    with pytest.raises(BagError, match='not a rosbag2 directory'):
+        BagPlayer(tmp_path)
+    (tmp_path / 'metadata.yaml').write_text('not: a bag')
+    with pytest.raises(BagError, match='cannot read'):
+        BagPlayer(tmp_path)
+
+
+def test_metadata_is_valid_rosbag2_metadata(kalman_bag: Path) -> None:
+    info = yaml.safe_load((kalman_bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['version'] == 9 and info['storage_identifier'] == 'mcap'
+    assert [Path(p).suffix for p in info['relative_file_paths']] == ['.mcap']
+    assert all((kalman_bag / p).is_file() for p in info['relative_file_paths'])
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in info['topics_with_message_count']}
+    assert counts['/ehs/measurement'] == SPEC.samples
+    assert info['message_count'] == sum(counts.values())
+    for t in info['topics_with_message_count']:
+        meta = t['topic_metadata']
+        assert meta['serialization_format'] == 'cdr' and '/msg/' in meta['type']
+        assert meta['type_description_hash'].startswith('RIHS01_')
+    assert info['duration']['nanoseconds'] == pytest.approx(SPEC.duration_s * 1e9)
+
+
+def test_custom_messages_decode_from_the_bag_alone(kalman_bag: Path) -> None:
+    """In a Python that cannot import ehs_interfaces, both readers decode from the schemas."""
+    code = '''
+import sys
+try:
+    import ehs_interfaces.msg
+    sys.exit('ehs_interfaces is importable: the test would prove nothing')
+except ImportError:
+    pass
+from pathlib import Path
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+bag = Path(sys.argv[1])
+with open(next(bag.glob('*.mcap')), 'rb') as f:
+    a = [m.force_n for _s, _c, _m, m in make_reader(f, decoder_factories=[DecoderFactory()])
+         .iter_decoded_messages(topics=['/ehs/measurement'])]
+with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+    conns = [c for c in r.connections if c.topic == '/ehs/state']
+    b = [r.deserialize(raw, c.msgtype).x3_net_force_n for c, _t, raw in r.messages(conns)]
+print(len(a), len(b), a[5], b[5])
+'''
+    env = {k: v for k, v in os.environ.items() if k not in ('PYTHONPATH', 'AMENT_PREFIX_PATH')}
+    out = subprocess.run([sys.executable, '-c', code, str(kalman_bag)], env=env,
+                         cwd=kalman_bag.parent, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    n_a, n_b, f5, x35 = out.stdout.split()
+    data = read_episode(kalman_bag)
+    assert int(n_a) == int(n_b) == SPEC.samples
+    assert float(f5) == data.force_n[5] and float(x35) == data.x3_n[5]
+
+
+def test_truncated_and_partial_bags_are_reported(tmp_path: Path, kalman_bag: Path) -> None:
+    import shutil
+    cut = tmp_path / 'cut'
+    shutil.copytree(kalman_bag, cut)
+    mcap = next(cut.glob('*.mcap'))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    with pytest.raises(BagError, match='cannot read'):
+        read_episode(cut)

@@ -338,6 +338,22 @@ def cmd_replay(a: argparse.Namespace) -> int:
         player.destroy_node()
 
 
+def cmd_reproduce(a: argparse.Namespace) -> int:
+    """The paper's experiment end to end (tune both modes, confirm on the graph, report)."""
+    from .reproduce import reproduce
+    from .session import SessionError
+    out = Path(a.out) if a.out else _default_bag('reproduce')
+    try:
+        path = reproduce(out, graph=a.graph, iterations=a.iterations, workers=a.workers,
+                         docs=Path(a.docs) if a.docs else None,
+                         log=lambda m: print(m, flush=True))
+    except SessionError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    print(f'report: {path}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -394,6 +410,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument('--loop', action='store_true', help='play again and again')
     pl.add_argument('--namespace', default='', help='publish under this namespace')
     pl.set_defaults(func=cmd_replay)
+    rr = sub.add_parser('reproduce', help="the paper's experiment: tune both modes, report")
+    rr.add_argument('--graph', action='store_true',
+                    help='tune over the graph (composed; ~15 min a mode) instead of the twin')
+    rr.add_argument('--iterations', type=int, default=250)
+    rr.add_argument('--workers', type=int, default=1, help='with --graph: graph instances')
+    rr.add_argument('--out', help='output directory (default bags/reproduce-...)')
+    rr.add_argument('--docs', help='also copy the reports (figures, no bags) here')
+    rr.set_defaults(func=cmd_reproduce)
     rp = sub.add_parser('report', help="a session's figures (the paper's Figs 5-10) and report")
     rp.add_argument('session')
     rp.set_defaults(func=cmd_report)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 import rclpy
 from ehs_interfaces.msg import Measurement, State, ValveCommand
@@ -174,3 +175,35 @@ def test_impossible_observer_design_is_refused_and_the_old_one_kept(context) -> 
         assert not obs.set_parameters([Parameter('mode', value='magic')])[0].successful
     finally:
         obs.destroy_node()
+
+
+def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
+    from ehs_interfaces.msg import EpisodeStatus
+    from ehs_interfaces.srv import StartEpisode
+
+    from ehs_plant_sim.ros_common import LATCHED_QOS
+    ns = '/realtime'
+    plant = PlantNode(context=context, namespace=ns, parameter_overrides=[
+        Parameter('clock_mode', value='realtime'), Parameter('noise', value=False)])
+    probe = rclpy.create_node('probe', namespace=ns, context=context)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(plant)
+    ex.add_node(probe)
+    got: list[Measurement] = []
+    status: list[EpisodeStatus] = []
+    probe.create_subscription(Measurement, topics.MEASUREMENT, got.append, LOOP_QOS)
+    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
+    try:
+        _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1)
+        t0 = time.monotonic()
+        res = plant._on_start(StartEpisode.Request(duration_s=0.2), StartEpisode.Response())
+        assert res.success and res.samples == 201
+        _spin_until(ex, lambda: any(s.status == EpisodeStatus.COMPLETED for s in status))
+        wall = time.monotonic() - t0
+        assert wall >= 0.19   # paced by the wall clock, not by the loop
+        assert len(got) == 201
+        stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got])
+        assert np.median(np.diff(stamps)) == pytest.approx(1e-3, rel=0.3)  # wall-clock stamps
+    finally:
+        plant.destroy_node()
+        probe.destroy_node()

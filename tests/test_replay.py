@@ -156,11 +156,29 @@ print(len(a), len(b), a[5], b[5])
     assert float(f5) == data.force_n[5] and float(x35) == data.x3_n[5]
 
 
-def test_truncated_and_partial_bags_are_reported(tmp_path: Path, kalman_bag: Path) -> None:
+def test_truncated_and_partial_bags_are_reported(tmp_path: Path) -> None:
+    """A recorder killed mid-write leaves no index: read up to the last complete chunk."""
     import shutil
-    cut = tmp_path / 'cut'
-    shutil.copytree(kalman_bag, cut)
-    mcap = next(cut.glob('*.mcap'))
-    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
-    with pytest.raises(BagError, match='cannot read'):
-        read_episode(cut)
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=2.0, mode='kalman')  # > one 1 MiB chunk
+    full = tmp_path / 'full'
+    write_twin_bag(run_twin(spec), full, spec)
+    mcap = next(full.glob('*.mcap'))
+    size = mcap.stat().st_size
+    assert size > 2**20
+    for fraction, readable in ((0.9, True), (0.3, False)):
+        cut = tmp_path / f'cut{fraction}'
+        shutil.copytree(full, cut)
+        part = next(cut.glob('*.mcap'))
+        part.write_bytes(part.read_bytes()[: int(size * fraction)])
+        if readable:
+            data = read_episode(cut)
+            assert 0 < len(data) < spec.samples
+            assert any('cut short' in n for n in data.notes)
+            np.testing.assert_array_equal(data.force_n, read_episode(full).force_n[:len(data)])
+        else:
+            with pytest.raises(BagError, match='cannot read'):
+                read_episode(cut)
+    (tmp_path / 'notabag').mkdir()
+    (tmp_path / 'notabag' / 'x.txt').write_text('hello')
+    with pytest.raises(BagError, match='not a rosbag2 directory'):
+        read_episode(tmp_path / 'notabag')

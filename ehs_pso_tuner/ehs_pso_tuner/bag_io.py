@@ -103,39 +103,87 @@ _COLUMNS = {
 }
 
 
+def _messages_rosbags(path: Path, wanted: dict[str, str]):  # noqa: ANN202 (generator)
+    """(graph topic, message) of a complete bag, through rosbags and the bag's own index."""
+    with AnyReader([path], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for conn, _ts, raw in reader.messages(connections=conns):
+            yield wanted[conn.topic], reader.deserialize(raw, conn.msgtype)
+
+
+def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
+    """The same from a bag cut short (no summary, a torn last chunk): mcap's stream reader
+    walks the records in file order, and every message before the tear is decoded."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    files = sorted(path.glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path} holds no .mcap file')
+    ts = typestore()
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    with files[0].open('rb') as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    topic, msgtype = channels[rec.channel_id]
+                    if topic in wanted:
+                        yield wanted[topic], ts.deserialize_cdr(rec.data, msgtype)
+        except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
+            notes.append(f'the bag was cut short ({type(exc).__name__}): read what it holds '
+                         'up to its last complete chunk')
+
+
 def read_episode(path: str | os.PathLike) -> EpisodeData:
     """Read an episode bag into per-sample arrays (first message per sample index wins).
 
     Raises :class:`BagError` if the path is not a readable bag or lacks the measurement or
-    reference topic; other missing samples stay NaN and are listed in ``notes``.
+    reference topic; other missing samples stay NaN and are listed in ``notes``. A bag whose
+    writer was killed (no index at the end) is read up to its last complete chunk.
     """
     path = Path(path)
-    if not (path / 'metadata.yaml').is_file():
+    if not (path / 'metadata.yaml').is_file() and not list(path.glob('*.mcap')):
         raise BagError(f'{path} is not a rosbag2 directory (no metadata.yaml)')
     rows: dict[str, dict[int, tuple]] = {t: {} for t in _COLUMNS}
     stamps: dict[int, int] = {}
+    notes: list[str] = []
+    wanted = {bag_topic(t): t for t in _COLUMNS}
+
+    def collect(messages) -> None:  # noqa: ANN001
+        for name, msg in messages:
+            k = int(msg.sample)
+            if k in rows[name]:
+                continue  # a retransmitted sample
+            rows[name][k] = tuple(getattr(msg, f) for _c, f in _COLUMNS[name])
+            if name == topics.MEASUREMENT:
+                stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
     try:
-        with AnyReader([path], default_typestore=typestore()) as reader:
-            wanted = {bag_topic(t): t for t in _COLUMNS}
-            conns = [c for c in reader.connections if c.topic in wanted]
-            for conn, _ts, raw in reader.messages(connections=conns):
-                name = wanted[conn.topic]
-                msg = reader.deserialize(raw, conn.msgtype)
-                k = int(msg.sample)
-                if k in rows[name]:
-                    continue  # a retransmitted sample
-                rows[name][k] = tuple(getattr(msg, f) for _c, f in _COLUMNS[name])
-                if name == topics.MEASUREMENT:
-                    stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    except BagError:
-        raise
-    except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds; report them as one)
-        raise BagError(f'cannot read {path}: {exc}') from exc
+        if not (path / 'metadata.yaml').is_file():
+            raise BagError('no metadata.yaml')
+        collect(_messages_rosbags(path, wanted))
+    except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds; fall back, then report)
+        for r in rows.values():
+            r.clear()
+        stamps.clear()
+        try:
+            collect(_messages_streamed(path, wanted, notes))
+        except BagError:
+            raise
+        except Exception as exc2:  # noqa: BLE001
+            raise BagError(f'cannot read {path}: {exc}; streaming it failed too: {exc2}') from exc
+        if not rows[topics.MEASUREMENT]:
+            raise BagError(f'cannot read {path}: {exc}') from exc
     for need in (topics.MEASUREMENT, topics.REFERENCE):
         if not rows[need]:
             raise BagError(f'{path} has no {bag_topic(need)} messages')
     n = max(rows[topics.MEASUREMENT]) + 1
     data = EpisodeData.empty(n)
+    data.notes.extend(notes)
     t0 = stamps.get(0, min(stamps.values()))
     for k, s in stamps.items():
         data.t_s[k] = (s - t0) * 1e-9

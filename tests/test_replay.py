@@ -4,21 +4,16 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
-from rclpy.executors import SingleThreadedExecutor
 
 from ehs_controller.backstepping import Gains
-from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LOOP_QOS
 from ehs_pso_tuner.bag_io import BagError, read_episode
 from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import executable, shared_params_file
+from ehs_pso_tuner.reestimate import reestimate
 from ehs_pso_tuner.replay import BagPlayer
 from ehs_pso_tuner.twin import run_twin
 from ehs_pso_tuner.twin_bag import write_twin_bag
@@ -34,59 +29,19 @@ def kalman_bag(tmp_path_factory) -> Path:
     return path
 
 
-def _reestimate(bag: Path, extra: list[str], ns: str) -> np.ndarray:
-    """Replay force and valve command into a fresh observer process; return its x2 per sample."""
-    from ehs_interfaces.msg import State
-    proc = subprocess.Popen([executable('ehs_observer', 'observer'), '--ros-args',
-                             '--params-file', shared_params_file(), '-p', 'mode:=kalman',
-                             *extra, '-r', f'__ns:={ns}'], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    node = rclpy.create_node('probe', namespace=ns)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    got: dict[int, float] = {}
-    node.create_subscription(State, topics.STATE,
-                             lambda m: got.setdefault(m.sample, m.x2_force_rate_n_per_s),
-                             LOOP_QOS)
-    player = BagPlayer(bag, topics=['/ehs/measurement', '/ehs/valve_command'], namespace=ns)
-    from ehs_interfaces.srv import Reset
-    reset = node.create_client(Reset, topics.OBSERVER_RESET)
-    try:
-        # The observer's own reset answers not_ready until its state publisher sees us and its
-        # subscriptions see the player: the handshake the episode runner uses too.
-        deadline = time.monotonic() + 60
-        while True:
-            assert time.monotonic() < deadline, 'observer never got ready'
-            assert proc.poll() is None
-            if reset.service_is_ready():
-                future = reset.call_async(Reset.Request(initial_force_n=0.0))
-                while not future.done() and time.monotonic() < deadline:
-                    ex.spin_once(timeout_sec=0.05)
-                if future.done() and future.result().success:
-                    break
-            ex.spin_once(timeout_sec=0.05)
-        stats = player.play()
-        n = SPEC.samples
-        while len(got) < n and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        assert stats.messages == 2 * n
-        return np.array([got[k] for k in range(n)])
-    finally:
-        player.destroy_node()
-        node.destroy_node()
-        proc.terminate()
-        proc.wait(10)
-
-
 def test_replay_into_the_observer_reproduces_the_recorded_estimates(ros, kalman_bag: Path) -> None:
     recorded = read_episode(kalman_bag)
-    same = _reestimate(kalman_bag, [], '/replay_same')
-    np.testing.assert_array_equal(same, recorded.x2_n_per_s)
-    other = _reestimate(kalman_bag, ['-p', 'process_noise_v:=0.3'], '/replay_other')
-    assert np.max(np.abs(other - recorded.x2_n_per_s)) > 1.0   # other settings, other estimate
-    err_same = np.sqrt(np.mean((same - recorded.true_x2_n_per_s)[100:] ** 2))
-    err_other = np.sqrt(np.mean((other - recorded.true_x2_n_per_s)[100:] ** 2))
-    assert np.isfinite(err_same) and np.isfinite(err_other)
+    same = reestimate(kalman_bag, ['mode:=kalman'], namespace='/replay_same')
+    np.testing.assert_array_equal(same.x2_n_per_s, recorded.x2_n_per_s)
+    np.testing.assert_array_equal(same.x3_n, recorded.x3_n)
+    assert same.rms_x2_new == same.rms_x2_recorded and same.against == 'ground truth'
+    other = reestimate(kalman_bag, ['mode:=kalman', 'process_noise_v:=0.3'],
+                       namespace='/replay_other')
+    assert np.max(np.abs(other.x2_n_per_s - recorded.x2_n_per_s)) > 1.0  # other settings
+    assert np.isfinite(other.rms_x2_new) and other.rms_x2_new != same.rms_x2_new
+    with pytest.raises(BagError, match='refused its settings'):
+        reestimate(kalman_bag, ['mode:=kalman', 'measurement_noise_n:=0.0'],
+                   namespace='/replay_bad')
 
 
 def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:

@@ -63,6 +63,8 @@ class ObserverOptions:
 class ObserverNode(Node):
     """Subscribes to measurements and valve commands, publishes states."""
 
+    KEEP_COMMANDS = 2000  # valve commands remembered for measurements that overtook them
+
     def __init__(self, **kwargs) -> None:
         super().__init__(topics.OBSERVER_NODE, **kwargs)
         self._plant = RecordParameters(self, PlantParameters())
@@ -79,9 +81,8 @@ class ObserverNode(Node):
         self.create_service(Reset, topics.OBSERVER_RESET, self._on_reset)
         self._out = State()
         self._last_sample = -1
-        self._cmd_sample = -1
-        self._cmd_voltage = 0.0
-        self._waiting: Measurement | None = None
+        self._commands: dict[int, float] = {}   # recent valve commands by sample [V]
+        self._waiting: dict[int, Measurement] = {}
         self._initial_force_n = 0.0
         self.counts = {'samples': 0, 'rejected': 0, 'repeated': 0, 'held_for_command': 0,
                        'diverged_samples': 0}
@@ -128,9 +129,9 @@ class ObserverNode(Node):
             return res
         self._initial_force_n = req.initial_force_n
         self.source.reset(req.initial_force_n)
-        self._last_sample = self._cmd_sample = -1
-        self._cmd_voltage = 0.0
-        self._waiting = None
+        self._last_sample = -1
+        self._commands.clear()
+        self._waiting.clear()
         self._diag.set(DiagnosticStatus.OK, 'ok')
         res.success = True
         res.message = f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
@@ -139,31 +140,40 @@ class ObserverNode(Node):
     # -- the loop ---------------------------------------------------------------------------
     def _on_command(self, c: ValveCommand) -> None:
         v = c.voltage_v
-        self._cmd_sample = c.sample
-        self._cmd_voltage = v if math.isfinite(v) and abs(v) < 1e6 else 0.0  # as the plant does
-        w = self._waiting
-        if w is not None and w.sample == c.sample + 1:
-            self._waiting = None
-            self._process(w)
+        # As the plant does: a bad command is 0 V at the valve.
+        self._commands[c.sample] = v if math.isfinite(v) and abs(v) < 1e6 else 0.0
+        if len(self._commands) > self.KEEP_COMMANDS:
+            del self._commands[min(self._commands)]
+        self._drain()
 
     def _on_measurement(self, m: Measurement) -> None:
         if m.sample == self._last_sample:
             self.counts['repeated'] += 1
             self._pub.publish(self._out)
             return
-        needs_command = isinstance(self.source, KalmanStates) and m.sample > 0
-        if needs_command and self._cmd_sample != m.sample - 1:
-            self.counts['held_for_command'] += 1
-            self._waiting = m
+        if isinstance(self.source, KalmanStates) and m.sample > 0:
+            # The command held since sample k-1 is needed: hold the measurement until it is
+            # here (lockstep never has more than one waiting; a replay may have several).
+            self._waiting[m.sample] = m
+            self.counts['held_for_command'] += int(m.sample - 1 not in self._commands)
+            self._drain()
             return
-        self._process(m)
+        self._process(m, 0.0)
 
-    def _process(self, m: Measurement) -> None:
+    def _drain(self) -> None:
+        """Process held measurements in sample order while their commands are known."""
+        while self._waiting:
+            k = min(self._waiting)
+            if k - 1 not in self._commands:
+                return
+            self._process(self._waiting.pop(k), self._commands[k - 1])
+
+    def _process(self, m: Measurement, voltage: float) -> None:
+        """Estimate and publish the states of one sample (``voltage``: command of k-1 [V])."""
         out = self._out
         self._last_sample = m.sample
         out.header = m.header
         out.sample = m.sample
-        voltage = self._cmd_voltage if m.sample > 0 else 0.0
         problem = reading_problem(m.force_n, m.p1_pa, m.p2_pa)
         if problem is not None:
             self.counts['rejected'] += 1

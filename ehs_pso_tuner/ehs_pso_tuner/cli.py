@@ -354,6 +354,25 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reestimate(a: argparse.Namespace) -> int:
+    """Replay an episode into an observer with other settings; compare the estimates."""
+    from .bag_io import BagError
+    from .graph import init_ros
+    from .reestimate import reestimate
+    init_ros()
+    overrides = [f'mode:={a.mode}', *(a.set or [])]
+    try:
+        r = reestimate(Path(a.bag), overrides, after_s=a.after)
+    except BagError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    print(f'{a.bag} re-estimated with {" ".join(overrides)}; RMS error against the '
+          f'{r.against} (t >= {a.after:g} s):')
+    print(f'  x2: new {r.rms_x2_new:10.2f} N/s   recorded {r.rms_x2_recorded:10.2f} N/s')
+    print(f'  x3: new {r.rms_x3_new:10.2f} N     recorded {r.rms_x3_recorded:10.2f} N')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -418,6 +437,14 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument('--out', help='output directory (default bags/reproduce-...)')
     rr.add_argument('--docs', help='also copy the reports (figures, no bags) here')
     rr.set_defaults(func=cmd_reproduce)
+    re_ = sub.add_parser('reestimate', help='replay an episode into an observer with other '
+                         'settings and compare its estimates')
+    re_.add_argument('bag')
+    re_.add_argument('--mode', default='kalman', choices=('kalman', 'measured'))
+    re_.add_argument('--set', action='append', metavar='NAME:=VALUE',
+                     help='observer parameter, e.g. process_noise_v:=0.1 (repeatable)')
+    re_.add_argument('--after', type=float, default=0.0, help='compare from this time on [s]')
+    re_.set_defaults(func=cmd_reestimate)
     rp = sub.add_parser('report', help="a session's figures (the paper's Figs 5-10) and report")
     rp.add_argument('session')
     rp.set_defaults(func=cmd_report)

@@ -309,15 +309,29 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
-    """Publish a bag's messages at the recorded pace (or --rate times it), with clock."""
+    """Publish a bag's messages at the recorded pace (or --rate times it), with clock.
+
+    A session plays as its sequence of episodes, each preceded by its TuningEvaluation on
+    ``ehs/tuning/evaluation``.
+    """
     from .bag_io import BagError
     from .graph import init_ros
-    from .replay import BagPlayer
+    from .replay import BagPlayer, play_session
 
     init_ros()
+    path = Path(a.bag)
     topics = a.topics.split(',') if a.topics else None
+    if (path / 'settings.json').exists():
+        try:
+            n = play_session(path, rate=a.rate, topics=topics, namespace=a.namespace,
+                             log=lambda m: print(m, flush=True))
+        except BagError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 1
+        print(f'replayed {n} episodes of {path}')
+        return 0
     try:
-        player = BagPlayer(Path(a.bag), rate=a.rate, topics=topics, start_s=a.start,
+        player = BagPlayer(path, rate=a.rate, topics=topics, start_s=a.start,
                            namespace=a.namespace)
     except BagError as exc:
         print(f'error: {exc}', file=sys.stderr)

@@ -107,3 +107,49 @@ class BagPlayer(Node):
             self.pubs[topic].publish(raw)
             late.append(time.perf_counter() - due)
         return ReplayStats(len(self.rows), late, time.perf_counter() - wall0)
+
+
+def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None = None,
+                 namespace: str = '', log=print) -> int:  # noqa: ANN001
+    """Play a session's episodes in evaluation order, each announced by its TuningEvaluation.
+
+    Episodes whose bag is missing or unreadable are skipped with a message; returns how many
+    were played.
+    """
+    from .session import read_log
+    entries = read_log(session)
+    if not entries:
+        raise BagError(f'{session} has no logged evaluations')
+    evaluations = {}
+    log_bag = session / 'log'
+    if (log_bag / 'metadata.yaml').exists():
+        for _ts, _topic, raw in _load(log_bag, ['/ehs/tuning/evaluation'], 0.0)[0]:
+            msg = typestore().deserialize_cdr(raw, 'ehs_interfaces/msg/TuningEvaluation')
+            evaluations[(msg.iteration, msg.particle)] = raw
+    from ehs_interfaces.msg import TuningEvaluation
+    node = Node('session_player', namespace=namespace or '/')
+    pub = node.create_publisher(TuningEvaluation, 'ehs/tuning/evaluation', 100)
+    played = 0
+    try:
+        for e in sorted(entries, key=lambda e: e.evaluation):
+            raw = evaluations.get((e.iteration, e.particle))
+            if raw is not None:
+                pub.publish(raw)
+            if not e.bag:
+                continue
+            try:
+                player = BagPlayer(session / e.bag, rate=rate, topics=topics,
+                                   namespace=namespace)
+            except BagError as exc:
+                log(f'skipping evaluation {e.evaluation}: {exc}')
+                continue
+            try:
+                player.play()
+                played += 1
+                log(f'played {e.bag} (iteration {e.iteration}, particle {e.particle}, '
+                    f'fitness {e.fitness:.3f})')
+            finally:
+                player.destroy_node()
+    finally:
+        node.destroy_node()
+    return played

@@ -1,6 +1,7 @@
 """What one episode is (its options) and what it produced (sampled arrays), without ROS."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -8,7 +9,7 @@ import numpy as np
 
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import ReferenceSignal
-from ehs_plant_sim.parameters import ParameterError, PlantParameters, SimulationSettings
+from ehs_plant_sim.parameters import ParameterError, SimulationSettings
 
 from .metrics import EpisodeMetrics, episode_metrics
 
@@ -48,7 +49,6 @@ class EpisodeSpec:
 
     def simulation(self, base: SimulationSettings | None = None) -> SimulationSettings:
         """Simulation settings with this episode's period, noise and seed."""
-        import dataclasses
         return dataclasses.replace(base or SimulationSettings(), period_s=self.period_s,
                                    noise=self.noise, seed=self.seed)
 
@@ -97,7 +97,3 @@ class EpisodeData:
     def __len__(self) -> int:
         return len(self.t_s)
 
-
-def plant_parameters() -> PlantParameters:
-    """The rig parameters episodes run with (Table 1)."""
-    return PlantParameters()

@@ -40,7 +40,6 @@ class RecorderNode(Node):
         super().__init__(topics.RECORDER_NODE, **kwargs)
         self._bag: EpisodeBagWriter | None = None
         self.bags_written = 0
-        self.dropped_outside = 0
         self._subs = {}
         for name, msgtype in _TYPES.items():
             qos = LATCHED_QOS if name == topics.EPISODE_STATUS else (

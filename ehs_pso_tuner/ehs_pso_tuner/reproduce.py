@@ -77,6 +77,14 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
     for mode, reference, g, gap in confirm:
         lines.append(f'| {mode}, {reference} | {g.itae_n_s2:.2f} | {g.rise_time_s:.3f} | '
                      f'{g.overshoot_pct:.2f} | {g.steady_state_error_n:.2f} | {gap:.1e} |')
+    lines += ['', 'Why the numbers differ from the paper (details in docs/tuning.md):', '',
+              '- At a 1 ms period the differentiated load cell (measured x2) carries tens of '
+              'kN/s of noise, so measured states give a chattering valve; the Kalman observer '
+              'does not, so here estimated states win by far (the paper: 1 % worse).',
+              '- The simulated plant is the very model the observer is built on: no model error.',
+              '- k2 and k3 end on their Table 2 upper bounds: the bounds stop the swarm.',
+              '- ITAE grows with the episode length and the noise floor (~8 T^2/2 N s^2 from '
+              '10 N of noise alone): 2 s episodes here, 9 s cycles on the rig.']
     lines += ['', 'Session reports (figures as in the paper):', '']
     for mode, _r, _w, report in rows:
         lines.append(f'- {mode}: [{report.relative_to(out)}]({report.relative_to(out)})')

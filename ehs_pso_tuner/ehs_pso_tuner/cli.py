@@ -360,7 +360,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     try:
         path = reproduce(out, graph=a.graph, iterations=a.iterations, workers=a.workers,
                          docs=Path(a.docs) if a.docs else None,
-                         log=lambda m: print(m, flush=True))
+                         log=lambda m: print(m, flush=True), progress=_progress_printer())
     except SessionError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2

@@ -23,7 +23,7 @@ from .twin import run_twin
 
 
 def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers: int = 1,
-              docs: Path | None = None, log=print) -> Path:  # noqa: ANN001
+              docs: Path | None = None, log=print, progress=None) -> Path:  # noqa: ANN001
     """Run everything into ``out``; returns the path of the combined report."""
     from .evaluators import GraphEvaluator, TwinEvaluator
     from .graph import init_ros, run_graph_episode
@@ -38,7 +38,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
         log(f'tuning {mode} states ({settings.backend}, 5 x {iterations}) into {session} ...')
         t0 = time.perf_counter()
         r = run_session(session, settings, GraphEvaluator if graph else TwinEvaluator,
-                        resume=(session / 'settings.json').exists())
+                        resume=(session / 'settings.json').exists(), progress=progress)
         wall = time.perf_counter() - t0
         log(f'  best {r.best_fitness:.3f} with k = {r.best_gains}, {r.evaluations} evaluations, '
             f'{wall:.0f} s')

@@ -145,7 +145,6 @@ class PlantNode(Node):
         if self._opts.value.clock_mode == 'lockstep':
             self._publish_sample()
         else:
-            self._rt_start = time.monotonic()
             self._publish_sample()
             self._rt_timer = self.create_timer(period, self._realtime_tick)
         return res

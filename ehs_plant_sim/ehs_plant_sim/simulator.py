@@ -109,11 +109,8 @@ class PlantSimulator:
 
     def truth(self) -> Truth:
         """Noise-free states at the current sample."""
-        p = self.params
         xp, vp, p1, p2, veff = (float(v) for v in self.x)
-        return Truth(xp, vp, p1, p2, p.spring_stiffness_n_per_m * xp,
-                     p.spring_stiffness_n_per_m * vp, p1 * p.area_head_m2 - p2 * p.area_rod_m2,
-                     veff)
+        return Truth(xp, vp, p1, p2, *self.true_states(), veff)
 
     def true_states(self) -> tuple[float, float, float]:
         """Noise-free (x1 [N], x2 [N/s], x3 [N]) at the current sample (cheaper than truth())."""

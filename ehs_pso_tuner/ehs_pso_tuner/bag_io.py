@@ -162,22 +162,26 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
             if name == topics.MEASUREMENT:
                 stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
-    try:
-        if not (path / 'metadata.yaml').is_file():
-            raise BagError('no metadata.yaml')
-        collect(_messages_rosbags(path, wanted))
-    except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds; fall back, then report)
-        for r in rows.values():
-            r.clear()
-        stamps.clear()
+    error: Exception | None = BagError('no metadata.yaml')
+    if (path / 'metadata.yaml').is_file():
+        try:
+            collect(_messages_rosbags(path, wanted))
+            error = None
+        except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds; fall back below)
+            error = exc
+            for r in rows.values():
+                r.clear()
+            stamps.clear()
+    if error is not None:  # no index (a killed writer) or no metadata: stream the file
         try:
             collect(_messages_streamed(path, wanted, notes))
         except BagError:
             raise
-        except Exception as exc2:  # noqa: BLE001
-            raise BagError(f'cannot read {path}: {exc}; streaming it failed too: {exc2}') from exc
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(f'cannot read {path}: {error}; streaming it failed too: '
+                           f'{exc}') from error
         if not rows[topics.MEASUREMENT]:
-            raise BagError(f'cannot read {path}: {exc}') from exc
+            raise BagError(f'cannot read {path}: {error}') from error
     for need in (topics.MEASUREMENT, topics.REFERENCE):
         if not rows[need]:
             raise BagError(f'{path} has no {bag_topic(need)} messages')

@@ -20,6 +20,8 @@ setup(
     entry_points={
         'console_scripts': [
             'plant_sim = ehs_plant_sim.plant_node:main',
+            'rig_bridge = ehs_plant_sim.bridge_node:main',
+            'sim_device = ehs_plant_sim.sim_device:main',
         ],
     },
 )

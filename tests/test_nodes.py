@@ -104,7 +104,12 @@ def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
             n.destroy_node()
 
 
-def test_plant_holds_zero_volts_on_a_bad_command(context) -> None:
+def test_a_bad_command_latches_a_fault_until_cleared(context) -> None:
+    from ehs_interfaces.msg import EpisodeStatus
+    from ehs_interfaces.srv import Reset, StartEpisode
+    from std_srvs.srv import Trigger
+
+    from ehs_plant_sim.ros_common import LATCHED_QOS
     ns = '/badcmd'
     plant = PlantNode(context=context, namespace=ns,
                       parameter_overrides=[Parameter('noise', value=False)])
@@ -113,19 +118,29 @@ def test_plant_holds_zero_volts_on_a_bad_command(context) -> None:
     ex.add_node(plant)
     ex.add_node(probe)
     got: list[Measurement] = []
+    status: list[EpisodeStatus] = []
     probe.create_subscription(Measurement, topics.MEASUREMENT, got.append, LOOP_QOS)
+    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
     pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
     try:
         _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1
                     and pub.get_subscription_count() >= 1)
-        from ehs_interfaces.srv import StartEpisode
-        plant._on_start(StartEpisode.Request(duration_s=0.003), StartEpisode.Response())
+        assert plant._on_start(StartEpisode.Request(duration_s=0.003),
+                               StartEpisode.Response()).success
         _spin_until(ex, lambda: len(got) >= 1)
         pub.publish(ValveCommand(sample=0, voltage_v=float('nan')))
-        _spin_until(ex, lambda: len(got) >= 2)
-        assert plant.counts['commands_rejected'] == 1
-        assert plant.sim.truth().valve_voltage_v == 0.0
-        assert got[1].force_n == pytest.approx(0.0, abs=1e-9)
+        _spin_until(ex, lambda: any(s.status == EpisodeStatus.FAILED for s in status))
+        assert 'safety' in status[-1].reason and 'nan' in status[-1].reason
+        assert plant.counts['commands_rejected'] == 1 and plant.sim.sample == 0
+        assert plant.supervisor.fault.kind == 'command'
+        # Latched: neither a reset nor a start is accepted until the fault is cleared.
+        res = plant._on_reset(Reset.Request(initial_force_n=0.0), Reset.Response())
+        assert not res.success and not res.not_ready and 'clear_fault' in res.message
+        assert not plant._on_start(StartEpisode.Request(duration_s=0.003),
+                                   StartEpisode.Response()).success
+        cleared = plant._on_clear_fault(Trigger.Request(), Trigger.Response())
+        assert cleared.success and 'nan' in cleared.message
+        assert plant._on_reset(Reset.Request(initial_force_n=0.0), Reset.Response()).success
     finally:
         plant.destroy_node()
         probe.destroy_node()
@@ -177,33 +192,73 @@ def test_impossible_observer_design_is_refused_and_the_old_one_kept(context) -> 
         obs.destroy_node()
 
 
-def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
+def _realtime_rig(context, ns: str, answer: bool, **params):  # noqa: ANN202
+    """A realtime plant and a probe that answers each sample with 0.5 V (if ``answer``)."""
     from ehs_interfaces.msg import EpisodeStatus
-    from ehs_interfaces.srv import StartEpisode
 
     from ehs_plant_sim.ros_common import LATCHED_QOS
-    ns = '/realtime'
     plant = PlantNode(context=context, namespace=ns, parameter_overrides=[
-        Parameter('clock_mode', value='realtime'), Parameter('noise', value=False)])
+        Parameter('clock_mode', value='realtime'), Parameter('noise', value=False),
+        *(Parameter(k, value=v) for k, v in params.items())])
     probe = rclpy.create_node('probe', namespace=ns, context=context)
     ex = SingleThreadedExecutor(context=context)
     ex.add_node(plant)
     ex.add_node(probe)
     got: list[Measurement] = []
     status: list[EpisodeStatus] = []
-    probe.create_subscription(Measurement, topics.MEASUREMENT, got.append, LOOP_QOS)
+    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+
+    def on_meas(m: Measurement) -> None:
+        got.append(m)
+        if answer:
+            pub.publish(ValveCommand(sample=m.sample, voltage_v=0.5))
+    probe.create_subscription(Measurement, topics.MEASUREMENT, on_meas, LOOP_QOS)
     probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
+    _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1
+                and pub.get_subscription_count() >= 1)
+    return plant, probe, ex, got, status
+
+
+def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
+    from ehs_interfaces.msg import EpisodeStatus
+    from ehs_interfaces.srv import StartEpisode
+    plant, probe, ex, got, status = _realtime_rig(
+        context, '/realtime', True, **{'safety.command_timeout_periods': 200})
     try:
-        _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1)
         t0 = time.monotonic()
         res = plant._on_start(StartEpisode.Request(duration_s=0.2), StartEpisode.Response())
         assert res.success and res.samples == 201
-        _spin_until(ex, lambda: any(s.status == EpisodeStatus.COMPLETED for s in status))
+        _spin_until(ex, lambda: any(s.status != EpisodeStatus.RUNNING for s in status))
+        assert status[-1].status == EpisodeStatus.COMPLETED, status[-1].reason
         wall = time.monotonic() - t0
         assert wall >= 0.19   # paced by the wall clock, not by the loop
         assert len(got) == 201
         stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got])
         assert np.median(np.diff(stamps)) == pytest.approx(1e-3, rel=0.3)  # wall-clock stamps
+        # The loop's latency is measured on every answered sample.
+        summary = plant.latency.summary()
+        assert summary['periods'] >= 190 and 0 < summary['latency_p50_ms'] < 100
+    finally:
+        plant.destroy_node()
+        probe.destroy_node()
+
+
+def test_realtime_command_watchdog_closes_the_valve(context) -> None:
+    from ehs_interfaces.msg import EpisodeStatus
+    from ehs_interfaces.srv import StartEpisode
+    plant, probe, ex, got, status = _realtime_rig(
+        context, '/rtwatchdog', False, **{'safety.command_timeout_periods': 30})
+    try:
+        t0 = time.monotonic()
+        assert plant._on_start(StartEpisode.Request(duration_s=2.0),
+                               StartEpisode.Response()).success
+        _spin_until(ex, lambda: any(s.status == EpisodeStatus.FAILED for s in status))
+        fault = plant.supervisor.fault
+        assert fault.kind == 'command_watchdog' and 'no valve command' in status[-1].reason
+        # Tripped after 30 periods of silence, well before the 2 s episode would end.
+        assert 0.030 <= fault.time_s - t0 < 0.5
+        assert plant._held_v == 0.0 and not plant._running
+        assert 25 <= len(got) < 500
     finally:
         plant.destroy_node()
         probe.destroy_node()

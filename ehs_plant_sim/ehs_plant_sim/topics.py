@@ -16,6 +16,7 @@ DIAGNOSTICS = 'diagnostics'
 
 PLANT_RESET = 'ehs/plant/reset'
 PLANT_START = 'ehs/plant/start_episode'
+PLANT_CLEAR_FAULT = 'ehs/plant/clear_fault'   # std_srvs/Trigger: unlatch a safety fault
 OBSERVER_RESET = 'ehs/observer/reset'
 CONTROLLER_RESET = 'ehs/controller/reset'
 RECORDER_START = 'ehs/recorder/start'
@@ -23,6 +24,7 @@ RECORDER_STOP = 'ehs/recorder/stop'
 
 # Node names (the controller's parameters live at <ns>/controller).
 PLANT_NODE = 'plant_sim'
+BRIDGE_NODE = 'rig_bridge'   # the hardware bridge: same topics and services as plant_sim
 OBSERVER_NODE = 'observer'
 CONTROLLER_NODE = 'controller'
 RECORDER_NODE = 'recorder'

@@ -13,6 +13,7 @@ from ehs_controller.reference import ReferenceSignal
 from ehs_observer.sources import make_source
 from ehs_plant_sim.model import ReducedModel
 from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
+from ehs_plant_sim.safety import SafetyLimits, Supervisor
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_plant_sim.topics import sample_time_ns
 
@@ -22,11 +23,17 @@ SAFE_HOLD = ControlOutput(0.0, 0.0, False)
 
 
 def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
-             base: SimulationSettings | None = None) -> EpisodeData:
-    """Run one episode in-process and return its samples (a plant fault ends it early)."""
+             base: SimulationSettings | None = None,
+             limits: SafetyLimits | None = None) -> EpisodeData:
+    """Run one episode in-process and return its samples.
+
+    A plant fault or a safety fault (the plant's supervisor, on simulated time) ends it early
+    with a note, where the graph's plant would end the episode as FAILED.
+    """
     params = params or PlantParameters()
     settings = spec.simulation(base)
     plant = PlantSimulator(params, settings)
+    supervisor = Supervisor(limits or SafetyLimits(), settings.period_s)
     observer = make_source(spec.mode, params, spec.period_s, spec.derivative_cutoff_hz)
     controller = BacksteppingController(ReducedModel.from_parameters(params), spec.gains,
                                         settings.voltage_limit_v)
@@ -42,6 +49,9 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
     for k in range(n):
         t = sample_time_ns(k, period) * 1e-9  # as the controller node computes it from stamps
         meas = plant.measure()
+        if not supervisor.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa, t):
+            notes.append(f'safety: {supervisor.fault.reason}')
+            break
         true_x1, true_x2, true_x3 = plant.true_states()
         st = observer.update(meas.force_n, meas.p1_pa, meas.p2_pa, voltage)
         ref = reference.at(t)
@@ -50,14 +60,17 @@ def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
         else:
             out = controller.compute(st.x1_force_n, st.x2_force_rate_n_per_s,
                                      st.x3_net_force_n, ref)
-        voltage = out.voltage_v
+        voltage = supervisor.command(out.voltage_v, t)
+        if not supervisor.ok:
+            notes.append(f'safety: {supervisor.fault.reason}')
+            break
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, ref.force_n, out.voltage_v,
                      true_x1, true_x2, true_x3))
         if k == n - 1:
             break
         try:
-            plant.advance(out.voltage_v)
+            plant.advance(voltage)
         except PlantFault as exc:
             notes.append(str(exc))
             break

@@ -1,0 +1,207 @@
+"""A simulated rig I/O box: the plant model behind the UDP protocol, in real time, on loopback.
+
+It does what the microcontroller of a real rig does: every period it samples force and both
+pressures and sends them, and it holds the latest authenticated valve command (zero-order
+hold, applied from the next period). Its own watchdog puts the valve at 0 V when no command
+comes for ``watchdog_s``: that is what holds the valve when the bridge process dies.
+For tests it can impair its own stream (drop, duplicate, swap, delay packets). No rclpy.
+
+Run it alone: ``python -m ehs_plant_sim.sim_device --key-file KEY`` (``--help`` for more).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+from . import rig_protocol as rp
+from .parameters import PlantParameters, SimulationSettings
+from .simulator import PlantFault, PlantSimulator
+
+DEVICE_ADDRESS = ('127.0.0.1', 47111)
+BRIDGE_ADDRESS = ('127.0.0.1', 47110)
+
+
+@dataclass(frozen=True)
+class Impairments:
+    """Deterministic faults on the device's own measurement stream (0 = off)."""
+
+    drop_every: int = 0       # never send every Nth measurement (lost)
+    duplicate_every: int = 0  # send every Nth measurement twice (duplicated)
+    swap_every: int = 0       # send every Nth measurement after the next one (out of order)
+    late_every: int = 0       # stamp every Nth measurement 5 periods in the past (late)
+
+
+class SimulatedDevice:
+    """The plant simulator behind the protocol; :meth:`run` blocks until :meth:`stop`."""
+
+    def __init__(self, key: bytes, bind: tuple[str, int] = DEVICE_ADDRESS,
+                 bridge: tuple[str, int] = BRIDGE_ADDRESS, watchdog_s: float = 0.02,
+                 params: PlantParameters | None = None,
+                 settings: SimulationSettings | None = None,
+                 impairments: Impairments = Impairments()) -> None:
+        self.sim = PlantSimulator(params or PlantParameters(), settings or SimulationSettings())
+        self.period_s = self.sim.settings.period_s
+        self.watchdog_s = watchdog_s
+        self.impairments = impairments
+        self._bridge = rp.check_endpoint(*bridge, 'bridge')
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(rp.check_endpoint(*bind, 'device'))
+        self._sock.setblocking(False)
+        self._filter = rp.PacketFilter(key, self._bridge, max_age_s=0.5)
+        self._sender = rp.Sender(key)
+        self._stop = threading.Event()
+        self.voltage_v = 0.0           # what the valve holds now [V]
+        self._command_v = 0.0
+        self._last_command_s = -math.inf
+        self._reset_done = False
+        self._watchdog_on = False
+        self._safe_hold_on = False
+        self._held: bytes | None = None
+        self.sample = 0
+        # (monotonic time [s], reason) each time the valve is put at 0 V by a safety path.
+        self.zero_events: list[tuple[float, str]] = []
+        self.plant_faults = 0
+        self.commands = 0
+
+    @property
+    def counters(self) -> rp.LinkCounters:
+        """What the device's receiver saw from the bridge."""
+        return self._filter.counters
+
+    def stop(self) -> None:
+        """Make :meth:`run` return after the current period."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Release the socket."""
+        self._sock.close()
+
+    def run(self, duration_s: float = math.inf) -> None:
+        """Sample, send and apply commands every period until stopped (or ``duration_s``)."""
+        start = next_tick = time.monotonic()
+        while not self._stop.is_set() and time.monotonic() - start < duration_s:
+            self.tick(time.monotonic())
+            next_tick += self.period_s
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -10 * self.period_s:
+                next_tick = time.monotonic()  # fell far behind (machine stalled): resync
+
+    def tick(self, now_s: float) -> None:
+        """One period: read commands, run the watchdog, advance the plant, send a sample."""
+        self._receive(now_s)
+        safe = self._last_command_s + self.watchdog_s < now_s
+        v = 0.0 if safe else self._command_v
+        if safe and not self._watchdog_on and self._last_command_s > -math.inf:
+            self.zero_events.append((now_s, 'device watchdog'))
+        self._watchdog_on = safe
+        self.voltage_v = v
+        try:
+            self.sim.advance(v)
+        except PlantFault:
+            self.plant_faults += 1  # the rig hit an end stop: rest it there and go on
+            self.sim.reset(0.0)
+        self.sample += 1
+        s = self.sim.measure()
+        flags = (rp.DEVICE_WATCHDOG if safe else 0) | (rp.RESET_DONE if self._reset_done else 0)
+        self._reset_done = False
+        self._send_measurement(now_s, s.force_n, s.p1_pa, s.p2_pa, flags)
+
+    def _receive(self, now_s: float) -> None:
+        while True:
+            try:
+                data, source = self._sock.recvfrom(2048)
+            except BlockingIOError:
+                return
+            except OSError:
+                return  # e.g. ICMP port unreachable reported on a connected path
+            p = self._filter.accept(data, source, time.monotonic_ns())
+            if p is None:
+                continue
+            if p.kind == rp.COMMAND:
+                self.commands += 1
+                v = p.a if math.isfinite(p.a) else 0.0
+                limit = self.sim.settings.voltage_limit_v
+                self._command_v = min(max(v, -limit), limit)
+                self._last_command_s = now_s
+                hold = bool(p.flags & rp.SAFE_HOLD)
+                if hold and not self._safe_hold_on:
+                    self.zero_events.append((now_s, 'bridge safe hold'))
+                self._safe_hold_on = hold
+            elif p.kind == rp.HEARTBEAT:
+                self._command_v, self._last_command_s = 0.0, now_s
+            elif p.kind == rp.RESET and math.isfinite(p.a) and \
+                    abs(p.a) < self.sim.params.max_force_n:
+                self.sim.reset(p.a)
+                self._command_v = self.voltage_v = 0.0
+                self._reset_done = True
+
+    def _send_measurement(self, now_s: float, force: float, p1: float, p2: float,
+                          flags: int) -> None:
+        imp, k = self.impairments, self.sample
+        stamp = time.monotonic_ns()
+        if imp.late_every and k % imp.late_every == 0:
+            stamp -= int(5 * self.period_s * 1e9)
+        data = self._sender.packet(rp.MEASUREMENT, stamp, k, force, p1, p2, self.voltage_v,
+                                   flags)
+        if imp.drop_every and k % imp.drop_every == 0:
+            return
+        if imp.swap_every and k % imp.swap_every == 0:
+            self._held = data
+            return
+        self._sendto(data)
+        if imp.duplicate_every and k % imp.duplicate_every == 0:
+            self._sendto(data)
+        if self._held is not None:
+            self._sendto(self._held)
+            self._held = None
+
+    def _sendto(self, data: bytes) -> None:
+        try:
+            self._sock.sendto(data, self._bridge)
+        except OSError:
+            pass  # nobody listens yet: a UDP box keeps sending regardless
+
+
+def _endpoint(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(':')
+    return host, int(port)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_plant_sim sim_device --key-file KEY``."""
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--key-file', required=True, help='shared HMAC key (chmod 600)')
+    ap.add_argument('--bind', default='%s:%d' % DEVICE_ADDRESS, help='device address HOST:PORT')
+    ap.add_argument('--bridge', default='%s:%d' % BRIDGE_ADDRESS, help='bridge address HOST:PORT')
+    ap.add_argument('--watchdog-ms', type=float, default=20.0,
+                    help='0 V after this long without a command [ms]')
+    ap.add_argument('--noise', action=argparse.BooleanOptionalAction, default=True)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
+    args = ap.parse_args(argv)
+    try:
+        key = rp.load_key(args.key_file)
+        dev = SimulatedDevice(key, _endpoint(args.bind), _endpoint(args.bridge),
+                              args.watchdog_ms * 1e-3,
+                              settings=SimulationSettings(noise=args.noise, seed=args.seed))
+    except (rp.ProtocolError, OSError, ValueError) as exc:
+        raise SystemExit(f'error: {exc}') from None
+    dev.sim.reset(args.initial_force)
+    print(f'simulated device on {args.bind}, bridge {args.bridge}, watchdog '
+          f'{args.watchdog_ms:g} ms', flush=True)
+    try:
+        dev.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        dev.close()
+
+
+if __name__ == '__main__':
+    main()

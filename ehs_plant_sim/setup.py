@@ -15,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='EHS maintainers',
     maintainer_email='ehs@example.org',
-    description='Simulated electro-hydraulic force rig (eqs 1-5, Table 1) and the shared physical parameters.',
+    description=('Simulated electro-hydraulic force rig (eqs 1-5, Table 1), the hardware '
+                 'bridge and its safety supervisor, and the shared physical parameters.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

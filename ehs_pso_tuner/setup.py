@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'recorder = ehs_pso_tuner.recorder_node:main',
             'composed_graph = ehs_pso_tuner.composed:main',
+            'loop_graph = ehs_pso_tuner.composed:loop_main',
             'ehs = ehs_pso_tuner.cli:main',
         ],
     },

@@ -1,4 +1,4 @@
-"""ROS node that bridges the graph to a real rig's I/O over the UDP protocol of :mod:`.rig_protocol`.
+"""ROS node bridging the graph to a real rig's I/O over the UDP protocol of :mod:`.rig_protocol`.
 
 Same topics, services and parameters as ``plant_sim`` in ``realtime`` mode (it has no ground
 truth). The device sets the pace: each fresh, authentic measurement packet becomes one
@@ -94,7 +94,7 @@ class BridgeNode(RigNode):
         self._sender = rp.Sender(key)
         self._last_heard = -math.inf
         self._awaiting_reset = False
-        self._pending: tuple[int, int, float] | None = None  # (sample, device ref, time [s])
+        self._pending: tuple[int, int] | None = None  # (sample, device's sample counter)
         self._answered = -1
         self.counts.update({'commands_rejected': 0, 'device_watchdog_reports': 0,
                             'packets_sent': 0})
@@ -188,12 +188,11 @@ class BridgeNode(RigNode):
         if not self._running:
             return
         k = self._episode_samples
-        if self._pending is not None and self._answered < self._pending[0]:
-            self.latency.miss()  # the previous sample got no command before this one came
         if not self.supervisor.measurement(k, p.a, p.b, p.c, now):
             self._fault_detected()
             return
-        self._pending = (k, p.ref, now)
+        self._pending = (k, p.ref)
+        self.latency.sent(k, now)
         self._publish_measurement(k, self.get_clock().now().nanoseconds, p.a, p.b, p.c)
         if self._episode_samples >= self._samples:
             self._finish(EpisodeStatus.COMPLETED, '')
@@ -207,13 +206,16 @@ class BridgeNode(RigNode):
                 self._fault_detected()
                 return
             pending = self._pending
+            if self._running:
+                self.latency.answered(msg.sample, now)
             if not self._running or pending is None or msg.sample != pending[0] \
                     or msg.sample <= self._answered:
+                # Late (a newer sample is out) or repeated: never sent, the valve would get
+                # a command computed from stale data.
                 self.counts['commands_unexpected'] += 1
                 return
             self._answered = msg.sample
             self._send(v, pending[1])
-            self.latency.add(time.monotonic() - pending[2])
             self.counts['commands_applied'] += 1
 
 

@@ -6,8 +6,9 @@ Clock modes:
   valve command that answers that sample, integrates one period, and publishes the next.
   Deterministic and as fast as the graph can turn around. A command that does not come
   within ``command_timeout_s`` (wall time) ends the episode as FAILED, naming the sample.
-- ``realtime``: steps on a wall-clock timer at the period with the latest command, as a
-  hardware bridge would; a command older than ``stale_periods`` periods is replaced by 0 V,
+- ``realtime``: steps on the wall clock at the period with the latest command, as a
+  hardware bridge would (a thread of its own sleeps to each deadline: an rclpy timer at 1 kHz
+  costs a core and fires late); a command older than ``stale_periods`` periods is replaced by 0 V,
   and the supervisor's watchdogs are armed. The measurement-to-command latency and the missed
   deadlines (no command for a sample before the next tick) are reported on ``diagnostics``.
 
@@ -15,8 +16,8 @@ The rig side of the contract (services, safety supervisor) is :class:`~.rig_node
 """
 from __future__ import annotations
 
-import math
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -61,11 +62,10 @@ class PlantNode(RigNode):
         self._last_sent = 0.0
         self._held_v = 0.0
         self._held_sample = -1
-        self._answered = -1  # realtime: the last sample a command answered
         self.counts.update({'commands_rejected': 0, 'retransmits': 0})
         self._truth = GroundTruth()
         self.create_timer(0.05, self._watchdog)
-        self._rt_timer = None
+        self._rt_thread: threading.Thread | None = None
 
     @property
     def _realtime(self) -> bool:
@@ -90,7 +90,7 @@ class PlantNode(RigNode):
 
     def _reset_rig(self, initial_force_n: float) -> str | None:
         self.sim.reset(initial_force_n)
-        self._held_v, self._held_sample, self._answered = 0.0, -1, -1
+        self._held_v, self._held_sample = 0.0, -1
         return None
 
     def _begin(self) -> None:
@@ -99,13 +99,20 @@ class PlantNode(RigNode):
         if not self._publish_sample():
             return
         if self._realtime:
-            self._rt_timer = self.create_timer(self.sim.settings.period_s, self._realtime_tick)
+            self._rt_thread = threading.Thread(target=self._realtime_loop, name='rt-clock',
+                                               daemon=True)
+            self._rt_thread.start()
 
     def _valve_zero(self) -> None:
         self._held_v = 0.0
-        if self._rt_timer is not None:
-            self.destroy_timer(self._rt_timer)
-            self._rt_timer = None
+
+    def destroy_node(self) -> None:
+        """Stop the realtime clock first."""
+        with self._lock:
+            self._running = False
+        if self._rt_thread is not None and self._rt_thread is not threading.current_thread():
+            self._rt_thread.join(1.0)
+        super().destroy_node()
 
     # -- the loop ---------------------------------------------------------------------------
     def _publish_sample(self) -> bool:
@@ -128,9 +135,15 @@ class PlantNode(RigNode):
             g.sample = k
             self._pub_truth.publish(g)
         self._pending_since = self._last_sent = now
+        if self._realtime:
+            self.latency.sent(k, now)
         return True
 
     def _on_command(self, msg: ValveCommand) -> None:
+        with self._lock:
+            self._command(msg)
+
+    def _command(self, msg: ValveCommand) -> None:
         now = time.monotonic()
         v = self.supervisor.command(msg.voltage_v, now)
         if not self.supervisor.ok:
@@ -138,9 +151,8 @@ class PlantNode(RigNode):
             self._fault_detected()
             return
         if self._realtime:
-            if self._running and msg.sample == self.sim.sample and msg.sample > self._answered:
-                self.latency.add(now - self._pending_since)
-                self._answered = msg.sample
+            if self._running:
+                self.latency.answered(msg.sample, now)
             self._held_v, self._held_sample = v, msg.sample
             self.counts['commands_applied'] += 1
             return
@@ -158,14 +170,23 @@ class PlantNode(RigNode):
             return
         self._publish_sample()
 
+    def _realtime_loop(self) -> None:
+        period = self.sim.settings.period_s
+        deadline = time.monotonic()
+        while self._running:
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            with self._lock:
+                if not self._running:
+                    return
+                self._realtime_tick()
+
     def _realtime_tick(self) -> None:
-        if not self._running:
-            return
         if self.supervisor.watchdog(time.monotonic()) is not None:
             self._fault_detected()
             return
-        if self._answered < self.sim.sample:
-            self.latency.miss()  # no command for the last sample before this tick
         stale = self.sim.sample - self._held_sample > self._opts.value.stale_periods
         try:
             self.sim.advance(0.0 if stale else self._held_v)

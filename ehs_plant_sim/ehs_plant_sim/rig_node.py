@@ -112,18 +112,18 @@ class RigNode(Node):
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         # Checked before anything changes: a refused reset (NaN is the runner's probe) is
-        # harmless even when it arrives during an episode.
+        # harmless even when it arrives during an episode. A latched fault is named first.
         f0 = req.initial_force_n
         limit = self._params.value.max_force_n
-        if not (math.isfinite(f0) and abs(f0) < limit):
-            res.success = False
-            res.message = f'initial force {f0} N refused (need |F| < {limit:g} N)'
-            return res
         with self._lock:
             if self.supervisor.fault is not None:
                 res.success = False
                 res.message = (f'safety fault latched ({self.supervisor.fault.reason}): call '
                                f'{self.resolve_service_name(topics.PLANT_CLEAR_FAULT)} first')
+                return res
+            if not (math.isfinite(f0) and abs(f0) < limit):
+                res.success = False
+                res.message = f'initial force {f0} N refused (need |F| < {limit:g} N)'
                 return res
             waiting = self._extra_links(bool(req.expect_recorder))
             if waiting:

@@ -6,7 +6,8 @@ One datagram is one packet of 120 bytes, little-endian, SI units::
      0     4   magic          b'EHS1'
      4     1   version        1
      5     1   kind           1 MEASUREMENT (device->bridge), 2 COMMAND (bridge->device),
-                              3 HEARTBEAT (either way, keeps the link alive), 4 RESET (bridge->device)
+                              3 HEARTBEAT (either way: link alive, 0 V),
+                              4 RESET (bridge->device)
      6     2   flags          bit 0 SAFE_HOLD: 0 V by the bridge's supervisor
                               bit 1 DEVICE_WATCHDOG: the device holds 0 V, no command in time
                               bit 2 RESET_DONE: first measurement after a RESET

@@ -186,13 +186,33 @@ def make_executor(context: Any = None) -> Any:
     return EventsExecutor(context=context)
 
 
+def apply_process_priority() -> str | None:
+    """Scheduling asked for through the environment, before any thread starts; or why not.
+
+    ``EHS_RT_PRIORITY=N`` (1..99): SCHED_FIFO at priority N for this process's threads (the
+    realtime loop's processes; needs CAP_SYS_NICE or an rtprio limit). ``EHS_NICE=N``: a
+    lower priority (the recorder, which is not on the loop's critical path).
+    """
+    try:
+        if (prio := int(os.environ.get('EHS_RT_PRIORITY', '0'))) > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        if (nice := int(os.environ.get('EHS_NICE', '0'))) != 0:
+            os.nice(nice)
+    except (OSError, ValueError) as exc:
+        return f'scheduling from EHS_RT_PRIORITY/EHS_NICE refused: {exc}'
+    return None
+
+
 def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None) -> int:
     """Create nodes in this process and spin them until shutdown (Jazzy idiom)."""
+    refused = apply_process_priority()
     rclpy.init(args=args)
     nodes: list[Node] = []
     code = 0
     try:
         nodes = [f() for f in factories]
+        if refused:
+            nodes[0].get_logger().warning(refused)
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)

@@ -197,44 +197,60 @@ class Supervisor:
 
 
 class LoopLatency:
-    """Measurement-to-command latency of a real-time loop over the last ``window`` periods.
+    """Measurement-to-command latency of a real-time loop, and its missed deadlines.
 
-    A command that comes more than one period after its measurement misses its deadline: the
-    valve holds the previous command for a whole extra period.
+    :meth:`sent` when sample k goes out, :meth:`answered` when its command arrives. A sample
+    whose command comes more than one period after it (or never) misses its deadline: the
+    valve holds the previous command for a whole extra period. Latencies are kept over the
+    last ``window`` answered samples; the miss count over every sample since :meth:`reset`.
     """
+
+    RING = 1024  # samples remembered for matching late commands
 
     def __init__(self, period_s: float, window: int = 10_000) -> None:
         self.period_s = period_s
         self._values = np.zeros(window)
-        self._n = 0
-        self.misses = 0
-        self.total = 0
-
-    def add(self, latency_s: float) -> None:
-        """Record one measurement-to-command latency [s]."""
-        self._values[self._n % len(self._values)] = latency_s
-        self._n += 1
-        self.total += 1
-        if latency_s > self.period_s:
-            self.misses += 1
-
-    def miss(self) -> None:
-        """Record a period whose command never came."""
-        self.total += 1
-        self.misses += 1
+        self._sent_k = [-1] * self.RING
+        self._sent_t = [0.0] * self.RING
+        self.reset()
 
     def reset(self) -> None:
         """Forget every value (a new episode)."""
-        self._n = self.misses = self.total = 0
+        self._n = self.total = self.on_time = 0
+        self._sent_k = [-1] * self.RING
+
+    def sent(self, sample: int, now_s: float) -> None:
+        """Sample ``sample`` went out at ``now_s`` [s]."""
+        i = sample % self.RING
+        self._sent_k[i], self._sent_t[i] = sample, now_s
+        self.total += 1
+
+    def answered(self, sample: int, now_s: float) -> float | None:
+        """The command for ``sample`` arrived; its latency [s], or None if unknown or repeated."""
+        i = sample % self.RING
+        if self._sent_k[i] != sample:
+            return None
+        self._sent_k[i] = -1
+        latency = now_s - self._sent_t[i]
+        self._values[self._n % len(self._values)] = latency
+        self._n += 1
+        self.on_time += latency <= self.period_s
+        return latency
+
+    @property
+    def misses(self) -> int:
+        """Samples without a command within one period (the newest one not counted yet)."""
+        return max(0, self.total - 1 - self.on_time)
 
     def summary(self) -> dict[str, float]:
         """p50/p99/max latency [ms] over the window and misses per 10 000 periods."""
         v = self._values[:min(self._n, len(self._values))]
         if len(v) == 0:
             return {'latency_p50_ms': math.nan, 'latency_p99_ms': math.nan,
-                    'latency_max_ms': math.nan, 'misses_per_10k': math.nan, 'periods': 0}
+                    'latency_max_ms': math.nan, 'misses_per_10k': math.nan,
+                    'periods': self.total}
         p50, p99 = np.percentile(v, [50, 99]) * 1e3
         return {'latency_p50_ms': float(p50), 'latency_p99_ms': float(p99),
                 'latency_max_ms': float(v.max() * 1e3),
-                'misses_per_10k': 1e4 * self.misses / max(self.total, 1),
+                'misses_per_10k': 1e4 * self.misses / max(self.total - 1, 1),
                 'periods': self.total}

@@ -84,6 +84,10 @@ class PlantSimulator:
         self.sample = 0
         self._noise = SensorNoise(settings.seed, 0.0, 0.0, False)
         self.reset(0.0)
+        # Load the compiled integrator now, not at the first sample: a realtime loop would
+        # stall for its first period by the ~0.3 s this takes.
+        rk4_advance(self.x.copy(), 0.0, self._coeffs, self._lag, self._orifice, self._dt, 1,
+                    self._stroke)
 
     @property
     def time_s(self) -> float:

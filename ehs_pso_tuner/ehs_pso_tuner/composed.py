@@ -1,7 +1,10 @@
-"""All nodes of the graph in one process under the events executor (same topics and bags).
+"""Nodes of the graph composed into one process under the events executor (same topics, bags).
 
 DDS still carries every message, but between nodes of one process a round trip costs ~30 us
-instead of ~500 us between processes, so the lockstep loop runs several times faster.
+instead of ~500 us between processes. ``composed_graph`` holds every node (the lockstep loop
+runs several times faster); ``loop_graph`` holds the observer and the controller only, so the
+rig (simulator or bridge, with the safety supervisor) and the recorder stay processes of their
+own: two process hops per sample instead of three, for the realtime loop.
 """
 from __future__ import annotations
 
@@ -18,3 +21,8 @@ from .recorder_node import RecorderNode
 def main(args: list[str] | None = None) -> None:
     """Entry point: ``ros2 run ehs_pso_tuner composed_graph``."""
     sys.exit(run_nodes([PlantNode, ObserverNode, ControllerNode, RecorderNode], args))
+
+
+def loop_main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_pso_tuner loop_graph`` (observer + controller)."""
+    sys.exit(run_nodes([ObserverNode, ControllerNode], args))

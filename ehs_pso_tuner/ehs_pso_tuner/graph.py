@@ -2,7 +2,8 @@
 
 Deployments: ``separate`` (one process per node, as ``ros2 run`` starts them; how a rig runs)
 and ``composed`` (all nodes in one process under the events executor). Either way the same
-node classes, topics and bags. :class:`EpisodeRunner` is a node of its own in the calling
+node classes, topics and bags. The rig is the simulator (``lockstep`` or ``realtime``) or the
+hardware bridge with a simulated device process behind the UDP protocol (``rig='bridge'``). :class:`EpisodeRunner` is a node of its own in the calling
 process: it waits for discovery, sets gains through the controller's parameter service,
 resets the nodes, records the episode and waits for the plant to say it is over.
 """
@@ -20,8 +21,10 @@ from pathlib import Path
 import rclpy
 import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from diagnostic_msgs.msg import DiagnosticArray
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
+from std_srvs.srv import Trigger
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
@@ -41,8 +44,10 @@ NODES = {  # node name -> (package, executable)
 }
 
 
-# separate: one process per node (as ros2 run starts them); composed: every node in one.
-DEPLOYMENTS = ('separate', 'composed')
+# separate: one process per node (as ros2 run starts them); composed: every node in one;
+# loop: observer and controller in one process, the rig and the recorder in their own.
+DEPLOYMENTS = ('separate', 'composed', 'loop')
+RIGS = ('sim', 'bridge')
 
 
 class GraphError(RuntimeError):
@@ -73,12 +78,12 @@ def shared_params_file() -> str:
     return str(Path(get_package_share_directory('ehs_plant_sim')) / 'config' / 'ehs_params.yaml')
 
 
-def episode_params(spec: EpisodeSpec) -> dict:
+def episode_params(spec: EpisodeSpec, plant_node: str = topics.PLANT_NODE) -> dict:
     """``ros__parameters`` for the graph's nodes that carry this episode's options."""
     g = spec.gains
     return {
         '/**': {'ros__parameters': {'period_s': spec.period_s}},
-        f'/**/{topics.PLANT_NODE}': {'ros__parameters': {'noise': spec.noise, 'seed': spec.seed}},
+        f'/**/{plant_node}': {'ros__parameters': {'noise': spec.noise, 'seed': spec.seed}},
         f'/**/{topics.OBSERVER_NODE}': {'ros__parameters': {
             'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)}},
         f'/**/{topics.CONTROLLER_NODE}': {'ros__parameters': {
@@ -87,32 +92,102 @@ def episode_params(spec: EpisodeSpec) -> dict:
     }
 
 
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nobody uses now."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
 @dataclass
 class GraphProcesses:
-    """The node processes of one graph instance."""
+    """The node processes of one graph instance.
+
+    ``rig='bridge'`` starts the hardware bridge and a simulated device process behind it
+    (loopback UDP, a fresh key in the log directory); ``clock_mode`` applies to the simulator.
+    ``params`` adds ``ros__parameters`` per node name; ``device_args`` go to ``sim_device``.
+    """
 
     namespace: str = ''
     deployment: str = 'separate'
+    rig: str = 'sim'
+    clock_mode: str = 'lockstep'
+    params: dict[str, dict] = field(default_factory=dict)
+    device_args: list[str] = field(default_factory=list)
+    rt_priority: int = 0  # SCHED_FIFO priority for the rig and loop processes (0: off)
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
+
+    @property
+    def plant_node(self) -> str:
+        """Name of the node on the rig side of the contract."""
+        return topics.BRIDGE_NODE if self.rig == 'bridge' else topics.PLANT_NODE
+
+    @property
+    def ground_truth(self) -> bool:
+        """Only a simulator knows the true states."""
+        return self.rig == 'sim'
 
     def start(self, spec: EpisodeSpec) -> None:
         """Start every node with the shared parameter file and this episode's options."""
         if self.deployment not in DEPLOYMENTS:
-            raise GraphError(f"deployment must be 'separate' or 'composed', got {self.deployment}")
+            raise GraphError(f'deployment must be one of {", ".join(DEPLOYMENTS)}, got '
+                             f'{self.deployment}')
+        if self.rig not in RIGS:
+            raise GraphError(f"rig must be 'sim' or 'bridge', got {self.rig}")
+        if self.rig == 'bridge' and self.deployment == 'composed':
+            raise GraphError('the bridge runs as its own process: use deployment separate or loop')
+        values = episode_params(spec, self.plant_node)
+        plant = values[f'/**/{self.plant_node}']['ros__parameters']
+        units = dict(NODES)
+        if self.rig == 'bridge':
+            units.pop(topics.PLANT_NODE)
+            units = {topics.BRIDGE_NODE: ('ehs_plant_sim', 'rig_bridge'), **units}
+            plant.update(self._start_device(spec))
+        else:
+            plant['clock_mode'] = self.clock_mode
+        if self.deployment == 'composed':
+            units = {'composed_graph': ('ehs_pso_tuner', 'composed_graph')}
+        elif self.deployment == 'loop':
+            for node in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
+                units.pop(node)
+            units['loop_graph'] = ('ehs_pso_tuner', 'loop_graph')
+        for node, extra in self.params.items():
+            values.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'].update(
+                extra)
         params = self.log_dir / 'episode_params.yaml'
-        params.write_text(yaml.safe_dump(episode_params(spec)))
+        params.write_text(yaml.safe_dump(values))
         ros_args = ['--ros-args', '--params-file', shared_params_file(),
                     '--params-file', str(params), '--log-level', 'warn']
         if self.namespace:
             ros_args += ['-r', f'__ns:={self.namespace}']
-        units = ({'composed_graph': ('ehs_pso_tuner', 'composed_graph')}
-                 if self.deployment == 'composed' else NODES)
         for name, (pkg, exe) in units.items():
-            log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 (kept for the process)
-            self.procs[name] = subprocess.Popen([executable(pkg, exe), *ros_args], stdout=log,
-                                                stderr=subprocess.STDOUT, start_new_session=True,
-                                                preexec_fn=_die_with_parent)
+            self._spawn(name, [executable(pkg, exe), *ros_args])
+
+    def _spawn(self, name: str, argv: list[str]) -> None:
+        env = dict(os.environ)
+        if name == topics.RECORDER_NODE:
+            env['EHS_NICE'] = '10'  # off the loop's critical path: yield the CPU to the loop
+        elif self.rt_priority and name != 'composed_graph':
+            env['EHS_RT_PRIORITY'] = str(self.rt_priority)
+        log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 (kept for the process)
+        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True, env=env,
+                                            preexec_fn=_die_with_parent)
+
+    def _start_device(self, spec: EpisodeSpec) -> dict:
+        """The simulated rig behind the bridge; returns the bridge's link parameters."""
+        key = self.log_dir / 'rig.key'
+        key.write_bytes(os.urandom(24).hex().encode())
+        key.chmod(0o600)
+        bridge_port, device_port = free_udp_port(), free_udp_port()
+        self._spawn('sim_device', [
+            executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
+            '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
+            '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
+            *self.device_args])
+        return {'key_file': str(key), 'bind_port': bridge_port, 'device_port': device_port}
 
     def dead(self) -> dict[str, int]:
         """Processes that have exited, with their return codes."""
@@ -148,14 +223,21 @@ class EpisodeResult:
     wall_s: float        # whole episode: gains, resets, loop, closing and reading the bag [s]
     loop_wall_s: float   # from the plant's start to its end of episode [s]
     counts: dict[str, int]
+    rig: dict[str, str] = field(default_factory=dict)  # the rig's diagnostics at the end
 
 
 class EpisodeRunner(Node):
     """Drives episodes on one running graph instance (namespace)."""
 
-    def __init__(self, processes: GraphProcesses | None = None, namespace: str = '') -> None:
+    def __init__(self, processes: GraphProcesses | None = None, namespace: str = '',
+                 clear_faults: bool = True) -> None:
         super().__init__('episode_runner', namespace=namespace or '/')
         self.processes = processes
+        self.plant_node = processes.plant_node if processes else topics.PLANT_NODE
+        self.ground_truth = processes.ground_truth if processes else True
+        # A simulated rig's latched safety fault is cleared before the next episode (logged);
+        # with clear_faults=False a latched fault stops the runner, for an operator to clear.
+        self.clear_faults = clear_faults
         # The runner only waits on services and one status topic, so the plain executor is
         # enough here (and its spin_once(timeout) is what the waits are built on).
         self._executor = SingleThreadedExecutor()
@@ -163,7 +245,8 @@ class EpisodeRunner(Node):
         self._set_params = {n: self.create_client(SetParametersAtomically,
                                                   f'{n}/set_parameters_atomically')
                             for n in (topics.CONTROLLER_NODE, topics.OBSERVER_NODE,
-                                      topics.PLANT_NODE)}
+                                      self.plant_node)}
+        self._plant_clear = self.create_client(Trigger, topics.PLANT_CLEAR_FAULT)
         self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
         self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
         self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
@@ -173,9 +256,24 @@ class EpisodeRunner(Node):
         self._status: EpisodeStatus | None = None
         self.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, self._on_status,
                                  LATCHED_QOS)
+        # The last diagnostics key/values of each node (by its short name), with a count.
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self._diag_count: dict[str, int] = {}
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 50)
 
     def _on_status(self, msg: EpisodeStatus) -> None:
         self._status = msg
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            name = st.name.rsplit('/', 1)[-1]
+            if st.name.rsplit('/', 1)[0] != self.get_namespace().rstrip('/'):
+                continue
+            self.diagnostics[name] = {'level': str(int.from_bytes(st.level, 'little')
+                                                   if isinstance(st.level, bytes) else st.level),
+                                      'message': st.message,
+                                      **{kv.key: kv.value for kv in st.values}}
+            self._diag_count[name] = self._diag_count.get(name, 0) + 1
 
     def _check_alive(self) -> None:
         if self.processes is None:
@@ -233,7 +331,9 @@ class EpisodeRunner(Node):
                     client.remove_pending_request(future)
         # Each loop topic needs its consumer in the loop and the recorder.
         links = {topics.MEASUREMENT: 2, topics.STATE: 2, topics.VALVE_COMMAND: 2,
-                 topics.REFERENCE: 1, topics.GROUND_TRUTH: 1}
+                 topics.REFERENCE: 1}
+        if self.ground_truth:
+            links[topics.GROUND_TRUTH] = 1
         self._spin_until(lambda: all(self.count_subscribers(t) >= n and self.count_publishers(t)
                                      >= 1 for t, n in links.items()),
                          max(0.1, deadline - time.monotonic()), 'the loop topics to be matched')
@@ -268,7 +368,7 @@ class EpisodeRunner(Node):
         self.set_parameters(topics.OBSERVER_NODE, {
             'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)},
             f'mode {spec.mode}')
-        self.set_parameters(topics.PLANT_NODE, {'noise': spec.noise, 'seed': int(spec.seed)},
+        self.set_parameters(self.plant_node, {'noise': spec.noise, 'seed': int(spec.seed)},
                             'noise/seed')
 
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
@@ -280,12 +380,14 @@ class EpisodeRunner(Node):
         """
         t_start = time.monotonic()
         self.configure(spec)
+        self._clear_latched_fault()
         for client in (self._plant_reset, self._obs_reset, self._ctl_reset):
             self._call_until_ready(client, Reset.Request(initial_force_n=initial_force_n,
                                                          expect_recorder=True), 'reset')
         self._call_until_ready(self._rec_start, StartRecording.Request(bag_path=str(bag)),
                                'start recording')
         self._status = None
+        diag_seen = self._diag_count.get(self.plant_node, 0)
         start = self._call(self._plant_start, StartEpisode.Request(duration_s=spec.duration_s))
         if not start.success:
             self._stop_recording(0, force=True)
@@ -300,11 +402,31 @@ class EpisodeRunner(Node):
                          'the plant to end the episode')
         status = self._status
         loop_wall = time.monotonic() - t_loop
+        # The rig publishes its diagnostics (latency, faults, link counters) as it ends.
+        try:
+            self._spin_until(lambda: self._diag_count.get(self.plant_node, 0) > diag_seen, 2.0,
+                             f'diagnostics from {self.plant_node}')
+        except GraphError:
+            pass  # diagnostics are best effort; the episode's outcome is the status
+        rig = dict(self.diagnostics.get(self.plant_node, {}))
         counts = self._stop_recording(n, force=False)
         if status.status == EpisodeStatus.FAILED:
             raise GraphError(self._explain(status, counts))
         data = read_episode(bag)
-        return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts)
+        return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts, rig)
+
+    def _clear_latched_fault(self) -> None:
+        """If the rig holds a latched fault: clear it (simulation) or stop (an operator's call).
+
+        Asked with the harmless NaN reset, which the rig refuses naming a latched fault first.
+        """
+        res = self._call(self._plant_reset, Reset.Request(initial_force_n=float('nan')))
+        if res.success or 'fault latched' not in res.message:
+            return
+        if not self.clear_faults:
+            raise GraphError(f'{self.plant_node}: {res.message}')
+        cleared = self._call(self._plant_clear, Trigger.Request())
+        self.get_logger().warning(f'{self.plant_node}: safety fault {cleared.message}')
 
     def _call_until_ready(self, client, request, what: str, timeout_s: float = 30.0):  # noqa: ANN001, ANN202
         """Call until the node stops answering not_ready (its links are matched)."""

@@ -21,6 +21,8 @@ setup(
             'recorder = ehs_pso_tuner.recorder_node:main',
             'composed_graph = ehs_pso_tuner.composed:main',
             'loop_graph = ehs_pso_tuner.composed:loop_main',
+            'sim_loop = ehs_pso_tuner.composed:sim_loop_main',
+            'bridge_loop = ehs_pso_tuner.composed:bridge_loop_main',
             'ehs = ehs_pso_tuner.cli:main',
         ],
     },

@@ -1,17 +1,17 @@
 """What the simulator node and the hardware bridge share: the rig's side of the topic contract.
 
-Both publish ``ehs/measurement``, ``clock`` and ``ehs/episode_status``, take ``ehs/valve_command``,
-serve ``ehs/plant/reset``, ``ehs/plant/start_episode`` and ``ehs/plant/clear_fault``
-(std_srvs/Trigger), and declare the same parameters (Table 1, the simulation settings, and the
-supervisor's ``safety.*`` limits). Every measurement and command passes the
-:class:`~ehs_plant_sim.safety.Supervisor`; a fault closes the valve, ends the episode as FAILED,
-is reported on ``diagnostics`` at once, and refuses resets and starts until cleared.
+Both publish ``ehs/measurement``, ``clock`` and ``ehs/episode_status``, take
+``ehs/valve_command``, serve ``ehs/plant/reset``, ``ehs/plant/start_episode``,
+``ehs/plant/clear_fault`` and ``ehs/plant/abort`` (both std_srvs/Trigger), and declare the same
+parameters (Table 1, the simulation settings, and the supervisor's ``safety.*`` limits).
+Every measurement and command passes the :class:`~ehs_plant_sim.safety.Supervisor`; a fault
+closes the valve, ends the episode as FAILED, is reported on ``diagnostics`` at once, and
+refuses resets and starts until cleared.
 """
 from __future__ import annotations
 
 import math
 import threading
-import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
@@ -55,6 +55,7 @@ class RigNode(Node):
         self.create_service(Reset, topics.PLANT_RESET, self._on_reset)
         self.create_service(StartEpisode, topics.PLANT_START, self._on_start)
         self.create_service(Trigger, topics.PLANT_CLEAR_FAULT, self._on_clear_fault)
+        self.create_service(Trigger, topics.PLANT_ABORT, self._on_abort)
         self._running = False
         self._samples = 0
         self._episode_samples = 0
@@ -172,10 +173,17 @@ class RigNode(Node):
             self._diag.publish()
         return res
 
-    def _trip(self, kind: str, reason: str) -> None:
-        """Latch a fault from the node itself (e.g. a stalled loop) and close the valve."""
-        self.supervisor.trip(kind, reason, time.monotonic())
-        self._fault_detected()
+    def _on_abort(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        # The tuner calls this when a node of the graph died: the loop is broken, 0 V now.
+        with self._lock:
+            running = self._running
+            if running:
+                self._finish(EpisodeStatus.FAILED, 'aborted by a service call: valve at 0 V')
+            else:
+                self._valve_zero()
+        res.success = True
+        res.message = 'episode aborted, valve at 0 V' if running else 'no episode was running'
+        return res
 
     def _fault_detected(self) -> None:
         """The supervisor has latched a fault: valve to 0 V, episode FAILED, report at once."""

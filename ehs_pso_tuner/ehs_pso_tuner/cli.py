@@ -6,6 +6,7 @@ usage or a refused setting.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -82,16 +83,21 @@ def cmd_episode(a: argparse.Namespace) -> int:
         from .graph import GraphError, init_ros, run_graph_episode
         bag = Path(a.bag) if a.bag else _default_bag('episode')
         init_ros()
-        deployment = 'composed' if a.composed else 'separate'
-        print(f'starting the graph ({deployment}, namespace {a.namespace or "/"}) ...',
+        graph = _graph_options(a)
+        print(f'starting the graph ({_describe(graph)}, namespace {a.namespace or "/"}) ...',
               file=sys.stderr, flush=True)
         try:
-            res = run_graph_episode(spec, bag, namespace=a.namespace, deployment=deployment)
+            res = run_graph_episode(spec, bag, namespace=a.namespace, **graph)
         except GraphError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 1
         data, wall = res.data, res.loop_wall_s
         where = f'bag: {bag}  (episode with set-up and bag read-back: {res.wall_s:.2f} s wall)'
+        if 'latency_p50_ms' in res.rig:
+            r = res.rig
+            where += (f'\n  realtime loop       latency p50 {r["latency_p50_ms"]} ms, p99 '
+                      f'{r["latency_p99_ms"]} ms, max {r["latency_max_ms"]} ms; '
+                      f'{r["misses_per_10k"]} missed deadlines per 10 000 periods')
     m = data.metrics()
     print(f'episode {spec.reference}, mode {spec.mode}, gains {spec.gains.k1:g},{spec.gains.k2:g},'
           f'{spec.gains.k3:g}, period {spec.period_s * 1e3:g} ms, noise '
@@ -225,8 +231,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
         pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
                         seed=a.pso_seed, lower=lo, upper=hi,
                         max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
-        backend='twin' if a.twin else 'graph', deployment='composed' if a.composed else
-        'separate', workers=a.workers, twin_bags=a.twin_bags)
+        backend='twin' if a.twin else 'graph', workers=a.workers, twin_bags=a.twin_bags,
+        **_graph_options(a))
     if settings.backend == 'graph':
         from .evaluators import GraphEvaluator
         from .graph import init_ros
@@ -235,7 +241,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
     else:
         from .evaluators import TwinEvaluator
         factory = TwinEvaluator
-    how = (f'graph, {settings.deployment}, {settings.workers} worker(s)'
+    how = (f'graph, {_describe(dataclasses.asdict(settings))}, {settings.workers} worker(s)'
            if settings.backend == 'graph' else 'twin')
     print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
           flush=True)
@@ -245,6 +251,10 @@ def cmd_tune(a: argparse.Namespace) -> int:
     except SessionError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # GraphError: e.g. a real rig's latched safety fault
+        print(f'error: {exc}\nthe session is kept: fix the rig, then resume it with '
+              f'--resume {session}', file=sys.stderr)
+        return 1
     k = r.best_gains
     print(f'best gains     k1 = {k[0]:.2f}, k2 = {k[1]:.3f}, k3 = {k[2]:.3f}')
     print(f'best fitness   {r.best_fitness:.4f} ({settings.fitness}, pbest {settings.pso.pbest})')
@@ -387,6 +397,35 @@ def cmd_reestimate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _add_graph_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--deployment', choices=('separate', 'composed', 'loop', 'rig_loop'),
+                   default='separate', help='one process per node; all in one; observer + '
+                   'controller in one; rig + observer + controller in one (default %(default)s)')
+    p.add_argument('--composed', action='store_true', help='same as --deployment composed')
+    p.add_argument('--rig', choices=('sim', 'bridge'), default='sim',
+                   help='the simulator node, or the hardware bridge (default %(default)s)')
+    p.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep',
+                   help='simulator clock (the bridge is always realtime)')
+    p.add_argument('--device', default='', help='bridge: HOST:PORT of the rig I/O box '
+                   '(default: start a simulated device on loopback)')
+    p.add_argument('--key-file', default='', help='bridge with --device: the shared HMAC key')
+    p.add_argument('--rt-priority', type=int, default=0,
+                   help='SCHED_FIFO priority of the loop processes, 1..99 (default off)')
+
+
+def _graph_options(a: argparse.Namespace) -> dict:
+    clock = 'realtime' if a.rig == 'bridge' else a.clock
+    return {'deployment': 'composed' if a.composed else a.deployment, 'rig': a.rig,
+            'clock_mode': clock, 'device': a.device, 'key_file': a.key_file,
+            'rt_priority': a.rt_priority}
+
+
+def _describe(g: dict) -> str:
+    rig = ('bridge to ' + (g['device'] or 'a simulated device')) if g['rig'] == 'bridge' \
+        else f'simulator, {g["clock_mode"]}'
+    return f'{g["deployment"]}, {rig}'
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``./ehs``."""
     p = argparse.ArgumentParser(prog='ehs', description=__doc__.splitlines()[0])
@@ -395,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_episode_options(e)
     e.add_argument('--bag', help='rosbag2 directory to write (default bags/episode-...)')
     e.add_argument('--namespace', default='', help='run the graph under this namespace')
-    e.add_argument('--composed', action='store_true', help='all nodes in one process')
+    _add_graph_options(e)
     e.add_argument('--twin', action='store_true', help='in-process twin, no DDS')
     e.add_argument('--json', help='also write the metrics to this JSON file')
     e.add_argument('--no-plot', dest='plot', action='store_false',
@@ -426,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument('--stall', type=int, default=0, help='stop after N iterations without gain')
     t.add_argument('--fitness', choices=('itae', 'iae', 'ise', 'itse'), default='itae')
     t.add_argument('--workers', type=int, default=1, help='graph instances in parallel')
-    t.add_argument('--composed', action='store_true', help='each graph in one process')
+    _add_graph_options(t)
     t.add_argument('--twin', action='store_true', help='episodes in-process, no DDS')
     t.add_argument('--twin-bags', action='store_true', help='with --twin: record bags too')
     t.add_argument('--session', help='new session directory (default bags/session-...)')

@@ -4,7 +4,8 @@ DDS still carries every message, but between nodes of one process a round trip c
 instead of ~500 us between processes. ``composed_graph`` holds every node (the lockstep loop
 runs several times faster); ``loop_graph`` holds the observer and the controller only, so the
 rig (simulator or bridge, with the safety supervisor) and the recorder stay processes of their
-own: two process hops per sample instead of three, for the realtime loop.
+own: two process hops per sample instead of three. ``sim_loop`` and ``bridge_loop`` hold the
+rig, the observer and the controller: no process hop in the realtime loop, the recorder apart.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import sys
 
 from ehs_controller.controller_node import ControllerNode
 from ehs_observer.observer_node import ObserverNode
+from ehs_plant_sim.bridge_node import BridgeNode
 from ehs_plant_sim.plant_node import PlantNode
 from ehs_plant_sim.ros_common import run_nodes
 
@@ -26,3 +28,13 @@ def main(args: list[str] | None = None) -> None:
 def loop_main(args: list[str] | None = None) -> None:
     """Entry point: ``ros2 run ehs_pso_tuner loop_graph`` (observer + controller)."""
     sys.exit(run_nodes([ObserverNode, ControllerNode], args))
+
+
+def sim_loop_main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_pso_tuner sim_loop`` (simulator + observer + controller)."""
+    sys.exit(run_nodes([PlantNode, ObserverNode, ControllerNode], args))
+
+
+def bridge_loop_main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_pso_tuner bridge_loop`` (bridge + observer + controller)."""
+    sys.exit(run_nodes([BridgeNode, ObserverNode, ControllerNode], args))

@@ -56,9 +56,13 @@ class _Worker:
 
     def start(self) -> None:
         spec = self.settings.episode(Gains())
-        self.procs = GraphProcesses(namespace=self.namespace, deployment=self.settings.deployment)
+        s = self.settings
+        self.procs = GraphProcesses(namespace=self.namespace, deployment=s.deployment, rig=s.rig,
+                                    clock_mode=s.clock_mode, device=s.device,
+                                    key_file=s.key_file, rt_priority=s.rt_priority)
         self.procs.start(spec)
-        self.runner = EpisodeRunner(self.procs, self.namespace)
+        # A simulated rig's latched fault is cleared for the next episode; a real one's is not.
+        self.runner = EpisodeRunner(self.procs, self.namespace, clear_faults=not s.device)
         self.runner.wait_ready(120.0)
 
     def stop(self) -> None:
@@ -87,6 +91,10 @@ class _Worker:
                 res = self.runner.run_episode(spec, path)
             except GraphError as exc:
                 reason = str(exc)
+                if 'fault latched' in reason:
+                    # A real rig's safety fault is for an operator to clear; restarting the
+                    # bridge would drop the latch. Stop: the session resumes from its log.
+                    raise
                 if 'episode failed' in reason and 'silent node' not in reason:
                     # The plant ended the episode (piston out of its stroke): a result.
                     return Outcome(self.settings.penalty, f'penalty: {reason}', c.bag_name,

@@ -1,11 +1,13 @@
 """Start the ROS graph as processes and drive episodes through it.
 
-Deployments: ``separate`` (one process per node, as ``ros2 run`` starts them; how a rig runs)
-and ``composed`` (all nodes in one process under the events executor). Either way the same
-node classes, topics and bags. The rig is the simulator (``lockstep`` or ``realtime``) or the
-hardware bridge with a simulated device process behind the UDP protocol (``rig='bridge'``). :class:`EpisodeRunner` is a node of its own in the calling
-process: it waits for discovery, sets gains through the controller's parameter service,
-resets the nodes, records the episode and waits for the plant to say it is over.
+Deployments: ``separate`` (one process per node, as ``ros2 run`` starts them; how a rig runs),
+``composed`` (all nodes in one process under the events executor) and ``loop`` (observer and
+controller in one process: two process hops per sample, for the realtime loop). Either way the
+same node classes, topics and bags. The rig is the simulator (``lockstep`` or ``realtime``) or
+the hardware bridge in front of a device on the UDP protocol (``rig='bridge'``: a simulated
+device process, or an external one). :class:`EpisodeRunner` is a node of its own in the
+calling process: it waits for discovery, sets gains through the controller's parameter
+service, resets the nodes, records the episode and waits for the plant to say it is over.
 """
 from __future__ import annotations
 
@@ -24,11 +26,11 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from diagnostic_msgs.msg import DiagnosticArray
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
-from std_srvs.srv import Trigger
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from std_srvs.srv import Trigger
 
 from ehs_plant_sim import topics
 from ehs_plant_sim.ros_common import LATCHED_QOS
@@ -45,8 +47,9 @@ NODES = {  # node name -> (package, executable)
 
 
 # separate: one process per node (as ros2 run starts them); composed: every node in one;
-# loop: observer and controller in one process, the rig and the recorder in their own.
-DEPLOYMENTS = ('separate', 'composed', 'loop')
+# loop: observer and controller in one process, the rig and the recorder in their own;
+# rig_loop: the rig, observer and controller in one process, the recorder in its own.
+DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop')
 RIGS = ('sim', 'bridge')
 
 
@@ -104,8 +107,9 @@ def free_udp_port() -> int:
 class GraphProcesses:
     """The node processes of one graph instance.
 
-    ``rig='bridge'`` starts the hardware bridge and a simulated device process behind it
-    (loopback UDP, a fresh key in the log directory); ``clock_mode`` applies to the simulator.
+    ``rig='bridge'`` starts the hardware bridge and, unless ``device`` (HOST:PORT of a rig's
+    I/O box, with its ``key_file``) is given, a simulated device process behind it (loopback
+    UDP, a fresh key in the log directory); ``clock_mode`` applies to the simulator.
     ``params`` adds ``ros__parameters`` per node name; ``device_args`` go to ``sim_device``.
     """
 
@@ -116,6 +120,9 @@ class GraphProcesses:
     params: dict[str, dict] = field(default_factory=dict)
     device_args: list[str] = field(default_factory=list)
     rt_priority: int = 0  # SCHED_FIFO priority for the rig and loop processes (0: off)
+    device: str = ''      # HOST:PORT of an external device (bridge only)
+    key_file: str = ''    # its shared key
+    bridge_port: int = 0  # UDP port the bridge binds to (0: any free one; external: 47110)
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
 
@@ -144,7 +151,7 @@ class GraphProcesses:
         if self.rig == 'bridge':
             units.pop(topics.PLANT_NODE)
             units = {topics.BRIDGE_NODE: ('ehs_plant_sim', 'rig_bridge'), **units}
-            plant.update(self._start_device(spec))
+            plant.update(self._external_device() if self.device else self._start_device(spec))
         else:
             plant['clock_mode'] = self.clock_mode
         if self.deployment == 'composed':
@@ -153,6 +160,9 @@ class GraphProcesses:
             for node in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
                 units.pop(node)
             units['loop_graph'] = ('ehs_pso_tuner', 'loop_graph')
+        elif self.deployment == 'rig_loop':
+            units = {'rig_loop': ('ehs_pso_tuner', f'{self.rig}_loop'),
+                     topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
         for node, extra in self.params.items():
             values.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'].update(
                 extra)
@@ -176,12 +186,19 @@ class GraphProcesses:
                                             start_new_session=True, env=env,
                                             preexec_fn=_die_with_parent)
 
+    def _external_device(self) -> dict:
+        host, _, port = self.device.rpartition(':')
+        if not (host and port.isdigit() and self.key_file):
+            raise GraphError(f'device must be HOST:PORT with a key file, got {self.device!r}')
+        return {'key_file': self.key_file, 'device_host': host, 'device_port': int(port),
+                'bind_port': self.bridge_port or 47110}
+
     def _start_device(self, spec: EpisodeSpec) -> dict:
         """The simulated rig behind the bridge; returns the bridge's link parameters."""
         key = self.log_dir / 'rig.key'
         key.write_bytes(os.urandom(24).hex().encode())
         key.chmod(0o600)
-        bridge_port, device_port = free_udp_port(), free_udp_port()
+        bridge_port, device_port = self.bridge_port or free_udp_port(), free_udp_port()
         self._spawn('sim_device', [
             executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
             '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
@@ -247,6 +264,7 @@ class EpisodeRunner(Node):
                             for n in (topics.CONTROLLER_NODE, topics.OBSERVER_NODE,
                                       self.plant_node)}
         self._plant_clear = self.create_client(Trigger, topics.PLANT_CLEAR_FAULT)
+        self._plant_abort = self.create_client(Trigger, topics.PLANT_ABORT)
         self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
         self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
         self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
@@ -384,8 +402,8 @@ class EpisodeRunner(Node):
         for client in (self._plant_reset, self._obs_reset, self._ctl_reset):
             self._call_until_ready(client, Reset.Request(initial_force_n=initial_force_n,
                                                          expect_recorder=True), 'reset')
-        self._call_until_ready(self._rec_start, StartRecording.Request(bag_path=str(bag)),
-                               'start recording')
+        self._call_until_ready(self._rec_start, StartRecording.Request(
+            bag_path=str(bag), ground_truth=self.ground_truth), 'start recording')
         self._status = None
         diag_seen = self._diag_count.get(self.plant_node, 0)
         start = self._call(self._plant_start, StartEpisode.Request(duration_s=spec.duration_s))
@@ -397,9 +415,13 @@ class EpisodeRunner(Node):
         if on_started is not None:
             on_started(n)
         limit = timeout_s if timeout_s is not None else 60.0 + n * 0.05
-        self._spin_until(lambda: self._status is not None and
-                         self._status.status != EpisodeStatus.RUNNING, limit,
-                         'the plant to end the episode')
+        try:
+            self._spin_until(lambda: self._status is not None and
+                             self._status.status != EpisodeStatus.RUNNING, limit,
+                             'the plant to end the episode')
+        except GraphError:
+            self.abort()  # a node died or the loop stalled: valve to 0 V before anything else
+            raise
         status = self._status
         loop_wall = time.monotonic() - t_loop
         # The rig publishes its diagnostics (latency, faults, link counters) as it ends.
@@ -414,6 +436,17 @@ class EpisodeRunner(Node):
             raise GraphError(self._explain(status, counts))
         data = read_episode(bag)
         return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts, rig)
+
+    def abort(self, timeout_s: float = 1.0) -> bool:
+        """Ask the rig to end the episode and hold 0 V; False if it did not answer in time."""
+        future = self._plant_abort.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            self._executor.spin_once(timeout_sec=0.005)
+        if not future.done():
+            self._plant_abort.remove_pending_request(future)
+            return False
+        return True
 
     def _clear_latched_fault(self) -> None:
         """If the rig holds a latched fault: clear it (simulation) or stop (an operator's call).
@@ -483,14 +516,16 @@ def _parameter_value(v: float | bool | int | str) -> ParameterValue:
 
 
 def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
-                      deployment: str = 'separate', ready_timeout_s: float = 90.0
-                      ) -> EpisodeResult:
-    """Start a graph, run one episode into ``bag``, stop the graph (rclpy must be initialised)."""
-    procs = GraphProcesses(namespace=namespace, deployment=deployment)
+                      ready_timeout_s: float = 90.0, **graph) -> EpisodeResult:
+    """Start a graph, run one episode into ``bag``, stop the graph (rclpy must be initialised).
+
+    ``graph`` are :class:`GraphProcesses` options (deployment, rig, clock_mode, ...).
+    """
+    procs = GraphProcesses(namespace=namespace, **graph)
     runner = None
     try:
         procs.start(spec)
-        runner = EpisodeRunner(procs, namespace)
+        runner = EpisodeRunner(procs, namespace, clear_faults=not procs.device)
         runner.wait_ready(ready_timeout_s)
         return runner.run_episode(spec, bag)
     finally:

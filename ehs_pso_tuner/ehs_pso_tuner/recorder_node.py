@@ -39,6 +39,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(topics.RECORDER_NODE, **kwargs)
         self._bag: EpisodeBagWriter | None = None
+        self._required: tuple[str, ...] = topics.PER_SAMPLE_TOPICS
         self.bags_written = 0
         self._subs = {}
         for name, msgtype in _TYPES.items():
@@ -66,8 +67,9 @@ class RecorderNode(Node):
         if not req.bag_path:
             res.success, res.message = False, 'bag_path is empty'
             return res
-        waiting = unmatched_links({}, {self._subs[t]: 1 for t in (*topics.PER_SAMPLE_TOPICS,
-                                                                   topics.CLOCK)})
+        required = tuple(t for t in topics.PER_SAMPLE_TOPICS
+                         if req.ground_truth or t != topics.GROUND_TRUTH)
+        waiting = unmatched_links({}, {self._subs[t]: 1 for t in (*required, topics.CLOCK)})
         if waiting:
             res.success, res.not_ready, res.message = False, True, waiting
             return res
@@ -77,6 +79,7 @@ class RecorderNode(Node):
             res.success, res.message = False, str(exc)
             self._diag.set(DiagnosticStatus.ERROR, str(exc))
             return res
+        self._required = required
         res.success, res.message = True, f'recording into {req.bag_path}'
         return res
 
@@ -89,7 +92,7 @@ class RecorderNode(Node):
         res.topics = list(bag.counts)
         res.counts = list(bag.counts.values())
         short = {t: c for t, c in bag.counts.items()
-                 if t in topics.PER_SAMPLE_TOPICS and c < req.expected_samples}
+                 if t in self._required and c < req.expected_samples}
         res.complete = not short
         if short and not req.force:
             res.success = False

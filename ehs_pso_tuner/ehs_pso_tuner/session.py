@@ -70,7 +70,12 @@ class TuningSettings:
     force_limit_n: float = 3600.0  # 90 % of the force at the end of the stroke
     pso: PsoSettings = field(default_factory=PsoSettings)
     backend: str = 'graph'         # graph | twin
-    deployment: str = 'separate'
+    deployment: str = 'separate'   # separate | composed | loop
+    rig: str = 'sim'               # sim | bridge (to a simulated or an external device)
+    clock_mode: str = 'lockstep'   # sim only: lockstep | realtime (a bridge is realtime)
+    device: str = ''               # bridge: HOST:PORT of an external device ('' = simulated)
+    key_file: str = ''             # bridge with an external device: the shared key
+    rt_priority: int = 0           # SCHED_FIFO priority of the loop's processes (0: off)
     workers: int = 1
     twin_bags: bool = False
 
@@ -79,6 +84,14 @@ class TuningSettings:
             raise ParameterError(f'fitness must be one of {", ".join(FITNESS_KINDS)}')
         if self.backend not in ('graph', 'twin'):
             raise ParameterError("backend must be 'graph' or 'twin'")
+        if self.rig not in ('sim', 'bridge'):
+            raise ParameterError("rig must be 'sim' or 'bridge'")
+        if self.clock_mode not in ('lockstep', 'realtime'):
+            raise ParameterError("clock_mode must be 'lockstep' or 'realtime'")
+        if self.device and self.rig != 'bridge':
+            raise ParameterError('a device needs rig bridge')
+        if self.backend == 'twin' and self.realtime:
+            raise ParameterError('the twin is the lockstep simulator: no bridge, no realtime')
         if self.workers < 1:
             raise ParameterError('workers must be >= 1')
         if not (math.isfinite(self.penalty) and self.penalty > 0):
@@ -107,7 +120,13 @@ class TuningSettings:
 
     # The settings that decide the result; the backend and the workers do not.
     RESULT_KEYS = ('reference', 'duration_s', 'period_s', 'noise', 'seed', 'mode',
-                   'derivative_cutoff_hz', 'fitness', 'penalty', 'force_limit_n', 'pso')
+                   'derivative_cutoff_hz', 'fitness', 'penalty', 'force_limit_n', 'pso', 'rig',
+                   'clock_mode')
+
+    @property
+    def realtime(self) -> bool:
+        """Episodes paced by the wall clock (the bridge always is): not reproducible exactly."""
+        return self.rig == 'bridge' or self.clock_mode == 'realtime'
 
 
 @dataclass(frozen=True)

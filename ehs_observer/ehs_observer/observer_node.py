@@ -4,8 +4,10 @@ Modes (parameter ``mode``, switchable at runtime; the controller does not care w
 
 - ``measured``: x1 from the load cell, x2 from :mod:`.differentiator`, x3 from the pressures.
 - ``kalman``: only the force and the valve command are used; x2, x3 are estimated by the
-  Kalman observer of :mod:`.kalman`. The command held during the last period (sample k-1)
-  is needed for sample k: a measurement that overtakes its command is held until it arrives.
+  Kalman observer of :mod:`.kalman`. With ``command_input: matched`` (lockstep, replay) the
+  command of sample k-1 is used for sample k: a measurement that overtakes its command is held
+  until it arrives. With ``latest`` (a realtime rig) the latest command received is used, as
+  the valve holds it: nothing waits, so the loop's stages run as a pipeline.
 
 Bad samples (non-finite, absurd) are not passed on: the node publishes a State with
 ``valid = false`` for that sample, so the lockstep loop goes on and the controller holds 0 V.
@@ -49,10 +51,14 @@ class ObserverOptions:
     period_s: float = positive(1e-3, 'sample period [s] (must match the plant)', 1.0)
     derivative_cutoff_hz: float = setting(
         0.0, 'low-pass corner on the force derivative [Hz], 0 = off', 0.0, 1e6, read_only=False)
+    command_input: str = setting('matched', 'kalman: valve command used for sample k: matched '
+                                 '(that of k-1, waited for) | latest (realtime)', read_only=False)
 
     def cross_checks(self) -> list[str]:
-        """Mode known and cutoff below Nyquist."""
+        """Mode and command input known, cutoff below Nyquist."""
         out = []
+        if self.command_input not in ('matched', 'latest'):
+            out.append(f"command_input must be 'matched' or 'latest', got {self.command_input!r}")
         if self.mode not in MODES:
             out.append(f'mode must be one of {", ".join(MODES)}, got {self.mode!r}')
         if self.derivative_cutoff_hz >= 0.5 / self.period_s:
@@ -82,6 +88,7 @@ class ObserverNode(Node):
         self._out = State()
         self._last_sample = -1
         self._commands: dict[int, float] = {}   # recent valve commands by sample [V]
+        self._latest_v = 0.0                      # the last valve command received [V]
         self._waiting: dict[int, Measurement] = {}
         self._initial_force_n = 0.0
         self.counts = {'samples': 0, 'rejected': 0, 'repeated': 0, 'held_for_command': 0,
@@ -132,6 +139,7 @@ class ObserverNode(Node):
         self._last_sample = -1
         self._commands.clear()
         self._waiting.clear()
+        self._latest_v = 0.0
         self._diag.set(DiagnosticStatus.OK, 'ok')
         res.success = True
         res.message = f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
@@ -141,7 +149,8 @@ class ObserverNode(Node):
     def _on_command(self, c: ValveCommand) -> None:
         v = c.voltage_v
         # As the plant does: a bad command is 0 V at the valve.
-        self._commands[c.sample] = v if math.isfinite(v) and abs(v) < 1e6 else 0.0
+        self._commands[c.sample] = self._latest_v = v if math.isfinite(v) and abs(v) < 1e6 \
+            else 0.0
         if len(self._commands) > self.KEEP_COMMANDS:
             del self._commands[min(self._commands)]
         self._drain()
@@ -150,6 +159,10 @@ class ObserverNode(Node):
         if m.sample == self._last_sample:
             self.counts['repeated'] += 1
             self._pub.publish(self._out)
+            return
+        if isinstance(self.source, KalmanStates) and m.sample > 0 and \
+                self._opts.value.command_input == 'latest':
+            self._process(m, self._latest_v)
             return
         if isinstance(self.source, KalmanStates) and m.sample > 0:
             # The command held since sample k-1 is needed: hold the measurement until it is

@@ -191,9 +191,11 @@ class BridgeNode(RigNode):
         if not self.supervisor.measurement(k, p.a, p.b, p.c, now):
             self._fault_detected()
             return
+        self._flush_deferred()  # the previous sample's clock, if its command never came
         self._pending = (k, p.ref)
         self.latency.sent(k, now)
-        self._publish_measurement(k, self.get_clock().now().nanoseconds, p.a, p.b, p.c)
+        self._publish_measurement(k, self.get_clock().now().nanoseconds, p.a, p.b, p.c,
+                                  defer=True)
         if self._episode_samples >= self._samples:
             self._finish(EpisodeStatus.COMPLETED, '')
 
@@ -217,6 +219,7 @@ class BridgeNode(RigNode):
             self._answered = msg.sample
             self._send(v, pending[1])
             self.counts['commands_applied'] += 1
+            self._flush_deferred()
 
 
 def main(args: list[str] | None = None) -> None:

@@ -64,6 +64,7 @@ class PlantNode(RigNode):
         self._held_sample = -1
         self.counts.update({'commands_rejected': 0, 'retransmits': 0})
         self._truth = GroundTruth()
+        self._truth_pending = False
         self.create_timer(0.05, self._watchdog)
         self._rt_thread: threading.Thread | None = None
 
@@ -124,20 +125,27 @@ class PlantNode(RigNode):
         if not self.supervisor.measurement(k, s.force_n, s.p1_pa, s.p2_pa, now):
             self._fault_detected()
             return False
-        t_ns = (self.get_clock().now().nanoseconds if self._realtime
+        realtime = self._realtime
+        t_ns = (self.get_clock().now().nanoseconds if realtime
                 else topics.sample_time_ns(k, sim.settings.period_s))
-        self._publish_measurement(k, t_ns, s.force_n, s.p1_pa, s.p2_pa)
         if self._opts.value.publish_ground_truth:
             g = self._truth
             set_stamp(g.header, t_ns)
             (g.xp_m, g.vp_m_per_s, g.p1_pa, g.p2_pa, g.x1_force_n, g.x2_force_rate_n_per_s,
              g.x3_net_force_n, g.valve_voltage_v) = sim.truth()
             g.sample = k
-            self._pub_truth.publish(g)
+            self._truth_pending = True
+        self._publish_measurement(k, t_ns, s.force_n, s.p1_pa, s.p2_pa, defer=realtime)
         self._pending_since = self._last_sent = now
         if self._realtime:
             self.latency.sent(k, now)
         return True
+
+    def _flush_deferred(self) -> None:
+        super()._flush_deferred()
+        if self._truth_pending:
+            self._truth_pending = False
+            self._pub_truth.publish(self._truth)
 
     def _on_command(self, msg: ValveCommand) -> None:
         with self._lock:
@@ -153,6 +161,7 @@ class PlantNode(RigNode):
         if self._realtime:
             if self._running:
                 self.latency.answered(msg.sample, now)
+                self._flush_deferred()  # the loop has turned around: now the rest
             self._held_v, self._held_sample = v, msg.sample
             self.counts['commands_applied'] += 1
             return
@@ -187,6 +196,7 @@ class PlantNode(RigNode):
         if self.supervisor.watchdog(time.monotonic()) is not None:
             self._fault_detected()
             return
+        self._flush_deferred()  # if no command came for the last sample
         stale = self.sim.sample - self._held_sample > self._opts.value.stale_periods
         try:
             self.sim.advance(0.0 if stale else self._held_v)

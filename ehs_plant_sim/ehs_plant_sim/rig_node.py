@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
@@ -64,6 +65,8 @@ class RigNode(Node):
         self._diag = Diagnostics(self, self._diag_values)
         self._msg = Measurement()
         self._clock_msg = Clock()
+        self._deferred = False
+        self._valve_zero_s = math.nan  # monotonic time the last episode put the valve at 0 V
 
     # -- for subclasses ---------------------------------------------------------------------
     def _on_settings(self, settings: SimulationSettings) -> None:
@@ -93,23 +96,36 @@ class RigNode(Node):
     # -- shared -----------------------------------------------------------------------------
     def _diag_values(self) -> dict:
         values = {**self.counts, 'running': self._running, **self.supervisor.report(),
+                  'valve_zero_time_s': f'{self._valve_zero_s:.6f}',
                   **self._extra_diagnostics()}
         if self.latency.total:
             values.update({k: f'{v:.4g}' for k, v in self.latency.summary().items()})
         return values
 
     def _publish_measurement(self, k: int, t_ns: int, force_n: float, p1_pa: float,
-                             p2_pa: float) -> None:
+                             p2_pa: float, defer: bool = False) -> None:
+        """Publish sample k; with ``defer`` the clock waits for :meth:`_flush_deferred`.
+
+        Realtime rigs defer everything but the measurement until the command has come back:
+        each publish holds the GIL for tens of microseconds, on the loop's critical path.
+        """
         m = self._msg
         set_stamp(m.header, t_ns)
         m.sample, m.force_n, m.p1_pa, m.p2_pa = k, force_n, p1_pa, p2_pa
-        # The measurement goes first: it starts the loop's critical path.
         self._pub_meas.publish(m)
-        set_time(self._clock_msg.clock, t_ns)
-        self._pub_clock.publish(self._clock_msg)
         self._diag.stamp_ns = t_ns
         self.counts['samples_published'] += 1
         self._episode_samples += 1
+        set_time(self._clock_msg.clock, t_ns)
+        self._deferred = True
+        if not defer:
+            self._flush_deferred()
+
+    def _flush_deferred(self) -> None:
+        """Publish what the last sample deferred (the clock; subclasses add theirs)."""
+        if self._deferred:
+            self._deferred = False
+            self._pub_clock.publish(self._clock_msg)
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         # Checked before anything changes: a refused reset (NaN is the runner's probe) is
@@ -197,9 +213,11 @@ class RigNode(Node):
             self._diag.publish()
 
     def _finish(self, status: int, reason: str) -> None:
+        self._flush_deferred()
         self._running = False
         self.supervisor.disarm()
         self._valve_zero()
+        self._valve_zero_s = time.monotonic()
         if status == EpisodeStatus.FAILED:
             self._diag.set(DiagnosticStatus.ERROR, reason)
             self.get_logger().error(reason)

@@ -8,6 +8,7 @@ value never reaches the core.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import os
 from collections.abc import Callable
@@ -216,6 +217,10 @@ def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
+        # Everything made at start-up moves out of the collector's reach: a full collection
+        # over it would stall a realtime loop for tens of milliseconds.
+        gc.collect()
+        gc.freeze()
         # spin_once in a loop, not spin(): the EventsExecutor of the Jazzy wheel (rclpy 7.1.6)
         # never answers services from spin(), while spin_once serves them.
         while rclpy.ok():

@@ -11,14 +11,16 @@ Run it alone: ``python -m ehs_plant_sim.sim_device --key-file KEY`` (``--help`` 
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from . import rig_protocol as rp
-from .parameters import PlantParameters, SimulationSettings
+from .parameters import PlantParameters, SimulationSettings, validated
 from .simulator import PlantFault, PlantSimulator
 
 DEVICE_ADDRESS = ('127.0.0.1', 47111)
@@ -64,6 +66,7 @@ class SimulatedDevice:
         self.sample = 0
         # (monotonic time [s], reason) each time the valve is put at 0 V by a safety path.
         self.zero_events: list[tuple[float, str]] = []
+        self.on_zero: Callable[[float, str], None] | None = None
         self.plant_faults = 0
         self.commands = 0
 
@@ -98,7 +101,7 @@ class SimulatedDevice:
         safe = self._last_command_s + self.watchdog_s < now_s
         v = 0.0 if safe else self._command_v
         if safe and not self._watchdog_on and self._last_command_s > -math.inf:
-            self.zero_events.append((now_s, 'device watchdog'))
+            self._zeroed(now_s, 'device watchdog')
         self._watchdog_on = safe
         self.voltage_v = v
         try:
@@ -131,7 +134,7 @@ class SimulatedDevice:
                 self._last_command_s = now_s
                 hold = bool(p.flags & rp.SAFE_HOLD)
                 if hold and not self._safe_hold_on:
-                    self.zero_events.append((now_s, 'bridge safe hold'))
+                    self._zeroed(now_s, 'bridge safe hold')
                 self._safe_hold_on = hold
             elif p.kind == rp.HEARTBEAT:
                 self._command_v, self._last_command_s = 0.0, now_s
@@ -140,6 +143,11 @@ class SimulatedDevice:
                 self.sim.reset(p.a)
                 self._command_v = self.voltage_v = 0.0
                 self._reset_done = True
+
+    def _zeroed(self, now_s: float, reason: str) -> None:
+        self.zero_events.append((now_s, reason))
+        if self.on_zero is not None:
+            self.on_zero(now_s, reason)
 
     def _send_measurement(self, now_s: float, force: float, p1: float, p2: float,
                           flags: int) -> None:
@@ -181,6 +189,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--bridge', default='%s:%d' % BRIDGE_ADDRESS, help='bridge address HOST:PORT')
     ap.add_argument('--watchdog-ms', type=float, default=20.0,
                     help='0 V after this long without a command [ms]')
+    ap.add_argument('--period-ms', type=float, default=1.0, help='sample period [ms]')
     ap.add_argument('--noise', action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
@@ -189,12 +198,18 @@ def main(argv: list[str] | None = None) -> None:
         key = rp.load_key(args.key_file)
         dev = SimulatedDevice(key, _endpoint(args.bind), _endpoint(args.bridge),
                               args.watchdog_ms * 1e-3,
-                              settings=SimulationSettings(noise=args.noise, seed=args.seed))
-    except (rp.ProtocolError, OSError, ValueError) as exc:
+                              settings=validated(SimulationSettings(
+                                  period_s=args.period_ms * 1e-3, noise=args.noise,
+                                  seed=args.seed)))
+    except (rp.ProtocolError, OSError, ValueError) as exc:  # ParameterError is a ValueError
         raise SystemExit(f'error: {exc}') from None
     dev.sim.reset(args.initial_force)
+    # CLOCK_MONOTONIC is one clock for every process: tests compare these with kill times.
+    dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})', flush=True)
     print(f'simulated device on {args.bind}, bridge {args.bridge}, watchdog '
           f'{args.watchdog_ms:g} ms', flush=True)
+    gc.collect()
+    gc.freeze()  # no full collection over the start-up objects in the middle of a period
     try:
         dev.run()
     except KeyboardInterrupt:

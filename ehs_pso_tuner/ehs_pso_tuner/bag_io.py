@@ -111,15 +111,17 @@ def _messages_rosbags(path: Path, wanted: dict[str, str]):  # noqa: ANN202 (gene
             yield wanted[conn.topic], reader.deserialize(raw, conn.msgtype)
 
 
-def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
-    """The same from a bag cut short (no summary, a torn last chunk): mcap's stream reader
-    walks the records in file order, and every message before the tear is decoded."""
+def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
+    """(topic, msgtype, log time [ns], CDR bytes) of every message, in file order.
+
+    For a bag cut short (no summary, a torn last chunk): mcap's stream reader walks the
+    records, every message before the tear comes out, and a note says the bag was cut short.
+    """
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
-    files = sorted(path.glob('*.mcap'))
+    files = sorted(Path(path).glob('*.mcap'))
     if not files:
         raise BagError(f'{path} holds no .mcap file')
-    ts = typestore()
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     with files[0].open('rb') as f:
@@ -131,11 +133,18 @@ def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  #
                     channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
                 elif isinstance(rec, Message) and rec.channel_id in channels:
                     topic, msgtype = channels[rec.channel_id]
-                    if topic in wanted:
-                        yield wanted[topic], ts.deserialize_cdr(rec.data, msgtype)
+                    yield topic, msgtype, rec.log_time, rec.data
         except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
             notes.append(f'the bag was cut short ({type(exc).__name__}): read what it holds '
                          'up to its last complete chunk')
+
+
+def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
+    """(graph topic, message) of a bag cut short, through :func:`stream_records`."""
+    ts = typestore()
+    for topic, msgtype, _t, data in stream_records(path, notes):
+        if topic in wanted:
+            yield wanted[topic], ts.deserialize_cdr(data, msgtype)
 
 
 def read_episode(path: str | os.PathLike) -> EpisodeData:

@@ -281,7 +281,11 @@ def cmd_score(a: argparse.Namespace) -> int:
                 missing += 1
                 continue
             try:
-                f, _status = fitness_of(read_episode(path / e.bag), settings)
+                data = read_episode(path / e.bag)
+                f, _status = fitness_of(data, settings)
+                for note in data.notes:
+                    if 'cut short' in note:
+                        print(f'  {e.bag}: {note}')
             except BagError as exc:
                 print(f'  {e.bag}: {exc}')
                 bad += 1
@@ -348,6 +352,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
         return 1
     print(f'replaying {len(player.rows)} messages of {a.bag} on {len(player.pubs)} topics at '
           f'{a.rate:g}x', file=sys.stderr)
+    for note in player.notes:
+        print(f'  note: {note}', file=sys.stderr)
     try:
         while True:
             stats = player.play()
@@ -409,6 +415,9 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
     p.add_argument('--device', default='', help='bridge: HOST:PORT of the rig I/O box '
                    '(default: start a simulated device on loopback)')
     p.add_argument('--key-file', default='', help='bridge with --device: the shared HMAC key')
+    p.add_argument('--bridge-port', type=int, default=0,
+                   help='UDP port the bridge binds to on 127.0.0.1 (default: 47110 with '
+                   '--device, else any free one)')
     p.add_argument('--rt-priority', type=int, default=0,
                    help='SCHED_FIFO priority of the loop processes, 1..99 (default off)')
 
@@ -417,7 +426,7 @@ def _graph_options(a: argparse.Namespace) -> dict:
     clock = 'realtime' if a.rig == 'bridge' else a.clock
     return {'deployment': 'composed' if a.composed else a.deployment, 'rig': a.rig,
             'clock_mode': clock, 'device': a.device, 'key_file': a.key_file,
-            'rt_priority': a.rt_priority}
+            'bridge_port': a.bridge_port, 'rt_priority': a.rt_priority}
 
 
 def _describe(g: dict) -> str:

@@ -132,6 +132,11 @@ class GraphProcesses:
         return topics.BRIDGE_NODE if self.rig == 'bridge' else topics.PLANT_NODE
 
     @property
+    def realtime(self) -> bool:
+        """The rig runs on the wall clock (the bridge always does)."""
+        return self.rig == 'bridge' or self.clock_mode == 'realtime'
+
+    @property
     def ground_truth(self) -> bool:
         """Only a simulator knows the true states."""
         return self.rig == 'sim'
@@ -154,6 +159,9 @@ class GraphProcesses:
             plant.update(self._external_device() if self.device else self._start_device(spec))
         else:
             plant['clock_mode'] = self.clock_mode
+        if self.realtime:
+            # The valve holds the latest command: the observer uses that one, never waits.
+            values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
         if self.deployment == 'composed':
             units = {'composed_graph': ('ehs_pso_tuner', 'composed_graph')}
         elif self.deployment == 'loop':
@@ -203,6 +211,7 @@ class GraphProcesses:
             executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
             '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
             '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
+            '--period-ms', repr(spec.period_s * 1e3),
             *self.device_args])
         return {'key_file': str(key), 'bind_port': bridge_port, 'device_port': device_port}
 
@@ -247,9 +256,11 @@ class EpisodeRunner(Node):
     """Drives episodes on one running graph instance (namespace)."""
 
     def __init__(self, processes: GraphProcesses | None = None, namespace: str = '',
-                 clear_faults: bool = True) -> None:
+                 clear_faults: bool = True, watch_processes: bool = True) -> None:
         super().__init__('episode_runner', namespace=namespace or '/')
         self.processes = processes
+        # watch_processes=False: a dead node is left to the rig's own watchdogs (tests do this).
+        self._watch = watch_processes
         self.plant_node = processes.plant_node if processes else topics.PLANT_NODE
         self.ground_truth = processes.ground_truth if processes else True
         # A simulated rig's latched safety fault is cleared before the next episode (logged);
@@ -294,7 +305,7 @@ class EpisodeRunner(Node):
             self._diag_count[name] = self._diag_count.get(name, 0) + 1
 
     def _check_alive(self) -> None:
-        if self.processes is None:
+        if self.processes is None or not self._watch:
             return
         dead = self.processes.dead()
         if dead:

@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 
-from .bag_io import BagError, typestore
+from .bag_io import BagError, stream_records, typestore
 
 
 @dataclass
@@ -38,13 +38,16 @@ def message_class(msgtype: str) -> type:
         raise BagError(f'message type {msgtype} is not installed here') from None
 
 
-def _load(path: Path, topics: list[str] | None, start_s: float) -> tuple[list, dict]:
+def _load(path: Path, topics: list[str] | None, start_s: float,
+          notes: list[str]) -> tuple[list, dict]:
     if not (path / 'metadata.yaml').is_file():
         raise BagError(f'{path} is not a rosbag2 directory (no metadata.yaml)')
+
+    def wanted(topic: str) -> bool:
+        return topics is None or topic in topics or topic.lstrip('/') in topics
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
-            conns = [c for c in reader.connections
-                     if topics is None or c.topic in topics or c.topic.lstrip('/') in topics]
+            conns = [c for c in reader.connections if wanted(c.topic)]
             if not conns:
                 raise BagError(f'{path} has none of the topics {topics}')
             t0 = reader.start_time
@@ -54,7 +57,18 @@ def _load(path: Path, topics: list[str] | None, start_s: float) -> tuple[list, d
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds)
-        raise BagError(f'cannot read {path}: {exc}') from exc
+        # No index (a recorder killed mid-write): stream what the file holds.
+        try:
+            records = [r for r in stream_records(path, notes) if wanted(r[0])]
+        except Exception as exc2:  # noqa: BLE001
+            raise BagError(f'cannot read {path}: {exc}; streaming it failed too: '
+                           f'{exc2}') from exc
+        if not records:
+            raise BagError(f'cannot read {path}: {exc}') from exc
+        t0 = min(r[2] for r in records)
+        rows = [(t, topic, bytes(data)) for topic, _ty, t, data in records
+                if t >= t0 + start_s * 1e9]
+        types = {topic: ty for topic, ty, _t, _d in records}
     rows.sort(key=lambda r: r[0])
     return rows, types
 
@@ -63,12 +77,13 @@ class BagPlayer(Node):
     """A node that publishes a bag's messages at the recorded pace."""
 
     def __init__(self, bag: Path, *, rate: float = 1.0, topics: list[str] | None = None,
-                 start_s: float = 0.0, namespace: str = '') -> None:
-        super().__init__('bag_player', namespace=namespace or '/')
+                 start_s: float = 0.0, namespace: str = '', **kwargs) -> None:
+        super().__init__('bag_player', namespace=namespace or '/', **kwargs)
         if not rate > 0:
             raise BagError(f'rate must be > 0, got {rate}')
         self.rate = rate
-        self.rows, types = _load(bag, topics, start_s)
+        self.notes: list[str] = []  # e.g. the bag was cut short
+        self.rows, types = _load(bag, topics, start_s, self.notes)
         if not self.rows:
             raise BagError(f'{bag} has no messages after {start_s:g} s')
         self.pubs = {t: self.create_publisher(message_class(ty), t.lstrip('/'), 1000)

@@ -214,6 +214,7 @@ def write_report(session: Path) -> Path:
     if best.bag and (session / best.bag).exists():
         try:
             step = read_episode(session / best.bag)
+            v.notes.extend(f'best episode bag {best.bag}: {n}' for n in step.notes)
         except BagError as exc:
             v.notes.append(f'the best episode bag {best.bag} is unreadable ({exc}); '
                            're-ran it in the twin')

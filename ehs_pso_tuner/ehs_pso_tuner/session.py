@@ -75,6 +75,7 @@ class TuningSettings:
     clock_mode: str = 'lockstep'   # sim only: lockstep | realtime (a bridge is realtime)
     device: str = ''               # bridge: HOST:PORT of an external device ('' = simulated)
     key_file: str = ''             # bridge with an external device: the shared key
+    bridge_port: int = 0           # bridge: UDP port it binds to (0: 47110 / any free one)
     rt_priority: int = 0           # SCHED_FIFO priority of the loop's processes (0: off)
     workers: int = 1
     twin_bags: bool = False
@@ -253,10 +254,13 @@ def _check_settings(session: Path, settings: TuningSettings, resume: bool) -> Tu
         if not path.exists():
             raise SessionError(f'{session} is not a tuning session (no {SETTINGS_FILE})')
         saved = TuningSettings.from_json(json.loads(path.read_text()))
-        # How to run (backend, workers) may change on resume; what decides the result may not.
+        # How to run (backend, workers, where the device is) may change on resume; what
+        # decides the result may not.
+        where = {k: getattr(settings, k) for k in ('device', 'key_file', 'bridge_port',
+                                                     'rt_priority') if getattr(settings, k)}
         return dataclasses.replace(saved, backend=settings.backend,
                                    deployment=settings.deployment, workers=settings.workers,
-                                   twin_bags=settings.twin_bags)
+                                   twin_bags=settings.twin_bags, **where)
     if session.exists() and any(session.iterdir()):
         raise SessionError(f'{session} exists and is not empty: use --resume to continue it, or '
                            'choose a new --session')

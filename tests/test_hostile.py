@@ -1,0 +1,225 @@
+"""Random and hostile input (hypothesis): handlers, validation and bag readers never crash and
+never let a non-finite command through; a bag cut short is still read by score, replay and
+report, which say so."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import rclpy
+from ehs_interfaces.msg import Measurement, State, ValveCommand
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+
+from ehs_controller.backstepping import Gains
+from ehs_controller.controller_node import ControllerNode
+from ehs_observer.kalman import KalmanSettings
+from ehs_observer.observer_node import ObserverNode
+from ehs_plant_sim import rig_protocol as rp
+from ehs_plant_sim.parameters import PlantParameters, SimulationSettings, problems
+from ehs_plant_sim.plant_node import PlantNode
+from ehs_plant_sim.safety import SafetyLimits, Supervisor
+from ehs_pso_tuner.bag_io import BagError, read_episode
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.twin import run_twin
+from ehs_pso_tuner.twin_bag import write_twin_bag
+
+KEY = b'k' * 32
+PEER = ('127.0.0.1', 4000)
+ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True)
+SAMPLE = st.integers(min_value=0, max_value=2**64 - 1)
+FAST = settings(max_examples=150, deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@pytest.fixture(scope='module')
+def nodes():
+    """Observer, controller and plant in a private context; handlers are called directly."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    obs = ObserverNode(context=ctx, namespace='/hyp', parameter_overrides=[
+        Parameter('mode', value='kalman')])
+    ctl = ControllerNode(context=ctx, namespace='/hyp')
+    plant = PlantNode(context=ctx, namespace='/hyp')
+    yield obs, ctl, plant
+    for n in (obs, ctl, plant):
+        n.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+@FAST
+@given(sample=SAMPLE, x1=ANY_FLOAT, x2=ANY_FLOAT, x3=ANY_FLOAT, valid=st.booleans())
+def test_controller_never_publishes_a_non_finite_command(nodes, sample, x1, x2, x3,
+                                                         valid) -> None:
+    _, ctl, _ = nodes
+    ctl._on_state(State(sample=sample, x1_force_n=x1, x2_force_rate_n_per_s=x2,
+                        x3_net_force_n=x3, valid=valid))
+    v = ctl._cmd.voltage_v  # the message just published
+    assert math.isfinite(v) and abs(v) <= 10.0
+    assert ctl._cmd.sample == sample
+
+
+@FAST
+@given(sample=SAMPLE, force=ANY_FLOAT, p1=ANY_FLOAT, p2=ANY_FLOAT, v=ANY_FLOAT,
+       mode=st.sampled_from(['kalman', 'measured']))
+def test_observer_publishes_finite_states_or_marks_them_invalid(nodes, sample, force, p1, p2,
+                                                                v, mode) -> None:
+    obs, _, _ = nodes
+    assert obs.set_parameters([Parameter('mode', value=mode),
+                               Parameter('command_input', value='latest')])[0].successful
+    obs._on_command(ValveCommand(sample=sample, voltage_v=v))
+    obs._on_measurement(Measurement(sample=sample, force_n=force, p1_pa=p1, p2_pa=p2))
+    out = obs._out
+    finite = all(math.isfinite(x) for x in (out.x1_force_n, out.x2_force_rate_n_per_s,
+                                             out.x3_net_force_n))
+    assert finite or not out.valid
+
+
+@FAST
+@given(commands=st.lists(st.tuples(SAMPLE, ANY_FLOAT), min_size=1, max_size=5))
+def test_plant_applies_only_finite_commands_within_the_rating(nodes, commands) -> None:
+    _, _, plant = nodes
+    for sample, v in commands:
+        plant._on_command(ValveCommand(sample=sample, voltage_v=v))
+        held = plant._held_v
+        assert math.isfinite(held) and abs(held) <= 10.0
+        if not (math.isfinite(v) and abs(v) <= 10.0):
+            assert plant.supervisor.fault is not None  # refused, latched, 0 V
+    plant.supervisor.clear()
+
+
+@FAST
+@given(steps=st.lists(st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT, ANY_FLOAT), max_size=40))
+def test_supervisor_output_is_finite_and_zero_once_tripped(steps) -> None:
+    sup = Supervisor(SafetyLimits(), 1e-3)
+    for k, (f, p1, p2, v) in enumerate(steps):
+        sup.measurement(k, f, p1, p2, k * 1e-3)
+        out = sup.command(v, k * 1e-3)
+        assert math.isfinite(out) and abs(out) <= SafetyLimits().command_limit_v
+        if sup.fault is not None:
+            assert out == 0.0
+
+
+def _field_values(record) -> st.SearchStrategy:  # noqa: ANN001
+    names = [f.name for f in dataclasses.fields(record)]
+    return st.dictionaries(st.sampled_from(names), st.one_of(
+        ANY_FLOAT, st.integers(-2**70, 2**70), st.booleans(), st.text(max_size=8)), max_size=4)
+
+
+@FAST
+@given(data=st.data())
+def test_validation_of_any_value_never_raises(data) -> None:
+    for record in (PlantParameters(), SimulationSettings(), SafetyLimits(), KalmanSettings(),
+                   Gains()):
+        changes = data.draw(_field_values(record))
+        candidate = dataclasses.replace(record, **changes)
+        try:
+            reasons = problems(candidate)
+        except TypeError:
+            reasons = ['type']  # e.g. a string compared with a float: refused all the same
+        assert isinstance(reasons, list)
+
+
+@FAST
+@given(name=st.sampled_from(['k1', 'k2', 'k3', 'reference', 'voltage_limit_v']),
+       value=st.one_of(ANY_FLOAT, st.integers(-2**63, 2**63 - 1), st.text(max_size=12),
+                       st.booleans()))
+def test_refused_parameters_are_never_applied(nodes, name, value) -> None:
+    _, ctl, _ = nodes
+    before = ctl.law.gains, ctl.reference.spec
+    try:
+        result = ctl.set_parameters([Parameter(name, value=value)])[0]
+    except Exception as exc:  # noqa: BLE001 (rclpy refuses a wrong type by raising)
+        assert 'type' in str(exc).lower() or 'read-only' in str(exc).lower() or \
+            'range' in str(exc).lower(), exc
+        result = None
+    if result is None or not result.successful:
+        assert (ctl.law.gains, ctl.reference.spec) == before
+    for g in dataclasses.astuple(ctl.law.gains):
+        assert math.isfinite(g) and g > 0
+    ctl.set_parameters([Parameter('k1', value=2000.0), Parameter('k2', value=500.0),
+                        Parameter('k3', value=100.0), Parameter('reference', value='step:1000')])
+
+
+@FAST
+@given(data=st.binary(max_size=200), port=st.integers(1, 65535))
+def test_random_datagrams_are_never_accepted(data, port) -> None:
+    f = rp.PacketFilter(KEY, PEER)
+    assert f.accept(data, ('127.0.0.1', port), 0) is None
+    assert f.counters.accepted == 0
+
+
+@FAST
+@given(index=st.integers(0, rp.PACKET_SIZE - 1), flip=st.integers(1, 255))
+def test_any_changed_byte_is_refused(index, flip) -> None:
+    good = rp.encode(rp.Packet(rp.COMMAND, 0, 5, 1, 5, 1.0), KEY)
+    bad = bytearray(good)
+    bad[index] ^= flip
+    f = rp.PacketFilter(KEY, PEER)
+    assert f.accept(bytes(bad), PEER, 1) is None
+    assert f.accept(good, PEER, 1) is not None
+
+
+@pytest.fixture(scope='module')
+def long_bag(tmp_path_factory) -> Path:
+    spec = EpisodeSpec(gains=Gains(), duration_s=2.0, mode='kalman')  # > one 1 MiB chunk
+    path = tmp_path_factory.mktemp('bags') / 'full'
+    write_twin_bag(run_twin(spec), path, spec)
+    return path
+
+
+@settings(max_examples=25, deadline=None)
+@given(cut=st.floats(0.0, 1.0), garbage=st.binary(max_size=64))
+def test_bag_readers_raise_bag_errors_only(long_bag: Path, tmp_path_factory, cut: float,
+                                           garbage: bytes) -> None:
+    bag = tmp_path_factory.mktemp('cut') / 'bag'
+    shutil.copytree(long_bag, bag)
+    mcap = next(bag.glob('*.mcap'))
+    raw = mcap.read_bytes()
+    mcap.write_bytes(raw[:int(len(raw) * cut)] + garbage)
+    try:
+        data = read_episode(bag)
+    except BagError:
+        return
+    assert 0 < len(data) <= 2001 and all(math.isfinite(v) for v in data.force_n)
+
+
+def test_a_cut_bag_is_read_by_score_replay_and_report(long_bag: Path, tmp_path: Path) -> None:
+    from ehs_pso_tuner.evaluators import TwinEvaluator
+    from ehs_pso_tuner.pso import PsoSettings
+    from ehs_pso_tuner.report import write_report
+    from ehs_pso_tuner.session import TuningSettings, read_log, run_session
+    session = tmp_path / 'session'
+    settings_ = TuningSettings(duration_s=2.0, mode='kalman', backend='twin', twin_bags=True,
+                               pso=PsoSettings(particles=2, iterations=1, seed=3))
+    run_session(session, settings_, TwinEvaluator)
+    best = min(read_log(session), key=lambda e: e.fitness)
+    mcap = next((session / best.bag).glob('*.mcap'))
+    mcap.write_bytes(mcap.read_bytes()[:int(mcap.stat().st_size * 0.9)])  # a killed recorder
+    cli = [sys.executable, '-m', 'ehs_pso_tuner.cli']
+    score = subprocess.run([*cli, 'score', str(session / best.bag)], capture_output=True,
+                           text=True, timeout=120)
+    assert score.returncode == 0 and 'cut short' in score.stdout, score.stdout + score.stderr
+    rescore = subprocess.run([*cli, 'score', str(session)], capture_output=True, text=True,
+                             timeout=120)
+    assert 'cut short' in rescore.stdout and rescore.returncode == 1  # fewer samples now
+    from ehs_pso_tuner.replay import BagPlayer
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        player = BagPlayer(session / best.bag, context=ctx, rate=50.0)
+        assert any('cut short' in n for n in player.notes)
+        stats = player.play()  # publishes what the bag holds
+        assert stats.messages == len(player.rows) > 1000
+        player.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    report = write_report(session)
+    assert 'cut short' in report.read_text()

@@ -228,3 +228,18 @@ def test_device_watchdog_zeroes_the_valve_without_commands() -> None:
     finally:
         dev.close()
         bridge.close()
+
+
+def test_a_restarted_sender_is_accepted_and_its_old_packets_stay_replays() -> None:
+    f = rp.PacketFilter(KEY, PEER)
+    old = rp.Sender(KEY)
+    captured = old.packet(rp.COMMAND, 0, 0, 1.0)
+    assert f.accept(captured, PEER, 0) is not None
+    for _ in range(100):
+        assert f.accept(old.packet(rp.COMMAND, 0, 0, 1.0), PEER, 0) is not None
+    time.sleep(0.2)  # the process restarts: a new sender with the same key
+    new = rp.Sender(KEY)
+    assert new.sequence > old.sequence
+    assert f.accept(new.packet(rp.COMMAND, 0, 0, 2.0), PEER, 0).a == 2.0
+    assert f.accept(captured, PEER, 0) is None and f.counters.replayed == 1
+    assert (f.counters.restarts, f.counters.lost) == (1, 0)  # a restart, not 200 000 losses

@@ -28,6 +28,8 @@ configured peer, malformed ones, ones without a MAC (88-byte datagrams), forged 
 MAC), copies of a sequence number seen within the last 64 (duplicates), older ones (replays),
 out-of-order ones (an older sequence arriving after a newer: stale, never passed on) and late
 ones (older than ``max_age_s`` by the sender's clock, offset-corrected). Gaps count as lost.
+Senders number from their wall clock in microseconds, so a restarted peer carries on above
+its old numbers (a jump of more than 0.1 s of numbering counts as a restart, not as losses).
 Pure Python (hmac, struct), no rclpy.
 """
 from __future__ import annotations
@@ -36,6 +38,7 @@ import hashlib
 import hmac
 import math
 import struct
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -51,6 +54,7 @@ BODY_SIZE = _BODY.size            # 88
 MAC_SIZE = hashlib.sha256().digest_size
 PACKET_SIZE = BODY_SIZE + MAC_SIZE  # 120
 WINDOW = 64                       # sequence numbers remembered for duplicate detection
+RESTART_GAP = 100_000            # a jump this large is a restarted peer (0.1 s of numbering)
 MIN_KEY_BYTES = 16
 
 
@@ -110,6 +114,7 @@ class LinkCounters:
     unauthenticated: int = 0
     malformed: int = 0
     wrong_source: int = 0
+    restarts: int = 0         # the peer came back with a new numbering (not a drop)
 
     def dropped(self) -> int:
         """Every packet received and not passed on."""
@@ -164,6 +169,9 @@ class PacketFilter:
         c = self.counters
         if seq > self._highest:
             gap = seq - self._highest - 1 if self._highest >= 0 else 0
+            if gap > RESTART_GAP:
+                c.restarts += 1  # the peer restarted (numbering from its clock): not losses
+                gap = 0
             c.lost += gap
             # Before the first packet nothing is expected: older numbers count as already seen.
             self._seen = ((self._seen << (seq - self._highest)) | 1) & ((1 << WINDOW) - 1) \
@@ -183,12 +191,22 @@ class PacketFilter:
         return False
 
 
+def _first_sequence() -> int:
+    """Wall-clock microseconds: a restarted sender numbers above anything it sent before."""
+    return time.time_ns() // 1000
+
+
 @dataclass
 class Sender:
-    """Numbers and authenticates the packets of one endpoint."""
+    """Numbers and authenticates the packets of one endpoint.
+
+    Numbering starts at the wall clock in microseconds, so that a sender restarted with the
+    same key is not taken for a replay of its old packets (it sends far fewer than one packet
+    per microsecond), and an old packet stays a replay after the restart.
+    """
 
     key: bytes
-    sequence: int = 0
+    sequence: int = field(default_factory=_first_sequence)
 
     def packet(self, kind: int, now_ns: int, ref: int = 0, a: float = 0.0, b: float = 0.0,
                c: float = 0.0, d: float = 0.0, flags: int = 0) -> bytes:

@@ -6,6 +6,7 @@ prints the measured times):
 - observer or controller killed: the rig's command watchdog (20 periods);
 - recorder killed: the tuner sees its process die and aborts the episode (~20 ms poll);
 - bridge killed: the device's own watchdog (20 ms);
+- device killed (falls silent): the bridge's measurement watchdog;
 - tuner killed: its graph dies with it (PR_SET_PDEATHSIG), the device's watchdog holds; the
   session resumes with every logged evaluation kept.
 
@@ -16,135 +17,74 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from ehs_controller.backstepping import Gains
 from ehs_plant_sim import topics
 from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import EpisodeRunner, GraphError, GraphProcesses, executable
+from ehs_pso_tuner.fault_drills import (
+    VICTIMS,
+    device_zero_events,
+    kill_mid_episode,
+    start_realtime_graph,
+)
+from ehs_pso_tuner.graph import executable, free_udp_port
 from ehs_pso_tuner.session import read_log
 
 # 500 Hz: a loaded 2-core CI machine keeps up with the realtime graph in separate processes
 # (at 1 kHz it falls behind without SCHED_FIFO; see bench/realtime_latency.py). The fault
-# paths do not depend on the rate; the watchdogs are 20 periods = 40 ms here.
+# paths do not depend on the rate. Without SCHED_FIFO a process on a busy 2-core machine
+# stalls for tens of milliseconds now and then, so the rig's watchdogs get 50 periods
+# (100 ms) here, as a rig's parameter file would set them; the device's stays at 20 ms.
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, period_s=2e-3,
                    mode='kalman', reference='sine:1000:300:2', noise=True)
+WATCHDOG_PERIODS = 50
 BOUND_S = 0.25
-KILL_AFTER_S = 0.4
-ZERO_LINE = re.compile(r'valve at 0 V at monotonic ([0-9.]+) s \((.+)\)')
 
 
-def _start(namespace: str, rig: str, watch: bool) -> tuple[GraphProcesses, EpisodeRunner]:
-    procs = GraphProcesses(namespace=namespace, rig=rig, clock_mode='realtime')
-    procs.start(SPEC)
-    # watch=False: the runner does not look at the processes, so only the rig's own
-    # watchdogs act, as when the tuner itself is gone.
-    runner = EpisodeRunner(procs, namespace, watch_processes=watch)
-    runner.wait_ready(120.0)
-    return procs, runner
+@pytest.fixture(scope='module')
+def rig_params(tmp_path_factory) -> str:
+    path = tmp_path_factory.mktemp('params') / 'rig.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': WATCHDOG_PERIODS,
+        'measurement_timeout_periods': WATCHDOG_PERIODS}}}}))
+    return str(path)
 
 
-def _kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, victim: str,
-                      bag: Path) -> tuple[float, str]:
-    """Run an episode, SIGKILL ``victim`` 0.4 s into it; return (kill time, the error)."""
-    killed: list[float] = []
-
-    def kill() -> None:
-        killed.append(time.monotonic())
-        os.kill(procs.procs[victim].pid, signal.SIGKILL)
-
-    def started(_: int) -> None:
-        threading.Timer(KILL_AFTER_S, kill).start()
-
-    with pytest.raises(GraphError) as err:
-        runner.run_episode(SPEC, bag, on_started=started)
-    assert killed, 'the episode ended before the kill'
-    return killed[0], str(err.value)
-
-
-def _stop(procs: GraphProcesses, runner: EpisodeRunner) -> None:
-    runner.close()
-    procs.stop()
-
-
-@pytest.mark.parametrize('victim', [topics.OBSERVER_NODE, topics.CONTROLLER_NODE])
-def test_a_dead_loop_node_trips_the_rigs_command_watchdog(ros, tmp_path: Path,
-                                                          victim: str) -> None:
-    procs, runner = _start(f'/kill_{victim}', 'sim', watch=False)
+@pytest.mark.parametrize('victim', list(VICTIMS))
+def test_a_killed_node_puts_the_valve_at_zero_within_the_bound(ros, tmp_path: Path, rig_params,
+                                                               victim: str) -> None:
+    rig, watch, path = VICTIMS[victim]
+    procs, runner = start_realtime_graph(f'/kill_{victim}', SPEC, rig, watch_processes=watch,
+                                         params_file=rig_params)
     try:
-        t_kill, error = _kill_mid_episode(procs, runner, victim, tmp_path / 'bag')
-        assert 'safety: no valve command for' in error
-        rig = runner.diagnostics[topics.PLANT_NODE]
-        assert rig['fault'] == 'command_watchdog' and rig['valve_v'] == '0.0'
-        t_zero = float(rig['valve_zero_time_s'])
-        assert 0.0 < t_zero - t_kill < BOUND_S, (t_zero - t_kill, rig)
+        drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / 'bag',
+                                 timeout_s=SPEC.duration_s + 3.0)
+        assert drill.path == path, drill
+        assert 0.0 <= drill.to_zero_s < BOUND_S, drill
+        if victim in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
+            assert 'safety: no valve command for' in drill.error
+            assert runner.diagnostics[topics.PLANT_NODE]['valve_v'] == '0.0'
+        if victim == topics.RECORDER_NODE:
+            assert 'recorder exited with code' in drill.error
     finally:
-        _stop(procs, runner)
+        runner.close()
+        procs.stop()
 
 
-def test_a_dead_recorder_makes_the_tuner_abort_the_episode(ros, tmp_path: Path) -> None:
-    procs, runner = _start('/kill_recorder', 'sim', watch=True)
-    try:
-        t_kill, error = _kill_mid_episode(procs, runner, topics.RECORDER_NODE, tmp_path / 'bag')
-        assert 'recorder exited with code' in error
-        # The abort's diagnostics come back after the error: wait for the rig to report 0 V.
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and runner.diagnostics.get(
-                topics.PLANT_NODE, {}).get('running') != 'False':
-            runner._executor.spin_once(timeout_sec=0.05)
-        rig = runner.diagnostics[topics.PLANT_NODE]
-        assert rig['running'] == 'False' and 'aborted' in rig['message']
-        assert 0.0 < float(rig['valve_zero_time_s']) - t_kill < BOUND_S
-    finally:
-        _stop(procs, runner)
-
-
-def _device_zero_events(log: Path) -> list[tuple[float, str]]:
-    return [(float(m[1]), m[2]) for m in ZERO_LINE.finditer(log.read_text())]
-
-
-def test_a_dead_bridge_leaves_the_valve_to_the_devices_watchdog(ros, tmp_path: Path) -> None:
-    procs, runner = _start('/kill_bridge', 'bridge', watch=False)
-    try:
-        before = _device_zero_events(procs.log_dir / 'sim_device.log')
-        killed: list[float] = []
-
-        def started(_: int) -> None:
-            def kill() -> None:
-                killed.append(time.monotonic())
-                os.kill(procs.procs[topics.BRIDGE_NODE].pid, signal.SIGKILL)
-            threading.Timer(KILL_AFTER_S, kill).start()
-
-        with pytest.raises(GraphError, match='timed out'):
-            runner.run_episode(SPEC, tmp_path / 'bag', on_started=started, timeout_s=5.0)
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:
-            events = [e for e in _device_zero_events(procs.log_dir / 'sim_device.log')
-                      if e not in before and e[0] > killed[0]]
-            if events:
-                break
-            time.sleep(0.02)
-        assert events and events[0][1] == 'device watchdog'
-        assert 0.0 < events[0][0] - killed[0] < BOUND_S
-    finally:
-        _stop(procs, runner)
-
-
-def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros,
-                                                                       tmp_path: Path) -> None:
+def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_path: Path,
+                                                                       rig_params) -> None:
     """The tuner on the bridge to an external device; SIGKILL it mid-episode; resume."""
     key = tmp_path / 'rig.key'
     key.write_bytes(os.urandom(24).hex().encode())
     key.chmod(0o600)
-    from ehs_pso_tuner.graph import free_udp_port
     bridge_port, device_port = free_udp_port(), free_udp_port()
     device_log = tmp_path / 'device.log'
     device = subprocess.Popen(
@@ -157,7 +97,7 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros,
             '--iterations', '2', '--duration', '1.0', '--period', '0.002', '--mode', 'kalman',
             '--rig', 'bridge',
             '--device', f'127.0.0.1:{device_port}', '--key-file', str(key),
-            '--bridge-port', str(bridge_port), '--session', str(session)]
+            '--bridge-port', str(bridge_port), '--params', rig_params, '--session', str(session)]
     env = {**os.environ, 'ROS_DOMAIN_ID': str((int(os.environ['ROS_DOMAIN_ID']) + 13) % 90 + 10)}
     try:
         tuner = subprocess.Popen(args, env=env, stdout=subprocess.PIPE,
@@ -178,7 +118,7 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros,
         deadline = time.monotonic() + 5
         events: list[tuple[float, str]] = []
         while time.monotonic() < deadline and not events:
-            events = [e for e in _device_zero_events(device_log) if e[0] > t_kill]
+            events = [e for e in device_zero_events(device_log) if e[0] > t_kill]
             time.sleep(0.02)
         assert events and events[0][1] == 'device watchdog'
         assert 0.0 < events[0][0] - t_kill < BOUND_S

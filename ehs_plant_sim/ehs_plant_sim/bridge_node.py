@@ -1,23 +1,22 @@
-"""ROS node bridging the graph to a real rig's I/O over the UDP protocol of :mod:`.rig_protocol`.
+"""ROS node bridging the graph to a real rig's I/O through a :class:`~.rig_driver.RigDriver`.
 
 Same topics, services and parameters as ``plant_sim`` in ``realtime`` mode (it has no ground
-truth). The device sets the pace: each fresh, authentic measurement packet becomes one
-``ehs/measurement`` sample of the episode; the valve command that answers it goes back at
-once. Stale data never reaches the controller: lost, late, duplicated, out-of-order, forged,
-replayed, unauthenticated and foreign packets are dropped and counted on ``diagnostics``.
-The supervisor's watchdogs run in the receiver thread: a silent device, or a graph that stops
-answering, closes the valve within ``safety.*_timeout_periods``. Between episodes the bridge
-sends 0 V every ``heartbeat_s`` so the device's own watchdog, which holds the valve if this
-process dies, stays quiet.
+truth). The shipped driver speaks the UDP protocol of :mod:`.rig_protocol`. The device sets
+the pace: each fresh, authentic measurement becomes one ``ehs/measurement`` sample of the
+episode; the valve command that answers it goes back at once. Stale data never reaches the
+controller: lost, late, duplicated, out-of-order, forged, replayed, unauthenticated and foreign
+packets are dropped and counted on ``diagnostics``, and a command that comes after a newer
+sample went out is not sent. The supervisor's watchdogs run in the receiver thread: a silent
+device, or a graph that stops answering, closes the valve within
+``safety.*_timeout_periods``. Between episodes the bridge sends 0 V every ``heartbeat_s`` so
+the device's own watchdog, which holds the valve if this process dies, stays quiet.
 
 ``ros2 run ehs_plant_sim rig_bridge --ros-args -p key_file:=KEY`` (and ``sim_device`` for a
 simulated rig behind the same protocol).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-import socket
 import sys
 import threading
 import time
@@ -28,6 +27,7 @@ from ehs_interfaces.msg import EpisodeStatus, ValveCommand
 from . import rig_protocol as rp
 from . import topics
 from .parameters import ParameterError, positive, setting
+from .rig_driver import RigDriver, RigSample, UdpDriver
 from .rig_node import RigNode
 from .ros_common import RecordParameters, run_nodes, unmatched_links
 from .sim_device import BRIDGE_ADDRESS, DEVICE_ADDRESS
@@ -72,61 +72,50 @@ class BridgeOptions:
 class BridgeNode(RigNode):
     """The rig's I/O behind the same topic contract as the simulator."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, driver: RigDriver | None = None, **kwargs) -> None:
+        """``driver``: the rig's I/O; by default a :class:`UdpDriver` from the parameters."""
         super().__init__(topics.BRIDGE_NODE, **kwargs)
         self._opts = RecordParameters(self, BridgeOptions())
         o = self._opts.value
-        period = self._sim_params.value.period_s
-        try:
-            key = rp.load_key(o.key_file)
-        except rp.ProtocolError as exc:
-            raise ParameterError(f'{self.get_name()}: {exc}') from None
-        self.device = (o.device_host, o.device_port)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._sock.bind((o.bind_host, o.bind_port))
-        except OSError as exc:
-            self._sock.close()
-            raise ParameterError(f'{self.get_name()}: cannot bind {o.bind_host}:{o.bind_port}: '
-                                 f'{exc}') from None
-        self._sock.settimeout(period)
-        self._filter = rp.PacketFilter(key, self.device, max_age_s=o.max_age_periods * period)
-        self._sender = rp.Sender(key)
+        self._period_s = self._sim_params.value.period_s
+        self.device = f'{o.device_host}:{o.device_port}'
+        if driver is None:
+            try:
+                driver = UdpDriver(rp.load_key(o.key_file), (o.bind_host, o.bind_port),
+                                   (o.device_host, o.device_port),
+                                   max_age_s=o.max_age_periods * self._period_s)
+            except (rp.ProtocolError, OSError) as exc:
+                raise ParameterError(f'{self.get_name()}: {exc}') from None
+        self.driver = driver
         self._last_heard = -math.inf
         self._awaiting_reset = False
         self._pending: tuple[int, int] | None = None  # (sample, device's sample counter)
         self._answered = -1
-        self.counts.update({'commands_rejected': 0, 'device_watchdog_reports': 0,
-                            'packets_sent': 0})
+        self.counts.update({'commands_rejected': 0, 'device_watchdog_reports': 0})
         self.create_timer(o.heartbeat_s, self._heartbeat)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._receive_loop, name='rig-udp', daemon=True)
+        self._thread = threading.Thread(target=self._receive_loop, name='rig-io', daemon=True)
         self._thread.start()
 
-    @property
-    def link(self) -> rp.LinkCounters:
-        """What the bridge's receiver saw from the device."""
-        return self._filter.counters
-
     def destroy_node(self) -> None:
-        """Stop the receiver, hold 0 V one last time, close the socket."""
+        """Stop the receiver, hold 0 V one last time, release the I/O."""
         self._stop.set()
         self._thread.join(1.0)
-        self._send(0.0, 0, rp.SAFE_HOLD)
-        self._sock.close()
+        self.driver.command(0.0, 0, safe_hold=True)
+        self.driver.close()
         super().destroy_node()
 
     # -- RigNode ----------------------------------------------------------------------------
     def _extra_diagnostics(self) -> dict:
         quiet = time.monotonic() - self._last_heard
-        return {**dataclasses.asdict(self.link), 'device': '%s:%d' % self.device,
+        return {**self.driver.counters(), 'device': self.device,
                 'device_quiet_s': f'{quiet:.3f}'}
 
     def _extra_links(self, expect_recorder: bool) -> str | None:
         quiet = time.monotonic() - self._last_heard
         if quiet > self._opts.value.device_silent_s:
-            return (f'waiting for the device at {self.device[0]}:{self.device[1]}: nothing '
-                    f'authentic heard for {quiet:.3g} s (dropped so far: {self.link.dropped()})')
+            return (f'waiting for the device at {self.device}: no fresh authentic measurement '
+                    f'for {quiet:.3g} s (link: {self.driver.counters()})')
         rec = int(expect_recorder)
         return unmatched_links({self._pub_meas: 1 + rec, self._pub_clock: rec},
                                {self._sub_cmd: 1})
@@ -136,25 +125,16 @@ class BridgeNode(RigNode):
         # way samples are forwarded only from its acknowledgement (RESET_DONE) on.
         self._awaiting_reset = True
         self._pending, self._answered = None, -1
-        self._sock.sendto(self._sender.packet(rp.RESET, time.monotonic_ns(), 0,
-                                              initial_force_n), self.device)
+        self.driver.reset(initial_force_n)
         return None
 
     def _begin(self) -> None:
         self.supervisor.arm(time.monotonic())
 
     def _valve_zero(self) -> None:
-        self._send(0.0, 0, rp.SAFE_HOLD if self.supervisor.fault else 0)
+        self.driver.command(0.0, 0, safe_hold=self.supervisor.fault is not None)
 
     # -- the device -------------------------------------------------------------------------
-    def _send(self, voltage_v: float, ref: int, flags: int = 0) -> None:
-        try:
-            self._sock.sendto(self._sender.packet(rp.COMMAND, time.monotonic_ns(), ref,
-                                                  voltage_v, flags=flags), self.device)
-            self.counts['packets_sent'] += 1
-        except OSError:
-            pass  # closed at shutdown, or nobody listens: the device's watchdog holds
-
     def _heartbeat(self) -> None:
         with self._lock:
             if not self._running:
@@ -163,39 +143,35 @@ class BridgeNode(RigNode):
     def _receive_loop(self) -> None:
         while not self._stop.is_set():
             try:
-                data, source = self._sock.recvfrom(2048)
-            except (TimeoutError, socket.timeout):
-                data = None
+                sample = self.driver.receive(self._period_s)
             except OSError:
-                return  # socket closed
+                return  # closed
             now = time.monotonic()
             with self._lock:
-                if data is not None:
-                    p = self._filter.accept(data, source, time.monotonic_ns())
-                    if p is not None and p.kind == rp.MEASUREMENT:
-                        self._on_measurement(p, now)
+                if sample is not None:
+                    self._on_measurement(sample, now)
                 if self._running and self.supervisor.watchdog(now) is not None:
                     self._fault_detected()
 
-    def _on_measurement(self, p: rp.Packet, now: float) -> None:
+    def _on_measurement(self, s: RigSample, now: float) -> None:
         self._last_heard = now
-        if p.flags & rp.DEVICE_WATCHDOG and self._running:
+        if s.device_watchdog and self._running:
             self.counts['device_watchdog_reports'] += 1
         if self._awaiting_reset:
-            if not p.flags & rp.RESET_DONE:
+            if not s.reset_done:
                 return
             self._awaiting_reset = False
         if not self._running:
             return
         k = self._episode_samples
-        if not self.supervisor.measurement(k, p.a, p.b, p.c, now):
+        if not self.supervisor.measurement(k, s.force_n, s.p1_pa, s.p2_pa, now):
             self._fault_detected()
             return
         self._flush_deferred()  # the previous sample's clock, if its command never came
-        self._pending = (k, p.ref)
+        self._pending = (k, s.device_sample)
         self.latency.sent(k, now)
-        self._publish_measurement(k, self.get_clock().now().nanoseconds, p.a, p.b, p.c,
-                                  defer=True)
+        self._publish_measurement(k, self.get_clock().now().nanoseconds, s.force_n, s.p1_pa,
+                                  s.p2_pa, defer=True)
         if self._episode_samples >= self._samples:
             self._finish(EpisodeStatus.COMPLETED, '')
 
@@ -217,7 +193,7 @@ class BridgeNode(RigNode):
                 self.counts['commands_unexpected'] += 1
                 return
             self._answered = msg.sample
-            self._send(v, pending[1])
+            self.driver.command(v, pending[1])
             self.counts['commands_applied'] += 1
             self._flush_deferred()
 

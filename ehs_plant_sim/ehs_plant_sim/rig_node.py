@@ -99,7 +99,8 @@ class RigNode(Node):
                   'valve_zero_time_s': f'{self._valve_zero_s:.6f}',
                   **self._extra_diagnostics()}
         if self.latency.total:
-            values.update({k: f'{v:.4g}' for k, v in self.latency.summary().items()})
+            values.update({k: str(v) if isinstance(v, int) else f'{v:.4g}'
+                           for k, v in self.latency.summary().items()})
         return values
 
     def _publish_measurement(self, k: int, t_ns: int, force_n: float, p1_pa: float,

@@ -207,8 +207,9 @@ class LoopLatency:
 
     RING = 1024  # samples remembered for matching late commands
 
-    def __init__(self, period_s: float, window: int = 10_000) -> None:
+    def __init__(self, period_s: float, window: int = 10_000, stall_periods: int = 20) -> None:
         self.period_s = period_s
+        self.stall_s = stall_periods * period_s  # a latency the default watchdog would trip on
         self._values = np.zeros(window)
         self._sent_k = [-1] * self.RING
         self._sent_t = [0.0] * self.RING
@@ -216,7 +217,7 @@ class LoopLatency:
 
     def reset(self) -> None:
         """Forget every value (a new episode)."""
-        self._n = self.total = self.on_time = 0
+        self._n = self.total = self.on_time = self.stalls = 0
         self._sent_k = [-1] * self.RING
 
     def sent(self, sample: int, now_s: float) -> None:
@@ -235,6 +236,7 @@ class LoopLatency:
         self._values[self._n % len(self._values)] = latency
         self._n += 1
         self.on_time += latency <= self.period_s
+        self.stalls += latency > self.stall_s
         return latency
 
     @property
@@ -243,14 +245,15 @@ class LoopLatency:
         return max(0, self.total - 1 - self.on_time)
 
     def summary(self) -> dict[str, float]:
-        """p50/p99/max latency [ms] over the window and misses per 10 000 periods."""
+        """p50/p99/max latency [ms] over the window, misses per 10 000 periods, and how many
+        latencies passed 20 periods (where the default watchdog trips)."""
         v = self._values[:min(self._n, len(self._values))]
         if len(v) == 0:
             return {'latency_p50_ms': math.nan, 'latency_p99_ms': math.nan,
                     'latency_max_ms': math.nan, 'misses_per_10k': math.nan,
-                    'periods': self.total}
+                    'periods': self.total, 'latency_over_20_periods': 0}
         p50, p99 = np.percentile(v, [50, 99]) * 1e3
         return {'latency_p50_ms': float(p50), 'latency_p99_ms': float(p99),
                 'latency_max_ms': float(v.max() * 1e3),
                 'misses_per_10k': 1e4 * self.misses / max(self.total - 1, 1),
-                'periods': self.total}
+                'periods': self.total, 'latency_over_20_periods': self.stalls}

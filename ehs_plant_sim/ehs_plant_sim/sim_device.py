@@ -102,6 +102,8 @@ class SimulatedDevice:
         v = 0.0 if safe else self._command_v
         if safe and not self._watchdog_on and self._last_command_s > -math.inf:
             self._zeroed(now_s, 'device watchdog')
+        elif self._watchdog_on and not safe and self.on_zero is not None:
+            self.on_zero(now_s, 'released: commands again')
         self._watchdog_on = safe
         self.voltage_v = v
         try:
@@ -205,7 +207,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f'error: {exc}') from None
     dev.sim.reset(args.initial_force)
     # CLOCK_MONOTONIC is one clock for every process: tests compare these with kill times.
-    dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})', flush=True)
+    dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})'
+                                       if not why.startswith('released') else
+                                       f'valve released at monotonic {t:.6f} s ({why})',
+                                       flush=True)
     print(f'simulated device on {args.bind}, bridge {args.bridge}, watchdog '
           f'{args.watchdog_ms:g} ms', flush=True)
     gc.collect()

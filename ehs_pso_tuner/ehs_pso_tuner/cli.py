@@ -420,13 +420,17 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
                    '--device, else any free one)')
     p.add_argument('--rt-priority', type=int, default=0,
                    help='SCHED_FIFO priority of the loop processes, 1..99 (default off)')
+    p.add_argument('--params', dest='params_file', default='',
+                   help='a ros__parameters YAML for the nodes, loaded last (e.g. the rig\'s '
+                   'safety.* limits)')
 
 
 def _graph_options(a: argparse.Namespace) -> dict:
     clock = 'realtime' if a.rig == 'bridge' else a.clock
     return {'deployment': 'composed' if a.composed else a.deployment, 'rig': a.rig,
             'clock_mode': clock, 'device': a.device, 'key_file': a.key_file,
-            'bridge_port': a.bridge_port, 'rt_priority': a.rt_priority}
+            'bridge_port': a.bridge_port, 'rt_priority': a.rt_priority,
+            'params_file': str(Path(a.params_file).resolve()) if a.params_file else ''}
 
 
 def _describe(g: dict) -> str:

@@ -60,7 +60,7 @@ class _Worker:
         self.procs = GraphProcesses(namespace=self.namespace, deployment=s.deployment, rig=s.rig,
                                     clock_mode=s.clock_mode, device=s.device,
                                     key_file=s.key_file, bridge_port=s.bridge_port,
-                                    rt_priority=s.rt_priority)
+                                    rt_priority=s.rt_priority, params_file=s.params_file)
         self.procs.start(spec)
         # A simulated rig's latched fault is cleared for the next episode; a real one's is not.
         self.runner = EpisodeRunner(self.procs, self.namespace, clear_faults=not s.device)

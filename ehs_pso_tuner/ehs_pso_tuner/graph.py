@@ -123,6 +123,7 @@ class GraphProcesses:
     device: str = ''      # HOST:PORT of an external device (bridge only)
     key_file: str = ''    # its shared key
     bridge_port: int = 0  # UDP port the bridge binds to (0: any free one; external: 47110)
+    params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
 
@@ -178,6 +179,10 @@ class GraphProcesses:
         params.write_text(yaml.safe_dump(values))
         ros_args = ['--ros-args', '--params-file', shared_params_file(),
                     '--params-file', str(params), '--log-level', 'warn']
+        if self.params_file:
+            if not Path(self.params_file).is_file():
+                raise GraphError(f'no parameter file {self.params_file}')
+            ros_args[-2:-2] = ['--params-file', str(Path(self.params_file).resolve())]
         if self.namespace:
             ros_args += ['-r', f'__ns:={self.namespace}']
         for name, (pkg, exe) in units.items():

@@ -77,6 +77,7 @@ class TuningSettings:
     key_file: str = ''             # bridge with an external device: the shared key
     bridge_port: int = 0           # bridge: UDP port it binds to (0: 47110 / any free one)
     rt_priority: int = 0           # SCHED_FIFO priority of the loop's processes (0: off)
+    params_file: str = ''          # ros__parameters YAML for the nodes (e.g. safety limits)
     workers: int = 1
     twin_bags: bool = False
 
@@ -257,7 +258,8 @@ def _check_settings(session: Path, settings: TuningSettings, resume: bool) -> Tu
         # How to run (backend, workers, where the device is) may change on resume; what
         # decides the result may not.
         where = {k: getattr(settings, k) for k in ('device', 'key_file', 'bridge_port',
-                                                     'rt_priority') if getattr(settings, k)}
+                                                     'rt_priority', 'params_file')
+                 if getattr(settings, k)}
         return dataclasses.replace(saved, backend=settings.backend,
                                    deployment=settings.deployment, workers=settings.workers,
                                    twin_bags=settings.twin_bags, **where)

@@ -1,0 +1,134 @@
+"""Fault benchmark: time from each fault to 0 V at the valve, realtime graph at 1 kHz.
+
+Faults, each --repeats times, on a realtime graph with one process per node and the default
+safety parameters (watchdogs 20 periods = 20 ms; the simulated device's own 20 ms):
+
+- kill -9 of the observer or the controller: the rig's command watchdog;
+- kill -9 of the recorder: the tuner sees the process die and aborts the episode;
+- kill -9 of the bridge: the device's own watchdog (the device is the valve);
+- a non-finite valve command (a hostile publisher): the rig's command limit, at once;
+- a force beyond its limit (a sensor fault): the rig's limit check at that sample.
+
+Kill times and 0 V times are CLOCK_MONOTONIC, shared by every process. A kill of the tuner
+takes its graph down with it (PR_SET_PDEATHSIG): with a bridge that is the bridge kill above.
+Run: ./ehs bench fault_to_zero [--repeats 3] [--rt-priority 0]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import rclpy
+from ehs_interfaces.msg import ValveCommand
+
+from ehs_controller.backstepping import Gains
+from ehs_plant_sim import topics
+from ehs_plant_sim.ros_common import LOOP_QOS
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.fault_drills import VICTIMS, kill_mid_episode, start_realtime_graph
+from ehs_pso_tuner.graph import GraphError, init_ros
+
+SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, mode='kalman',
+                   reference='sine:1000:300:2')
+
+
+def kill_drills(repeats: int, rt: int, tmp: Path) -> dict[str, list[float]]:
+    """Time to 0 V [s] per victim."""
+    out: dict[str, list[float]] = {}
+    for victim, (rig, watch, expected) in VICTIMS.items():
+        for i in range(repeats):
+            procs, runner = start_realtime_graph(f'/drill_{victim}_{i}', SPEC, rig,
+                                                 watch_processes=watch, rt_priority=rt)
+            try:
+                d = kill_mid_episode(procs, runner, SPEC, victim, tmp / f'{victim}{i}',
+                                     timeout_s=SPEC.duration_s + 3.0)
+                ok = d.path == expected
+                out.setdefault(f'kill -9 {victim} ({expected})', []).append(
+                    d.to_zero_s if ok else float('nan'))
+                if not ok:
+                    print(f'  {victim}: {d.path} instead of {expected}: {d.error[:120]}',
+                          flush=True)
+            finally:
+                runner.close()
+                procs.stop()
+    return out
+
+
+def nan_drill(i: int, rt: int, tmp: Path) -> float:
+    """A non-finite command from a foreign publisher, 0.3 s into an episode: to 0 V [s]."""
+    ns = f'/drill_nan_{i}'
+    procs, runner = start_realtime_graph(ns, SPEC, 'sim', rt_priority=rt)
+    node = rclpy.create_node('hostile', namespace=ns)
+    pub = node.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+    sent: list[float] = []
+
+    def started(_: int) -> None:
+        time.sleep(0.3)
+        sent.append(time.monotonic())
+        pub.publish(ValveCommand(sample=0, voltage_v=float('nan')))
+    try:
+        while pub.get_subscription_count() < 3:  # plant, observer, recorder
+            time.sleep(0.01)
+        try:
+            runner.run_episode(SPEC, tmp / f'nan{i}', on_started=started)
+        except GraphError:
+            pass
+        rig = runner.diagnostics.get(topics.PLANT_NODE, {})
+        if rig.get('fault') != 'command':
+            return float('nan')
+        return float(rig['valve_zero_time_s']) - sent[0]
+    finally:
+        node.destroy_node()
+        runner.close()
+        procs.stop()
+
+
+def force_drill(i: int, rt: int, tmp: Path) -> float:
+    """The force limit set to 1100 N under a 1000 +/- 300 N sine: from the sample that crossed
+    it to 0 V [s]."""
+    procs, runner = start_realtime_graph(f'/drill_force_{i}', SPEC, 'sim', rt_priority=rt,
+                                         params={'plant_sim': {'safety.force_limit_n': 1100.0}})
+    try:
+        try:
+            runner.run_episode(SPEC, tmp / f'force{i}')
+        except GraphError:
+            pass
+        rig = runner.diagnostics.get(topics.PLANT_NODE, {})
+        if rig.get('fault') != 'force':
+            return float('nan')
+        return float(rig['valve_zero_time_s']) - float(rig['fault_time_s'])
+    finally:
+        runner.close()
+        procs.stop()
+
+
+def hostile_drills(repeats: int, rt: int, tmp: Path) -> dict[str, list[float]]:
+    """Time to 0 V [s] for a hostile command and for a sensor value beyond its limit."""
+    return {'non-finite command (command limit)': [nan_drill(i, rt, tmp) for i in range(repeats)],
+            'force beyond its limit (limit check)': [force_drill(i, rt, tmp)
+                                                     for i in range(repeats)]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--repeats', type=int, default=3)
+    ap.add_argument('--rt-priority', type=int, default=0)
+    a = ap.parse_args()
+    init_ros()
+    with tempfile.TemporaryDirectory(prefix='ehs-bench-faults-') as tmp:
+        results = {**kill_drills(a.repeats, a.rt_priority, Path(tmp)),
+                   **hostile_drills(a.repeats, a.rt_priority, Path(tmp))}
+    sched = f'SCHED_FIFO {a.rt_priority}' if a.rt_priority else 'normal scheduling'
+    print(f'time from the fault to 0 V at the valve, {a.repeats} runs each, 1 kHz, {sched}:')
+    for what, times in results.items():
+        ms = [t * 1e3 for t in times]
+        print(f'  {what:55s} median {statistics.median(ms):7.1f} ms, max {max(ms):7.1f} ms '
+              f'({", ".join(f"{t:.1f}" for t in ms)})')
+    print('nan: the fault was caught by another path (printed above) or not at all.')
+
+
+if __name__ == '__main__':
+    main()

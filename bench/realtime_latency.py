@@ -1,0 +1,98 @@
+"""Realtime benchmark: measurement-to-command latency and missed deadlines, unloaded and loaded.
+
+For each rig (simulator in realtime mode; bridge to a simulated device over UDP), deployment
+and load (none; another process spinning a core), it runs one --periods long episode at a
+1 ms period and prints the latency p50/p99/max and the missed deadlines (no command within
+one period) per 10 000 periods, as the rig measured them and reported on /diagnostics. The
+rig's watchdogs are set to 10 s so that stalls are measured rather than ended; the count of
+periods whose latency passed the default 20-period watchdog is printed too.
+Targets: p99 <= 1 ms, misses <= 10 per 10 000.
+Run: ./ehs bench realtime_latency [--periods 10000] [--rigs sim,bridge]
+     [--deployments separate,loop,rig_loop] [--rt-priority 0,20]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import yaml
+
+from ehs_controller.backstepping import Gains
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.graph import EpisodeRunner, GraphError, GraphProcesses, init_ros
+
+RELAXED = {'/**': {'ros__parameters': {'safety': {'command_timeout_periods': 10_000,
+                                                  'measurement_timeout_periods': 10_000}}}}
+
+
+def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
+        tmp: Path) -> dict[str, str]:
+    """One realtime episode; the rig's diagnostics at its end."""
+    params = tmp / 'relaxed.yaml'
+    params.write_text(yaml.safe_dump(RELAXED))
+    name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}'
+    procs = GraphProcesses(namespace=name, rig=rig, clock_mode='realtime', deployment=deployment,
+                           rt_priority=rt, params_file=str(params))
+    procs.start(spec)
+    runner = EpisodeRunner(procs, name)
+    load = None
+    try:
+        runner.wait_ready(120.0)
+        runner.run_episode(dataclasses.replace(spec, duration_s=0.5),
+                           tmp / f'{name[1:]}-warmup')
+        if loaded:
+            load = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+        res = runner.run_episode(spec, tmp / name[1:], timeout_s=spec.duration_s * 3 + 30)
+        return res.rig
+    finally:
+        if load is not None:
+            load.kill()
+            load.wait()
+        runner.close()
+        procs.stop()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--periods', type=int, default=10_000)
+    ap.add_argument('--rigs', default='sim,bridge')
+    ap.add_argument('--deployments', default='separate,loop,rig_loop')
+    ap.add_argument('--rt-priority', default='0,20',
+                    help='SCHED_FIFO priorities to try (0 = normal scheduling)')
+    a = ap.parse_args()
+    init_ros()
+    spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,
+                       mode='kalman', reference='sine:1000:300:2')
+    print(f'{"rig":6s} {"deployment":10s} {"sched":8s} {"load":6s} {"p50 ms":>7s} '
+          f'{"p99 ms":>7s} {"max ms":>7s} {"miss/10k":>9s} {"> 20 ms":>8s}', flush=True)
+    with tempfile.TemporaryDirectory(prefix='ehs-bench-rt-') as tmp:
+        for rig in a.rigs.split(','):
+            for deployment in a.deployments.split(','):
+                for rt in (int(v) for v in a.rt_priority.split(',')):
+                    for loaded in (False, True):
+                        sched = f'fifo {rt}' if rt else 'normal'
+                        try:
+                            r = run(rig, deployment, rt, loaded, spec, Path(tmp))
+                        except GraphError as exc:
+                            print(f'{rig:6s} {deployment:10s} {sched:8s} '
+                                  f'{"1 core" if loaded else "none":6s} failed: '
+                                  f'{str(exc).splitlines()[0]}', flush=True)
+                            continue
+                        print(f'{rig:6s} {deployment:10s} {sched:8s} '
+                              f'{"1 core" if loaded else "none":6s} '
+                              f'{float(r["latency_p50_ms"]):7.3f} '
+                              f'{float(r["latency_p99_ms"]):7.3f} '
+                              f'{float(r["latency_max_ms"]):7.2f} '
+                              f'{float(r["misses_per_10k"]):9.0f} '
+                              f'{r.get("latency_over_20_periods", "?"):>8s}', flush=True)
+    print('Targets: p99 <= 1 ms, misses <= 10 per 10 000. Latency is measured in the rig '
+          'process from the measurement going out to its command coming in; "> 20 ms" counts '
+          'the periods that would have tripped the default 20-period watchdog.')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,137 @@
+"""Fault drills on a running graph: kill a node mid-episode and time the valve's way to 0 V.
+
+Used by the fault tests and by ``bench/fault_to_zero.py``. Every time is CLOCK_MONOTONIC,
+which all processes of the machine share: the kill time here, the rig's ``valve_zero_time_s``
+on ``diagnostics``, and the simulated device's "valve at 0 V at monotonic T s" log lines.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ehs_plant_sim import topics
+
+from .episode import EpisodeSpec
+from .graph import EpisodeRunner, GraphError, GraphProcesses
+
+ZERO_LINE = re.compile(r'valve at 0 V at monotonic ([0-9.]+) s \((.+)\)')
+VALVE_LINE = re.compile(r'valve (at 0 V|released) at monotonic ([0-9.]+) s')
+
+
+@dataclass
+class Drill:
+    """What one kill did."""
+
+    victim: str
+    killed_s: float        # monotonic time of the SIGKILL [s]
+    zero_s: float          # monotonic time the valve was put at 0 V [s] (nan: never seen)
+    path: str              # which safety path did it
+    error: str             # what the runner reported
+
+    @property
+    def to_zero_s(self) -> float:
+        """From the kill to 0 V at the valve [s]."""
+        return self.zero_s - self.killed_s
+
+
+def device_zero_events(log: Path) -> list[tuple[float, str]]:
+    """(monotonic time [s], reason) of every 0 V the simulated device logged."""
+    return [(float(m[1]), m[2]) for m in ZERO_LINE.finditer(log.read_text(errors='replace'))]
+
+
+def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: EpisodeSpec,
+                     victim: str, bag: Path, after_s: float = 0.4,
+                     timeout_s: float = 10.0) -> Drill:
+    """Run an episode and SIGKILL the process ``victim`` ``after_s`` into it.
+
+    The 0 V time is the device's (bridge: the device is the valve) or the rig's own report
+    (the simulator; or the bridge when the device itself was killed).
+    """
+    killed: list[float] = []
+    device_log = procs.log_dir / 'sim_device.log'
+    before = set(device_zero_events(device_log)) if device_log.exists() else set()
+
+    def kill() -> None:
+        killed.append(time.monotonic())
+        os.kill(procs.procs[victim].pid, signal.SIGKILL)
+
+    timer: list[threading.Timer] = []
+
+    def started(_: int) -> None:
+        timer.append(threading.Timer(after_s, kill))
+        timer[0].start()
+
+    error = ''
+    try:
+        runner.run_episode(spec, bag, on_started=started, timeout_s=timeout_s)
+    except GraphError as exc:
+        error = str(exc)
+    finally:
+        for t in timer:
+            t.join()
+    if not killed:
+        raise GraphError(f'the episode ended before {victim} was killed: {error or "ok"}')
+    t_kill = killed[0]
+    if procs.rig == 'bridge' and victim != 'sim_device':
+        # The device's watchdog may already hold 0 V at the kill (commands were late): then
+        # the valve was at 0 V at the kill itself.
+        states = [(float(m[2]), m[1]) for m in VALVE_LINE.finditer(device_log.read_text())]
+        held = [st for t, st in states if t <= t_kill]
+        if held and held[-1] == 'at 0 V':
+            return Drill(victim, t_kill, t_kill, 'device watchdog', error)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            new = sorted(e for e in device_zero_events(device_log)
+                         if e not in before and e[0] > t_kill)
+            if new:
+                return Drill(victim, t_kill, new[0][0], new[0][1], error)
+            time.sleep(0.02)
+        return Drill(victim, t_kill, float('nan'), 'none seen', error)
+    rig = _wait_rig_stopped(runner)
+    path = rig.get('fault') or ('abort by the tuner' if 'aborted' in rig.get('message', '')
+                                else rig.get('message', '?'))
+    return Drill(victim, t_kill, float(rig.get('valve_zero_time_s', 'nan')), path, error)
+
+
+def _wait_rig_stopped(runner: EpisodeRunner, timeout_s: float = 5.0) -> dict[str, str]:
+    """The rig's diagnostics once it reports the episode over (an abort reports late)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        rig = runner.diagnostics.get(runner.plant_node, {})
+        if rig.get('running') == 'False':
+            return rig
+        runner._executor.spin_once(timeout_sec=0.05)
+    return runner.diagnostics.get(runner.plant_node, {})
+
+
+def start_realtime_graph(namespace: str, spec: EpisodeSpec, rig: str = 'sim',
+                         watch_processes: bool = True, **graph) -> tuple[GraphProcesses,
+                                                                       EpisodeRunner]:
+    """A realtime graph (one process per node) and its runner, ready.
+
+    ``watch_processes=False``: the runner leaves dead nodes to the rig's own watchdogs.
+    """
+    procs = GraphProcesses(namespace=namespace, rig=rig, clock_mode='realtime', **graph)
+    procs.start(spec)
+    runner = EpisodeRunner(procs, namespace, watch_processes=watch_processes)
+    try:
+        runner.wait_ready(120.0)
+    except GraphError:
+        runner.close()
+        procs.stop()
+        raise
+    return procs, runner
+
+
+VICTIMS = {  # victim -> (rig, runner watches processes, the safety path expected)
+    topics.OBSERVER_NODE: ('sim', False, 'command_watchdog'),
+    topics.CONTROLLER_NODE: ('sim', False, 'command_watchdog'),
+    topics.RECORDER_NODE: ('sim', True, 'abort by the tuner'),
+    topics.BRIDGE_NODE: ('bridge', False, 'device watchdog'),
+    'sim_device': ('bridge', False, 'measurement_watchdog'),  # the device falls silent
+}

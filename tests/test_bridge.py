@@ -1,0 +1,193 @@
+"""The hardware bridge node in this process, with a hand-driven "device" socket on loopback:
+what it binds to, which packets it takes, what it passes on, and its watchdog."""
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
+from ehs_interfaces.srv import StartEpisode
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from ehs_plant_sim import rig_protocol as rp
+from ehs_plant_sim import topics
+from ehs_plant_sim.bridge_node import BridgeNode
+from ehs_plant_sim.parameters import ParameterError
+from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS
+
+KEY = b'a-shared-key-of-32-bytes-length!'
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def key_file(tmp_path: Path) -> Path:
+    path = tmp_path / 'rig.key'
+    path.write_bytes(KEY)
+    os.chmod(path, 0o600)
+    return path
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _params(key_file: Path, bridge_port: int, device_port: int, **more) -> list[Parameter]:
+    return [Parameter('key_file', value=str(key_file)), Parameter('bind_port', value=bridge_port),
+            Parameter('device_port', value=device_port),
+            *(Parameter(k, value=v) for k, v in more.items())]
+
+
+def test_the_bridge_refuses_the_wildcard_address_and_a_missing_key(context, key_file) -> None:
+    with pytest.raises(ParameterError, match='wildcard'):
+        BridgeNode(context=context, parameter_overrides=_params(
+            key_file, _free_port(), _free_port(), bind_host='0.0.0.0'))
+    with pytest.raises(ParameterError, match='does not exist'):
+        BridgeNode(context=context, parameter_overrides=_params(
+            key_file.with_name('none'), _free_port(), _free_port()))
+    with pytest.raises(ParameterError, match="clock_mode must be 'realtime'"):
+        BridgeNode(context=context, parameter_overrides=_params(
+            key_file, _free_port(), _free_port(), clock_mode='lockstep'))
+
+
+class Device:
+    """A hand-driven device: a socket at the bridge's configured device address."""
+
+    def __init__(self, bridge: tuple[str, int], host: str = '127.0.0.1', port: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.bridge = bridge
+        self.sender = rp.Sender(KEY)
+        self.k = 0
+
+    def measurement(self, force: float = 100.0, stamp_ns: int | None = None, flags: int = 0,
+                    key: bytes = KEY) -> bytes:
+        self.k += 1
+        sender = self.sender if key == KEY else rp.Sender(key)
+        return sender.packet(rp.MEASUREMENT, time.monotonic_ns() if stamp_ns is None
+                             else stamp_ns, self.k, force, 1e6, 1e6, 0.0, flags)
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, self.bridge)
+
+    def commands(self) -> list[rp.Packet]:
+        f = rp.PacketFilter(KEY, self.bridge)
+        out = []
+        while True:
+            try:
+                data, src = self.sock.recvfrom(2048)
+            except BlockingIOError:
+                return out
+            if (p := f.accept(data, src, time.monotonic_ns())) is not None:
+                out.append(p)
+
+
+def _spin_until(ex, cond, timeout_s: float = 10.0) -> None:  # noqa: ANN001
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    assert cond(), 'timed out'
+
+
+def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -> None:
+    bridge_port, device_port = _free_port(), _free_port()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port)
+    intruder = Device(('127.0.0.1', bridge_port), host='127.0.0.2')  # another loopback host
+    # Bursts of packets here come faster than the bridge reads them: nothing counts as late.
+    node = BridgeNode(context=context, parameter_overrides=_params(
+        key_file, bridge_port, device_port, max_age_periods=1000.0))
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(node)
+    link = node.driver.link
+    try:
+        first = dev.measurement()
+        dev.send(first)
+        _spin_until(ex, lambda: link.accepted == 1)
+        dev.send(first)                                   # duplicate
+        dev.send(dev.measurement(key=b'an-attacker-guessed-this-key-xx!'))  # forged
+        dev.send(dev.measurement()[:rp.BODY_SIZE])        # unauthenticated
+        intruder.send(intruder.measurement())             # right key, wrong address
+        dev.send(b'\x00' * 40)                            # malformed
+        for _ in range(rp.WINDOW + 1):
+            dev.send(dev.measurement())
+        dev.send(first)                                   # replayed, much later
+        _spin_until(ex, lambda: link.replayed == 1)
+        assert (link.duplicated, link.forged, link.unauthenticated, link.wrong_source,
+                link.malformed, link.replayed) == (1, 1, 1, 1, 1, 1)
+        assert link.accepted == 1 + rp.WINDOW + 1
+        # Between episodes the bridge holds 0 V towards the device, authenticated.
+        heard: list[rp.Packet] = []
+        _spin_until(ex, lambda: bool(heard.extend(dev.commands()) or heard), 2.0)
+        assert all(p.kind == rp.COMMAND and p.a == 0.0 for p in heard)
+    finally:
+        node.destroy_node()
+        dev.sock.close()
+        intruder.sock.close()
+
+
+def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
+        context, key_file) -> None:
+    bridge_port, device_port = _free_port(), _free_port()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port)
+    node = BridgeNode(context=context, parameter_overrides=_params(
+        key_file, bridge_port, device_port, **{'safety.measurement_timeout_periods': 300,
+                                               'safety.command_timeout_periods': 300}))
+    probe = rclpy.create_node('probe', context=context)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(node)
+    ex.add_node(probe)
+    got: list[Measurement] = []
+    status: list[EpisodeStatus] = []
+    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+
+    def answer(m: Measurement) -> None:
+        got.append(m)
+        pub.publish(ValveCommand(sample=m.sample, voltage_v=1.5))
+    probe.create_subscription(Measurement, topics.MEASUREMENT, answer, LOOP_QOS)
+    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
+    try:
+        _spin_until(ex, lambda: node._pub_meas.get_subscription_count() >= 1
+                    and pub.get_subscription_count() >= 1)
+        assert node._on_start(StartEpisode.Request(duration_s=1.0),
+                              StartEpisode.Response()).success
+        dev.send(dev.measurement(force=10.0))
+        _spin_until(ex, lambda: len(got) == 1)
+        late = dev.measurement(force=20.0, stamp_ns=time.monotonic_ns() - 5_000_000)
+        swapped_a, swapped_b = dev.measurement(force=30.0), dev.measurement(force=40.0)
+        dev.send(late)        # 5 ms old by the device's clock: stale
+        dev.send(swapped_b)   # fresh
+        dev.send(swapped_a)   # older than the one before: stale
+        _spin_until(ex, lambda: node.counts['commands_applied'] == 2)
+        assert [m.force_n for m in got] == [10.0, 40.0]
+        assert [m.sample for m in got] == [0, 1]
+        link = node.driver.link
+        assert (link.late, link.out_of_order) == (1, 1)
+        cmds = [p for p in dev.commands() if p.a == 1.5]
+        assert [p.ref for p in cmds] == [1, 4]  # each command names the sample it answers
+        # The device falls silent: 300 periods later the bridge closes the valve.
+        t_silent = time.monotonic()
+        _spin_until(ex, lambda: any(s.status == EpisodeStatus.FAILED for s in status))
+        fault = node.supervisor.fault
+        assert fault.kind == 'measurement_watchdog' and 'no measurement' in status[-1].reason
+        assert 0.3 - 0.02 <= fault.time_s - t_silent < 1.5
+        zero = [p for p in dev.commands() if p.a == 0.0 and p.flags & rp.SAFE_HOLD]
+        assert zero, 'the bridge did not send the safe 0 V'
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        dev.sock.close()

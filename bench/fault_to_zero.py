@@ -1,7 +1,10 @@
-"""Fault benchmark: time from each fault to 0 V at the valve, realtime graph at 1 kHz.
+"""Fault benchmark: time from each fault to 0 V at the valve, on the realtime graph.
 
-Faults, each --repeats times, on a realtime graph with one process per node and the default
-safety parameters (watchdogs 20 periods = 20 ms; the simulated device's own 20 ms):
+Faults, each --repeats times, on a realtime graph with one process per node, by default at
+1 kHz under SCHED_FIFO with the default safety parameters (watchdogs 20 periods; the simulated
+device's own 20 ms). Under normal scheduling the 1 kHz loop stalls past 20 periods by itself
+now and then (bench/realtime_latency.py); ``--rt-priority 0 --period-ms 2 --watchdog-periods
+50`` is the configuration of the fault tests:
 
 - kill -9 of the observer or the controller: the rig's command watchdog;
 - kill -9 of the recorder: the tuner sees the process die and aborts the episode;
@@ -11,17 +14,21 @@ safety parameters (watchdogs 20 periods = 20 ms; the simulated device's own 20 m
 
 Kill times and 0 V times are CLOCK_MONOTONIC, shared by every process. A kill of the tuner
 takes its graph down with it (PR_SET_PDEATHSIG): with a bridge that is the bridge kill above.
-Run: ./ehs bench fault_to_zero [--repeats 3] [--rt-priority 0]
+Run: ./ehs bench fault_to_zero [--repeats 3] [--rt-priority 20] [--period-ms 1]
+     [--watchdog-periods 20]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import rclpy
+import yaml
 from ehs_interfaces.msg import ValveCommand
 
 from ehs_controller.backstepping import Gains
@@ -33,15 +40,23 @@ from ehs_pso_tuner.graph import GraphError, init_ros
 
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, mode='kalman',
                    reference='sine:1000:300:2')
+GRAPH: dict = {}  # options for every graph: scheduling, parameter file
 
 
-def kill_drills(repeats: int, rt: int, tmp: Path) -> dict[str, list[float]]:
+def _watchdog_file(periods: int, tmp: Path) -> str:
+    path = tmp / 'watchdogs.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': periods, 'measurement_timeout_periods': periods}}}}))
+    return str(path)
+
+
+def kill_drills(repeats: int, tmp: Path) -> dict[str, list[float]]:
     """Time to 0 V [s] per victim."""
     out: dict[str, list[float]] = {}
     for victim, (rig, watch, expected) in VICTIMS.items():
         for i in range(repeats):
             procs, runner = start_realtime_graph(f'/drill_{victim}_{i}', SPEC, rig,
-                                                 watch_processes=watch, rt_priority=rt)
+                                                 watch_processes=watch, **GRAPH)
             try:
                 d = kill_mid_episode(procs, runner, SPEC, victim, tmp / f'{victim}{i}',
                                      timeout_s=SPEC.duration_s + 3.0)
@@ -57,10 +72,10 @@ def kill_drills(repeats: int, rt: int, tmp: Path) -> dict[str, list[float]]:
     return out
 
 
-def nan_drill(i: int, rt: int, tmp: Path) -> float:
+def nan_drill(i: int, tmp: Path) -> float:
     """A non-finite command from a foreign publisher, 0.3 s into an episode: to 0 V [s]."""
     ns = f'/drill_nan_{i}'
-    procs, runner = start_realtime_graph(ns, SPEC, 'sim', rt_priority=rt)
+    procs, runner = start_realtime_graph(ns, SPEC, 'sim', **GRAPH)
     node = rclpy.create_node('hostile', namespace=ns)
     pub = node.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
     sent: list[float] = []
@@ -86,10 +101,10 @@ def nan_drill(i: int, rt: int, tmp: Path) -> float:
         procs.stop()
 
 
-def force_drill(i: int, rt: int, tmp: Path) -> float:
+def force_drill(i: int, tmp: Path) -> float:
     """The force limit set to 1100 N under a 1000 +/- 300 N sine: from the sample that crossed
     it to 0 V [s]."""
-    procs, runner = start_realtime_graph(f'/drill_force_{i}', SPEC, 'sim', rt_priority=rt,
+    procs, runner = start_realtime_graph(f'/drill_force_{i}', SPEC, 'sim', **GRAPH,
                                          params={'plant_sim': {'safety.force_limit_n': 1100.0}})
     try:
         try:
@@ -105,29 +120,39 @@ def force_drill(i: int, rt: int, tmp: Path) -> float:
         procs.stop()
 
 
-def hostile_drills(repeats: int, rt: int, tmp: Path) -> dict[str, list[float]]:
+def hostile_drills(repeats: int, tmp: Path) -> dict[str, list[float]]:
     """Time to 0 V [s] for a hostile command and for a sensor value beyond its limit."""
-    return {'non-finite command (command limit)': [nan_drill(i, rt, tmp) for i in range(repeats)],
-            'force beyond its limit (limit check)': [force_drill(i, rt, tmp)
+    return {'non-finite command (command limit)': [nan_drill(i, tmp) for i in range(repeats)],
+            'force beyond its limit (limit check)': [force_drill(i, tmp)
                                                      for i in range(repeats)]}
 
 
 def main() -> None:
+    global SPEC
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--repeats', type=int, default=3)
-    ap.add_argument('--rt-priority', type=int, default=0)
+    ap.add_argument('--rt-priority', type=int, default=20, help='SCHED_FIFO, 0 = normal')
+    ap.add_argument('--period-ms', type=float, default=1.0)
+    ap.add_argument('--watchdog-periods', type=int, default=20)
     a = ap.parse_args()
     init_ros()
+    SPEC = dataclasses.replace(SPEC, period_s=a.period_ms * 1e-3)
     with tempfile.TemporaryDirectory(prefix='ehs-bench-faults-') as tmp:
-        results = {**kill_drills(a.repeats, a.rt_priority, Path(tmp)),
-                   **hostile_drills(a.repeats, a.rt_priority, Path(tmp))}
+        GRAPH.update(rt_priority=a.rt_priority,
+                     params_file=_watchdog_file(a.watchdog_periods, Path(tmp)))
+        results = {**kill_drills(a.repeats, Path(tmp)), **hostile_drills(a.repeats, Path(tmp))}
     sched = f'SCHED_FIFO {a.rt_priority}' if a.rt_priority else 'normal scheduling'
-    print(f'time from the fault to 0 V at the valve, {a.repeats} runs each, 1 kHz, {sched}:')
+    print(f'time from the fault to 0 V at the valve, {a.repeats} runs each, period '
+          f'{a.period_ms:g} ms, watchdogs {a.watchdog_periods} periods, {sched}:')
     for what, times in results.items():
         ms = [t * 1e3 for t in times]
-        print(f'  {what:55s} median {statistics.median(ms):7.1f} ms, max {max(ms):7.1f} ms '
-              f'({", ".join(f"{t:.1f}" for t in ms)})')
-    print('nan: the fault was caught by another path (printed above) or not at all.')
+        ok = [t for t in ms if math.isfinite(t)]
+        summary = (f'median {statistics.median(ok):7.1f} ms, max {max(ok):7.1f} ms'
+                   if ok else 'never by this path')
+        print(f'  {what:50s} {summary} ({len(ok)} of {len(ms)} runs by this path: '
+              f'{", ".join(f"{t:.1f}" for t in ms)})')
+    print('nan: the fault was caught by another path, or the loop stalled into a watchdog '
+          'before the fault (printed above).')
 
 
 if __name__ == '__main__':

@@ -53,10 +53,12 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
     (the simulator; or the bridge when the device itself was killed).
     """
     killed: list[float] = []
+    seen: list[int] = []  # diagnostics messages from the rig before the kill
     device_log = procs.log_dir / 'sim_device.log'
     before = set(device_zero_events(device_log)) if device_log.exists() else set()
 
     def kill() -> None:
+        seen.append(runner.diagnostics_count(runner.plant_node))
         killed.append(time.monotonic())
         os.kill(procs.procs[victim].pid, signal.SIGKILL)
 
@@ -92,20 +94,25 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
                 return Drill(victim, t_kill, new[0][0], new[0][1], error)
             time.sleep(0.02)
         return Drill(victim, t_kill, float('nan'), 'none seen', error)
-    rig = _wait_rig_stopped(runner)
+    rig = _wait_rig_stopped(runner, seen[0])
     path = rig.get('fault') or ('abort by the tuner' if 'aborted' in rig.get('message', '')
                                 else rig.get('message', '?'))
-    return Drill(victim, t_kill, float(rig.get('valve_zero_time_s', 'nan')), path, error)
+    zero = float(rig.get('valve_zero_time_s', 'nan'))
+    if zero < t_kill:
+        path = f'before the kill: {path} (the loop stalled)'
+    return Drill(victim, t_kill, zero, path, error)
 
 
-def _wait_rig_stopped(runner: EpisodeRunner, timeout_s: float = 5.0) -> dict[str, str]:
-    """The rig's diagnostics once it reports the episode over (an abort reports late)."""
+def _wait_rig_stopped(runner: EpisodeRunner, seen: int, timeout_s: float = 5.0
+                      ) -> dict[str, str]:
+    """The rig's first diagnostics after the kill that report the episode over (an abort
+    reports after the runner's error)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         rig = runner.diagnostics.get(runner.plant_node, {})
-        if rig.get('running') == 'False':
+        if runner.diagnostics_count(runner.plant_node) > seen and rig.get('running') == 'False':
             return rig
-        runner._executor.spin_once(timeout_sec=0.05)
+        runner.spin_once(0.05)
     return runner.diagnostics.get(runner.plant_node, {})
 
 

@@ -298,6 +298,14 @@ class EpisodeRunner(Node):
     def _on_status(self, msg: EpisodeStatus) -> None:
         self._status = msg
 
+    def diagnostics_count(self, node: str) -> int:
+        """How many diagnostics messages came from ``node`` so far."""
+        return self._diag_count.get(node, 0)
+
+    def spin_once(self, timeout_s: float) -> None:
+        """Serve the runner's subscriptions for up to ``timeout_s``."""
+        self._executor.spin_once(timeout_sec=timeout_s)
+
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
             name = st.name.rsplit('/', 1)[-1]

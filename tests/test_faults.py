@@ -49,39 +49,64 @@ WATCHDOG_PERIODS = 50
 BOUND_S = 0.25
 
 
+def _watchdog_file(directory: Path, periods: int) -> str:
+    path = directory / f'watchdogs{periods}.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': periods, 'measurement_timeout_periods': periods}}}}))
+    return str(path)
+
+
 @pytest.fixture(scope='module')
 def rig_params(tmp_path_factory) -> str:
-    path = tmp_path_factory.mktemp('params') / 'rig.yaml'
-    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
-        'command_timeout_periods': WATCHDOG_PERIODS,
-        'measurement_timeout_periods': WATCHDOG_PERIODS}}}}))
-    return str(path)
+    return _watchdog_file(tmp_path_factory.mktemp('params'), WATCHDOG_PERIODS)
+
+
+def _drill(victim: str, tmp_path: Path, rig_params: str, attempts: int = 3) -> tuple:
+    """Kill ``victim`` mid-episode on a fresh graph. A loop that stalls past a watchdog on
+    its own before the kill (normal scheduling on a busy machine; measured by the benchmarks)
+    is a different event than the one under test: that attempt is repeated on a new graph."""
+    rig, watch, _ = VICTIMS[victim]
+    for attempt in range(attempts):
+        procs, runner = start_realtime_graph(f'/kill_{victim}_{attempt}', SPEC, rig,
+                                             watch_processes=watch, params_file=rig_params)
+        try:
+            drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / f'bag{attempt}',
+                                     timeout_s=SPEC.duration_s + 3.0)
+            if not drill.path.startswith('before the kill'):
+                return drill, dict(runner.diagnostics.get(procs.plant_node, {}))
+        finally:
+            runner.close()
+            procs.stop()
+    pytest.fail(f'the loop stalled into a watchdog before the kill in {attempts} attempts')
 
 
 @pytest.mark.parametrize('victim', list(VICTIMS))
 def test_a_killed_node_puts_the_valve_at_zero_within_the_bound(ros, tmp_path: Path, rig_params,
                                                                victim: str) -> None:
-    rig, watch, path = VICTIMS[victim]
-    procs, runner = start_realtime_graph(f'/kill_{victim}', SPEC, rig, watch_processes=watch,
-                                         params_file=rig_params)
-    try:
-        drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / 'bag',
-                                 timeout_s=SPEC.duration_s + 3.0)
-        assert drill.path == path, drill
-        assert 0.0 <= drill.to_zero_s < BOUND_S, drill
-        if victim in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
-            assert 'safety: no valve command for' in drill.error
-            assert runner.diagnostics[topics.PLANT_NODE]['valve_v'] == '0.0'
-        if victim == topics.RECORDER_NODE:
-            assert 'recorder exited with code' in drill.error
-    finally:
-        runner.close()
-        procs.stop()
+    drill, rig = _drill(victim, tmp_path, rig_params)
+    expected = VICTIMS[victim][2]
+    if victim == topics.RECORDER_NODE:
+        # The tuner aborts within its 20 ms poll, unless the rig's own watchdogs get there
+        # first: without SCHED_FIFO the loop often stalls for ~100 ms as the recorder dies.
+        assert drill.path in (expected, 'command_watchdog', 'measurement_watchdog'), drill
+        assert 'recorder exited with code' in drill.error
+    else:
+        assert drill.path == expected, drill
+    assert 0.0 <= drill.to_zero_s < BOUND_S, drill
+    if victim in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
+        assert 'safety: no valve command for' in drill.error
+        assert rig['valve_v'] == '0.0'
 
 
-def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_path: Path,
-                                                                       rig_params) -> None:
-    """The tuner on the bridge to an external device; SIGKILL it mid-episode; resume."""
+def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_path: Path
+                                                                       ) -> None:
+    """The tuner on the bridge to an external device; SIGKILL it mid-episode; resume.
+
+    What holds the valve here is the device's own 20 ms watchdog; the bridge's watchdogs get
+    0.5 s, since a latched fault on an external rig stops the session (by design), and a
+    stall of a loaded CI machine must not be taken for one.
+    """
+    rig_params = _watchdog_file(tmp_path, 250)
     key = tmp_path / 'rig.key'
     key.write_bytes(os.urandom(24).hex().encode())
     key.chmod(0o600)

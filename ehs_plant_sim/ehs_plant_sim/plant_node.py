@@ -67,6 +67,7 @@ class PlantNode(RigNode):
         self._truth_pending = False
         self.create_timer(0.05, self._watchdog)
         self._rt_thread: threading.Thread | None = None
+        self._episode_id = 0
 
     @property
     def _realtime(self) -> bool:
@@ -100,7 +101,9 @@ class PlantNode(RigNode):
         if not self._publish_sample():
             return
         if self._realtime:
-            self._rt_thread = threading.Thread(target=self._realtime_loop, name='rt-clock',
+            self._episode_id += 1
+            self._rt_thread = threading.Thread(target=self._realtime_loop,
+                                               args=(self._episode_id,), name='rt-clock',
                                                daemon=True)
             self._rt_thread.start()
 
@@ -179,16 +182,17 @@ class PlantNode(RigNode):
             return
         self._publish_sample()
 
-    def _realtime_loop(self) -> None:
+    def _realtime_loop(self, episode: int) -> None:
         period = self.sim.settings.period_s
         deadline = time.monotonic()
-        while self._running:
+        while True:
             deadline += period
             delay = deadline - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             with self._lock:
-                if not self._running:
+                # A clock thread serves its own episode only, never the next one.
+                if not self._running or self._episode_id != episode:
                     return
                 self._realtime_tick()
 

@@ -28,6 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .parameters import Bound, ParameterError, problems
+from .scheduling import apply_process_priority
 from .topics import DIAGNOSTICS
 
 # Loop topics: reliable, so that a lockstep sample is never dropped; a history deep enough
@@ -185,23 +186,6 @@ def make_executor(context: Any = None) -> Any:
         return SingleThreadedExecutor(context=context)
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
-
-
-def apply_process_priority() -> str | None:
-    """Scheduling asked for through the environment, before any thread starts; or why not.
-
-    ``EHS_RT_PRIORITY=N`` (1..99): SCHED_FIFO at priority N for this process's threads (the
-    realtime loop's processes; needs CAP_SYS_NICE or an rtprio limit). ``EHS_NICE=N``: a
-    lower priority (the recorder, which is not on the loop's critical path).
-    """
-    try:
-        if (prio := int(os.environ.get('EHS_RT_PRIORITY', '0'))) > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-        if (nice := int(os.environ.get('EHS_NICE', '0'))) != 0:
-            os.nice(nice)
-    except (OSError, ValueError) as exc:
-        return f'scheduling from EHS_RT_PRIORITY/EHS_NICE refused: {exc}'
-    return None
 
 
 def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None) -> int:

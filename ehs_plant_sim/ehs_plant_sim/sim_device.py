@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 from . import rig_protocol as rp
 from .parameters import PlantParameters, SimulationSettings, validated
+from .scheduling import apply_process_priority
 from .simulator import PlantFault, PlantSimulator
 
 DEVICE_ADDRESS = ('127.0.0.1', 47111)
@@ -109,7 +110,7 @@ class SimulatedDevice:
         try:
             self.sim.advance(v)
         except PlantFault:
-            self.plant_faults += 1  # the rig hit an end stop: rest it there and go on
+            self.plant_faults += 1  # the piston hit an end stop: put it back at rest, go on
             self.sim.reset(0.0)
         self.sample += 1
         s = self.sim.measure()
@@ -196,6 +197,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
     args = ap.parse_args(argv)
+    if refused := apply_process_priority():
+        print(f'warning: {refused}', flush=True)
     try:
         key = rp.load_key(args.key_file)
         dev = SimulatedDevice(key, _endpoint(args.bind), _endpoint(args.bridge),

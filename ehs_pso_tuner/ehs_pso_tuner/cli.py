@@ -216,7 +216,7 @@ def _progress_printer(stream=sys.stderr):  # noqa: ANN001, ANN202
 def cmd_tune(a: argparse.Namespace) -> int:
     """A PSO tuning session on the graph (or the twin); every episode recorded and scored."""
     from .pso import PsoSettings
-    from .session import SessionError, TuningSettings, run_session
+    from .session import SETTINGS_FILE, SessionError, TuningSettings, run_session
 
     if a.resume and a.session:
         print('error: give the session either with --session or as --resume SESSION',
@@ -241,7 +241,12 @@ def cmd_tune(a: argparse.Namespace) -> int:
     else:
         from .evaluators import TwinEvaluator
         factory = TwinEvaluator
-    how = (f'graph, {_describe(dataclasses.asdict(settings))}, {settings.workers} worker(s)'
+    saved = session / SETTINGS_FILE
+    rig = dataclasses.asdict(settings)
+    if a.resume and saved.exists():  # the rig of a resumed session is the saved one
+        rig.update({k: v for k, v in json.loads(saved.read_text()).items()
+                    if k in ('rig', 'clock_mode', 'device')})
+    how = (f'graph, {_describe(rig)}, {settings.workers} worker(s)'
            if settings.backend == 'graph' else 'twin')
     print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
           flush=True)

@@ -311,8 +311,8 @@ class EpisodeRunner(Node):
             name = st.name.rsplit('/', 1)[-1]
             if st.name.rsplit('/', 1)[0] != self.get_namespace().rstrip('/'):
                 continue
-            self.diagnostics[name] = {'level': str(int.from_bytes(st.level, 'little')
-                                                   if isinstance(st.level, bytes) else st.level),
+            level = ord(st.level) if isinstance(st.level, bytes) else int(st.level)
+            self.diagnostics[name] = {'level': str(level),
                                       'message': st.message,
                                       **{kv.key: kv.value for kv in st.values}}
             self._diag_count[name] = self._diag_count.get(name, 0) + 1

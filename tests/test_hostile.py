@@ -120,11 +120,12 @@ def test_validation_of_any_value_never_raises(data) -> None:
                    Gains()):
         changes = data.draw(_field_values(record))
         candidate = dataclasses.replace(record, **changes)
-        try:
-            reasons = problems(candidate)
-        except TypeError:
-            reasons = ['type']  # e.g. a string compared with a float: refused all the same
-        assert isinstance(reasons, list)
+        reasons = problems(candidate)  # never raises: a wrong kind is a reason too
+        for name, value in changes.items():
+            default = getattr(record, name)
+            if isinstance(value, str) != isinstance(default, str) or \
+                    isinstance(value, bool) != isinstance(default, bool):
+                assert any(name in r for r in reasons), (name, value, reasons)
 
 
 @FAST

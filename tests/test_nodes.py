@@ -223,7 +223,8 @@ def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
     from ehs_interfaces.msg import EpisodeStatus
     from ehs_interfaces.srv import StartEpisode
     plant, probe, ex, got, status = _realtime_rig(
-        context, '/realtime', True, **{'safety.command_timeout_periods': 200})
+        context, '/realtime', True, **{'safety.command_timeout_periods': 200,
+                                       'safety.measurement_timeout_periods': 200})
     try:
         t0 = time.monotonic()
         res = plant._on_start(StartEpisode.Request(duration_s=0.2), StartEpisode.Response())
@@ -232,7 +233,7 @@ def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
         assert status[-1].status == EpisodeStatus.COMPLETED, status[-1].reason
         wall = time.monotonic() - t0
         assert wall >= 0.19   # paced by the wall clock, not by the loop
-        assert len(got) == 201
+        _spin_until(ex, lambda: len(got) == 201)  # the last ones may still be on their way
         stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got])
         assert np.median(np.diff(stamps)) == pytest.approx(1e-3, rel=0.3)  # wall-clock stamps
         # The loop's latency is measured on every answered sample.

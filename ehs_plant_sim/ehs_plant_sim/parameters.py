@@ -58,13 +58,22 @@ def positive(default: float, doc: str, hi: float = math.inf, *, read_only: bool 
 T = TypeVar('T')
 
 
+def _kind(value: Any) -> str:
+    """The parameter kind of a value: flag, number or text."""
+    if isinstance(value, bool):
+        return 'flag'
+    return 'number' if isinstance(value, (int, float)) else 'text'
+
+
 def problems(record: Any) -> list[str]:
     """Every reason a record is invalid (empty when it is valid)."""
     out: list[str] = []
     for f in dataclasses.fields(record):
         bound = f.metadata.get('bound')
         value = getattr(record, f.name)
-        if bound is not None and (reason := bound.check(f.name, value)):
+        if f.default is not dataclasses.MISSING and _kind(value) != _kind(f.default):
+            out.append(f'{f.name} must be a {_kind(f.default)}, got {value!r}')
+        elif bound is not None and (reason := bound.check(f.name, value)):
             out.append(reason)
     check = getattr(record, 'cross_checks', None)
     if check is not None and not out:

@@ -61,10 +61,18 @@ def rig_params(tmp_path_factory) -> str:
     return _watchdog_file(tmp_path_factory.mktemp('params'), WATCHDOG_PERIODS)
 
 
+def _stalled(victim: str, drill) -> bool:  # noqa: ANN001
+    """The loop stalled past a watchdog on its own before the kill, or the simulator's own
+    clock thread froze (its measurement watchdog: nothing else can trip it)."""
+    rig_froze = VICTIMS[victim][0] == 'sim' and drill.path == 'measurement_watchdog'
+    return drill.path.startswith('before the kill') or rig_froze
+
+
 def _drill(victim: str, tmp_path: Path, rig_params: str, attempts: int = 3) -> tuple:
     """Kill ``victim`` mid-episode on a fresh graph. A loop that stalls past a watchdog on
-    its own before the kill (normal scheduling on a busy machine; measured by the benchmarks)
-    is a different event than the one under test: that attempt is repeated on a new graph."""
+    its own (normal scheduling on a busy machine; measured by the benchmarks; once in CI the
+    simulator's process froze for 1 s just after the controller was killed) is a different
+    event than the one under test: that attempt is repeated on a new graph."""
     rig, watch, _ = VICTIMS[victim]
     for attempt in range(attempts):
         procs, runner = start_realtime_graph(f'/kill_{victim}_{attempt}', SPEC, rig,
@@ -72,12 +80,12 @@ def _drill(victim: str, tmp_path: Path, rig_params: str, attempts: int = 3) -> t
         try:
             drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / f'bag{attempt}',
                                      timeout_s=SPEC.duration_s + 3.0)
-            if not drill.path.startswith('before the kill'):
+            if not _stalled(victim, drill):
                 return drill, dict(runner.diagnostics.get(procs.plant_node, {}))
         finally:
             runner.close()
             procs.stop()
-    pytest.fail(f'the loop stalled into a watchdog before the kill in {attempts} attempts')
+    pytest.fail(f'the loop stalled into a watchdog by itself in {attempts} attempts')
 
 
 @pytest.mark.parametrize('victim', list(VICTIMS))
@@ -88,7 +96,7 @@ def test_a_killed_node_puts_the_valve_at_zero_within_the_bound(ros, tmp_path: Pa
     if victim == topics.RECORDER_NODE:
         # The tuner aborts within its 20 ms poll, unless the rig's own watchdogs get there
         # first: without SCHED_FIFO the loop often stalls for ~100 ms as the recorder dies.
-        assert drill.path in (expected, 'command_watchdog', 'measurement_watchdog'), drill
+        assert drill.path in (expected, 'command_watchdog'), drill
         assert 'recorder exited with code' in drill.error
     else:
         assert drill.path == expected, drill
@@ -103,10 +111,10 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
     """The tuner on the bridge to an external device; SIGKILL it mid-episode; resume.
 
     What holds the valve here is the device's own 20 ms watchdog; the bridge's watchdogs get
-    0.5 s, since a latched fault on an external rig stops the session (by design), and a
-    stall of a loaded CI machine must not be taken for one.
+    5 s, since a latched fault on an external rig stops the session (by design), and a stall
+    of a loaded CI machine (0.5 s seen once) must not be taken for one.
     """
-    rig_params = _watchdog_file(tmp_path, 250)
+    rig_params = _watchdog_file(tmp_path, 2500)
     key = tmp_path / 'rig.key'
     key.write_bytes(os.urandom(24).hex().encode())
     key.chmod(0o600)

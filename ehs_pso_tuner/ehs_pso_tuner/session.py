@@ -70,7 +70,7 @@ class TuningSettings:
     force_limit_n: float = 3600.0  # 90 % of the force at the end of the stroke
     pso: PsoSettings = field(default_factory=PsoSettings)
     backend: str = 'graph'         # graph | twin
-    deployment: str = 'separate'   # separate | composed | loop
+    deployment: str = 'separate'   # separate | composed | loop | rig_loop
     rig: str = 'sim'               # sim | bridge (to a simulated or an external device)
     clock_mode: str = 'lockstep'   # sim only: lockstep | realtime (a bridge is realtime)
     device: str = ''               # bridge: HOST:PORT of an external device ('' = simulated)

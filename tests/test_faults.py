@@ -133,13 +133,13 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
             '--bridge-port', str(bridge_port), '--params', rig_params, '--session', str(session)]
     env = {**os.environ, 'ROS_DOMAIN_ID': str((int(os.environ['ROS_DOMAIN_ID']) + 13) % 90 + 10)}
     try:
-        tuner = subprocess.Popen(args, env=env, stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT)
+        tuner = subprocess.Popen(args, env=env, stdout=(tmp_path / 'tuner.log').open('wb'),
+                                 stderr=subprocess.STDOUT)  # a file: a full pipe would block
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline:  # one logged evaluation, the second one running
             if len(read_log(session)) >= 1 and (session / 'episodes' / 'it0000_p1').exists():
                 break
-            assert tuner.poll() is None, tuner.stdout.read().decode()
+            assert tuner.poll() is None, (tmp_path / 'tuner.log').read_text()
             time.sleep(0.01)
         else:
             pytest.fail('the session never reached its second episode')

@@ -88,14 +88,15 @@ def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: P
             '--iterations', '2', '--duration', '0.3', '--mode', 'kalman', '--seed', '2',
             '--pso-seed', '11', '--session', str(session)]
     env = {**os.environ, 'ROS_DOMAIN_ID': str((int(os.environ['ROS_DOMAIN_ID']) + 7) % 90 + 10)}
-    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    out_file = (tmp_path / 'tuner.log').open('wb')  # a file: a full pipe would block the tuner
+    proc = subprocess.Popen(args, env=env, stdout=out_file, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 120
         # Wait for two logged evaluations and the third episode's bag being written.
         while time.monotonic() < deadline:
             if len(read_log(session)) >= 2 and (session / 'episodes' / 'it0000_p2').exists():
                 break
-            assert proc.poll() is None, proc.stdout.read().decode()
+            assert proc.poll() is None, (tmp_path / 'tuner.log').read_text()
             time.sleep(0.01)
         else:
             pytest.fail('the session never reached its third episode')

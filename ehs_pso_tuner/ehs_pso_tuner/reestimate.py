@@ -8,6 +8,7 @@ the episode's ground truth (or, without one, with what the episode recorded).
 from __future__ import annotations
 
 import subprocess
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -50,7 +51,10 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
             shared_params_file()]
     for o in overrides:
         args += ['-p', o]
-    proc = subprocess.Popen([*args, '-r', f'__ns:={namespace}'], stdout=subprocess.PIPE,
+    # Its output goes to a file, not a pipe nobody reads: DDS can print a lot at start-up
+    # (one line per stale shared-memory segment) and a full pipe would block the node.
+    log = tempfile.TemporaryFile()  # noqa: SIM115 (closed below)
+    proc = subprocess.Popen([*args, '-r', f'__ns:={namespace}'], stdout=log,
                             stderr=subprocess.STDOUT)
     node = rclpy.create_node('reestimate_probe', namespace=namespace)
     ex = SingleThreadedExecutor()
@@ -67,8 +71,9 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
         # are matched: the same handshake as before an episode.
         while True:
             if proc.poll() is not None:
+                log.seek(0)
                 raise BagError('the observer refused its settings: '
-                               + proc.stdout.read().decode(errors='replace').strip()[-400:])
+                               + log.read().decode(errors='replace').strip()[-400:])
             if time.monotonic() > deadline:
                 raise BagError('the observer never got ready')
             if reset.service_is_ready():
@@ -91,6 +96,7 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
         node.destroy_node()
         proc.terminate()
         proc.wait(10)
+        log.close()
     x = np.array([got[k] for k in range(n)])
     has_truth = not np.all(np.isnan(recorded.true_x2_n_per_s))
     ref2 = recorded.true_x2_n_per_s if has_truth else recorded.x2_n_per_s

@@ -421,8 +421,8 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
                    '(default: start a simulated device on loopback)')
     p.add_argument('--key-file', default='', help='bridge with --device: the shared HMAC key')
     p.add_argument('--bridge-port', type=int, default=0,
-                   help='UDP port the bridge binds to on 127.0.0.1 (default: 47110 with '
-                   '--device, else any free one)')
+                   help='UDP port the bridge binds to (default: 47110 with --device, else any '
+                   'free one), on its bind_host: 127.0.0.1 unless a --params file sets it')
     p.add_argument('--rt-priority', type=int, default=0,
                    help='SCHED_FIFO priority of the loop processes, 1..99 (default off)')
     p.add_argument('--params', dest='params_file', default='',

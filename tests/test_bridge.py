@@ -9,17 +9,17 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
+from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import StartEpisode
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rig_probe import rig_probe
+from rig_probe import spin_until as _spin_until
 
 from ehs_plant_sim import rig_protocol as rp
-from ehs_plant_sim import topics
 from ehs_plant_sim.bridge_node import BridgeNode
 from ehs_plant_sim.parameters import ParameterError
-from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS
 
 KEY = b'a-shared-key-of-32-bytes-length!'
 
@@ -97,13 +97,6 @@ class Device:
                 out.append(p)
 
 
-def _spin_until(ex, cond, timeout_s: float = 10.0) -> None:  # noqa: ANN001
-    deadline = time.monotonic() + timeout_s
-    while not cond() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.01)
-    assert cond(), 'timed out'
-
-
 def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -> None:
     bridge_port, device_port = _free_port(), _free_port()
     dev = Device(('127.0.0.1', bridge_port), port=device_port)
@@ -147,22 +140,8 @@ def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
     node = BridgeNode(context=context, parameter_overrides=_params(
         key_file, bridge_port, device_port, **{'safety.measurement_timeout_periods': 300,
                                                'safety.command_timeout_periods': 300}))
-    probe = rclpy.create_node('probe', context=context)
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    ex.add_node(probe)
-    got: list[Measurement] = []
-    status: list[EpisodeStatus] = []
-    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
-
-    def answer(m: Measurement) -> None:
-        got.append(m)
-        pub.publish(ValveCommand(sample=m.sample, voltage_v=1.5))
-    probe.create_subscription(Measurement, topics.MEASUREMENT, answer, LOOP_QOS)
-    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
+    probe, ex, got, status, _ = rig_probe(context, node, answer_v=1.5)
     try:
-        _spin_until(ex, lambda: node._pub_meas.get_subscription_count() >= 1
-                    and pub.get_subscription_count() >= 1)
         assert node._on_start(StartEpisode.Request(duration_s=1.0),
                               StartEpisode.Response()).success
         dev.send(dev.measurement(force=10.0))

@@ -10,6 +10,8 @@ from ehs_interfaces.msg import Measurement, State, ValveCommand
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rig_probe import rig_probe
+from rig_probe import spin_until as _spin_until
 
 from ehs_controller.controller_node import ControllerNode
 from ehs_observer.observer_node import ObserverNode
@@ -57,13 +59,6 @@ def test_runtime_parameter_changes_are_validated(context) -> None:
         node.destroy_node()
 
 
-def _spin_until(executor, cond, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    assert cond(), 'timed out'
-
-
 def _observer_and_controller(context, ns: str, observer_overrides: list | None = None):  # noqa: ANN001, ANN202
     """Observer and controller nodes with a probe node that feeds and watches them."""
     obs = ObserverNode(context=context, namespace=ns,
@@ -109,22 +104,10 @@ def test_a_bad_command_latches_a_fault_until_cleared(context) -> None:
     from ehs_interfaces.srv import Reset, StartEpisode
     from std_srvs.srv import Trigger
 
-    from ehs_plant_sim.ros_common import LATCHED_QOS
-    ns = '/badcmd'
-    plant = PlantNode(context=context, namespace=ns,
+    plant = PlantNode(context=context, namespace='/badcmd',
                       parameter_overrides=[Parameter('noise', value=False)])
-    probe = rclpy.create_node('probe', namespace=ns, context=context)
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(plant)
-    ex.add_node(probe)
-    got: list[Measurement] = []
-    status: list[EpisodeStatus] = []
-    probe.create_subscription(Measurement, topics.MEASUREMENT, got.append, LOOP_QOS)
-    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
-    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+    probe, ex, got, status, pub = rig_probe(context, plant, '/badcmd')
     try:
-        _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1
-                    and pub.get_subscription_count() >= 1)
         assert plant._on_start(StartEpisode.Request(duration_s=0.003),
                                StartEpisode.Response()).success
         _spin_until(ex, lambda: len(got) >= 1)
@@ -194,28 +177,10 @@ def test_impossible_observer_design_is_refused_and_the_old_one_kept(context) -> 
 
 def _realtime_rig(context, ns: str, answer: bool, **params):  # noqa: ANN202
     """A realtime plant and a probe that answers each sample with 0.5 V (if ``answer``)."""
-    from ehs_interfaces.msg import EpisodeStatus
-
-    from ehs_plant_sim.ros_common import LATCHED_QOS
     plant = PlantNode(context=context, namespace=ns, parameter_overrides=[
         Parameter('clock_mode', value='realtime'), Parameter('noise', value=False),
         *(Parameter(k, value=v) for k, v in params.items())])
-    probe = rclpy.create_node('probe', namespace=ns, context=context)
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(plant)
-    ex.add_node(probe)
-    got: list[Measurement] = []
-    status: list[EpisodeStatus] = []
-    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
-
-    def on_meas(m: Measurement) -> None:
-        got.append(m)
-        if answer:
-            pub.publish(ValveCommand(sample=m.sample, voltage_v=0.5))
-    probe.create_subscription(Measurement, topics.MEASUREMENT, on_meas, LOOP_QOS)
-    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
-    _spin_until(ex, lambda: plant._pub_meas.get_subscription_count() >= 1
-                and pub.get_subscription_count() >= 1)
+    probe, ex, got, status, _ = rig_probe(context, plant, ns, 0.5 if answer else None)
     return plant, probe, ex, got, status
 
 

@@ -1,0 +1,46 @@
+"""In-process helpers for tests of the rig nodes (simulator, bridge): a probe that watches the
+rig's measurements and episode status and, if asked, answers every sample with a command."""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import rclpy
+from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
+from rclpy.executors import SingleThreadedExecutor
+
+from ehs_plant_sim import topics
+from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS
+
+
+def spin_until(executor, cond: Callable[[], bool], timeout_s: float = 10.0) -> None:  # noqa: ANN001
+    """Spin ``executor`` until ``cond()`` holds; fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    assert cond(), 'timed out'
+
+
+def rig_probe(context, rig, namespace: str = '', answer_v: float | None = None):  # noqa: ANN001, ANN201
+    """A probe node beside ``rig`` in one executor, both links matched.
+
+    Returns (probe node, executor, measurements, statuses, command publisher); with
+    ``answer_v`` the probe answers each measurement with that valve voltage [V].
+    """
+    probe = rclpy.create_node('probe', namespace=namespace or '/', context=context)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(rig)
+    ex.add_node(probe)
+    got: list[Measurement] = []
+    status: list[EpisodeStatus] = []
+    pub = probe.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+
+    def on_measurement(m: Measurement) -> None:
+        got.append(m)
+        if answer_v is not None:
+            pub.publish(ValveCommand(sample=m.sample, voltage_v=answer_v))
+    probe.create_subscription(Measurement, topics.MEASUREMENT, on_measurement, LOOP_QOS)
+    probe.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, status.append, LATCHED_QOS)
+    spin_until(ex, lambda: rig._pub_meas.get_subscription_count() >= 1
+               and pub.get_subscription_count() >= 1)
+    return probe, ex, got, status, pub

@@ -422,10 +422,10 @@ class EpisodeRunner(Node):
         """
         t_start = time.monotonic()
         self.configure(spec)
-        self._clear_latched_fault()
-        for client in (self._plant_reset, self._obs_reset, self._ctl_reset):
-            self._call_until_ready(client, Reset.Request(initial_force_n=initial_force_n,
-                                                         expect_recorder=True), 'reset')
+        reset = Reset.Request(initial_force_n=initial_force_n, expect_recorder=True)
+        self._reset_plant(reset)
+        for client in (self._obs_reset, self._ctl_reset):
+            self._call_until_ready(client, reset, 'reset')
         self._call_until_ready(self._rec_start, StartRecording.Request(
             bag_path=str(bag), ground_truth=self.ground_truth), 'start recording')
         self._status = None
@@ -472,18 +472,20 @@ class EpisodeRunner(Node):
             return False
         return True
 
-    def _clear_latched_fault(self) -> None:
-        """If the rig holds a latched fault: clear it (simulation) or stop (an operator's call).
-
-        Asked with the harmless NaN reset, which the rig refuses naming a latched fault first.
-        """
-        res = self._call(self._plant_reset, Reset.Request(initial_force_n=float('nan')))
-        if res.success or 'fault latched' not in res.message:
+    def _reset_plant(self, request: Reset.Request) -> None:
+        """Reset the rig; one that refuses for a latched fault is cleared first (simulation),
+        or the runner stops (a real rig: an operator's call)."""
+        res = self._call(self._plant_reset, request)
+        if res.success:
             return
-        if not self.clear_faults:
-            raise GraphError(f'{self.plant_node}: {res.message}')
-        cleared = self._call(self._plant_clear, Trigger.Request())
-        self.get_logger().warning(f'{self.plant_node}: safety fault {cleared.message}')
+        if 'fault latched' in res.message:
+            if not self.clear_faults:
+                raise GraphError(f'{self.plant_node}: {res.message}')
+            cleared = self._call(self._plant_clear, Trigger.Request())
+            self.get_logger().warning(f'{self.plant_node}: safety fault {cleared.message}')
+        elif not res.not_ready:
+            raise GraphError(f'{self._plant_reset.srv_name} refused to reset: {res.message}')
+        self._call_until_ready(self._plant_reset, request, 'reset')
 
     def _call_until_ready(self, client, request, what: str, timeout_s: float = 30.0):  # noqa: ANN001, ANN202
         """Call until the node stops answering not_ready (its links are matched)."""

@@ -211,9 +211,8 @@ class LoopLatency:
         self.period_s = period_s
         self.stall_s = stall_periods * period_s  # a latency the default watchdog would trip on
         self._values = np.zeros(window)
-        self._sent_k = [-1] * self.RING
         self._sent_t = [0.0] * self.RING
-        self.reset()
+        self.reset()  # sets the sent-sample ring and the counts
 
     def reset(self) -> None:
         """Forget every value (a new episode)."""

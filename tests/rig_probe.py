@@ -13,6 +13,24 @@ from ehs_plant_sim import topics
 from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS
 
 
+class ManualClock:
+    """A monotonic clock that only moves when the test says so [s]; ``ns()`` in ns."""
+
+    def __init__(self, t_s: float = 100.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def ns(self) -> int:
+        """The time in integer nanoseconds (for the UDP link's stamps)."""
+        return round(self.t_s * 1e9)
+
+    def advance(self, dt_s: float) -> None:
+        """Move the clock on by ``dt_s``."""
+        self.t_s += dt_s
+
+
 def spin_until(executor, cond: Callable[[], bool], timeout_s: float = 10.0) -> None:  # noqa: ANN001
     """Spin ``executor`` until ``cond()`` holds; fail the test after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import socket
-import time
 from pathlib import Path
 
 import pytest
@@ -14,12 +13,13 @@ from ehs_interfaces.srv import StartEpisode
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rig_probe import rig_probe
+from rig_probe import ManualClock, rig_probe
 from rig_probe import spin_until as _spin_until
 
 from ehs_plant_sim import rig_protocol as rp
 from ehs_plant_sim.bridge_node import BridgeNode
 from ehs_plant_sim.parameters import ParameterError
+from ehs_plant_sim.rig_driver import UdpDriver
 
 KEY = b'a-shared-key-of-32-bytes-length!'
 
@@ -65,21 +65,24 @@ def test_the_bridge_refuses_the_wildcard_address_and_a_missing_key(context, key_
 
 
 class Device:
-    """A hand-driven device: a socket at the bridge's configured device address."""
+    """A hand-driven device: a socket at the bridge's configured device address, stamping its
+    packets from ``clock`` (the test's, so that what is late does not depend on load)."""
 
-    def __init__(self, bridge: tuple[str, int], host: str = '127.0.0.1', port: int = 0) -> None:
+    def __init__(self, bridge: tuple[str, int], host: str = '127.0.0.1', port: int = 0,
+                 clock: ManualClock | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.bridge = bridge
         self.sender = rp.Sender(KEY)
+        self.clock = clock or ManualClock()
         self.k = 0
 
     def measurement(self, force: float = 100.0, stamp_ns: int | None = None, flags: int = 0,
                     key: bytes = KEY) -> bytes:
         self.k += 1
         sender = self.sender if key == KEY else rp.Sender(key)
-        return sender.packet(rp.MEASUREMENT, time.monotonic_ns() if stamp_ns is None
+        return sender.packet(rp.MEASUREMENT, self.clock.ns() if stamp_ns is None
                              else stamp_ns, self.k, force, 1e6, 1e6, 0.0, flags)
 
     def send(self, data: bytes) -> None:
@@ -93,17 +96,25 @@ class Device:
                 data, src = self.sock.recvfrom(2048)
             except BlockingIOError:
                 return out
-            if (p := f.accept(data, src, time.monotonic_ns())) is not None:
+            if (p := f.accept(data, src, self.clock.ns())) is not None:
                 out.append(p)
+
+
+def _bridge(context, key_file: Path, clock: ManualClock, bridge_port: int, device_port: int,
+            **more) -> BridgeNode:  # noqa: ANN001
+    """A bridge whose link and supervisor run on ``clock``."""
+    driver = UdpDriver(KEY, ('127.0.0.1', bridge_port), ('127.0.0.1', device_port),
+                       max_age_s=1e-3, clock_ns=clock.ns)  # the default: one 1 ms period
+    return BridgeNode(driver=driver, clock=clock, context=context,
+                      parameter_overrides=_params(key_file, bridge_port, device_port, **more))
 
 
 def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -> None:
     bridge_port, device_port = _free_port(), _free_port()
-    dev = Device(('127.0.0.1', bridge_port), port=device_port)
-    intruder = Device(('127.0.0.1', bridge_port), host='127.0.0.2')  # another loopback host
-    # Bursts of packets here come faster than the bridge reads them: nothing counts as late.
-    node = BridgeNode(context=context, parameter_overrides=_params(
-        key_file, bridge_port, device_port, max_age_periods=1000.0))
+    clock = ManualClock()  # still: nothing is ever late here
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    intruder = Device(('127.0.0.1', bridge_port), host='127.0.0.2', clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port)
     ex = SingleThreadedExecutor(context=context)
     ex.add_node(node)
     link = node.driver.link
@@ -136,34 +147,40 @@ def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -
 def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
         context, key_file) -> None:
     bridge_port, device_port = _free_port(), _free_port()
-    dev = Device(('127.0.0.1', bridge_port), port=device_port)
-    node = BridgeNode(context=context, parameter_overrides=_params(
-        key_file, bridge_port, device_port, **{'safety.measurement_timeout_periods': 300,
-                                               'safety.command_timeout_periods': 300}))
+    clock = ManualClock()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port,
+                   **{'safety.measurement_timeout_periods': 300,
+                      'safety.command_timeout_periods': 300})
     probe, ex, got, status, _ = rig_probe(context, node, answer_v=1.5)
+    link = node.driver.link
     try:
         assert node._on_start(StartEpisode.Request(duration_s=1.0),
                               StartEpisode.Response()).success
         dev.send(dev.measurement(force=10.0))
-        _spin_until(ex, lambda: len(got) == 1)
-        late = dev.measurement(force=20.0, stamp_ns=time.monotonic_ns() - 5_000_000)
+        # Answered before anything newer goes out (else its command would be too late).
+        _spin_until(ex, lambda: len(got) == 1 and node.counts['commands_applied'] == 1)
+        late = dev.measurement(force=20.0, stamp_ns=clock.ns() - 5_000_000)
         swapped_a, swapped_b = dev.measurement(force=30.0), dev.measurement(force=40.0)
-        dev.send(late)        # 5 ms old by the device's clock: stale
+        dev.send(late)        # 5 ms old by the device's clock, 1 ms allowed: stale
         dev.send(swapped_b)   # fresh
         dev.send(swapped_a)   # older than the one before: stale
-        _spin_until(ex, lambda: node.counts['commands_applied'] == 2)
+        # Every packet read, and the fresh one answered.
+        _spin_until(ex, lambda: link.accepted + link.dropped() == 4
+                    and node.counts['commands_applied'] == 2)
         assert [m.force_n for m in got] == [10.0, 40.0]
         assert [m.sample for m in got] == [0, 1]
-        link = node.driver.link
-        assert (link.late, link.out_of_order) == (1, 1)
+        assert (link.accepted, link.late, link.out_of_order) == (2, 1, 1)
         cmds = [p for p in dev.commands() if p.a == 1.5]
         assert [p.ref for p in cmds] == [1, 4]  # each command names the sample it answers
-        # The device falls silent: 300 periods later the bridge closes the valve.
-        t_silent = time.monotonic()
+        # The device falls silent: 300 periods of the bridge's clock later it closes the valve.
+        assert node.supervisor.fault is None
+        clock.advance(0.3005)
         _spin_until(ex, lambda: any(s.status == EpisodeStatus.FAILED for s in status))
         fault = node.supervisor.fault
         assert fault.kind == 'measurement_watchdog' and 'no measurement' in status[-1].reason
-        assert 0.3 - 0.02 <= fault.time_s - t_silent < 1.5
+        assert fault.time_s == clock()
+        assert 'no measurement for 300.5 ms' in fault.reason
         zero = [p for p in dev.commands() if p.a == 0.0 and p.flags & rp.SAFE_HOLD]
         assert zero, 'the bridge did not send the safe 0 V'
     finally:

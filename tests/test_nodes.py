@@ -175,9 +175,19 @@ def test_impossible_observer_design_is_refused_and_the_old_one_kept(context) -> 
         obs.destroy_node()
 
 
-def _realtime_rig(context, ns: str, answer: bool, **params):  # noqa: ANN202
+class SampleClock:
+    """The supervisor's clock of a realtime plant read off its sample counter [s]: watchdog
+    trips counted in periods, whatever the machine's load does to the wall clock."""
+
+    plant: PlantNode | None = None
+
+    def __call__(self) -> float:
+        return 0.0 if self.plant is None else self.plant.sim.sample * 1e-3
+
+
+def _realtime_rig(context, ns: str, answer: bool, clock=time.monotonic, **params):  # noqa: ANN001, ANN202
     """A realtime plant and a probe that answers each sample with 0.5 V (if ``answer``)."""
-    plant = PlantNode(context=context, namespace=ns, parameter_overrides=[
+    plant = PlantNode(context=context, namespace=ns, clock=clock, parameter_overrides=[
         Parameter('clock_mode', value='realtime'), Parameter('noise', value=False),
         *(Parameter(k, value=v) for k, v in params.items())])
     probe, ex, got, status, _ = rig_probe(context, plant, ns, 0.5 if answer else None)
@@ -196,14 +206,15 @@ def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
         assert res.success and res.samples == 201
         _spin_until(ex, lambda: any(s.status != EpisodeStatus.RUNNING for s in status))
         assert status[-1].status == EpisodeStatus.COMPLETED, status[-1].reason
-        wall = time.monotonic() - t0
-        assert wall >= 0.19   # paced by the wall clock, not by the loop
+        # Paced by the wall clock, not by the loop: never faster (a stall only makes it slower).
+        assert time.monotonic() - t0 >= 0.2 - 1e-3
         _spin_until(ex, lambda: len(got) == 201)  # the last ones may still be on their way
+        assert [m.sample for m in got] == list(range(201))
         stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got])
-        assert np.median(np.diff(stamps)) == pytest.approx(1e-3, rel=0.3)  # wall-clock stamps
-        # The loop's latency is measured on every answered sample.
+        assert np.all(np.diff(stamps) >= 0) and stamps[-1] - stamps[0] >= 0.2 - 1e-3
+        # The loop's latency is measured on every sample sent.
         summary = plant.latency.summary()
-        assert summary['periods'] >= 190 and 0 < summary['latency_p50_ms'] < 100
+        assert summary['periods'] == 201 and summary['latency_p50_ms'] > 0
     finally:
         plant.destroy_node()
         probe.destroy_node()
@@ -212,19 +223,22 @@ def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
 def test_realtime_command_watchdog_closes_the_valve(context) -> None:
     from ehs_interfaces.msg import EpisodeStatus
     from ehs_interfaces.srv import StartEpisode
+    clock = SampleClock()
     plant, probe, ex, got, status = _realtime_rig(
-        context, '/rtwatchdog', False, **{'safety.command_timeout_periods': 30})
+        context, '/rtwatchdog', False, clock=clock, **{'safety.command_timeout_periods': 30})
+    clock.plant = plant
     try:
-        t0 = time.monotonic()
         assert plant._on_start(StartEpisode.Request(duration_s=2.0),
                                StartEpisode.Response()).success
         _spin_until(ex, lambda: any(s.status == EpisodeStatus.FAILED for s in status))
         fault = plant.supervisor.fault
         assert fault.kind == 'command_watchdog' and 'no valve command' in status[-1].reason
-        # Tripped after 30 periods of silence, well before the 2 s episode would end.
-        assert 0.030 <= fault.time_s - t0 < 0.5
+        # Armed at sample 0; the tick after sample 31 is the first to find more than 30
+        # periods without a command.
+        assert (fault.time_s, fault.sample) == (31e-3, 31)
         assert plant._held_v == 0.0 and not plant._running
-        assert 25 <= len(got) < 500
+        _spin_until(ex, lambda: len(got) == 32)
+        assert [m.sample for m in got] == list(range(32))
     finally:
         plant.destroy_node()
         probe.destroy_node()

@@ -190,7 +190,8 @@ def test_device_impairments_are_each_detected_by_the_filter() -> None:
                     data, src = bridge.recvfrom(2048)
                 except BlockingIOError:
                     break
-                if (p := f.accept(data, src, time.monotonic_ns())) is not None:
+                # Read at the tick's own time: only the late stamps are old.
+                if (p := f.accept(data, src, k * 1_000_000)) is not None:
                     accepted.append(p.ref)
         c = f.counters
         ks = range(1, n + 1)  # the device's sample counter of each measurement sent

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import sys
 import threading
-import time
 from dataclasses import dataclass
 
 from ehs_interfaces.msg import EpisodeStatus, ValveCommand
@@ -107,12 +106,12 @@ class BridgeNode(RigNode):
 
     # -- RigNode ----------------------------------------------------------------------------
     def _extra_diagnostics(self) -> dict:
-        quiet = time.monotonic() - self._last_heard
+        quiet = self._now() - self._last_heard
         return {**self.driver.counters(), 'device': self.device,
                 'device_quiet_s': f'{quiet:.3f}'}
 
     def _extra_links(self, expect_recorder: bool) -> str | None:
-        quiet = time.monotonic() - self._last_heard
+        quiet = self._now() - self._last_heard
         if quiet > self._opts.value.device_silent_s:
             return (f'waiting for the device at {self.device}: no fresh authentic measurement '
                     f'for {quiet:.3g} s (link: {self.driver.counters()})')
@@ -129,7 +128,7 @@ class BridgeNode(RigNode):
         return None
 
     def _begin(self) -> None:
-        self.supervisor.arm(time.monotonic())
+        self.supervisor.arm(self._now())
 
     def _valve_zero(self) -> None:
         self.driver.command(0.0, 0, safe_hold=self.supervisor.fault is not None)
@@ -146,7 +145,7 @@ class BridgeNode(RigNode):
                 sample = self.driver.receive(self._period_s)
             except OSError:
                 return  # closed
-            now = time.monotonic()
+            now = self._now()
             with self._lock:
                 if sample is not None:
                     self._on_measurement(sample, now)
@@ -176,7 +175,7 @@ class BridgeNode(RigNode):
             self._finish(EpisodeStatus.COMPLETED, '')
 
     def _on_command(self, msg: ValveCommand) -> None:
-        now = time.monotonic()
+        now = self._now()
         with self._lock:
             v = self.supervisor.command(msg.voltage_v, now)
             if not self.supervisor.ok:

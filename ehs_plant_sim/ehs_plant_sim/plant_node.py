@@ -97,7 +97,7 @@ class PlantNode(RigNode):
 
     def _begin(self) -> None:
         if self._realtime:
-            self.supervisor.arm(time.monotonic())
+            self.supervisor.arm(self._now())
         if not self._publish_sample():
             return
         if self._realtime:
@@ -123,7 +123,7 @@ class PlantNode(RigNode):
         """Measure, check and publish the current sample; False if the supervisor tripped."""
         sim = self.sim
         k = sim.sample
-        now = time.monotonic()
+        now = self._now()
         s = sim.measure()
         if not self.supervisor.measurement(k, s.force_n, s.p1_pa, s.p2_pa, now):
             self._fault_detected()
@@ -155,7 +155,7 @@ class PlantNode(RigNode):
             self._command(msg)
 
     def _command(self, msg: ValveCommand) -> None:
-        now = time.monotonic()
+        now = self._now()
         v = self.supervisor.command(msg.voltage_v, now)
         if not self.supervisor.ok:
             self.counts['commands_rejected'] += 1
@@ -197,7 +197,7 @@ class PlantNode(RigNode):
                 self._realtime_tick()
 
     def _realtime_tick(self) -> None:
-        if self.supervisor.watchdog(time.monotonic()) is not None:
+        if self.supervisor.watchdog(self._now()) is not None:
             self._fault_detected()
             return
         self._flush_deferred()  # if no command came for the last sample
@@ -215,7 +215,7 @@ class PlantNode(RigNode):
     def _watchdog(self) -> None:
         if not self._running or self._realtime:
             return
-        now = time.monotonic()
+        now = self._now()
         waited = now - self._pending_since
         opts = self._opts.value
         if waited > opts.command_timeout_s:

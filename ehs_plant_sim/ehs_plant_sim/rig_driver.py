@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
 from typing import NamedTuple, Protocol
 
 from . import rig_protocol as rp
@@ -48,11 +49,13 @@ class UdpDriver:
     """:class:`RigDriver` over the authenticated UDP protocol of :mod:`.rig_protocol`.
 
     Binds to exactly ``bind`` (the wildcard address is refused) and accepts packets from
-    ``device`` only; measurements older than ``max_age_s`` are dropped as stale.
+    ``device`` only; measurements older than ``max_age_s`` are dropped as stale. ``clock_ns``
+    stamps what is sent and dates what arrives (monotonic [ns]; tests inject their own).
     """
 
     def __init__(self, key: bytes, bind: tuple[str, int], device: tuple[str, int],
-                 max_age_s: float) -> None:
+                 max_age_s: float, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self._clock_ns = clock_ns
         self.device = rp.check_endpoint(*device, 'device')
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -76,7 +79,7 @@ class UdpDriver:
             data, source = self._sock.recvfrom(2048)
         except (TimeoutError, socket.timeout):
             return None
-        p = self._filter.accept(data, source, time.monotonic_ns())
+        p = self._filter.accept(data, source, self._clock_ns())
         if p is None or p.kind != rp.MEASUREMENT:
             return None
         return RigSample(p.ref, p.a, p.b, p.c, p.d, bool(p.flags & rp.DEVICE_WATCHDOG),
@@ -84,7 +87,7 @@ class UdpDriver:
 
     def _send(self, kind: int, ref: int, a: float, flags: int = 0) -> None:
         try:
-            self._sock.sendto(self._sender.packet(kind, time.monotonic_ns(), ref, a,
+            self._sock.sendto(self._sender.packet(kind, self._clock_ns(), ref, a,
                                                   flags=flags), self.device)
             self.sent += 1
         except OSError:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
@@ -35,10 +36,17 @@ from .safety import LoopLatency, SafetyLimits, Supervisor
 
 
 class RigNode(Node):
-    """Base of the plant simulator and the bridge; subclasses drive the samples."""
+    """Base of the plant simulator and the bridge; subclasses drive the samples.
 
-    def __init__(self, name: str, **kwargs) -> None:
+    ``clock`` is the monotonic clock [s] that the supervisor, the watchdogs and the latency
+    figures run on; tests inject one they step by hand, so that what trips when does not
+    depend on how fast the machine is.
+    """
+
+    def __init__(self, name: str, clock: Callable[[], float] = time.monotonic,
+                 **kwargs) -> None:
         super().__init__(name, **kwargs)
+        self._now = clock
         self._params = RecordParameters(self, PlantParameters())
         self._sim_params = RecordParameters(self, SimulationSettings(),
                                             on_change=self._on_settings)
@@ -218,7 +226,7 @@ class RigNode(Node):
         self._running = False
         self.supervisor.disarm()
         self._valve_zero()
-        self._valve_zero_s = time.monotonic()
+        self._valve_zero_s = self._now()
         if status == EpisodeStatus.FAILED:
             self._diag.set(DiagnosticStatus.ERROR, reason)
             self.get_logger().error(reason)

@@ -126,7 +126,7 @@ class SimulatedDevice:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a connected path
-            p = self._filter.accept(data, source, time.monotonic_ns())
+            p = self._filter.accept(data, source, round(now_s * 1e9))
             if p is None:
                 continue
             if p.kind == rp.COMMAND:
@@ -155,7 +155,7 @@ class SimulatedDevice:
     def _send_measurement(self, now_s: float, force: float, p1: float, p2: float,
                           flags: int) -> None:
         imp, k = self.impairments, self.sample
-        stamp = time.monotonic_ns()
+        stamp = round(now_s * 1e9)  # the tick's time: the caller's clock decides (tests inject it)
         if imp.late_every and k % imp.late_every == 0:
             stamp -= int(5 * self.period_s * 1e9)
         data = self._sender.packet(rp.MEASUREMENT, stamp, k, force, p1, p2, self.voltage_v,

@@ -137,3 +137,36 @@ def test_truncated_and_partial_bags_are_reported(tmp_path: Path) -> None:
     (tmp_path / 'notabag' / 'x.txt').write_text('hello')
     with pytest.raises(BagError, match='not a rosbag2 directory'):
         read_episode(tmp_path / 'notabag')
+
+
+def check_session_replay(session: Path, namespace: str) -> None:
+    """Every episode of ``session`` is heard whole and in log order, and so is every
+    episode's TuningEvaluation (each topic's order; DDS orders nothing across topics)."""
+    from session_listener import replay_session
+
+    from ehs_pso_tuner.session import read_log
+    entries = sorted(read_log(session), key=lambda e: e.evaluation)
+    forces = [read_episode(session / e.bag).force_n for e in entries]
+    played, evaluations, episodes = replay_session(
+        session, namespace, len(entries) + sum(len(f) for f in forces))
+    assert played == len(entries)
+    assert evaluations == [(e.iteration, e.particle) for e in entries]
+    assert len(episodes) == len(entries)
+    for heard, recorded in zip(episodes, forces, strict=True):
+        np.testing.assert_array_equal(heard, recorded)
+
+
+def test_a_twin_session_replays_episode_by_episode(ros, tmp_path: Path) -> None:
+    from ehs_pso_tuner.evaluators import TwinEvaluator
+    from ehs_pso_tuner.pso import PsoSettings
+    from ehs_pso_tuner.session import TuningSettings, run_session
+    session = tmp_path / 'twin'
+    run_session(session, TuningSettings(duration_s=0.2, mode='kalman', seed=3, twin_bags=True,
+                                         backend='twin',
+                                         pso=PsoSettings(particles=2, iterations=2, seed=5)),
+                TwinEvaluator)
+    check_session_replay(session, '/replay_twin_session')
+    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'replay', str(session),
+                          '--rate', '50', '--namespace', '/replay_cli'],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and 'replayed 4 episodes' in out.stdout, out.stdout + out.stderr

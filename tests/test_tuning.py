@@ -65,6 +65,8 @@ def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: P
     out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(serial)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and '6 re-scored' in out.stdout, out.stdout + out.stderr
+    from test_replay import check_session_replay
+    check_session_replay(serial, '/replay_graph_session')
 
 
 def test_score_finds_a_log_that_disagrees_with_its_bags(ros, tmp_path: Path) -> None:

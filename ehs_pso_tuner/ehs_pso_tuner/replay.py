@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 
@@ -73,6 +74,53 @@ def _load(path: Path, topics: list[str] | None, start_s: float,
     return rows, types
 
 
+class _Publishers:
+    """One publisher per topic on ``node``, created on first use with the bag's type."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.by_topic: dict[str, Publisher] = {}
+
+    def add(self, topic: str, msgtype: str) -> None:
+        if topic not in self.by_topic:
+            self.by_topic[topic] = self.node.create_publisher(message_class(msgtype),
+                                                              topic.lstrip('/'), 1000)
+
+    def wait_matched(self, topics: list[str], timeout_s: float) -> bool:
+        """Wait (spinning nothing) until each of ``topics`` has a matched subscriber."""
+        deadline = time.monotonic() + timeout_s
+        while any(self.by_topic[t].get_subscription_count() < 1 for t in topics
+                  if t in self.by_topic):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+
+def _play_rows(rows: list, pubs: _Publishers, rate: float, clock_pub: Publisher | None,
+               ) -> ReplayStats:
+    """Publish every (log time [ns], topic, CDR bytes) at its time; returns the lateness."""
+    t_bag0 = rows[0][0]
+    wall0 = time.perf_counter()
+    late = []
+    last_clock = -1
+    clock = Clock()
+    for ts, topic, raw in rows:
+        due = wall0 + (ts - t_bag0) * 1e-9 / rate
+        while True:
+            left = due - time.perf_counter()
+            if left <= 0:
+                break
+            time.sleep(left - 0.0005 if left > 0.001 else 0)
+        if clock_pub is not None and ts != last_clock:
+            clock.clock.sec, clock.clock.nanosec = divmod(ts, 1_000_000_000)
+            clock_pub.publish(clock)
+            last_clock = ts
+        pubs.by_topic[topic].publish(raw)
+        late.append(time.perf_counter() - due)
+    return ReplayStats(len(rows), late, time.perf_counter() - wall0)
+
+
 class BagPlayer(Node):
     """A node that publishes a bag's messages at the recorded pace."""
 
@@ -86,50 +134,29 @@ class BagPlayer(Node):
         self.rows, types = _load(bag, topics, start_s, self.notes)
         if not self.rows:
             raise BagError(f'{bag} has no messages after {start_s:g} s')
-        self.pubs = {t: self.create_publisher(message_class(ty), t.lstrip('/'), 1000)
-                     for t, ty in types.items()}
+        self._pubs = _Publishers(self)
+        for t, ty in types.items():
+            self._pubs.add(t, ty)
+        self.pubs = self._pubs.by_topic
         self._has_clock = any(t.lstrip('/') == 'clock' for t in types)
         self._clock_pub = None if self._has_clock else self.create_publisher(Clock, 'clock', 10)
 
-    def wait_for_subscribers(self, topic: str, count: int, timeout_s: float) -> bool:
-        """Wait (spinning nothing) until ``topic`` has ``count`` matched subscribers."""
-        pub = self.pubs.get(topic) or self.pubs.get('/' + topic.lstrip('/'))
-        deadline = time.monotonic() + timeout_s
-        while pub is not None and pub.get_subscription_count() < count:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.01)
-        return True
-
     def play(self) -> ReplayStats:
         """Publish every message at its time; returns the lateness of each publication."""
-        t_bag0 = self.rows[0][0]
-        wall0 = time.perf_counter()
-        late = []
-        last_clock = -1
-        clock = Clock()
-        for ts, topic, raw in self.rows:
-            due = wall0 + (ts - t_bag0) * 1e-9 / self.rate
-            while True:
-                left = due - time.perf_counter()
-                if left <= 0:
-                    break
-                time.sleep(left - 0.0005 if left > 0.001 else 0)
-            if self._clock_pub is not None and ts != last_clock:
-                clock.clock.sec, clock.clock.nanosec = divmod(ts, 1_000_000_000)
-                self._clock_pub.publish(clock)
-                last_clock = ts
-            self.pubs[topic].publish(raw)
-            late.append(time.perf_counter() - due)
-        return ReplayStats(len(self.rows), late, time.perf_counter() - wall0)
+        return _play_rows(self.rows, self._pubs, self.rate, self._clock_pub)
+
+
+EVALUATION_TOPIC = '/ehs/tuning/evaluation'
 
 
 def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None = None,
-                 namespace: str = '', log=print) -> int:  # noqa: ANN001
+                 namespace: str = '', log=print, wait_s: float = 0.0) -> int:  # noqa: ANN001
     """Play a session's episodes in evaluation order, each announced by its TuningEvaluation.
 
-    Episodes whose bag is missing or unreadable are skipped with a message; returns how many
-    were played.
+    One node and one publisher per topic serve every episode, so that a subscriber matched
+    once hears them all; with ``wait_s`` > 0 each new topic first waits up to that long for a
+    subscriber. Episodes whose bag is missing or unreadable are skipped with a message;
+    returns how many were played.
     """
     from .session import read_log
     entries = read_log(session)
@@ -138,33 +165,41 @@ def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None =
     evaluations = {}
     log_bag = session / 'log'
     if (log_bag / 'metadata.yaml').exists():
-        for _ts, _topic, raw in _load(log_bag, ['/ehs/tuning/evaluation'], 0.0)[0]:
+        notes: list[str] = []
+        for _ts, _topic, raw in _load(log_bag, [EVALUATION_TOPIC], 0.0, notes)[0]:
             msg = typestore().deserialize_cdr(raw, 'ehs_interfaces/msg/TuningEvaluation')
             evaluations[(msg.iteration, msg.particle)] = raw
-    from ehs_interfaces.msg import TuningEvaluation
+        for note in notes:
+            log(f'session log: {note}')
     node = Node('session_player', namespace=namespace or '/')
-    pub = node.create_publisher(TuningEvaluation, 'ehs/tuning/evaluation', 100)
+    pubs = _Publishers(node)
+    pubs.add(EVALUATION_TOPIC, 'ehs_interfaces/msg/TuningEvaluation')
+    clock_pub = node.create_publisher(Clock, 'clock', 10)
     played = 0
     try:
         for e in sorted(entries, key=lambda e: e.evaluation):
             raw = evaluations.get((e.iteration, e.particle))
             if raw is not None:
-                pub.publish(raw)
+                if wait_s:
+                    pubs.wait_matched([EVALUATION_TOPIC], wait_s)
+                pubs.by_topic[EVALUATION_TOPIC].publish(raw)
             if not e.bag:
                 continue
+            notes = []
             try:
-                player = BagPlayer(session / e.bag, rate=rate, topics=topics,
-                                   namespace=namespace)
+                rows, types = _load(session / e.bag, topics, 0.0, notes)
             except BagError as exc:
                 log(f'skipping evaluation {e.evaluation}: {exc}')
                 continue
-            try:
-                player.play()
-                played += 1
-                log(f'played {e.bag} (iteration {e.iteration}, particle {e.particle}, '
-                    f'fitness {e.fitness:.3f})')
-            finally:
-                player.destroy_node()
+            for t, ty in types.items():
+                pubs.add(t, ty)
+            if wait_s:
+                pubs.wait_matched(list(types), wait_s)
+            has_clock = any(t.lstrip('/') == 'clock' for t in types)
+            _play_rows(rows, pubs, rate, None if has_clock else clock_pub)
+            played += 1
+            log(f'played {e.bag} (iteration {e.iteration}, particle {e.particle}, '
+                f'fitness {e.fitness:.3f})' + ''.join(f'; {n}' for n in notes))
     finally:
         node.destroy_node()
     return played

@@ -20,6 +20,7 @@ from ehs_plant_sim import rig_protocol as rp
 from ehs_plant_sim.bridge_node import BridgeNode
 from ehs_plant_sim.parameters import ParameterError
 from ehs_plant_sim.rig_driver import UdpDriver
+from ehs_pso_tuner.node_parameters import ROS_BUILTIN, declared
 
 KEY = b'a-shared-key-of-32-bytes-length!'
 
@@ -119,6 +120,7 @@ def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -
     ex.add_node(node)
     link = node.driver.link
     try:
+        assert set(node._parameters) - ROS_BUILTIN == set(declared(node.get_name()))
         first = dev.measurement()
         dev.send(first)
         _spin_until(ex, lambda: link.accepted == 1)

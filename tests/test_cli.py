@@ -56,3 +56,33 @@ def test_resume_of_a_missing_session_and_reuse_of_a_full_one(tmp_path: Path) -> 
     assert ok.returncode == 0, ok.stderr
     again = ehs('tune', '--twin', '--session', str(tmp_path / 's'))
     assert again.returncode == 2 and 'use --resume' in again.stderr
+
+
+def test_a_bad_parameter_file_is_one_line_on_every_command(tmp_path: Path) -> None:
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('/**:\n  ros__parameters:\n    safety.force_limt_n: 100.0\n')
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('/**:\n  ros__parameters:\n   a: [\n')
+    for args in (('episode', '--params', str(typo)), ('episode', '--twin', '--params', str(typo)),
+                 ('tune', '--twin', '--params', str(typo), '--session', str(tmp_path / 's')),
+                 ('design', '--params', str(typo)), ('episode', '--params', str(broken)),
+                 ('episode', '--params', str(tmp_path / 'missing.yaml'))):
+        out = ehs(*args)
+        assert out.returncode == 2, args
+        errors = [line for line in out.stderr.splitlines() if line.startswith('error:')]
+        assert len(errors) == 1 and 'Traceback' not in out.stderr, out.stderr
+        assert str(tmp_path) in errors[0]
+    assert not (tmp_path / 's').exists()  # refused before a session was made
+    assert "'safety.force_limt_n'" in ehs('episode', '--twin', '--params', str(typo)).stderr
+
+
+def test_the_twin_loads_the_parameter_file_the_graph_would(tmp_path: Path) -> None:
+    soft = tmp_path / 'soft.yaml'
+    soft.write_text('/**:\n  ros__parameters:\n    bulk_modulus_pa: 0.5e9\n'
+                    '    valve_lag: true\n')
+    args = ('--duration', '0.5', '--noise', 'off', '--no-plot', '--json')
+    ehs('episode', '--twin', *args, str(tmp_path / 'a.json'))
+    ehs('episode', '--twin', *args, str(tmp_path / 'b.json'), '--params', str(soft))
+    import json
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ('a.json', 'b.json'))
+    assert a['itae_n_s2'] != b['itae_n_s2']

@@ -122,3 +122,34 @@ def test_silent_controller_is_named_and_nothing_hangs(separate, tmp_path: Path) 
                                          r'silent node: /sep/controller'):
         runner.run_episode(SPEC, tmp_path / 'silent', on_started=kill_controller)
     assert time.monotonic() - t0 < 30.0
+
+
+def test_a_parameter_file_that_changes_the_physics_gives_the_twin_the_same(ros,
+                                                                           tmp_path: Path) -> None:
+    """Plant, observer and controller each read their own sections of one file (the plant
+    softer and with a valve lag; the observer and the controller keep Table 1: model error),
+    and the twin loaded from the same file follows the graph to the last bit."""
+    from ehs_pso_tuner.node_parameters import GraphRecords
+    params = tmp_path / 'rig.yaml'
+    params.write_text('/**/plant_sim:\n  ros__parameters:\n    bulk_modulus_pa: 0.5e9\n'
+                      '    valve_lag: true\n    safety:\n      force_limit_n: 3700\n'
+                      '/**/observer:\n  ros__parameters:\n    process_noise_v: 0.05\n')
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=5, mode='kalman')
+    records = GraphRecords.from_file(params, '/params')
+    assert (records.plant.bulk_modulus_pa, records.observer_plant.bulk_modulus_pa) == (5e8, 1.5e9)
+    assert records.safety.force_limit_n == 3700.0 and records.kalman.process_noise_v == 0.05
+    procs = GraphProcesses(namespace='/params', params_file=str(params))
+    procs.start(spec)
+    runner = EpisodeRunner(procs, '/params')
+    try:
+        runner.wait_ready(120.0)
+        res = runner.run_episode(spec, tmp_path / 'bag')
+    finally:
+        runner.close()
+        procs.stop()
+    twin = run_twin(spec, records)
+    np.testing.assert_array_equal(res.data.force_n, twin.force_n)
+    np.testing.assert_array_equal(res.data.x2_n_per_s, twin.x2_n_per_s)
+    np.testing.assert_array_equal(res.data.voltage_v, twin.voltage_v)
+    nominal = run_twin(spec)
+    assert np.max(np.abs(nominal.force_n - twin.force_n)) > 10.0  # the file did change it

@@ -15,6 +15,7 @@ from ehs_plant_sim.parameters import ParameterError, validated
 from ehs_plant_sim.safety import SafetyLimits, Supervisor
 from ehs_plant_sim.sim_device import Impairments, SimulatedDevice
 from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.node_parameters import GraphRecords
 from ehs_pso_tuner.twin import run_twin
 
 KEY = b'0123456789abcdef0123456789abcdef'
@@ -83,7 +84,7 @@ def test_limits_are_validated() -> None:
 def test_the_twin_runs_the_same_supervisor() -> None:
     spec = EpisodeSpec(gains=Gains(), duration_s=0.5, reference='step:1000', noise=False)
     assert not run_twin(spec).notes  # a good step never comes near a limit
-    data = run_twin(spec, limits=SafetyLimits(force_limit_n=800.0))
+    data = run_twin(spec, GraphRecords(safety=SafetyLimits(force_limit_n=800.0)))
     assert data.notes and 'safety: force' in data.notes[0]
     assert abs(data.force_n).max() <= 800.0 < 1000.0
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Reference as ReferenceMsg
@@ -19,7 +18,7 @@ from rclpy.node import Node
 
 from ehs_plant_sim import topics
 from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
+from ehs_plant_sim.parameters import PlantParameters
 from ehs_plant_sim.ros_common import (
     LOOP_QOS,
     Diagnostics,
@@ -30,24 +29,8 @@ from ehs_plant_sim.ros_common import (
 )
 
 from .backstepping import BacksteppingController, Gains
+from .options import ControllerOptions
 from .reference import ReferenceSignal
-
-
-@dataclass(frozen=True)
-class ControllerOptions:
-    """Reference and valve limit."""
-
-    reference: str = setting('step:1000', 'step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | '
-                             'ramp:F0:F1:T (forces in N)', read_only=False)
-    voltage_limit_v: float = positive(10.0, 'valve command limit +/- [V]', 1e3)
-
-    def cross_checks(self) -> list[str]:
-        """The reference spec must parse."""
-        try:
-            ReferenceSignal.parse(self.reference)
-        except ParameterError as exc:
-            return [str(exc)]
-        return []
 
 
 class ControllerNode(Node):

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Measurement, State, ValveCommand
@@ -27,7 +26,7 @@ from ehs_interfaces.srv import Reset
 from rclpy.node import Node
 
 from ehs_plant_sim import topics
-from ehs_plant_sim.parameters import ParameterError, PlantParameters, positive, setting
+from ehs_plant_sim.parameters import ParameterError, PlantParameters
 from ehs_plant_sim.ros_common import (
     LOOP_QOS,
     Diagnostics,
@@ -39,31 +38,8 @@ from ehs_plant_sim.ros_common import (
 
 from .kalman import KalmanSettings, KalmanStates
 from .measured import StateSource, reading_problem
-from .sources import MODES, make_source
-
-
-@dataclass(frozen=True)
-class ObserverOptions:
-    """Observer settings; the Kalman design settings are a record of their own."""
-
-    mode: str = setting('measured', 'measured (sensors + differentiator) | kalman (force + '
-                        'valve command)', read_only=False)
-    period_s: float = positive(1e-3, 'sample period [s] (must match the plant)', 1.0)
-    derivative_cutoff_hz: float = setting(
-        0.0, 'low-pass corner on the force derivative [Hz], 0 = off', 0.0, 1e6, read_only=False)
-    command_input: str = setting('matched', 'kalman: valve command used for sample k: matched '
-                                 '(that of k-1, waited for) | latest (realtime)', read_only=False)
-
-    def cross_checks(self) -> list[str]:
-        """Mode and command input known, cutoff below Nyquist."""
-        out = []
-        if self.command_input not in ('matched', 'latest'):
-            out.append(f"command_input must be 'matched' or 'latest', got {self.command_input!r}")
-        if self.mode not in MODES:
-            out.append(f'mode must be one of {", ".join(MODES)}, got {self.mode!r}')
-        if self.derivative_cutoff_hz >= 0.5 / self.period_s:
-            out.append(f'derivative_cutoff_hz must be below Nyquist ({0.5 / self.period_s:g} Hz)')
-        return out
+from .options import ObserverOptions
+from .sources import make_source
 
 
 class ObserverNode(Node):

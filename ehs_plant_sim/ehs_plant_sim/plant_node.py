@@ -19,35 +19,15 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from dataclasses import dataclass
 
 from ehs_interfaces.msg import EpisodeStatus, GroundTruth, ValveCommand
 
 from . import topics
-from .parameters import SimulationSettings, positive, setting
+from .options import PlantNodeOptions
+from .parameters import SimulationSettings
 from .rig_node import RigNode
 from .ros_common import LOOP_QOS, RecordParameters, run_nodes, set_stamp, unmatched_links
 from .simulator import PlantFault, PlantSimulator
-
-
-@dataclass(frozen=True)
-class PlantNodeOptions:
-    """How the node drives the simulation."""
-
-    clock_mode: str = setting('lockstep', 'lockstep | realtime')
-    command_timeout_s: float = positive(2.0, 'lockstep: wall time to wait for a command [s]',
-                                        3600.0, read_only=False)
-    retransmit_s: float = positive(0.25, 'lockstep: resend the pending sample after [s]',
-                                   3600.0, read_only=False)
-    stale_periods: int = setting(5, 'realtime: periods before a held command becomes 0 V',
-                                 1, 1_000_000, read_only=False)
-    publish_ground_truth: bool = setting(True, 'publish noise-free states (simulation only)')
-
-    def cross_checks(self) -> list[str]:
-        """clock_mode must be known."""
-        if self.clock_mode not in ('lockstep', 'realtime'):
-            return [f"clock_mode must be 'lockstep' or 'realtime', got {self.clock_mode!r}"]
-        return []
 
 
 class PlantNode(RigNode):

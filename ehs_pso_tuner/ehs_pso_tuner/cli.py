@@ -67,10 +67,12 @@ def cmd_episode(a: argparse.Namespace) -> int:
     spec = _spec(a)
     bag = None
     if a.twin:
+        from .node_parameters import GraphRecords
         from .twin import run_twin
+        records = GraphRecords.from_file(a.params_file, a.namespace)  # as the graph's nodes
         run_twin(EpisodeSpec(duration_s=spec.period_s * 3))  # compile the numba kernels first
         t0 = time.perf_counter()
-        data = run_twin(spec)
+        data = run_twin(spec, records)
         wall = time.perf_counter() - t0
         where = 'in-process twin (no bag)'
         if a.bag:
@@ -147,24 +149,18 @@ def cmd_params(_a: argparse.Namespace) -> int:
 
 def cmd_design(a: argparse.Namespace) -> int:
     """Print the linearised model, the observer gains and the poles for the parameter file."""
-    import dataclasses
+    from ehs_observer.kalman import design
+    from ehs_plant_sim.parameters import replace_validated
 
-    import yaml
-
-    from ehs_observer.kalman import KalmanSettings, design
-    from ehs_plant_sim.parameters import PlantParameters, replace_validated
+    from .node_parameters import GraphRecords
 
     np.set_printoptions(precision=5, suppress=False, linewidth=100)
     path = Path(a.params) if a.params else None
-    params, kalman = PlantParameters(), KalmanSettings(linearisation=a.linearisation)
-    period = a.period
-    if path is not None:
-        values = yaml.safe_load(path.read_text()).get('/**', {}).get('ros__parameters', {})
-        plant_names = {f.name for f in dataclasses.fields(PlantParameters)}
-        kalman_names = {f.name for f in dataclasses.fields(KalmanSettings)}
-        params = replace_validated(params, **{k: v for k, v in values.items() if k in plant_names})
-        kalman = replace_validated(kalman, **{k: v for k, v in values.items() if k in kalman_names})
-        period = float(values.get('period_s', period))
+    records = GraphRecords.from_file(path)
+    params, kalman = records.observer_plant, records.kalman
+    period = a.period if a.period is not None else records.observer.period_s
+    if a.linearisation is not None:
+        kalman = replace_validated(kalman, linearisation=a.linearisation)
     if a.operating_force is not None:
         kalman = replace_validated(kalman, operating_force_n=a.operating_force)
     d = design(params, kalman, period)
@@ -222,6 +218,9 @@ def cmd_tune(a: argparse.Namespace) -> int:
         print('error: give the session either with --session or as --resume SESSION',
               file=sys.stderr)
         return 2
+    if a.params_file:  # refused before a session directory is made
+        from .node_parameters import load_checked
+        load_checked(a.params_file)
     session = Path(a.resume or a.session or _default_bag('session'))
     lo = tuple(float(v) for v in a.lower.split(','))
     hi = tuple(float(v) for v in a.upper.split(','))
@@ -465,8 +464,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
     d = sub.add_parser('design', help='print the observer design for a parameter file')
     d.add_argument('--params', help='a ros__parameters YAML (default: Table 1)')
-    d.add_argument('--period', type=float, default=1e-3, help='sample period [s]')
-    d.add_argument('--linearisation', choices=('exact', 'eq13'), default='exact')
+    d.add_argument('--period', type=float, default=None,
+                   help="sample period [s] (default: the file's period_s, else 0.001)")
+    d.add_argument('--linearisation', choices=('exact', 'eq13'), default=None,
+                   help="exact | eq13 (default: the file's, else exact)")
     d.add_argument('--operating-force', type=float, help='x1op [N] (default 1000)')
     d.set_defaults(func=cmd_design)
     t = sub.add_parser('tune', help='a PSO tuning session (graph by default, --twin in-process)')

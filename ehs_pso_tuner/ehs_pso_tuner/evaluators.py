@@ -10,6 +10,7 @@ from pathlib import Path
 from ehs_controller.backstepping import Gains
 
 from .graph import EpisodeRunner, GraphError, GraphProcesses
+from .node_parameters import GraphRecords
 from .session import Candidate, Outcome, TuningSettings, fitness_of
 from .twin import run_twin
 
@@ -21,6 +22,7 @@ class TwinEvaluator:
 
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
+        self.records = GraphRecords.from_file(settings.params_file)  # as the graph's nodes
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:
@@ -28,7 +30,7 @@ class TwinEvaluator:
         for c in candidates:
             t0 = time.perf_counter()
             spec = self.settings.episode(Gains(*c.gains))
-            data = run_twin(spec)
+            data = run_twin(spec, self.records)
             bag = ''
             if self.settings.twin_bags:
                 from .bag_io import read_episode

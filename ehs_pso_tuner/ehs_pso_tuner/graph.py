@@ -37,6 +37,7 @@ from ehs_plant_sim.ros_common import LATCHED_QOS
 
 from .bag_io import read_episode
 from .episode import EpisodeData, EpisodeSpec
+from .node_parameters import dump_sections, load_checked
 
 NODES = {  # node name -> (package, executable)
     topics.PLANT_NODE: ('ehs_plant_sim', 'plant_sim'),
@@ -151,6 +152,13 @@ class GraphProcesses:
             raise GraphError(f"rig must be 'sim' or 'bridge', got {self.rig}")
         if self.rig == 'bridge' and self.deployment == 'composed':
             raise GraphError('the bridge runs as its own process: use deployment separate or loop')
+        user_file = ''
+        if self.params_file:
+            # Checked before any process starts (a misspelled key is refused by name), and
+            # handed to the nodes as checked: ints for real-valued parameters made floats.
+            user_file = str(self.log_dir / 'user_params.yaml')
+            Path(user_file).write_text(dump_sections(load_checked(self.params_file,
+                                                                  self.namespace)))
         values = episode_params(spec, self.plant_node)
         plant = values[f'/**/{self.plant_node}']['ros__parameters']
         units = dict(NODES)
@@ -179,10 +187,8 @@ class GraphProcesses:
         params.write_text(yaml.safe_dump(values))
         ros_args = ['--ros-args', '--params-file', shared_params_file(),
                     '--params-file', str(params), '--log-level', 'warn']
-        if self.params_file:
-            if not Path(self.params_file).is_file():
-                raise GraphError(f'no parameter file {self.params_file}')
-            ros_args[-2:-2] = ['--params-file', str(Path(self.params_file).resolve())]
+        if user_file:
+            ros_args[-2:-2] = ['--params-file', user_file]
         if self.namespace:
             ros_args += ['-r', f'__ns:={self.namespace}']
         for name, (pkg, exe) in units.items():

@@ -186,6 +186,7 @@ def _robust_limits(*series: np.ndarray) -> tuple[float, float]:
 
 def validation_episode(v: SessionView, gains: Gains, reference: str, out: Path) -> EpisodeData:
     """A twin episode with these gains (as the session ran), recorded as a bag and read back."""
+    from .node_parameters import GraphRecords
     from .twin import run_twin
     from .twin_bag import write_twin_bag
     s = v.settings
@@ -194,7 +195,7 @@ def validation_episode(v: SessionView, gains: Gains, reference: str, out: Path) 
                        derivative_cutoff_hz=s.derivative_cutoff_hz)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
-    write_twin_bag(run_twin(spec), out, spec)
+    write_twin_bag(run_twin(spec, GraphRecords.from_file(s.params_file)), out, spec)
     return read_episode(out)
 
 

@@ -12,31 +12,33 @@ from ehs_controller.backstepping import BacksteppingController, ControlOutput
 from ehs_controller.reference import ReferenceSignal
 from ehs_observer.sources import make_source
 from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
-from ehs_plant_sim.safety import SafetyLimits, Supervisor
+from ehs_plant_sim.safety import Supervisor
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_plant_sim.topics import sample_time_ns
 
 from .episode import EpisodeData, EpisodeSpec
+from .node_parameters import GraphRecords
 
 SAFE_HOLD = ControlOutput(0.0, 0.0, False)
 
 
-def run_twin(spec: EpisodeSpec, params: PlantParameters | None = None,
-             base: SimulationSettings | None = None,
-             limits: SafetyLimits | None = None) -> EpisodeData:
+def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeData:
     """Run one episode in-process and return its samples.
 
+    ``records`` are what each node would hold (its own copy of the plant parameters, the
+    observer's and the controller's settings, the safety limits: the graph's parameter
+    files, :meth:`GraphRecords.from_file`); the episode's options go on top, as in the graph.
     A plant fault or a safety fault (the plant's supervisor, on simulated time) ends it early
     with a note, where the graph's plant would end the episode as FAILED.
     """
-    params = params or PlantParameters()
-    settings = spec.simulation(base)
-    plant = PlantSimulator(params, settings)
-    supervisor = Supervisor(limits or SafetyLimits(), settings.period_s)
-    observer = make_source(spec.mode, params, spec.period_s, spec.derivative_cutoff_hz)
-    controller = BacksteppingController(ReducedModel.from_parameters(params), spec.gains,
-                                        settings.voltage_limit_v)
+    r = records or GraphRecords()
+    settings = spec.simulation(r.simulation)
+    plant = PlantSimulator(r.plant, settings)
+    supervisor = Supervisor(r.safety, settings.period_s)
+    observer = make_source(spec.mode, r.observer_plant, spec.period_s,
+                           spec.derivative_cutoff_hz, r.kalman)
+    controller = BacksteppingController(ReducedModel.from_parameters(r.controller_plant),
+                                        spec.gains, r.controller.voltage_limit_v)
     reference = ReferenceSignal.parse(spec.reference)
     notes: list[str] = []
     n = spec.samples

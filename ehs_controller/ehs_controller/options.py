@@ -1,0 +1,26 @@
+"""The controller node's options as a record (ROS parameters in the node, plain values in the
+twin and in the parameter-file checks). No rclpy."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ehs_plant_sim.parameters import ParameterError, positive, setting
+
+from .reference import ReferenceSignal
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Reference and valve limit."""
+
+    reference: str = setting('step:1000', 'step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | '
+                             'ramp:F0:F1:T (forces in N)', read_only=False)
+    voltage_limit_v: float = positive(10.0, 'valve command limit +/- [V]', 1e3)
+
+    def cross_checks(self) -> list[str]:
+        """The reference spec must parse."""
+        try:
+            ReferenceSignal.parse(self.reference)
+        except ParameterError as exc:
+            return [str(exc)]
+        return []

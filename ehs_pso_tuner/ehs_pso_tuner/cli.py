@@ -10,6 +10,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -252,6 +253,12 @@ def cmd_tune(a: argparse.Namespace) -> int:
     try:
         r = run_session(session, settings, factory, resume=bool(a.resume),
                         progress=_progress_printer())
+    except Interrupted as exc:
+        from .session import read_log
+        print(f'\ninterrupted ({exc}): the graph is stopped; session {session} kept with '
+              f'{len(read_log(session))} evaluations; continue it with: ./ehs tune --resume '
+              f'{session}', file=sys.stderr)
+        return exc.exit_code
     except SessionError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -366,8 +373,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
                   f'median {np.median(late):.0f} us, p99 {np.percentile(late, 99):.0f} us')
             if not a.loop:
                 return 0
-    except KeyboardInterrupt:
-        return 130
+    except Interrupted as exc:
+        return exc.exit_code
     finally:
         player.destroy_node()
 
@@ -525,16 +532,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) or SIGTERM; ``exit_code`` is the shell's 128 + signal number."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.exit_code = 128 + signum
+
+
+def _raise_interrupted(signum: int, _frame: object) -> None:
+    raise Interrupted(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``./ehs``."""
     args = build_parser().parse_args(argv)
+    # Both signals unwind the stack, so that every graph started is stopped on the way out.
+    signal.signal(signal.SIGINT, _raise_interrupted)
+    signal.signal(signal.SIGTERM, _raise_interrupted)
     try:
         return args.func(args)
     except ParameterError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
+    except Interrupted as exc:
+        print(f'\ninterrupted ({exc}): {args.command} stopped, its node processes with it',
+              file=sys.stderr)
+        return exc.exit_code
 
 
 if __name__ == '__main__':

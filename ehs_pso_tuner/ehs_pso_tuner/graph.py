@@ -567,7 +567,14 @@ def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
 
 
 def init_ros() -> None:
-    """rclpy.init() once, with DDS discovery kept on this machine unless the user chose."""
+    """rclpy.init() once, with DDS discovery kept on this machine unless the user chose.
+
+    rclpy's own SIGINT handler is left out: it shuts the context down under the running
+    code, which then dies with ExternalShutdownException before it can stop its graph.
+    Without it Ctrl-C is a KeyboardInterrupt, the ``finally`` blocks stop the node
+    processes with the context still valid, and the command says so in one line.
+    """
+    from rclpy.signals import SignalHandlerOptions
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if not rclpy.ok():
-        rclpy.init()
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

@@ -107,6 +107,36 @@ def test_bad_gains_are_refused_and_the_old_ones_stay(separate) -> None:
     assert [v.double_value for v in res.values] == [1500.0, 400.0, 90.0]
 
 
+def test_a_second_controller_stops_the_reset_naming_both(separate, tmp_path: Path) -> None:
+    import subprocess
+
+    from ehs_pso_tuner.graph import executable
+    procs, runner = separate
+    log = (tmp_path / 'second.log').open('wb')
+    second = subprocess.Popen([executable('ehs_controller', 'controller'), '--ros-args', '-r',
+                               '__ns:=/sep'], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60
+        while runner.count_publishers('ehs/valve_command') < 2:
+            assert time.monotonic() < deadline and second.poll() is None
+            runner.spin_once(0.05)
+        with pytest.raises(GraphError, match=r'has 2 publishers \(/sep/controller, '
+                                             r'/sep/controller\), the loop allows 1'):
+            runner.run_episode(SPEC, tmp_path / 'two')
+    finally:
+        second.send_signal(signal.SIGINT)  # a clean exit unregisters it at once (a kill
+        try:                               # would leave it to the DDS lease, ~20 s)
+            second.wait(10)
+        except subprocess.TimeoutExpired:
+            second.kill()
+            second.wait(10)
+    deadline = time.monotonic() + 60
+    while runner.count_publishers('ehs/valve_command') > 1:
+        assert time.monotonic() < deadline, 'the second controller never went away'
+        runner.spin_once(0.05)
+    _assert_equals_twin(runner, tmp_path / 'one-again')
+
+
 def test_silent_controller_is_named_and_nothing_hangs(separate, tmp_path: Path) -> None:
     """Runs last on this graph: it kills the controller."""
     procs, runner = separate

@@ -76,6 +76,44 @@ def _observer_and_controller(context, ns: str, observer_overrides: list | None =
     return obs, ctl, probe, ex, pub, states, cmds
 
 
+def test_a_second_publisher_of_valve_commands_is_refused_and_fails_the_episode(context) -> None:
+    """Two publishers on the valve command: the reset names both; mid-episode a second,
+    different command for a sample fails the episode, while a copy is only counted."""
+    from ehs_interfaces.msg import EpisodeStatus
+    from ehs_interfaces.srv import Reset, StartEpisode
+
+    plant = PlantNode(context=context, namespace='/dup',
+                      parameter_overrides=[Parameter('noise', value=False)])
+    probe, ex, got, status, pub = rig_probe(context, plant, '/dup')
+    intruder = rclpy.create_node('intruder', namespace='/dup', context=context)
+    try:
+        extra = intruder.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+        _spin_until(ex, lambda: plant._sub_cmd.get_publisher_count() == 2)
+        res = plant._on_reset(Reset.Request(initial_force_n=0.0), Reset.Response())
+        assert not res.success and not res.not_ready
+        assert '2 publishers (/dup/intruder, /dup/probe)' in res.message
+        intruder.destroy_publisher(extra)
+        _spin_until(ex, lambda: plant._sub_cmd.get_publisher_count() == 1)
+        assert plant._on_reset(Reset.Request(initial_force_n=0.0), Reset.Response()).success
+        assert plant._on_start(StartEpisode.Request(duration_s=0.01),
+                               StartEpisode.Response()).success
+        _spin_until(ex, lambda: len(got) == 1)
+        pub.publish(ValveCommand(sample=0, voltage_v=1.0))
+        _spin_until(ex, lambda: len(got) == 2)
+        pub.publish(ValveCommand(sample=0, voltage_v=1.0))   # a copy (a retransmission's)
+        pub.publish(ValveCommand(sample=1, voltage_v=1.5))
+        _spin_until(ex, lambda: len(got) == 3)
+        assert plant.counts['commands_repeated'] == 1 and plant._running
+        pub.publish(ValveCommand(sample=1, voltage_v=-2.0))  # someone else's answer
+        _spin_until(ex, lambda: any(s.status == EpisodeStatus.FAILED for s in status))
+        assert 'conflicting valve commands: -2 V for sample 1 after 1.5 V' in status[-1].reason
+        assert plant._held_v == 0.0 and plant.counts['commands_unexpected'] == 1
+    finally:
+        plant.destroy_node()
+        probe.destroy_node()
+        intruder.destroy_node()
+
+
 @pytest.mark.parametrize('bad', [float('nan'), float('inf'), 1e12])
 def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
     obs, ctl, probe, ex, pub, states, cmds = _observer_and_controller(context, '/hostile')

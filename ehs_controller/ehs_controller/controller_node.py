@@ -23,6 +23,7 @@ from ehs_plant_sim.ros_common import (
     LOOP_QOS,
     Diagnostics,
     RecordParameters,
+    extra_publishers,
     run_nodes,
     stamp_ns,
     unmatched_links,
@@ -71,6 +72,9 @@ class ControllerNode(Node):
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
+            return res
+        if dup := extra_publishers(self, {self._sub: 1}):
+            res.success, res.message = False, dup
             return res
         rec = int(req.expect_recorder)
         waiting = unmatched_links({self._pub_cmd: 1 + rec, self._pub_ref: rec}, {self._sub: 1})

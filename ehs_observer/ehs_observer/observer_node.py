@@ -31,6 +31,7 @@ from ehs_plant_sim.ros_common import (
     LOOP_QOS,
     Diagnostics,
     RecordParameters,
+    extra_publishers,
     run_nodes,
     stamp_ns,
     unmatched_links,
@@ -104,6 +105,9 @@ class ObserverNode(Node):
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
+            return res
+        if dup := extra_publishers(self, {self._sub: 1, self._sub_cmd: 1}):
+            res.success, res.message = False, dup
             return res
         waiting = unmatched_links({self._pub: 1 + int(req.expect_recorder)},
                                   {self._sub: 1, self._sub_cmd: 1})

@@ -146,15 +146,18 @@ class BridgeNode(RigNode):
                 self._fault_detected()
                 return
             pending = self._pending
+            if self._running and msg.sample <= self._answered:
+                self._answered_again(msg)  # a repeat, or a publisher the loop does not know
+                return
             if self._running:
                 self.latency.answered(msg.sample, now)
-            if not self._running or pending is None or msg.sample != pending[0] \
-                    or msg.sample <= self._answered:
-                # Late (a newer sample is out) or repeated: never sent, the valve would get
-                # a command computed from stale data.
+            if not self._running or pending is None or msg.sample != pending[0]:
+                # Late (a newer sample is out): never sent, the valve would get a command
+                # computed from stale data.
                 self.counts['commands_unexpected'] += 1
                 return
             self._answered = msg.sample
+            self._last_command = (msg.sample, msg.voltage_v)
             self.driver.command(v, pending[1])
             self.counts['commands_applied'] += 1
             self._flush_deferred()

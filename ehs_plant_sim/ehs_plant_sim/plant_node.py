@@ -143,14 +143,22 @@ class PlantNode(RigNode):
             return
         if self._realtime:
             if self._running:
+                if msg.sample <= self._held_sample:
+                    self._answered_again(msg)
+                    return
                 self.latency.answered(msg.sample, now)
                 self._flush_deferred()  # the loop has turned around: now the rest
             self._held_v, self._held_sample = v, msg.sample
+            self._last_command = (msg.sample, msg.voltage_v)
             self.counts['commands_applied'] += 1
             return
-        if not self._running or msg.sample != self.sim.sample:
+        if not self._running:
             self.counts['commands_unexpected'] += 1
             return
+        if msg.sample != self.sim.sample:  # answered already, or never sent
+            self._answered_again(msg)
+            return
+        self._last_command = (msg.sample, msg.voltage_v)
         self.counts['commands_applied'] += 1
         if self.sim.sample >= self._samples - 1:
             self._finish(EpisodeStatus.COMPLETED, '')

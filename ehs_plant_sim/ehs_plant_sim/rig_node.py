@@ -29,6 +29,7 @@ from .ros_common import (
     LOOP_QOS,
     Diagnostics,
     RecordParameters,
+    extra_publishers,
     set_stamp,
     set_time,
 )
@@ -69,7 +70,9 @@ class RigNode(Node):
         self._samples = 0
         self._episode_samples = 0
         self.counts = {'samples_published': 0, 'commands_applied': 0,
-                       'commands_unexpected': 0, 'episodes': 0}
+                       'commands_unexpected': 0, 'commands_repeated': 0, 'episodes': 0}
+        # (sample, voltage [V]) of the last command applied: a copy of it is a repeat.
+        self._last_command: tuple[int, float] = (-1, math.nan)
         self._diag = Diagnostics(self, self._diag_values)
         self._msg = Measurement()
         self._clock_msg = Clock()
@@ -151,12 +154,16 @@ class RigNode(Node):
                 res.success = False
                 res.message = f'initial force {f0} N refused (need |F| < {limit:g} N)'
                 return res
+            if dup := extra_publishers(self, {self._sub_cmd: 1}):
+                res.success, res.message = False, dup
+                return res
             waiting = self._extra_links(bool(req.expect_recorder))
             if waiting:
                 res.success, res.not_ready, res.message = False, True, waiting
                 return res
             if self._running:
                 self._finish(EpisodeStatus.FAILED, 'reset during the episode')
+            self._last_command = (-1, math.nan)
             why = self._reset_rig(f0)
         res.success = why is None
         res.message = why or f'at rest at {f0:g} N'
@@ -209,6 +216,25 @@ class RigNode(Node):
         res.success = True
         res.message = 'episode aborted, valve at 0 V' if running else 'no episode was running'
         return res
+
+    def _answered_again(self, msg: ValveCommand) -> None:
+        """A command for a sample that was already answered (or never sent), mid-episode.
+
+        A copy of the last command (same sample and voltage: the controller answering a
+        retransmitted sample) is counted and ignored. Anything else comes from a publisher
+        the loop does not know: the episode fails at once with 0 V, naming the publishers.
+        """
+        if (msg.sample, msg.voltage_v) == self._last_command:
+            self.counts['commands_repeated'] += 1
+            return
+        self.counts['commands_unexpected'] += 1
+        who = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
+                     self.get_publishers_info_by_topic(self._sub_cmd.topic_name))
+        last_k, last_v = self._last_command
+        self._finish(EpisodeStatus.FAILED, (
+            f'conflicting valve commands: {msg.voltage_v:.6g} V for sample {msg.sample} after '
+            f'{last_v:.6g} V for sample {last_k}; publishers on {self._sub_cmd.topic_name}: '
+            f'{", ".join(who) or "?"}: valve held at 0 V'))
 
     def _fault_detected(self) -> None:
         """The supervisor has latched a fault: valve to 0 V, episode FAILED, report at once."""

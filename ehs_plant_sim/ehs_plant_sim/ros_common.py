@@ -161,6 +161,26 @@ def unmatched_links(publishers: dict[Any, int], subscriptions: dict[Any, int]) -
     return 'waiting for ' + ', '.join(short) if short else None
 
 
+def extra_publishers(node: Node, subscriptions: dict[Any, int]) -> str | None:
+    """Loop inputs with more publishers than the loop allows (a second controller, a second
+    plant), each named; None when there are none.
+
+    Extra subscribers are harmless (a viewer, a recorder); a second publisher on a loop input
+    feeds the loop a command or a sample it did not compute. A node's reset refuses then.
+    """
+    out = []
+    for sub, allowed in subscriptions.items():
+        if sub.get_publisher_count() > allowed:
+            who = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                         for i in node.get_publishers_info_by_topic(sub.topic_name))
+            out.append(f'{sub.topic_name} has {len(who)} publishers ({", ".join(who)}), the '
+                       f'loop allows {allowed}')
+    if not out:
+        return None
+    return ('refused: ' + '; '.join(out) + ': stop the extra node or run it under another '
+            'namespace or ROS_DOMAIN_ID')
+
+
 def set_time(time_msg: Any, stamp_ns: int) -> None:
     """Write a time in nanoseconds into a builtin_interfaces/Time."""
     time_msg.sec, time_msg.nanosec = divmod(stamp_ns, 1_000_000_000)

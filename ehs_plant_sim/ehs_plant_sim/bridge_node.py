@@ -116,13 +116,15 @@ class BridgeNode(RigNode):
                     self._fault_detected()
 
     def _on_measurement(self, s: RigSample, now: float) -> None:
-        self._last_heard = now
-        if s.device_watchdog and self._running:
-            self.counts['device_watchdog_reports'] += 1
-        if self._awaiting_reset:
+        if self._awaiting_reset:  # a late acknowledgement counts: it is the device's word
             if not s.reset_done:
                 return
             self._awaiting_reset = False
+        if not s.fresh:
+            return  # stale: never forwarded, and not a sign of life for the watchdog
+        self._last_heard = now
+        if s.device_watchdog and self._running:
+            self.counts['device_watchdog_reports'] += 1
         if not self._running:
             return
         k = self._episode_samples

@@ -24,13 +24,15 @@ class RigSample(NamedTuple):
     valve_v: float       # what the valve holds, as the device reports it [V]
     device_watchdog: bool  # the device holds 0 V: no command came in time
     reset_done: bool     # first sample after a reset request
+    fresh: bool = True   # False: authentic and in order but too old to forward (late)
 
 
 class RigDriver(Protocol):
     """What the bridge needs from a rig's I/O."""
 
     def receive(self, timeout_s: float) -> RigSample | None:
-        """The next fresh measurement, or None after ``timeout_s`` or a dropped packet."""
+        """The next authentic in-order measurement (``fresh`` False when too old to forward),
+        or None after ``timeout_s`` or a dropped packet."""
 
     def command(self, voltage_v: float, device_sample: int, safe_hold: bool = False) -> None:
         """Send a valve command answering ``device_sample`` (0 V with safe_hold: a fault)."""
@@ -79,11 +81,14 @@ class UdpDriver:
             data, source = self._sock.recvfrom(2048)
         except (TimeoutError, socket.timeout):
             return None
+        self._filter.last_late = None
         p = self._filter.accept(data, source, self._clock_ns())
+        fresh = p is not None
+        p = p or self._filter.last_late
         if p is None or p.kind != rp.MEASUREMENT:
             return None
         return RigSample(p.ref, p.a, p.b, p.c, p.d, bool(p.flags & rp.DEVICE_WATCHDOG),
-                         bool(p.flags & rp.RESET_DONE))
+                         bool(p.flags & rp.RESET_DONE), fresh)
 
     def _send(self, kind: int, ref: int, a: float, flags: int = 0) -> None:
         try:

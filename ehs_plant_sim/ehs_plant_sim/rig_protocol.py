@@ -133,6 +133,9 @@ class PacketFilter:
     _highest: int = -1
     _seen: int = 0          # bit i set: sequence _highest - i was received
     _offset_ns: float = math.inf  # min(arrival - sender stamp): the sender clock's offset
+    # The last packet dropped as late: its flags still tell the receiver something (a
+    # device's reset acknowledgement must not be lost because the bridge read it late).
+    last_late: Packet | None = None
 
     def accept(self, data: bytes, source: tuple[str, int], now_ns: int) -> Packet | None:
         """The packet if it is authentic, new, in order and fresh; else None (counted)."""
@@ -159,11 +162,13 @@ class PacketFilter:
         # The sender's clock is offset from ours by at least the smallest delay seen so far.
         delay = now_ns - stamp
         self._offset_ns = min(self._offset_ns, delay)
+        packet = Packet(kind, flags, seq, stamp, ref, a, b, cc, d)
         if (delay - self._offset_ns) * 1e-9 > self.max_age_s:
             c.late += 1
+            self.last_late = packet  # authentic and in order, only too old to act on
             return None
         c.accepted += 1
-        return Packet(kind, flags, seq, stamp, ref, a, b, cc, d)
+        return packet
 
     def _in_order(self, seq: int) -> bool:
         c = self.counters

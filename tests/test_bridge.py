@@ -189,3 +189,28 @@ def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
         node.destroy_node()
         probe.destroy_node()
         dev.sock.close()
+
+
+def test_a_reset_acknowledgement_read_late_still_counts(context, key_file) -> None:
+    """The device's first sample after a reset carries RESET_DONE; read too late to forward, it
+    still ends the wait, so the episode's fresh samples flow (they did not, once)."""
+    bridge_port, device_port = _free_port(), _free_port()
+    clock = ManualClock()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port)
+    probe, ex, got, _status, _ = rig_probe(context, node, answer_v=1.0)
+    link = node.driver.link
+    try:
+        dev.send(dev.measurement())  # heard: the link's clock offset is learnt here
+        _spin_until(ex, lambda: link.accepted == 1)
+        assert node._reset_rig(0.0) is None
+        assert node._on_start(StartEpisode.Request(duration_s=1.0),
+                              StartEpisode.Response()).success
+        dev.send(dev.measurement(force=5.0, flags=rp.RESET_DONE, stamp_ns=clock.ns() - 10**7))
+        dev.send(dev.measurement(force=6.0))
+        _spin_until(ex, lambda: len(got) == 1)
+        assert link.late == 1 and [m.force_n for m in got] == [6.0]
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        dev.sock.close()

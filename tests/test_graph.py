@@ -137,6 +137,21 @@ def test_a_second_controller_stops_the_reset_naming_both(separate, tmp_path: Pat
     _assert_equals_twin(runner, tmp_path / 'one-again')
 
 
+def test_a_diverging_candidate_ends_the_same_way_in_the_graph_and_the_twin(separate,
+                                                                           tmp_path: Path) -> None:
+    """Gains that make the Kalman observer diverge: the controller holds 0 V, and the episode
+    ends there as a safe hold (a result of the gains), at the same sample in both."""
+    from ehs_plant_sim.outcomes import EpisodeEnd
+    spec = EpisodeSpec(gains=Gains(8732.4, 47.1, 43.3), duration_s=1.0, mode='kalman')
+    twin = run_twin(spec)
+    assert twin.end is EpisodeEnd.SAFE_HOLD and 0 < len(twin) < spec.samples
+    with pytest.raises(GraphError, match=rf'safe hold: the controller held 0 V at sample '
+                                         rf'{len(twin) - 1}.*observer diverged') as err:
+        separate[1].run_episode(spec, tmp_path / 'diverged')
+    assert err.value.end is EpisodeEnd.SAFE_HOLD and err.value.end.candidate_caused
+    _assert_equals_twin(separate[1], tmp_path / 'after', SPEC)  # the next episode is clean
+
+
 def test_silent_controller_is_named_and_nothing_hangs(separate, tmp_path: Path) -> None:
     """Runs last on this graph: it kills the controller."""
     procs, runner = separate

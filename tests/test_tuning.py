@@ -149,3 +149,24 @@ def test_a_dead_plant_is_retried_on_a_fresh_instance(ros, tmp_path: Path,
                                                     rel=1e-9)
     finally:
         ev.close()
+
+
+def test_a_candidate_that_fails_the_loop_is_scored_once_not_retried(ros, tmp_path: Path) -> None:
+    """A diverging observer (these gains) is the candidate's result: the same penalty and
+    reason in the twin and on the graph, and no fresh graph tried for it."""
+    from dataclasses import replace
+    settings = replace(SMALL, duration_s=1.0, seed=0,
+                       pso=PsoSettings(particles=1, iterations=1, seed=11))
+    candidate = Candidate(0, 0, 0, (8732.4, 47.1, 43.3))
+    twin: list = []
+    TwinEvaluator(settings).evaluate([candidate], tmp_path, lambda c, o: twin.append(o))
+    ev = GraphEvaluator(settings)
+    graph: list = []
+    try:
+        ev.evaluate([candidate], tmp_path, lambda c, o: graph.append(o))
+        assert ev.workers[0].restarts == 0
+    finally:
+        ev.close()
+    for o in (twin[0], graph[0]):
+        assert o.fitness == settings.penalty
+        assert o.status.startswith('penalty: safe_hold: ') and 'sample 277' in o.status

@@ -163,6 +163,8 @@ class BridgeNode(RigNode):
             self.driver.command(v, pending[1])
             self.counts['commands_applied'] += 1
             self._flush_deferred()
+            if msg.safe_hold:
+                self._safe_hold(msg)
 
 
 def main(args: list[str] | None = None) -> None:

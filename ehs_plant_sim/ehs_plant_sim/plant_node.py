@@ -24,6 +24,7 @@ from ehs_interfaces.msg import EpisodeStatus, GroundTruth, ValveCommand
 
 from . import topics
 from .options import PlantNodeOptions
+from .outcomes import EpisodeEnd
 from .parameters import SimulationSettings
 from .rig_node import RigNode
 from .ros_common import LOOP_QOS, RecordParameters, run_nodes, set_stamp, unmatched_links
@@ -151,6 +152,8 @@ class PlantNode(RigNode):
             self._held_v, self._held_sample = v, msg.sample
             self._last_command = (msg.sample, msg.voltage_v)
             self.counts['commands_applied'] += 1
+            if self._running and msg.safe_hold:
+                self._safe_hold(msg)
             return
         if not self._running:
             self.counts['commands_unexpected'] += 1
@@ -160,13 +163,16 @@ class PlantNode(RigNode):
             return
         self._last_command = (msg.sample, msg.voltage_v)
         self.counts['commands_applied'] += 1
+        if msg.safe_hold:
+            self._safe_hold(msg)
+            return
         if self.sim.sample >= self._samples - 1:
             self._finish(EpisodeStatus.COMPLETED, '')
             return
         try:
             self.sim.advance(v)
         except PlantFault as exc:
-            self._finish(EpisodeStatus.FAILED, str(exc))
+            self._finish(EpisodeStatus.FAILED, str(exc), EpisodeEnd.STROKE)
             return
         self._publish_sample()
 
@@ -193,7 +199,7 @@ class PlantNode(RigNode):
         try:
             self.sim.advance(0.0 if stale else self._held_v)
         except PlantFault as exc:
-            self._finish(EpisodeStatus.FAILED, str(exc))
+            self._finish(EpisodeStatus.FAILED, str(exc), EpisodeEnd.STROKE)
             return
         if not self._publish_sample():
             return
@@ -209,7 +215,7 @@ class PlantNode(RigNode):
         if waited > opts.command_timeout_s:
             self._finish(EpisodeStatus.FAILED,
                          f'no valve command for sample {self.sim.sample} within '
-                         f'{opts.command_timeout_s:g} s: holding 0 V')
+                         f'{opts.command_timeout_s:g} s: holding 0 V', EpisodeEnd.WATCHDOG)
         elif now - self._last_sent > opts.retransmit_s:
             # A sample lost to a discovery race is sent again; the observer and the controller
             # answer a repeated sample index with their previous output, unchanged.

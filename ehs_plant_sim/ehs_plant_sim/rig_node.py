@@ -23,6 +23,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from . import topics
+from .outcomes import EpisodeEnd, end_of_fault
 from .parameters import PlantParameters, SimulationSettings
 from .ros_common import (
     LATCHED_QOS,
@@ -146,7 +147,7 @@ class RigNode(Node):
         limit = self._params.value.max_force_n
         with self._lock:
             if self.supervisor.fault is not None:
-                res.success = False
+                res.success, res.fault_latched = False, True
                 res.message = (f'safety fault latched ({self.supervisor.fault.reason}): call '
                                f'{self.resolve_service_name(topics.PLANT_CLEAR_FAULT)} first')
                 return res
@@ -162,7 +163,7 @@ class RigNode(Node):
                 res.success, res.not_ready, res.message = False, True, waiting
                 return res
             if self._running:
-                self._finish(EpisodeStatus.FAILED, 'reset during the episode')
+                self._finish(EpisodeStatus.FAILED, 'reset during the episode', EpisodeEnd.RESET)
             self._last_command = (-1, math.nan)
             why = self._reset_rig(f0)
         res.success = why is None
@@ -210,7 +211,8 @@ class RigNode(Node):
         with self._lock:
             running = self._running
             if running:
-                self._finish(EpisodeStatus.FAILED, 'aborted by a service call: valve at 0 V')
+                self._finish(EpisodeStatus.FAILED, 'aborted by a service call: valve at 0 V',
+                             EpisodeEnd.ABORTED)
             else:
                 self._valve_zero()
         res.success = True
@@ -234,7 +236,7 @@ class RigNode(Node):
         self._finish(EpisodeStatus.FAILED, (
             f'conflicting valve commands: {msg.voltage_v:.6g} V for sample {msg.sample} after '
             f'{last_v:.6g} V for sample {last_k}; publishers on {self._sub_cmd.topic_name}: '
-            f'{", ".join(who) or "?"}: valve held at 0 V'))
+            f'{", ".join(who) or "?"}: valve held at 0 V'), EpisodeEnd.CONFLICT)
 
     def _fault_detected(self) -> None:
         """The supervisor has latched a fault: valve to 0 V, episode FAILED, report at once."""
@@ -242,12 +244,20 @@ class RigNode(Node):
         fault = self.supervisor.fault
         reason = f'safety: {fault.reason}: valve held at 0 V'
         if self._running:
-            self._finish(EpisodeStatus.FAILED, reason)
+            self._finish(EpisodeStatus.FAILED, reason, end_of_fault(fault.kind))
         else:
             self._diag.set(DiagnosticStatus.ERROR, reason)
             self._diag.publish()
 
-    def _finish(self, status: int, reason: str) -> None:
+    def _safe_hold(self, msg: ValveCommand) -> None:
+        """The controller held 0 V (its state was invalid): the loop no longer controls, so
+        the episode ends here, as the twin ends it, and the valve stays at 0 V."""
+        self._finish(EpisodeStatus.FAILED, f'safe hold: the controller held 0 V at sample '
+                     f'{msg.sample}: the state it got was invalid (see the observer)',
+                     EpisodeEnd.SAFE_HOLD)
+
+    def _finish(self, status: int, reason: str,
+                end: EpisodeEnd = EpisodeEnd.COMPLETED) -> None:
         self._flush_deferred()
         self._running = False
         self.supervisor.disarm()
@@ -258,11 +268,11 @@ class RigNode(Node):
             self.get_logger().error(reason)
         else:
             self._diag.set(DiagnosticStatus.OK, 'episode completed')
-        self._status(status, reason)
+        self._status(status, reason, end)
         self._diag.publish()
 
-    def _status(self, status: int, reason: str) -> None:
+    def _status(self, status: int, reason: str, end: EpisodeEnd = EpisodeEnd.COMPLETED) -> None:
         msg = EpisodeStatus(status=status, samples=self._episode_samples,
-                            reason=reason)
+                            reason=reason, end=int(end))
         set_stamp(msg.header, self._diag.stamp_ns)
         self._pub_status.publish(msg)

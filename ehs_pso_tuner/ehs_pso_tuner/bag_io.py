@@ -17,6 +17,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ehs_plant_sim import topics
+from ehs_plant_sim.outcomes import EpisodeEnd
 
 from .episode import EpisodeData
 
@@ -147,6 +148,13 @@ def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  #
             yield wanted[topic], ts.deserialize_cdr(data, msgtype)
 
 
+def _end_code(value: int) -> EpisodeEnd:
+    try:
+        return EpisodeEnd(value)
+    except ValueError:
+        raise BagError(f'episode status with an unknown end code {value}') from None
+
+
 def read_episode(path: str | os.PathLike) -> EpisodeData:
     """Read an episode bag into per-sample arrays (first message per sample index wins).
 
@@ -160,10 +168,15 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
     rows: dict[str, dict[int, tuple]] = {t: {} for t in _COLUMNS}
     stamps: dict[int, int] = {}
     notes: list[str] = []
-    wanted = {bag_topic(t): t for t in _COLUMNS}
+    wanted = {bag_topic(t): t for t in (*_COLUMNS, topics.EPISODE_STATUS)}
+    ended: list = []  # the episode's final status, if the bag has one
 
     def collect(messages) -> None:  # noqa: ANN001
         for name, msg in messages:
+            if name == topics.EPISODE_STATUS:
+                if msg.status != 0:  # RUNNING
+                    ended[:] = [msg]
+                continue
             k = int(msg.sample)
             if k in rows[name]:
                 continue  # a retransmitted sample
@@ -181,6 +194,7 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
             for r in rows.values():
                 r.clear()
             stamps.clear()
+            ended.clear()
     if error is not None:  # no index (a killed writer) or no metadata: stream the file
         try:
             collect(_messages_streamed(path, wanted, notes))
@@ -197,6 +211,10 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
     n = max(rows[topics.MEASUREMENT]) + 1
     data = EpisodeData.empty(n)
     data.notes.extend(notes)
+    if ended:
+        data.end = _end_code(ended[0].end)
+        if not data.end.ok:
+            data.notes.append(f'episode ended early ({data.end.name}): {ended[0].reason}')
     t0 = stamps.get(0, min(stamps.values()))
     for k, s in stamps.items():
         data.t_s[k] = (s - t0) * 1e-9

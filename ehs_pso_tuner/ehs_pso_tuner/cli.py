@@ -108,7 +108,8 @@ def cmd_episode(a: argparse.Namespace) -> int:
     print(format_metrics(m))
     print(f'  loop wall time      {wall:12.3f} s   (real-time factor '
           f'{m.duration_s / wall if wall > 0 else float("inf"):.2f}x)')
-    if spec.mode == 'kalman' or not np.all(np.isnan(data.true_x2_n_per_s)):
+    if (spec.mode == 'kalman' or not np.all(np.isnan(data.true_x2_n_per_s))) and \
+            np.any(data.t_s >= ESTIMATE_TRANSIENT_S):
         rms2, rms3 = data.estimation_rms(after_s=ESTIMATE_TRANSIENT_S)
         print(f'  state error RMS     x2 {rms2:10.1f} N/s, x3 {rms3:8.1f} N   (t >= '
               f'{ESTIMATE_TRANSIENT_S:g} s, against the ground truth)')
@@ -125,7 +126,7 @@ def cmd_episode(a: argparse.Namespace) -> int:
         print(f'figure: {png}')
     if a.json:
         Path(a.json).write_text(json.dumps(m.as_dict(), indent=2))
-    return 1 if data.notes and any('stroke' in n for n in data.notes) else 0
+    return 0 if data.end.ok else 1
 
 
 def cmd_run(a: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ import numpy as np
 
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import ReferenceSignal
+from ehs_plant_sim.outcomes import EpisodeEnd
 from ehs_plant_sim.parameters import ParameterError, SimulationSettings
 
 from .metrics import EpisodeMetrics, episode_metrics
@@ -70,6 +71,7 @@ class EpisodeData:
     true_x2_n_per_s: np.ndarray
     true_x3_n: np.ndarray
     notes: list[str] = field(default_factory=list)
+    end: EpisodeEnd = EpisodeEnd.COMPLETED  # why it ended (a failed one ends early)
 
     COLUMNS = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
                'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n')
@@ -81,7 +83,8 @@ class EpisodeData:
 
     def head(self, n: int) -> EpisodeData:
         """The first ``n`` samples."""
-        return EpisodeData(*(getattr(self, c)[:n] for c in self.COLUMNS), notes=list(self.notes))
+        return EpisodeData(*(getattr(self, c)[:n] for c in self.COLUMNS), notes=list(self.notes),
+                           end=self.end)
 
     def estimation_rms(self, after_s: float = 0.0) -> tuple[float, float]:
         """RMS of x2 - true x2 [N/s] and x3 - true x3 [N] from ``after_s`` on (NaN if no truth)."""

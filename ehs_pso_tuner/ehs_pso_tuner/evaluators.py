@@ -94,14 +94,20 @@ class _Worker:
                 res = self.runner.run_episode(spec, path)
             except GraphError as exc:
                 reason = str(exc)
-                if 'fault latched' in reason:
+                if exc.fault_latched:
                     # A real rig's safety fault is for an operator to clear; restarting the
                     # bridge would drop the latch. Stop: the session resumes from its log.
                     raise
-                if 'episode failed' in reason and 'silent node' not in reason:
-                    # The plant ended the episode (piston out of its stroke): a result.
-                    return Outcome(self.settings.penalty, f'penalty: {reason}', c.bag_name,
+                if exc.end is not None and exc.end.candidate_caused:
+                    # The gains did it (stroke, a safety limit, a safe hold): a result, scored
+                    # once; a retry would repeat the risk on a real rig.
+                    return Outcome(self.settings.penalty,
+                                   f'penalty: {exc.end.name.lower()}: {reason}', c.bag_name,
                                    time.perf_counter() - t0)
+                if self.settings.device:
+                    # A real rig's loop failed (a watchdog, a node): not the candidate's doing,
+                    # and not to be tried again unattended. The session resumes from its log.
+                    raise
                 if attempt < MAX_RETRIES:
                     self.restart()
                 continue

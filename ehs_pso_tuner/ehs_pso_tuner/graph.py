@@ -23,7 +23,7 @@ from pathlib import Path
 import rclpy
 import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -33,6 +33,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from ehs_plant_sim import topics
+from ehs_plant_sim.outcomes import EpisodeEnd
 from ehs_plant_sim.ros_common import LATCHED_QOS
 
 from .bag_io import read_episode
@@ -55,7 +56,18 @@ RIGS = ('sim', 'bridge')
 
 
 class GraphError(RuntimeError):
-    """The graph could not run the episode; the message names the node or link at fault."""
+    """The graph could not run the episode; the message names the node or link at fault.
+
+    ``end``: the rig ended the episode (its code; ``end.candidate_caused`` says whether the
+    gains did it); None when the graph itself failed (a node died, a service timed out).
+    ``fault_latched``: the rig refuses to go on until an operator clears its safety fault.
+    """
+
+    def __init__(self, message: str, end: EpisodeEnd | None = None,
+                 fault_latched: bool = False) -> None:
+        super().__init__(message)
+        self.end = end
+        self.fault_latched = fault_latched
 
 
 def _die_with_parent() -> None:
@@ -463,7 +475,7 @@ class EpisodeRunner(Node):
         rig = dict(self.diagnostics.get(self.plant_node, {}))
         counts = self._stop_recording(n, force=False)
         if status.status == EpisodeStatus.FAILED:
-            raise GraphError(self._explain(status, counts))
+            raise GraphError(self._explain(status, counts), end=EpisodeEnd(status.end))
         data = read_episode(bag)
         return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts, rig)
 
@@ -484,9 +496,9 @@ class EpisodeRunner(Node):
         res = self._call(self._plant_reset, request)
         if res.success:
             return
-        if 'fault latched' in res.message:
+        if res.fault_latched:
             if not self.clear_faults:
-                raise GraphError(f'{self.plant_node}: {res.message}')
+                raise GraphError(f'{self.plant_node}: {res.message}', fault_latched=True)
             cleared = self._call(self._plant_clear, Trigger.Request())
             self.get_logger().warning(f'{self.plant_node}: safety fault {cleared.message}')
         elif not res.not_ready:
@@ -517,19 +529,36 @@ class EpisodeRunner(Node):
             self._executor.spin_once(timeout_sec=0.05)
 
     def _explain(self, status: EpisodeStatus, counts: dict[str, int]) -> str:
-        """Name the node that fell silent, from process states and what the recorder heard."""
+        """Say why: a safe hold with the observer's word for it; a silence with the node
+        that fell silent, from process states and what the recorder heard."""
         reason = status.reason
-        if 'no valve command' not in reason:
+        end = EpisodeEnd(status.end)
+        if end is EpisodeEnd.SAFE_HOLD:
+            obs = self.diagnostics.get(topics.OBSERVER_NODE, {})
+            if obs.get('level') == str(ord(DiagnosticStatus.ERROR)):
+                return f'episode failed: {reason}: {topics.OBSERVER_NODE}: {obs["message"]}'
+            return f'episode failed: {reason}'
+        if end is not EpisodeEnd.WATCHDOG:
             return f'episode failed: {reason}'
         if self.processes is not None and (dead := self.processes.dead()):
             who = ', '.join(f'{n} (exit code {c})' for n, c in dead.items())
             return f'episode failed: {reason}; silent node: {who} exited'
         m, s = counts.get(topics.MEASUREMENT, 0), counts.get(topics.STATE, 0)
         v = counts.get(topics.VALVE_COMMAND, 0)
-        who = topics.OBSERVER_NODE if s < m else topics.CONTROLLER_NODE if v < s else '?'
         ns = self.get_namespace().rstrip('/')
-        return (f'episode failed: {reason}; silent node: {ns}/{who} (recorded {m} measurements, '
-                f'{s} states, {v} valve commands)')
+        heard = f'recorded {m} measurements, {s} states, {v} valve commands'
+        if s < m or v < s:
+            who = topics.OBSERVER_NODE if s < m else topics.CONTROLLER_NODE
+            return f'episode failed: {reason}; silent node: {ns}/{who} ({heard})'
+        # Every sample that went out was answered: the rig side stopped sending samples
+        # (a simulator or a device that fell silent), or its answers came too late.
+        late = ''
+        rig = self.diagnostics.get(self.plant_node, {})
+        if rig.get('latency_p50_ms'):
+            late = (f'; loop latency p50 {rig["latency_p50_ms"]} ms, p99 '
+                    f'{rig.get("latency_p99_ms")} ms, {rig.get("late", "0")} late packets')
+        return (f'episode failed: {reason}; no node fell behind ({heard}): the rig '
+                f'{ns}/{self.plant_node} stopped getting fresh samples or answers in time{late}')
 
     def close(self) -> None:
         """Destroy the runner node."""

@@ -167,8 +167,8 @@ class Evaluator(Protocol):
 
 def fitness_of(data: EpisodeData, s: TuningSettings) -> tuple[float, str]:
     """(fitness, status) of an episode's samples, with the documented penalties."""
-    if data.notes and any(w in n for n in data.notes for w in ('stroke', 'diverged', 'safety')):
-        return s.penalty, 'penalty: ' + '; '.join(data.notes)
+    if not data.end.ok:
+        return s.penalty, f'penalty: {data.end.name.lower()}: ' + '; '.join(data.notes)
     if len(data) < s.episode(Gains()).samples:
         return s.penalty, f'penalty: only {len(data)} samples'
     peak = float(np.nanmax(np.abs(data.force_n))) if len(data) else math.inf

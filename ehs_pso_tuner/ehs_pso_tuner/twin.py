@@ -12,6 +12,7 @@ from ehs_controller.backstepping import BacksteppingController, ControlOutput
 from ehs_controller.reference import ReferenceSignal
 from ehs_observer.sources import make_source
 from ehs_plant_sim.model import ReducedModel
+from ehs_plant_sim.outcomes import EpisodeEnd, end_of_fault
 from ehs_plant_sim.safety import Supervisor
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_plant_sim.topics import sample_time_ns
@@ -41,6 +42,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
                                         spec.gains, r.controller.voltage_limit_v)
     reference = ReferenceSignal.parse(spec.reference)
     notes: list[str] = []
+    end = EpisodeEnd.COMPLETED
     n = spec.samples
     f0 = reference.initial_force_n
     plant.reset(f0)
@@ -53,6 +55,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         meas = plant.measure()
         if not supervisor.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa, t):
             notes.append(f'safety: {supervisor.fault.reason}')
+            end = end_of_fault(supervisor.fault.kind)
             break
         true_x1, true_x2, true_x3 = plant.true_states()
         st = observer.update(meas.force_n, meas.p1_pa, meas.p2_pa, voltage)
@@ -65,15 +68,22 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         voltage = supervisor.command(out.voltage_v, t)
         if not supervisor.ok:
             notes.append(f'safety: {supervisor.fault.reason}')
+            end = end_of_fault(supervisor.fault.kind)
             break
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, ref.force_n, out.voltage_v,
                      true_x1, true_x2, true_x3))
+        if out is SAFE_HOLD:  # the rig ends the episode on the controller's safe hold
+            notes.append(f'safe hold: the controller held 0 V at sample {k}: the Kalman '
+                         f'observer diverged (innovation {st.innovation_n:.1f} N)')
+            end = EpisodeEnd.SAFE_HOLD
+            break
         if k == n - 1:
             break
         try:
             plant.advance(voltage)
         except PlantFault as exc:
             notes.append(str(exc))
+            end = EpisodeEnd.STROKE
             break
-    return EpisodeData(*np.array(rows).T, notes=notes)
+    return EpisodeData(*np.array(rows).reshape(-1, 12).T, notes=notes, end=end)

@@ -21,6 +21,7 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
     writer = EpisodeBagWriter(path)
     ks = PlantParameters().spring_stiffness_n_per_m
     nan = float('nan')  # the twin keeps no chamber pressures of the truth
+    h = Header(stamp=Time(sec=0, nanosec=0), frame_id='')
     try:
         for k in range(len(data.t_s)):
             ns = sample_time_ns(k, spec.period_s)
@@ -50,5 +51,14 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
             }
             for name, msg in msgs.items():
                 writer.write(name, ts.serialize_cdr(msg, topics.TOPIC_TYPES[name]), ns)
+        # How it ended, as the rig's recorder stores it (the last status of the episode).
+        failed = not data.end.ok
+        status_t = t['ehs_interfaces/msg/EpisodeStatus']
+        status = status_t(
+            header=h, status=status_t.FAILED if failed else status_t.COMPLETED,
+            samples=len(data.t_s),
+            reason='; '.join(data.notes) if failed else '', end=int(data.end))
+        writer.write(topics.EPISODE_STATUS, ts.serialize_cdr(
+            status, topics.TOPIC_TYPES[topics.EPISODE_STATUS]), ns)
     finally:
         writer.close()

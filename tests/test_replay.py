@@ -112,25 +112,26 @@ print(len(a), len(b), a[5], b[5])
 
 
 def test_truncated_and_partial_bags_are_reported(tmp_path: Path) -> None:
-    """A recorder killed mid-write leaves no index: read up to the last complete chunk."""
+    """A recorder killed mid-write leaves no index: read up to the last complete chunk, which
+    is at most one 16 KiB chunk (~20 ms of samples) short of what the file got."""
     import shutil
-    spec = EpisodeSpec(gains=SPEC.gains, duration_s=2.0, mode='kalman')  # > one 1 MiB chunk
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=2.0, mode='kalman')
     full = tmp_path / 'full'
     write_twin_bag(run_twin(spec), full, spec)
     mcap = next(full.glob('*.mcap'))
     size = mcap.stat().st_size
-    assert size > 2**20
-    for fraction, readable in ((0.9, True), (0.3, False)):
+    for fraction in (0.9, 0.3, 0.05, 200 / size):
         cut = tmp_path / f'cut{fraction}'
         shutil.copytree(full, cut)
+        (cut / 'metadata.yaml').unlink()  # a killed writer has not written it yet
         part = next(cut.glob('*.mcap'))
         part.write_bytes(part.read_bytes()[: int(size * fraction)])
-        if readable:
+        if fraction > 0.01:
             data = read_episode(cut)
-            assert 0 < len(data) < spec.samples
+            assert fraction * spec.samples - 50 <= len(data) < spec.samples
             assert any('cut short' in n for n in data.notes)
             np.testing.assert_array_equal(data.force_n, read_episode(full).force_n[:len(data)])
-        else:
+        else:  # not even the first chunk
             with pytest.raises(BagError, match='cannot read'):
                 read_episode(cut)
     (tmp_path / 'notabag').mkdir()

@@ -31,6 +31,7 @@ from .ros_common import (
     Diagnostics,
     RecordParameters,
     extra_publishers,
+    publisher_names,
     set_stamp,
     set_time,
 )
@@ -230,8 +231,7 @@ class RigNode(Node):
             self.counts['commands_repeated'] += 1
             return
         self.counts['commands_unexpected'] += 1
-        who = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
-                     self.get_publishers_info_by_topic(self._sub_cmd.topic_name))
+        who = publisher_names(self, self._sub_cmd.topic_name)
         last_k, last_v = self._last_command
         self._finish(EpisodeStatus.FAILED, (
             f'conflicting valve commands: {msg.voltage_v:.6g} V for sample {msg.sample} after '

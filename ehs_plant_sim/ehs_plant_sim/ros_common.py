@@ -161,6 +161,17 @@ def unmatched_links(publishers: dict[Any, int], subscriptions: dict[Any, int]) -
     return 'waiting for ' + ', '.join(short) if short else None
 
 
+def publisher_names(node: Node, topic: str) -> list[str]:
+    """Fully qualified names of the nodes publishing ``topic`` (sorted); a node whose name
+    discovery has not brought yet shows as '(a node not named yet)'."""
+    out = []
+    for i in node.get_publishers_info_by_topic(topic):
+        known = not i.node_name.startswith('_NODE_NAME_UNKNOWN')
+        out.append(f'{i.node_namespace.rstrip("/")}/{i.node_name}' if known
+                   else '(a node not named yet)')
+    return sorted(out)
+
+
 def extra_publishers(node: Node, subscriptions: dict[Any, int]) -> str | None:
     """Loop inputs with more publishers than the loop allows (a second controller, a second
     plant), each named; None when there are none.
@@ -171,8 +182,7 @@ def extra_publishers(node: Node, subscriptions: dict[Any, int]) -> str | None:
     out = []
     for sub, allowed in subscriptions.items():
         if sub.get_publisher_count() > allowed:
-            who = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                         for i in node.get_publishers_info_by_topic(sub.topic_name))
+            who = publisher_names(node, sub.topic_name)
             out.append(f'{sub.topic_name} has {len(who)} publishers ({", ".join(who)}), the '
                        f'loop allows {allowed}')
     if not out:

@@ -1,23 +1,36 @@
 """Episode bags: rosbag2 directories (metadata.yaml + one .mcap file, ros2msg schemas).
 
-Written by the recorder node through ``rosbags``; read back here with ``rosbags`` into
+Written by the recorder node with the ``mcap`` writer (small chunks: a killed recorder loses
+little); read back here with ``rosbags`` (or, cut short, mcap's stream reader) into
 :class:`~ehs_pso_tuner.episode.EpisodeData`. No rclpy import: bags can be scored anywhere.
 """
 from __future__ import annotations
 
+import json
 import os
 import struct
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import yaml
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ehs_plant_sim import topics
 from ehs_plant_sim.outcomes import EpisodeEnd
+from ehs_plant_sim.parameters import setting
 
 from .episode import EpisodeData
 
@@ -63,32 +76,159 @@ def cdr_stamp_ns(data: bytes | memoryview) -> int:
     return sec * 1_000_000_000 + nsec
 
 
-class EpisodeBagWriter:
-    """A rosbag2/MCAP writer with a connection per recorded topic."""
+# The QoS each topic is published with (ehs_plant_sim.ros_common), as recorded in the bag so
+# that a player can offer it again (a test compares these with the nodes' profiles).
+_LOOP_QOS = Qos(QosHistory.KEEP_LAST, 500, QosReliability.RELIABLE, QosDurability.VOLATILE,
+                *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC, QosTime(0, 0), False)
+_LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
+                   QosDurability.TRANSIENT_LOCAL, *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC,
+                   QosTime(0, 0), False)
+_DIAGNOSTICS_QOS = _LOOP_QOS._replace(depth=10)
+TOPIC_QOS = {name: _LOOP_QOS for name in topics.TOPIC_TYPES} | {
+    topics.EPISODE_STATUS: _LATCHED_QOS, topics.DIAGNOSTICS: _DIAGNOSTICS_QOS}
 
-    def __init__(self, path: str | os.PathLike, namespace: str = '') -> None:
+# A recorder killed mid-episode loses what is not yet in a finished chunk. At 1 kHz the loop's
+# topics take ~0.8 kB a sample, so 16 KiB chunks hold ~20 ms of samples (the target: lose at
+# most 50 ms); the file is unbuffered, so each finished chunk is in the OS at once.
+CHUNK_BYTES = 16 * 1024
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """The recorder node's parameters."""
+
+    chunk_size_bytes: int = setting(CHUNK_BYTES, 'MCAP chunk size [bytes]: a killed recorder '
+                                    'loses at most the chunk being filled (16 KiB: ~20 ms of '
+                                    'samples at 1 kHz)', 1024, 64 * 2**20)
+
+
+class _UnbufferedFile:
+    """A file whose every write reaches the OS at once (a SIGKILL loses none of it).
+
+    Not an ``io.RawIOBase``: the mcap writer wraps those in a buffer of its own, which it
+    neither flushes per chunk nor at the end.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, 'wb', buffering=0)  # noqa: SIM115 (closed in close())
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            view = view[self._f.write(view):]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing is held here."""
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class EpisodeBagWriter:
+    """A rosbag2 directory with one MCAP file (ros2msg schemas, CDR) for the graph's topics.
+
+    Written with the ``mcap`` writer in chunks of ``chunk_bytes``; ``episode`` (the episode's
+    options, gains included) goes into the file as an MCAP metadata record at the start, so
+    that even a bag cut short says what it recorded. ``metadata.yaml`` is written on close.
+    """
+
+    def __init__(self, path: str | os.PathLike, namespace: str = '',
+                 episode: dict | None = None, chunk_bytes: int = CHUNK_BYTES) -> None:
+        from mcap.writer import CompressionType, Writer
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f'{self.path} exists already; choose a new bag directory')
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.set_custom_data('ehs.namespace', namespace or '/')
-        self._writer.open()
+        self.path.mkdir(parents=True)
+        self._file_name = f'{self.path.name}_0.mcap'
+        self._file = _UnbufferedFile(self.path / self._file_name)
+        self._mcap = Writer(self._file, chunk_size=chunk_bytes,
+                            compression=CompressionType.NONE)
+        self._mcap.start(profile='ros2', library='ehs')
+        self.custom_data = {'ehs.namespace': namespace or '/'}
+        if episode is not None:
+            self.custom_data['ehs.episode'] = json.dumps(episode)
+        self._mcap.add_metadata('ehs', self.custom_data)
         ts = typestore()
-        self.connections = {name: self._writer.add_connection(bag_topic(name), msgtype,
-                                                              typestore=ts)
-                            for name, msgtype in topics.TOPIC_TYPES.items()}
+        self.connections: dict[str, int] = {}
+        self._meta = []
+        for name, msgtype in topics.TOPIC_TYPES.items():
+            msgdef, _ = ts.generate_msgdef(msgtype, ros_version=2)
+            schema = self._mcap.register_schema(name=msgtype, encoding='ros2msg',
+                                                data=msgdef.encode())
+            qos = dump_qos_v9([TOPIC_QOS[name]])
+            self.connections[name] = self._mcap.register_channel(
+                topic=bag_topic(name), message_encoding='cdr', schema_id=schema,
+                metadata={'offered_qos_profiles': yaml.safe_dump(qos)})
+            self._meta.append((name, msgtype, qos, ts.hash_rihs01(msgtype)))
         self.counts = dict.fromkeys(topics.TOPIC_TYPES, 0)
+        self._t_min, self._t_max = 2**63 - 1, 0
 
     def write(self, topic: str, data: bytes | memoryview, stamp_ns: int | None = None) -> None:
         """Write one serialized message of a graph topic, stamped from its header by default."""
-        self._writer.write(self.connections[topic],
-                           cdr_stamp_ns(data) if stamp_ns is None else stamp_ns, data)
+        t = cdr_stamp_ns(data) if stamp_ns is None else stamp_ns
+        self._mcap.add_message(self.connections[topic], t, bytes(data), t)
         self.counts[topic] += 1
+        self._t_min, self._t_max = min(self._t_min, t), max(self._t_max, t)
 
     def close(self) -> None:
-        """Finish the MCAP file and write metadata.yaml."""
-        self._writer.close()
+        """Finish the MCAP file (summary, index) and write metadata.yaml."""
+        self._mcap.finish()
+        self._file.close()
+        total = sum(self.counts.values())
+        start = self._t_min if total else 0
+        duration = max(0, self._t_max - self._t_min) if total else 0
+        info = {
+            'version': 9, 'storage_identifier': 'mcap',
+            'relative_file_paths': [self._file_name],
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': total,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': bag_topic(name), 'type': msgtype,
+                                    'serialization_format': 'cdr',
+                                    'offered_qos_profiles': qos,
+                                    'type_description_hash': rihs01},
+                 'message_count': self.counts[name]}
+                for name, msgtype, qos, rihs01 in self._meta],
+            'compression_format': '', 'compression_mode': '',
+            'files': [{'path': self._file_name, 'starting_time': {
+                'nanoseconds_since_epoch': start}, 'duration': {'nanoseconds': duration},
+                'message_count': total}],
+            'custom_data': self.custom_data, 'ros_distro': 'jazzy'}
+        tmp = self.path / 'metadata.yaml.tmp'
+        tmp.write_text(yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False))
+        tmp.replace(self.path / 'metadata.yaml')
+
+
+def episode_options(path: str | os.PathLike) -> dict | None:
+    """The episode options a bag was recorded with (``ehs.episode``), or None.
+
+    From metadata.yaml, else from the MCAP metadata record (a bag cut short has no
+    metadata.yaml).
+    """
+    path = Path(path)
+    meta = path / 'metadata.yaml'
+    if meta.is_file():
+        info = yaml.safe_load(meta.read_text()).get('rosbag2_bagfile_information', {})
+        text = (info.get('custom_data') or {}).get('ehs.episode')
+        return json.loads(text) if text else None
+    from mcap.records import Metadata
+    from mcap.stream_reader import StreamReader
+    for f in sorted(path.glob('*.mcap')):
+        with f.open('rb') as stream:
+            try:
+                for rec in StreamReader(stream, skip_magic=False).records:
+                    if isinstance(rec, Metadata) and 'ehs.episode' in rec.metadata:
+                        return json.loads(rec.metadata['ehs.episode'])
+            except Exception:  # noqa: BLE001 (a torn file ends the walk)
+                return None
+    return None
 
 
 # Fields read per topic, into EpisodeData columns.

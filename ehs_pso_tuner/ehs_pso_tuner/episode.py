@@ -43,6 +43,12 @@ class EpisodeSpec:
         if self.seed < 0:
             raise ParameterError(f'seed must be >= 0, got {self.seed}')
 
+    def as_dict(self) -> dict:
+        """The options as JSON-able values (stored in each episode's bag)."""
+        d = dataclasses.asdict(self)
+        d['gains'] = [self.gains.k1, self.gains.k2, self.gains.k3]
+        return d
+
     @property
     def samples(self) -> int:
         """Samples in the episode, t = 0 ... duration inclusive."""

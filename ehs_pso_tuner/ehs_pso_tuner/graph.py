@@ -11,6 +11,7 @@ service, resets the nodes, records the episode and waits for the plant to say it
 """
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -445,7 +446,8 @@ class EpisodeRunner(Node):
         for client in (self._obs_reset, self._ctl_reset):
             self._call_until_ready(client, reset, 'reset')
         self._call_until_ready(self._rec_start, StartRecording.Request(
-            bag_path=str(bag), ground_truth=self.ground_truth), 'start recording')
+            bag_path=str(bag), ground_truth=self.ground_truth,
+            episode_json=json.dumps(spec.as_dict())), 'start recording')
         self._status = None
         diag_seen = self._diag_count.get(self.plant_node, 0)
         start = self._call(self._plant_start, StartEpisode.Request(duration_s=spec.duration_s))

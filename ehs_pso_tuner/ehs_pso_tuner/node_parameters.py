@@ -31,6 +31,8 @@ from ehs_plant_sim.parameters import (
 )
 from ehs_plant_sim.safety import SafetyLimits
 
+from .bag_io import RecorderOptions
+
 # node name -> the records it declares as parameters, each with its name prefix. A test
 # compares these with the parameters that live nodes declare.
 NODE_RECORDS: dict[str, tuple[tuple[type, str], ...]] = {
@@ -40,7 +42,7 @@ NODE_RECORDS: dict[str, tuple[tuple[type, str], ...]] = {
                          (SafetyLimits, 'safety.'), (BridgeOptions, '')),
     topics.OBSERVER_NODE: ((PlantParameters, ''), (KalmanSettings, ''), (ObserverOptions, '')),
     topics.CONTROLLER_NODE: ((PlantParameters, ''), (Gains, ''), (ControllerOptions, '')),
-    topics.RECORDER_NODE: (),
+    topics.RECORDER_NODE: ((RecorderOptions, ''),),
 }
 # Declared by rclpy itself on every node.
 ROS_BUILTIN = frozenset({'use_sim_time', 'start_type_description_service'})

@@ -7,6 +7,7 @@ has the expected count (or at once with ``force``), reporting the counts.
 """
 from __future__ import annotations
 
+import json
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -23,9 +24,16 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS, Diagnostics, run_nodes, unmatched_links
+from ehs_plant_sim.ros_common import (
+    LATCHED_QOS,
+    LOOP_QOS,
+    Diagnostics,
+    RecordParameters,
+    run_nodes,
+    unmatched_links,
+)
 
-from .bag_io import BagError, EpisodeBagWriter
+from .bag_io import BagError, EpisodeBagWriter, RecorderOptions
 
 _TYPES = {topics.MEASUREMENT: Measurement, topics.STATE: State, topics.REFERENCE: Reference,
           topics.VALVE_COMMAND: ValveCommand, topics.GROUND_TRUTH: GroundTruth,
@@ -39,6 +47,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(topics.RECORDER_NODE, **kwargs)
         self._bag: EpisodeBagWriter | None = None
+        self._opts = RecordParameters(self, RecorderOptions())
         self._required: tuple[str, ...] = topics.PER_SAMPLE_TOPICS
         self.bags_written = 0
         self._subs = {}
@@ -74,8 +83,10 @@ class RecorderNode(Node):
             res.success, res.not_ready, res.message = False, True, waiting
             return res
         try:
-            self._bag = EpisodeBagWriter(req.bag_path, self.get_namespace())
-        except (BagError, OSError) as exc:
+            episode = json.loads(req.episode_json) if req.episode_json else None
+            self._bag = EpisodeBagWriter(req.bag_path, self.get_namespace(), episode,
+                                         self._opts.value.chunk_size_bytes)
+        except (BagError, OSError, ValueError) as exc:
             res.success, res.message = False, str(exc)
             self._diag.set(DiagnosticStatus.ERROR, str(exc))
             return res

@@ -69,19 +69,22 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
     try:
         # The observer's reset answers not_ready until its links (to us and to the player)
         # are matched: the same handshake as before an episode.
+        last = 'its reset service never answered'
         while True:
             if proc.poll() is not None:
                 log.seek(0)
                 raise BagError('the observer refused its settings: '
                                + log.read().decode(errors='replace').strip()[-400:])
             if time.monotonic() > deadline:
-                raise BagError('the observer never got ready')
+                raise BagError(f'the observer never got ready: {last}')
             if reset.service_is_ready():
                 future = reset.call_async(Reset.Request(initial_force_n=0.0))
                 while not future.done() and time.monotonic() < deadline:
                     ex.spin_once(timeout_sec=0.05)
-                if future.done() and future.result().success:
-                    break
+                if future.done():
+                    if future.result().success:
+                        break
+                    last = future.result().message
             ex.spin_once(timeout_sec=0.05)
         # Play in a thread and take the answers meanwhile, so no history queue overflows.
         playing = threading.Thread(target=player.play, daemon=True)

@@ -18,7 +18,7 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
     ts = typestore()
     t = ts.types
     Header, Time = t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time']
-    writer = EpisodeBagWriter(path)
+    writer = EpisodeBagWriter(path, episode=spec.as_dict())
     ks = PlantParameters().spring_stiffness_n_per_m
     nan = float('nan')  # the twin keeps no chamber pressures of the truth
     h = Header(stamp=Time(sec=0, nanosec=0), frame_id='')

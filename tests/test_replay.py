@@ -113,7 +113,7 @@ print(len(a), len(b), a[5], b[5])
 
 def test_truncated_and_partial_bags_are_reported(tmp_path: Path) -> None:
     """A recorder killed mid-write leaves no index: read up to the last complete chunk, which
-    is at most one 16 KiB chunk (~20 ms of samples) short of what the file got."""
+    is at most one 4 KiB chunk (~5 ms of samples) short of what the file got."""
     import shutil
     spec = EpisodeSpec(gains=SPEC.gains, duration_s=2.0, mode='kalman')
     full = tmp_path / 'full'

@@ -87,10 +87,12 @@ _DIAGNOSTICS_QOS = _LOOP_QOS._replace(depth=10)
 TOPIC_QOS = {name: _LOOP_QOS for name in topics.TOPIC_TYPES} | {
     topics.EPISODE_STATUS: _LATCHED_QOS, topics.DIAGNOSTICS: _DIAGNOSTICS_QOS}
 
-# A recorder killed mid-episode loses what is not yet in a finished chunk. At 1 kHz the loop's
-# topics take ~0.8 kB a sample, so 16 KiB chunks hold ~20 ms of samples (the target: lose at
-# most 50 ms); the file is unbuffered, so each finished chunk is in the OS at once.
-CHUNK_BYTES = 16 * 1024
+# A recorder killed mid-episode loses what is not yet in a finished chunk, plus what it had
+# received and not yet written. At 1 kHz the loop's topics take ~0.8 kB a sample, so 4 KiB
+# chunks hold ~5 ms of samples (the target: lose at most 50 ms; 16 KiB chunks lost up to
+# 98 ms in bench/recorder_kill.py, the recorder's backlog on top of the chunk); the file is
+# unbuffered, so each finished chunk is in the OS at once.
+CHUNK_BYTES = 4 * 1024
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,7 @@ class RecorderOptions:
     """The recorder node's parameters."""
 
     chunk_size_bytes: int = setting(CHUNK_BYTES, 'MCAP chunk size [bytes]: a killed recorder '
-                                    'loses at most the chunk being filled (16 KiB: ~20 ms of '
+                                    'loses at most the chunk being filled (4 KiB: ~5 ms of '
                                     'samples at 1 kHz)', 1024, 64 * 2**20)
 
 

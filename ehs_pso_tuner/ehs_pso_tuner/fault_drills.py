@@ -103,6 +103,61 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
     return Drill(victim, t_kill, zero, path, error)
 
 
+def kill_recorder_at(procs: GraphProcesses, runner: EpisodeRunner, spec: EpisodeSpec,
+                     bag: Path, at_sample: int) -> tuple[int, int]:
+    """SIGKILL the recorder once the rig has published sample ``at_sample``; then start a new
+    one. Returns (samples the rig had published at the kill, complete samples in the bag).
+
+    The rig's samples are watched by a node of its own on a thread of its own, so that it
+    lags the rig by a DDS hop, not by the runner's work. The runner must watch the
+    processes: it sees the recorder die and aborts the episode.
+    """
+    import rclpy
+    from ehs_interfaces.msg import Measurement
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ehs_plant_sim.ros_common import LOOP_QOS
+
+    from .bag_io import BagError, read_episode
+    published: list[int] = []
+    newest = [-1]
+
+    def on_measurement(m: Measurement) -> None:
+        newest[0] = max(newest[0], m.sample)
+        if not published and m.sample >= at_sample:
+            os.kill(procs.procs[topics.RECORDER_NODE].pid, signal.SIGKILL)
+            published.append(newest[0] + 1)
+    watcher = rclpy.create_node('recorder_kill_watch', namespace=procs.namespace or '/')
+    watcher.create_subscription(Measurement, topics.MEASUREMENT, on_measurement, LOOP_QOS)
+    ex = SingleThreadedExecutor()
+    ex.add_node(watcher)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.01)
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        runner.run_episode(spec, bag)
+    except GraphError:
+        pass  # the recorder died: the runner aborted the episode
+    finally:
+        stop.set()
+        thread.join(2.0)
+        watcher.destroy_node()
+    if not published:
+        raise GraphError(f'the episode ended before sample {at_sample}')
+    procs.procs[topics.RECORDER_NODE].wait(10)
+    procs.respawn(topics.RECORDER_NODE)
+    runner.wait_ready(60.0)
+    try:
+        kept = len(read_episode(bag))
+    except BagError:
+        kept = 0  # not even one chunk was finished
+    return published[0], kept
+
+
 def _wait_rig_stopped(runner: EpisodeRunner, seen: int, timeout_s: float = 5.0
                       ) -> dict[str, str]:
     """The rig's first diagnostics after the kill that report the episode over (an abort

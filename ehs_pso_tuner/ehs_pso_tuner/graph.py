@@ -139,6 +139,7 @@ class GraphProcesses:
     bridge_port: int = 0  # UDP port the bridge binds to (0: any free one; external: 47110)
     params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    _argv: dict[str, list[str]] = field(default_factory=dict, repr=False)
     log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
 
     @property
@@ -213,10 +214,18 @@ class GraphProcesses:
             env['EHS_NICE'] = '10'  # off the loop's critical path: yield the CPU to the loop
         elif self.rt_priority and name != 'composed_graph':
             env['EHS_RT_PRIORITY'] = str(self.rt_priority)
-        log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 (kept for the process)
+        log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
+        self._argv[name] = argv
         self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
                                             start_new_session=True, env=env,
                                             preexec_fn=_die_with_parent)
+
+    def respawn(self, name: str) -> None:
+        """Start process ``name`` again, as it was started (after it died)."""
+        old = self.procs[name]
+        if old.poll() is None:
+            raise GraphError(f'{name} is still running (pid {old.pid})')
+        self._spawn(name, self._argv[name])
 
     def _external_device(self) -> dict:
         host, _, port = self.device.rpartition(':')

@@ -1,0 +1,79 @@
+"""Recording loss at a recorder crash: samples a bag lacks after a SIGKILL of the recorder.
+
+A lockstep graph (one process per node) runs 2 s episodes at 1 ms; the recorder is killed with
+SIGKILL once the rig has published a random sample (seeded), a new recorder is started, and
+what the cut bag holds is counted against what the rig had published. In one run: today's
+4 KiB chunks and, for comparison, 1 MiB chunks (the size the rosbags writer used). The
+samples are watched by a node on a thread of its own; a kill it saw late (the bag holds more
+than it had seen: a negative loss) says nothing of the loss and is left out of the figures.
+Run: ./ehs bench recorder_kill [--kills 10] [--seed 0] [--chunk BYTES]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ehs_controller.backstepping import Gains
+from ehs_pso_tuner.bag_io import CHUNK_BYTES
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.fault_drills import kill_recorder_at
+from ehs_pso_tuner.graph import EpisodeRunner, GraphProcesses, init_ros
+
+SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, mode='kalman')
+
+
+def losses(chunk_bytes: int, kills: int, seed: int, tmp: Path) -> list[int]:
+    """Samples lost per kill with recorder chunks of ``chunk_bytes``."""
+    params = tmp / f'chunk{chunk_bytes}.yaml'
+    params.write_text(yaml.safe_dump({'/**/recorder': {'ros__parameters': {
+        'chunk_size_bytes': chunk_bytes}}}))
+    ns = f'/reckill{chunk_bytes}'
+    procs = GraphProcesses(namespace=ns, params_file=str(params))
+    procs.start(SPEC)
+    runner = EpisodeRunner(procs, ns)
+    out = []
+    try:
+        runner.wait_ready(120.0)
+        for i, at in enumerate(np.random.default_rng(seed).integers(50, SPEC.samples - 50,
+                                                                    kills)):
+            published, kept = kill_recorder_at(procs, runner, SPEC, tmp / f'{ns[1:]}-{i}',
+                                               int(at))
+            out.append(published - kept)
+    finally:
+        runner.close()
+        procs.stop()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--kills', type=int, default=10)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--chunk', type=int, default=CHUNK_BYTES,
+                    help='chunk size to measure against 1 MiB [bytes] (default %(default)s)')
+    a = ap.parse_args()
+    init_ros()
+    period_ms = SPEC.period_s * 1e3
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f'recorder SIGKILL at {a.kills} random samples of a 2 s episode at '
+              f'{period_ms:g} ms (lockstep graph, one process per node):')
+        rows = {}
+        for chunk in (a.chunk, 2**20):
+            every = losses(chunk, a.kills, a.seed, Path(tmp))
+            lost = [n for n in every if n >= 0] or [0]
+            rows[chunk] = lost
+            print(f'  chunks of {chunk // 1024:5d} KiB: samples lost median '
+                  f'{statistics.median(lost):6.1f} ({statistics.median(lost) * period_ms:g} ms), '
+                  f'worst {max(lost):4d} ({max(lost) * period_ms:g} ms)   all: {every}')
+        ratio = statistics.median(rows[2**20]) / max(statistics.median(rows[a.chunk]), 1)
+        print(f'  median loss, 1 MiB against {a.chunk // 1024} KiB chunks: {ratio:.1f}x; '
+              f'target: at most 50 ms')
+
+
+if __name__ == '__main__':
+    main()

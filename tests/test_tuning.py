@@ -69,18 +69,70 @@ def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: P
     check_session_replay(serial, '/replay_graph_session')
 
 
-def test_score_finds_a_log_that_disagrees_with_its_bags(ros, tmp_path: Path) -> None:
-    session = tmp_path / 's'
+@pytest.fixture(scope='module')
+def bagged_twin_session(tmp_path_factory) -> Path:
     from dataclasses import replace
-    run_session(session, replace(SMALL, twin_bags=True), TwinEvaluator)
+    path = tmp_path_factory.mktemp('bagged') / 'session'
+    run_session(path, replace(SMALL, twin_bags=True, backend='twin'), TwinEvaluator)
+    return path
+
+
+def _tamper(session: Path, how: str) -> None:
     log = session / 'evaluations.jsonl'
     lines = log.read_text().splitlines()
     first = json.loads(lines[0])
-    first['fitness'] += 1.0
-    log.write_text('\n'.join([json.dumps(first), *lines[1:]]) + '\n')
+    if how == 'fitness':
+        first['fitness'] += 1.0
+    elif how == 'fitness and bag':
+        first['fitness'] -= 1.0
+        first['bag'] = ''
+    elif how == 'gains':
+        first['gains'][0] += 1.0
+    elif how == 'status':
+        first['status'] = 'ok, trust me'
+    if how == 'first line':
+        lines[0] = lines[0][:40] + '#' + lines[0][41:]
+    elif how == 'line removed':
+        del lines[2]
+    else:
+        lines[0] = json.dumps(first)
+    log.write_text('\n'.join(lines) + '\n')
+
+
+@pytest.mark.parametrize('how, words', [
+    ('fitness', r'line 1 \(evaluation 0, episodes/it0000_p0\): logged fitness'),
+    ('fitness and bag', r'line 1 \(evaluation 0, no bag\): no bag, but this session keeps'),
+    ('first line', r'line 1 is not a complete evaluation'),
+    ('gains', r'line 1 .*: logged gains \[\d+\.\d+, .* but the bag recorded'),
+    ('status', r'line 1: evaluations.jsonl has .* the session bag'),
+    ('line removed', r'line 3 is evaluation 3, expected 2'),
+])
+def test_score_fails_on_every_tampering_naming_the_line(bagged_twin_session: Path,
+                                                       tmp_path: Path, how: str,
+                                                       words: str) -> None:
+    import re
+    import shutil
+
+    from ehs_pso_tuner.session_check import check_session
+    assert check_session(bagged_twin_session, log=lambda _m: None).problems == []
+    session = tmp_path / 'tampered'
+    shutil.copytree(bagged_twin_session, session)
+    _tamper(session, how)
+    problems = check_session(session, log=lambda _m: None).problems
+    assert any(re.search(words, p) for p in problems), problems
+
+
+def test_score_exits_1_on_a_tampered_session(bagged_twin_session: Path, tmp_path: Path) -> None:
+    import shutil
+    session = tmp_path / 'tampered'
+    shutil.copytree(bagged_twin_session, session)
+    ok = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(session)],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and '0 problems' in ok.stdout, ok.stdout + ok.stderr
+    _tamper(session, 'fitness and bag')
     out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(session)],
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 1 and '1 disagree' in out.stdout, out.stdout
+    assert out.returncode == 1 and 'no bag, but' in out.stdout, out.stdout + out.stderr
 
 
 def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: Path) -> None:
@@ -170,3 +222,38 @@ def test_a_candidate_that_fails_the_loop_is_scored_once_not_retried(ros, tmp_pat
     for o in (twin[0], graph[0]):
         assert o.fitness == settings.penalty
         assert o.status.startswith('penalty: safe_hold: ') and 'sample 277' in o.status
+
+
+def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
+    """SIGKILL of a twin session at random moments: each evaluation line is whole or absent,
+    and the resumed session ends as an uninterrupted one."""
+    import random
+    args = ['--twin', '--particles', '5', '--iterations', '6', '--duration', '0.2',
+            '--mode', 'kalman', '--pso-seed', '3']
+    whole = tmp_path / 'whole'
+    ref = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', *args,
+                          '--session', str(whole)], capture_output=True, timeout=300)
+    assert ref.returncode == 0, ref.stderr
+    session = tmp_path / 'killed'
+    rng = random.Random(5)
+    for kill in range(3):
+        cmd = ['tune', '--resume', str(session)] if kill else ['tune', *args, '--session',
+                                                                str(session)]
+        proc = subprocess.Popen([sys.executable, '-m', 'ehs_pso_tuner.cli', *cmd],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        before = len(read_log(session)) if (session / 'evaluations.jsonl').exists() else 0
+        target = before + rng.randint(1, 6)
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            if (session / 'evaluations.jsonl').exists() and \
+                    len(read_log(session)) >= target:
+                break
+            time.sleep(rng.uniform(0.0, 0.01))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        text = (session / 'evaluations.jsonl').read_text()
+        assert text.endswith('\n') and len(read_log(session)) == text.count('\n')
+    done = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--resume',
+                           str(session)], capture_output=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert _results(session) == _results(whole)

@@ -280,36 +280,16 @@ def cmd_tune(a: argparse.Namespace) -> int:
 def cmd_score(a: argparse.Namespace) -> int:
     """Recompute fitness from bags; for a session, check every logged fitness against its bag."""
     from .bag_io import BagError, read_episode
-    from .session import SETTINGS_FILE, TuningSettings, fitness_of, read_log
+    from .session import SETTINGS_FILE
 
     path = Path(a.path)
     if (path / SETTINGS_FILE).exists():
-        settings = TuningSettings.from_json(json.loads((path / SETTINGS_FILE).read_text()))
-        entries = read_log(path)
-        checked = bad = missing = 0
-        t0 = time.perf_counter()
-        for e in entries:
-            if not e.bag:
-                missing += 1
-                continue
-            try:
-                data = read_episode(path / e.bag)
-                f, _status = fitness_of(data, settings)
-                for note in data.notes:
-                    if 'cut short' in note:
-                        print(f'  {e.bag}: {note}')
-            except BagError as exc:
-                print(f'  {e.bag}: {exc}')
-                bad += 1
-                continue
-            checked += 1
-            if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):
-                bad += 1
-                print(f'  {e.bag}: logged {e.fitness!r}, bag gives {f!r}')
-        print(f'{path}: {len(entries)} evaluations, {checked} re-scored from their bags in '
-              f'{time.perf_counter() - t0:.1f} s, {bad} disagree or unreadable, {missing} '
-              'without a bag')
-        return 1 if bad else 0
+        from .session_check import check_session
+        c = check_session(path)
+        print(f'{path}: {c.evaluations} evaluations, {c.rescored} re-scored from their bags in '
+              f'{c.wall_s:.1f} s, {c.without_bag} without a bag, {len(c.problems)} problems'
+              + ('' if c.problems else ': the log, the bags and the session bag agree'))
+        return 1 if c.problems else 0
     try:
         data = read_episode(path)
     except BagError as exc:

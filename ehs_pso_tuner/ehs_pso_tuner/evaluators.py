@@ -11,7 +11,7 @@ from ehs_controller.backstepping import Gains
 
 from .graph import EpisodeRunner, GraphError, GraphProcesses
 from .node_parameters import GraphRecords
-from .session import Candidate, Outcome, TuningSettings, fitness_of
+from .session import Candidate, Outcome, OutcomeKind, TuningSettings, fitness_of
 from .twin import run_twin
 
 MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets the penalty
@@ -39,8 +39,8 @@ class TwinEvaluator:
                 shutil.rmtree(path, ignore_errors=True)
                 write_twin_bag(data, path, spec)
                 data, bag = read_episode(path), c.bag_name
-            f, status = fitness_of(data, self.settings)
-            done(c, Outcome(f, status, bag, time.perf_counter() - t0))
+            f, status, kind = fitness_of(data, self.settings)
+            done(c, Outcome(f, status, bag, time.perf_counter() - t0, kind))
 
     def close(self) -> None:
         """Nothing to stop."""
@@ -103,7 +103,7 @@ class _Worker:
                     # once; a retry would repeat the risk on a real rig.
                     return Outcome(self.settings.penalty,
                                    f'penalty: {exc.end.name.lower()}: {reason}', c.bag_name,
-                                   time.perf_counter() - t0)
+                                   time.perf_counter() - t0, OutcomeKind.PENALTY)
                 if self.settings.device:
                     # A real rig's loop failed (a watchdog, a node): not the candidate's doing,
                     # and not to be tried again unattended. The session resumes from its log.
@@ -111,10 +111,11 @@ class _Worker:
                 if attempt < MAX_RETRIES:
                     self.restart()
                 continue
-            f, status = fitness_of(res.data, self.settings)
-            return Outcome(f, status, c.bag_name, time.perf_counter() - t0)
+            f, status, kind = fitness_of(res.data, self.settings)
+            return Outcome(f, status, c.bag_name, time.perf_counter() - t0, kind)
         return Outcome(self.settings.penalty, f'penalty: failed on {1 + MAX_RETRIES} graph '
-                       f'instances: {reason.splitlines()[0] if reason else "?"}', '', 0.0)
+                       f'instances: {reason.splitlines()[0] if reason else "?"}', '', 0.0,
+                       OutcomeKind.GRAPH_FAILED)
 
 
 class GraphEvaluator:

@@ -158,8 +158,11 @@ def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None =
     subscriber. Episodes whose bag is missing or unreadable are skipped with a message;
     returns how many were played.
     """
-    from .session import read_log
-    entries = read_log(session)
+    from .session import SessionError, read_log
+    try:
+        entries = read_log(session)
+    except SessionError as exc:
+        raise BagError(str(exc)) from None
     if not entries:
         raise BagError(f'{session} has no logged evaluations')
     evaluations = {}

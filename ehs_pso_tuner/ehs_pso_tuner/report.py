@@ -19,7 +19,7 @@ from ehs_controller.backstepping import Gains
 
 from .bag_io import BagError, read_episode
 from .episode import EpisodeData, EpisodeSpec
-from .session import LogEntry, TuningSettings, read_log
+from .session import LogEntry, SessionError, TuningSettings, read_log
 
 PAPER = {
     'measured': {'fitness': 427.76, 'gains': (13550.7, 483.54, 32.03)},
@@ -50,7 +50,10 @@ class SessionView:
             settings = TuningSettings.from_json(json.loads(settings_file.read_text()))
         except (json.JSONDecodeError, TypeError, KeyError) as exc:
             raise ReportError(f'{settings_file} is unreadable: {exc}') from None
-        entries = read_log(path)
+        try:
+            entries = read_log(path)
+        except SessionError as exc:
+            raise ReportError(str(exc)) from None
         if not entries:
             raise ReportError(f'{path} has no logged evaluations yet')
         notes = []

@@ -29,12 +29,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from enum import Enum
 from pathlib import Path
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -146,6 +148,14 @@ class Candidate:
         return f'episodes/it{self.iteration:04d}_p{self.particle}'
 
 
+class OutcomeKind(str, Enum):
+    """How an evaluation's fitness came about (logged as its value)."""
+
+    SCORED = 'scored'              # the fitness of its episode
+    PENALTY = 'penalty'            # the gains failed the episode (or a limit): the penalty
+    GRAPH_FAILED = 'graph_failed'  # no episode ran on any graph instance: penalty, no bag
+
+
 @dataclass(frozen=True)
 class Outcome:
     """What evaluating a candidate gave."""
@@ -154,6 +164,7 @@ class Outcome:
     status: str = 'ok'
     bag: str = ''
     wall_s: float = 0.0
+    kind: OutcomeKind = OutcomeKind.SCORED
 
 
 class Evaluator(Protocol):
@@ -165,19 +176,29 @@ class Evaluator(Protocol):
     def close(self) -> None: ...
 
 
-def fitness_of(data: EpisodeData, s: TuningSettings) -> tuple[float, str]:
-    """(fitness, status) of an episode's samples, with the documented penalties."""
+class Scored(NamedTuple):
+    """An episode's fitness, the status logged with it, and how it came about."""
+
+    fitness: float
+    status: str
+    kind: OutcomeKind
+
+
+def fitness_of(data: EpisodeData, s: TuningSettings) -> Scored:
+    """The fitness of an episode's samples, with the documented penalties."""
+    def penalty(why: str) -> Scored:
+        return Scored(s.penalty, f'penalty: {why}', OutcomeKind.PENALTY)
     if not data.end.ok:
-        return s.penalty, f'penalty: {data.end.name.lower()}: ' + '; '.join(data.notes)
+        return penalty(f'{data.end.name.lower()}: ' + '; '.join(data.notes))
     if len(data) < s.episode(Gains()).samples:
-        return s.penalty, f'penalty: only {len(data)} samples'
+        return penalty(f'only {len(data)} samples')
     peak = float(np.nanmax(np.abs(data.force_n))) if len(data) else math.inf
     if not math.isfinite(peak) or peak > s.force_limit_n:
-        return s.penalty, f'penalty: force reached {peak:.0f} N (limit {s.force_limit_n:g} N)'
+        return penalty(f'force reached {peak:.0f} N (limit {s.force_limit_n:g} N)')
     f = data.metrics().fitness(s.fitness)
     if not math.isfinite(f):
-        return s.penalty, f'penalty: {s.fitness} is {f}'
-    return f, 'ok'
+        return penalty(f'{s.fitness} is {f}')
+    return Scored(f, 'ok', OutcomeKind.SCORED)
 
 
 @dataclass
@@ -195,28 +216,47 @@ class LogEntry:
     best_fitness: float
     best_gains: list[float]
     ended_unix_s: float
+    kind: str = ''  # OutcomeKind value ('' in logs written before it existed)
 
 
 def read_log(session: Path) -> list[LogEntry]:
-    """The logged evaluations; a torn last line (killed mid-write) is ignored."""
+    """The logged evaluations, in order.
+
+    A last line without its newline is one the tuner was killed while writing: ignored (it
+    is written with one system call, so this does not happen on a SIGKILL). Any other line
+    that is not a complete evaluation, or out of sequence, raises :class:`SessionError`
+    naming it.
+    """
     path = session / LOG_FILE
     if not path.exists():
         return []
+    text = path.read_text(errors='replace')
+    lines = text.split('\n')
+    if lines and lines[-1] == '':
+        lines.pop()
+    elif lines:
+        lines.pop()  # torn: no newline at its end
     out = []
-    for line in path.read_text().splitlines():
+    for number, line in enumerate(lines, 1):
         try:
-            out.append(LogEntry(**json.loads(line)))
-        except (json.JSONDecodeError, TypeError):
-            break
+            e = LogEntry(**json.loads(line))
+        except (json.JSONDecodeError, TypeError) as exc:
+            raise SessionError(f'{path}: line {number} is not a complete evaluation '
+                               f'({type(exc).__name__}: {str(exc)[:80]})') from None
+        if e.evaluation != len(out):
+            raise SessionError(f'{path}: line {number} is evaluation {e.evaluation}, '
+                               f'expected {len(out)}')
+        out.append(e)
     return out
 
 
 class SessionLog:
-    """Appends evaluations, flushed to the OS per line (survives a SIGKILL of the tuner)."""
+    """Appends evaluations, each line one write(2) to an O_APPEND file: after a SIGKILL at
+    any moment a line is whole or absent (tested)."""
 
     def __init__(self, session: Path, entries: list[LogEntry]) -> None:
         self.entries = list(entries)
-        self._f = open(session / LOG_FILE, 'a')  # noqa: SIM115 (kept open for the session)
+        self._fd = os.open(session / LOG_FILE, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         self.best = min(((e.fitness, e.gains) for e in entries), default=(math.inf, []))
 
     def append(self, c: Candidate, o: Outcome) -> LogEntry:
@@ -224,15 +264,16 @@ class SessionLog:
         if o.fitness < self.best[0]:
             self.best = (o.fitness, list(c.gains))
         e = LogEntry(c.index, c.iteration, c.particle, list(c.gains), o.fitness, o.status, o.bag,
-                     o.wall_s, self.best[0], self.best[1], time.time())
-        self._f.write(json.dumps(asdict(e)) + '\n')
-        self._f.flush()
+                     o.wall_s, self.best[0], self.best[1], time.time(), o.kind.value)
+        line = (json.dumps(asdict(e)) + '\n').encode()
+        if os.write(self._fd, line) != len(line):  # a regular file takes it whole, or fails
+            raise SessionError(f'short write to {LOG_FILE} (disk full?)')
         self.entries.append(e)
         return e
 
     def close(self) -> None:
         """Close the file."""
-        self._f.close()
+        os.close(self._fd)
 
 
 @dataclass

@@ -1,0 +1,138 @@
+"""``./ehs score SESSION``: every logged evaluation checked against what its bag recorded.
+
+Each line of evaluations.jsonl must be whole and in sequence; an evaluation that ran an
+episode in a session that keeps bags must have its bag; the bag's recorded episode options
+(gains, reference, mode, noise seed, length) must be the logged ones and the session's; the
+fitness re-scored from the bag must be the logged one; and the session bag (log/) must hold
+the same evaluations as evaluations.jsonl. Every disagreement is reported with its line. No
+rclpy.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bag_io import BagError, episode_options, read_episode, typestore
+from .session import (
+    SETTINGS_FILE,
+    LogEntry,
+    OutcomeKind,
+    SessionError,
+    TuningSettings,
+    fitness_of,
+    read_log,
+)
+
+EVALUATION_TOPIC = '/ehs/tuning/evaluation'
+
+
+@dataclass
+class SessionCheck:
+    """What a check of a session found."""
+
+    evaluations: int = 0
+    rescored: int = 0
+    without_bag: int = 0
+    problems: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def _options_problems(e: LogEntry, options: dict | None, s: TuningSettings) -> list[str]:
+    if options is None:
+        return ['the bag records no episode options (gains, reference, ...)']
+    out = []
+    if [float(g) for g in options.get('gains', [])] != [float(g) for g in e.gains]:
+        out.append(f'logged gains {e.gains} but the bag recorded {options.get("gains")}')
+    want = s.episode(_gains(e)).as_dict()
+    for key in ('reference', 'duration_s', 'period_s', 'noise', 'seed', 'mode',
+                'derivative_cutoff_hz'):
+        if options.get(key) != want[key]:
+            out.append(f'the bag recorded {key} = {options.get(key)!r}, the session runs '
+                       f'{want[key]!r}')
+    return out
+
+
+def _gains(e: LogEntry):  # noqa: ANN202
+    from ehs_controller.backstepping import Gains
+    return Gains(*e.gains)
+
+
+def _log_bag(session: Path) -> list:
+    """The TuningEvaluation messages of the session bag, in order (raises BagError)."""
+    from rosbags.highlevel import AnyReader
+    path = session / 'log'
+    if not (path / 'metadata.yaml').is_file():
+        raise BagError(f'{path} is missing: the session bag is written when a run ends')
+    with AnyReader([path], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == EVALUATION_TOPIC]
+        return [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(conns)]
+
+
+def _log_bag_problems(session: Path, entries: list[LogEntry]) -> list[str]:
+    try:
+        msgs = _log_bag(session)
+    except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds)
+        return [f'session bag: {exc}']
+    out = []
+    if len(msgs) != len(entries):
+        out.append(f'session bag: {len(msgs)} evaluations, evaluations.jsonl {len(entries)}')
+    for number, (e, m) in enumerate(zip(entries, msgs, strict=False), 1):
+        got = (m.evaluation, m.iteration, m.particle, list(np.asarray(m.gains, float)),
+               m.fitness, m.status, m.bag)
+        want = (e.evaluation, e.iteration, e.particle, [float(g) for g in e.gains],
+                e.fitness, e.status, e.bag)
+        if got != want:
+            out.append(f'line {number}: evaluations.jsonl has {want}, the session bag {got}')
+    return out
+
+
+def check_session(session: Path, log: Callable[[str], None] = print) -> SessionCheck:
+    """Check a session (see the module docstring); ``log`` gets a line per problem."""
+    t0 = time.perf_counter()
+    out = SessionCheck()
+
+    def problem(text: str) -> None:
+        out.problems.append(text)
+        log(f'  {text}')
+    settings = TuningSettings.from_json(json.loads((session / SETTINGS_FILE).read_text()))
+    try:
+        entries = read_log(session)
+    except SessionError as exc:
+        problem(str(exc))
+        out.wall_s = time.perf_counter() - t0
+        return out
+    out.evaluations = len(entries)
+    keeps_bags = settings.backend == 'graph' or settings.twin_bags
+    for number, e in enumerate(entries, 1):
+        where = f'line {number} (evaluation {e.evaluation}, {e.bag or "no bag"})'
+        if not e.bag:
+            out.without_bag += 1
+            if keeps_bags and e.kind != OutcomeKind.GRAPH_FAILED.value:
+                problem(f'{where}: no bag, but this session keeps one for every episode '
+                        f'that ran (logged as {e.kind or "?"}, fitness {e.fitness!r})')
+            continue
+        try:
+            data = read_episode(session / e.bag)
+            options = episode_options(session / e.bag)
+        except BagError as exc:
+            problem(f'{where}: {exc}')
+            continue
+        for note in data.notes:
+            if 'cut short' in note:
+                log(f'  {where}: {note}')
+        for text in _options_problems(e, options, settings):
+            problem(f'{where}: {text}')
+        f = fitness_of(data, settings).fitness
+        out.rescored += 1
+        if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):
+            problem(f'{where}: logged fitness {e.fitness!r}, the bag gives {f!r}')
+    for text in _log_bag_problems(session, entries):
+        problem(text)
+    out.wall_s = time.perf_counter() - t0
+    return out

@@ -5,7 +5,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-import scipy.linalg as la
 
 from ehs_controller.backstepping import Gains
 from ehs_observer.kalman import KalmanSettings, KalmanStates, _detectable, design
@@ -34,12 +33,16 @@ def test_exact_linearisation_at_1000_n() -> None:
     assert d.k_continuous.ravel()[2] == pytest.approx(-0.370, abs=5e-4)
 
 
-def test_gain_solves_the_riccati_equation() -> None:
-    d = design(P, KalmanSettings(), 1e-3)
-    q = 0.01 ** 2 * d.b @ d.b.T
-    p = la.solve_continuous_are(d.a.T, d.c.T, q, np.array([[100.0]]))
-    residual = d.a @ p + p @ d.a.T - p @ d.c.T @ d.c @ p / 100.0 + q
-    assert np.max(np.abs(residual)) < 1e-6 * np.max(np.abs(q))
+@pytest.mark.parametrize('linearisation', ['eq13', 'exact'])
+def test_gain_equals_python_controls_lqe(linearisation: str) -> None:
+    """K against an independent solver: python-control's MATLAB-style lqe on the same
+    matrices (Q = q^2 B B^T through G = B, R = r^2), and the filter stable in discrete time."""
+    import control
+    d = design(P, KalmanSettings(linearisation=linearisation), 1e-3)
+    k, _p, poles = control.lqe(d.a, d.b, d.c, 0.01 ** 2, 10.0 ** 2)
+    np.testing.assert_allclose(d.k_continuous, k, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(np.sort_complex(d.observer_poles()), np.sort_complex(poles),
+                               rtol=1e-6)
     assert np.all(np.abs(d.discrete_poles()) < 1.0)
 
 

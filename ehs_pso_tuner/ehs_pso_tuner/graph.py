@@ -38,6 +38,7 @@ from ehs_plant_sim.outcomes import EpisodeEnd
 from ehs_plant_sim.ros_common import LATCHED_QOS
 
 from .bag_io import read_episode
+from .dds_shm import clean_dead_segments
 from .episode import EpisodeData, EpisodeSpec
 from .node_parameters import dump_sections, load_checked
 
@@ -166,6 +167,7 @@ class GraphProcesses:
             raise GraphError(f"rig must be 'sim' or 'bridge', got {self.rig}")
         if self.rig == 'bridge' and self.deployment == 'composed':
             raise GraphError('the bridge runs as its own process: use deployment separate or loop')
+        clean_dead_segments()
         user_file = ''
         if self.params_file:
             # Checked before any process starts (a misspelled key is refused by name), and
@@ -270,6 +272,7 @@ class GraphProcesses:
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+        clean_dead_segments()  # of those that had to be killed, and of any before them
 
 
 @dataclass

@@ -188,3 +188,32 @@ def test_square_wave_metrics_use_the_step_at_t0() -> None:
     m = episode_metrics(t, y, r)
     assert m.rise_time_s == pytest.approx(0.08, abs=2e-3)
     assert m.steady_state_error_n == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize('kind', ['itae', 'iae', 'ise', 'itse'])
+def test_each_fitness_kind_against_its_closed_form(kind: str) -> None:
+    """Error e(t) = a + b t over [0, T] on a fine grid: each integral against its closed form."""
+    from ehs_pso_tuner.metrics import episode_metrics
+    a, b, T = 30.0, 20.0, 2.0
+    t = np.linspace(0.0, T, 200_001)
+    m = episode_metrics(t, 1000.0 - (a + b * t), np.full_like(t, 1000.0))
+    closed = {'iae': a * T + b * T**2 / 2,
+              'itae': a * T**2 / 2 + b * T**3 / 3,
+              'ise': a**2 * T + a * b * T**2 + b**2 * T**3 / 3,
+              'itse': a**2 * T**2 / 2 + 2 * a * b * T**3 / 3 + b**2 * T**4 / 4}
+    assert m.fitness(kind) == pytest.approx(closed[kind], rel=1e-9)
+
+
+@pytest.mark.parametrize('kind', ['iae', 'ise', 'itse'])
+def test_a_session_tunes_on_the_fitness_it_is_given(kind: str, tmp_path) -> None:
+    """Every logged fitness is that kind of figure of its episode's bag."""
+    from ehs_pso_tuner.bag_io import read_episode
+    from ehs_pso_tuner.evaluators import TwinEvaluator
+    from ehs_pso_tuner.pso import PsoSettings
+    from ehs_pso_tuner.session import TuningSettings, read_log, run_session
+    settings = TuningSettings(duration_s=0.2, mode='kalman', fitness=kind, twin_bags=True,
+                              backend='twin', pso=PsoSettings(particles=2, iterations=1))
+    run_session(tmp_path / 's', settings, TwinEvaluator)
+    for e in read_log(tmp_path / 's'):
+        metrics = read_episode(tmp_path / 's' / e.bag).metrics()
+        assert e.fitness == metrics.fitness(kind) != metrics.itae_n_s2

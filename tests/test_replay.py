@@ -1,6 +1,7 @@
 """Replay into a live observer (offline re-estimation), and bags readable without this project."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -42,6 +43,27 @@ def test_replay_into_the_observer_reproduces_the_recorded_estimates(ros, kalman_
     with pytest.raises(BagError, match='refused its settings'):
         reestimate(kalman_bag, ['mode:=kalman', 'measurement_noise_n:=0.0'],
                    namespace='/replay_bad')
+
+
+def test_reestimate_in_measured_mode_on_a_bag_without_ground_truth(ros, tmp_path: Path) -> None:
+    """A bag as a bridge records it (no ground truth): the new estimates are compared with the
+    recorded states, and measured mode with the episode's own settings gives them back."""
+    from ehs_plant_sim import topics
+    from ehs_pso_tuner.bag_io import EpisodeBagWriter, bag_topic, stream_records
+    spec = dataclasses.replace(SPEC, mode='measured')
+    full = tmp_path / 'full'
+    write_twin_bag(run_twin(spec), full, spec)
+    bridge_like = tmp_path / 'no_truth'
+    writer = EpisodeBagWriter(bridge_like, episode=spec.as_dict())
+    for topic, _type, t, data in stream_records(full, []):
+        if topic != bag_topic(topics.GROUND_TRUTH):
+            writer.write(topic.lstrip('/'), data, t)
+    writer.close()
+    assert np.all(np.isnan(read_episode(bridge_like).true_force_n))
+    r = reestimate(bridge_like, ['mode:=measured'], namespace='/replay_measured')
+    assert r.against == 'recorded states'
+    np.testing.assert_array_equal(r.x2_n_per_s, read_episode(full).x2_n_per_s)
+    assert r.rms_x2_new == r.rms_x2_recorded == 0.0
 
 
 def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:

@@ -482,7 +482,9 @@ class EpisodeRunner(Node):
         loop_wall = time.monotonic() - t_loop
         # The rig publishes its diagnostics (latency, faults, link counters) as it ends.
         try:
-            self._spin_until(lambda: self._diag_count.get(self.plant_node, 0) > diag_seen, 2.0,
+            # The one it publishes as the episode ends, not a periodic one from its middle.
+            self._spin_until(lambda: self._diag_count.get(self.plant_node, 0) > diag_seen and
+                             self.diagnostics[self.plant_node].get('running') == 'False', 2.0,
                              f'diagnostics from {self.plant_node}')
         except GraphError:
             pass  # diagnostics are best effort; the episode's outcome is the status

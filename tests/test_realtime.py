@@ -1,0 +1,50 @@
+"""Realtime episodes end to end, in each deployment that composes the loop, on the simulator
+and on the bridge: the bag's metrics are close to those of the same episode in lockstep."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ehs_controller.backstepping import Gains
+from ehs_pso_tuner.episode import EpisodeSpec
+from ehs_pso_tuner.graph import run_graph_episode
+from ehs_pso_tuner.twin import run_twin
+
+# 500 Hz, watchdogs of 100 periods, and the loop's processes under SCHED_FIFO: as a rig runs
+# it. Under normal scheduling, with another process keeping a core busy, the same loop misses
+# half its deadlines and overshoots by 45 % (ITAE 10x lockstep): what this test would then
+# measure is the machine, not the graph (bench/realtime_latency.py has the numbers).
+SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=1.0, period_s=2e-3,
+                   mode='kalman', reference='step:1000', noise=True)
+RT_PRIORITY = 20
+
+
+@pytest.fixture(scope='module')
+def relaxed_watchdogs(tmp_path_factory) -> str:
+    path = tmp_path_factory.mktemp('rt') / 'watchdogs.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': 100, 'measurement_timeout_periods': 100}}}}))
+    return str(path)
+
+
+@pytest.mark.parametrize('rig, deployment', [('sim', 'loop'), ('sim', 'rig_loop'),
+                                             ('bridge', 'loop'), ('bridge', 'rig_loop')])
+def test_a_realtime_episode_records_what_lockstep_predicts(ros, tmp_path: Path,
+                                                           relaxed_watchdogs: str, rig: str,
+                                                           deployment: str) -> None:
+    lockstep = run_twin(SPEC).metrics()
+    res = run_graph_episode(SPEC, tmp_path / 'bag', namespace=f'/rt_{rig}_{deployment}',
+                            rig=rig, deployment=deployment, clock_mode='realtime',
+                            params_file=relaxed_watchdogs, rt_priority=RT_PRIORITY)
+    m = res.data.metrics()
+    assert res.samples == SPEC.samples == len(res.data)  # every sample in the bag
+    assert res.data.end.ok and float(res.rig['periods']) == SPEC.samples
+    # Late commands (a period held twice, the observer a sample behind) cost ITAE: measured
+    # here 1.0-2x lockstep on an idle machine, up to 3.7x with a core busy under SCHED_FIFO.
+    # A loop that does not control (0 V held, or chattering at the valve limits) costs 50x
+    # and never settles.
+    assert lockstep.itae_n_s2 * 0.8 <= m.itae_n_s2 <= lockstep.itae_n_s2 * 6.0
+    assert m.rise_time_s == pytest.approx(lockstep.rise_time_s, rel=0.25)
+    assert abs(m.steady_state_error_n) < 60.0  # of a 1000 N step

@@ -39,18 +39,72 @@ class Drill:
         return self.zero_s - self.killed_s
 
 
+class LoopWatch:
+    """Watches the loop from a node on a thread of its own (a DDS hop behind the rig, not the
+    runner's work): the newest measurement and valve command, by sample index. ``fire`` is
+    called once, from the watching thread, the first time ``when(measurement, command)``
+    holds: the moment to strike is chosen by the loop's own progress, not by a clock."""
+
+    def __init__(self, namespace: str, when, fire) -> None:  # noqa: ANN001
+        import rclpy
+        from ehs_interfaces.msg import Measurement, ValveCommand
+        from rclpy.executors import SingleThreadedExecutor
+
+        from ehs_plant_sim.ros_common import LOOP_QOS
+        self.measurement = self.command = -1
+        self.fired: list[tuple[int, int]] = []  # (measurement, command) when it fired
+        self._when, self._fire = when, fire
+        self._node = rclpy.create_node('loop_watch', namespace=namespace or '/')
+        self._node.create_subscription(Measurement, topics.MEASUREMENT, self._on_measurement,
+                                       LOOP_QOS)
+        self._node.create_subscription(ValveCommand, topics.VALVE_COMMAND, self._on_command,
+                                       LOOP_QOS)
+        self._ex = SingleThreadedExecutor()
+        self._ex.add_node(self._node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self._ex.spin_once(timeout_sec=0.01)
+
+    def _check(self) -> None:
+        if not self.fired and self._when(self.measurement, self.command):
+            self._fire()
+            self.fired.append((self.measurement, self.command))
+
+    def _on_measurement(self, m) -> None:  # noqa: ANN001
+        self.measurement = max(self.measurement, m.sample)
+        self._check()
+
+    def _on_command(self, c) -> None:  # noqa: ANN001
+        self.command = max(self.command, c.sample)
+        self._check()
+
+    def close(self) -> None:
+        """Stop watching."""
+        self._stop.set()
+        self._thread.join(2.0)
+        self._node.destroy_node()
+
+
 def device_zero_events(log: Path) -> list[tuple[float, str]]:
     """(monotonic time [s], reason) of every 0 V the simulated device logged."""
     return [(float(m[1]), m[2]) for m in ZERO_LINE.finditer(log.read_text(errors='replace'))]
 
 
 def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: EpisodeSpec,
-                     victim: str, bag: Path, after_s: float = 0.4,
+                     victim: str, bag: Path, after_samples: int = 200,
                      timeout_s: float = 10.0) -> Drill:
-    """Run an episode and SIGKILL the process ``victim`` ``after_s`` into it.
+    """Run an episode and SIGKILL the process ``victim`` once the loop demonstrably runs:
+    ``after_samples`` commands answered, the newest within 2 samples of the newest
+    measurement.
 
     The 0 V time is the device's (bridge: the device is the valve) or the rig's own report
-    (the simulator; or the bridge when the device itself was killed).
+    (the simulator; or the bridge when the device itself was killed). A valve already at 0 V
+    at the kill (the loop had stalled into a watchdog by itself) is reported as such, with the
+    path 'before the kill: ...', never as the path under test.
     """
     killed: list[float] = []
     seen: list[int] = []  # diagnostics messages from the rig before the kill
@@ -62,30 +116,24 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
         killed.append(time.monotonic())
         os.kill(procs.procs[victim].pid, signal.SIGKILL)
 
-    timer: list[threading.Timer] = []
-
-    def started(_: int) -> None:
-        timer.append(threading.Timer(after_s, kill))
-        timer[0].start()
-
+    watch = LoopWatch(procs.namespace, lambda m, c: c >= after_samples and m - c <= 2, kill)
     error = ''
     try:
-        runner.run_episode(spec, bag, on_started=started, timeout_s=timeout_s)
+        runner.run_episode(spec, bag, timeout_s=timeout_s)
     except GraphError as exc:
         error = str(exc)
     finally:
-        for t in timer:
-            t.join()
+        watch.close()
     if not killed:
         raise GraphError(f'the episode ended before {victim} was killed: {error or "ok"}')
     t_kill = killed[0]
     if procs.rig == 'bridge' and victim != 'sim_device':
-        # The device's watchdog may already hold 0 V at the kill (commands were late): then
-        # the valve was at 0 V at the kill itself.
+        # The device is the valve: its log says whether commands still reached it at the kill.
         states = [(float(m[2]), m[1]) for m in VALVE_LINE.finditer(device_log.read_text())]
         held = [st for t, st in states if t <= t_kill]
         if held and held[-1] == 'at 0 V':
-            return Drill(victim, t_kill, t_kill, 'device watchdog', error)
+            return Drill(victim, t_kill, t_kill, 'before the kill: device watchdog (commands '
+                         'had stopped reaching the valve)', error)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             new = sorted(e for e in device_zero_events(device_log)
@@ -108,45 +156,20 @@ def kill_recorder_at(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
     """SIGKILL the recorder once the rig has published sample ``at_sample``; then start a new
     one. Returns (samples the rig had published at the kill, complete samples in the bag).
 
-    The rig's samples are watched by a node of its own on a thread of its own, so that it
-    lags the rig by a DDS hop, not by the runner's work. The runner must watch the
-    processes: it sees the recorder die and aborts the episode.
+    The runner must watch the processes: it sees the recorder die and aborts the episode.
     """
-    import rclpy
-    from ehs_interfaces.msg import Measurement
-    from rclpy.executors import SingleThreadedExecutor
-
-    from ehs_plant_sim.ros_common import LOOP_QOS
-
     from .bag_io import BagError, read_episode
-    published: list[int] = []
-    newest = [-1]
 
-    def on_measurement(m: Measurement) -> None:
-        newest[0] = max(newest[0], m.sample)
-        if not published and m.sample >= at_sample:
-            os.kill(procs.procs[topics.RECORDER_NODE].pid, signal.SIGKILL)
-            published.append(newest[0] + 1)
-    watcher = rclpy.create_node('recorder_kill_watch', namespace=procs.namespace or '/')
-    watcher.create_subscription(Measurement, topics.MEASUREMENT, on_measurement, LOOP_QOS)
-    ex = SingleThreadedExecutor()
-    ex.add_node(watcher)
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.01)
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
+    def kill() -> None:
+        os.kill(procs.procs[topics.RECORDER_NODE].pid, signal.SIGKILL)
+    watch = LoopWatch(procs.namespace, lambda m, _c: m >= at_sample, kill)
     try:
         runner.run_episode(spec, bag)
     except GraphError:
         pass  # the recorder died: the runner aborted the episode
     finally:
-        stop.set()
-        thread.join(2.0)
-        watcher.destroy_node()
-    if not published:
+        watch.close()
+    if not watch.fired:
         raise GraphError(f'the episode ended before sample {at_sample}')
     procs.procs[topics.RECORDER_NODE].wait(10)
     procs.respawn(topics.RECORDER_NODE)
@@ -155,7 +178,7 @@ def kill_recorder_at(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
         kept = len(read_episode(bag))
     except BagError:
         kept = 0  # not even one chunk was finished
-    return published[0], kept
+    return watch.fired[0][0] + 1, kept
 
 
 def _wait_rig_stopped(runner: EpisodeRunner, seen: int, timeout_s: float = 5.0

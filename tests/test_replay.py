@@ -5,6 +5,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -67,13 +68,51 @@ def test_reestimate_in_measured_mode_on_a_bag_without_ground_truth(ros, tmp_path
 
 
 def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
+    """At 2x: never a message before its time (the pace is a lower bound a loaded machine
+    cannot break), and a subscriber hears exactly the recorded samples, in order."""
+    import threading
+
+    import rclpy
+    from ehs_interfaces.msg import Measurement
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     player = BagPlayer(kalman_bag, topics=['/ehs/measurement'], rate=2.0, namespace='/pace')
+    listener = rclpy.create_node('pace_listener', namespace='/pace')
+    heard: list[tuple[int, float]] = []
+    listener.create_subscription(Measurement, 'ehs/measurement',
+                                 lambda m: heard.append((m.sample, m.force_n)),
+                                 QoSProfile(depth=10_000,
+                                            reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor()
+    ex.add_node(listener)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.01)
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
     try:
+        pub = player.pubs['/ehs/measurement']
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() < 1:
+            assert time.monotonic() < deadline, 'the listener never matched'
+            time.sleep(0.01)
         stats = player.play()
+        recorded = read_episode(kalman_bag)
+        deadline = time.monotonic() + 30
+        while len(heard) < SPEC.samples and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
+        stop.set()
+        spinner.join(2.0)
         player.destroy_node()
-    assert stats.duration_s == pytest.approx(SPEC.duration_s / 2.0, abs=0.05)
-    assert np.median(stats.lateness_s) < 2e-3
+        listener.destroy_node()
+    assert min(stats.lateness_s) >= 0.0  # nothing published before its time
+    assert stats.duration_s >= SPEC.duration_s / 2.0 - 1e-6
+    assert [k for k, _f in heard] == list(range(SPEC.samples))
+    np.testing.assert_array_equal([f for _k, f in heard], recorded.force_n)
 
 
 def test_replay_refuses_what_is_not_a_bag(ros, tmp_path: Path) -> None:

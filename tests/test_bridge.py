@@ -127,14 +127,18 @@ def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -
         dev.send(first)                                   # duplicate
         dev.send(dev.measurement(key=b'an-attacker-guessed-this-key-xx!'))  # forged
         dev.send(dev.measurement()[:rp.BODY_SIZE])        # unauthenticated
-        intruder.send(intruder.measurement())             # right key, wrong address
+        # Right key, wrong address, and a flood of large datagrams: the bridge's socket is
+        # connected to the device, so the kernel drops them all before they take its buffer.
+        intruder.send(intruder.measurement())
+        for _ in range(200):
+            intruder.send(os.urandom(60_000))
         dev.send(b'\x00' * 40)                            # malformed
         for _ in range(rp.WINDOW + 1):
             dev.send(dev.measurement())
         dev.send(first)                                   # replayed, much later
         _spin_until(ex, lambda: link.replayed == 1)
         assert (link.duplicated, link.forged, link.unauthenticated, link.wrong_source,
-                link.malformed, link.replayed) == (1, 1, 1, 1, 1, 1)
+                link.malformed, link.replayed) == (1, 1, 1, 0, 1, 1)
         assert link.accepted == 1 + rp.WINDOW + 1
         # Between episodes the bridge holds 0 V towards the device, authenticated.
         heard: list[rp.Packet] = []

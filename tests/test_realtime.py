@@ -48,3 +48,44 @@ def test_a_realtime_episode_records_what_lockstep_predicts(ros, tmp_path: Path,
     assert lockstep.itae_n_s2 * 0.8 <= m.itae_n_s2 <= lockstep.itae_n_s2 * 6.0
     assert m.rise_time_s == pytest.approx(lockstep.rise_time_s, rel=0.25)
     assert abs(m.steady_state_error_n) < 60.0  # of a 1000 N step
+
+
+def test_ten_bridge_episodes_complete_under_a_flood_at_the_bridge_port(
+        ros, tmp_path: Path, relaxed_watchdogs: str) -> None:
+    """Hostile traffic at 3000 datagrams/s (60 KB ones among them) at the bridge's port, a core
+    kept busy by another process: ten episodes in a row complete, no watchdog trips, and the
+    kernel's count of datagrams no socket took shows the flood."""
+    import subprocess
+    import sys
+
+    from ehs_pso_tuner.fault_drills import Flood, udp_no_ports
+    from ehs_pso_tuner.graph import EpisodeRunner, GraphProcesses, free_udp_port
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, period_s=2e-3, mode='kalman',
+                       reference='sine:1000:300:2', noise=True)
+    port = free_udp_port()
+    procs = GraphProcesses(namespace='/flood', rig='bridge', deployment='loop',
+                           bridge_port=port, params_file=relaxed_watchdogs,
+                           rt_priority=RT_PRIORITY)
+    hog = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+    flood = None
+    try:
+        procs.start(spec)
+        runner = EpisodeRunner(procs, '/flood')
+        try:
+            runner.wait_ready(120.0)
+            dropped0 = udp_no_ports()
+            flood = Flood(port)
+            for i in range(10):
+                res = runner.run_episode(spec, tmp_path / f'e{i}')
+                assert res.data.end.ok and len(res.data) == spec.samples
+                assert res.rig['watchdog_trips'] == '0' and res.rig['faults'] == '0'
+            sent = flood.stop()
+            assert sent > 1000 and udp_no_ports() - dropped0 >= sent * 0.9
+        finally:
+            runner.close()
+    finally:
+        if flood is not None:
+            flood.stop()
+        hog.kill()
+        hog.wait()
+        procs.stop()

@@ -50,10 +50,13 @@ class RigDriver(Protocol):
 class UdpDriver:
     """:class:`RigDriver` over the authenticated UDP protocol of :mod:`.rig_protocol`.
 
-    Binds to exactly ``bind`` (the wildcard address is refused) and accepts packets from
-    ``device`` only; measurements older than ``max_age_s`` are dropped as stale. ``clock_ns``
-    stamps what is sent and dates what arrives (monotonic [ns]; tests inject their own).
+    Binds to exactly ``bind`` (the wildcard address is refused) and is connected to
+    ``device``: the kernel delivers packets from that address only. Measurements older than
+    ``max_age_s`` are dropped as stale. ``clock_ns`` stamps what is sent and dates what
+    arrives (monotonic [ns]; tests inject their own).
     """
+
+    RECEIVE_BUFFER_BYTES = 1 << 20  # ~1 s of the device's packets at 1 kHz, with overhead
 
     def __init__(self, key: bytes, bind: tuple[str, int], device: tuple[str, int],
                  max_age_s: float, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
@@ -61,7 +64,12 @@ class UdpDriver:
         self.device = rp.check_endpoint(*device, 'device')
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.RECEIVE_BUFFER_BYTES)
             self._sock.bind(rp.check_endpoint(*bind, 'bind'))
+            # Connected to the device: the kernel drops datagrams from any other address
+            # before they take buffer space or a moment of this process (a flood of 60 KB
+            # datagrams at the port filled the default buffer and starved the loop).
+            self._sock.connect(self.device)
         except OSError:
             self._sock.close()
             raise
@@ -81,6 +89,8 @@ class UdpDriver:
             data, source = self._sock.recvfrom(2048)
         except (TimeoutError, socket.timeout):
             return None
+        except ConnectionRefusedError:
+            return None  # ICMP: nobody listens at the device's address yet (or any more)
         self._filter.last_late = None
         p = self._filter.accept(data, source, self._clock_ns())
         fresh = p is not None
@@ -92,8 +102,7 @@ class UdpDriver:
 
     def _send(self, kind: int, ref: int, a: float, flags: int = 0) -> None:
         try:
-            self._sock.sendto(self._sender.packet(kind, self._clock_ns(), ref, a,
-                                                  flags=flags), self.device)
+            self._sock.send(self._sender.packet(kind, self._clock_ns(), ref, a, flags=flags))
             self.sent += 1
         except OSError:
             pass  # closed, or nobody listens: the device's watchdog holds the valve

@@ -220,3 +220,62 @@ VICTIMS = {  # victim -> (rig, runner watches processes, the safety path expecte
     topics.BRIDGE_NODE: ('bridge', False, 'device watchdog'),
     'sim_device': ('bridge', False, 'measurement_watchdog'),  # the device falls silent
 }
+
+
+def udp_no_ports() -> int:
+    """The kernel's count of UDP datagrams that no socket took (/proc/net/snmp ``NoPorts``):
+    a bridge connected to its device leaves every datagram from elsewhere to this count."""
+    lines = [line.split() for line in Path('/proc/net/snmp').read_text().splitlines()
+             if line.startswith('Udp:')]
+    return int(lines[1][lines[0].index('NoPorts')])
+
+
+class Flood:
+    """Hostile UDP traffic at a port on loopback, from a thread: random bytes, well-formed
+    measurements with a wrong MAC, packets without a MAC, empty and 60 KB datagrams, from
+    several local addresses, at ``rate_hz`` until :meth:`stop` or ``max_s`` (bounded: it
+    stops by itself)."""
+
+    def __init__(self, port: int, rate_hz: float = 3000.0, max_s: float = 120.0) -> None:
+        import socket
+
+        from ehs_plant_sim import rig_protocol as rp
+        self.sent = 0
+        self._stop = threading.Event()
+        self._target = ('127.0.0.1', port)
+        self._socks = []
+        for host in ('127.0.0.2', '127.0.0.3', '127.0.0.1'):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind((host, 0))
+            self._socks.append(sock)
+        forger = rp.Sender(os.urandom(32))
+        self._kinds = [lambda: os.urandom(120), lambda: b'',
+                       lambda: forger.packet(rp.MEASUREMENT, time.monotonic_ns(), 1, 500.0),
+                       lambda: forger.packet(rp.MEASUREMENT, 0, 1, 500.0)[:rp.BODY_SIZE],
+                       lambda: os.urandom(60_000)]
+        self._period_s = 1.0 / rate_hz
+        self._max_s = max_s
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        t0 = next_t = time.monotonic()
+        while not self._stop.is_set() and time.monotonic() - t0 < self._max_s:
+            data = self._kinds[self.sent % len(self._kinds)]()
+            try:
+                self._socks[self.sent % len(self._socks)].sendto(data, self._target)
+            except OSError:
+                pass  # a full buffer or an ICMP error from an earlier datagram
+            self.sent += 1
+            next_t += self._period_s
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def stop(self) -> int:
+        """Stop; returns how many datagrams were sent."""
+        self._stop.set()
+        self._thread.join(5.0)
+        for sock in self._socks:
+            sock.close()
+        return self.sent

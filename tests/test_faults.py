@@ -168,22 +168,23 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
             device.kill()
 
 
-def test_a_killed_recorder_loses_at_most_50_ms_of_samples(ros, tmp_path: Path) -> None:
-    """SIGKILL of the recorder at several moments of a lockstep episode: the bag still holds
-    every sample up to at most 50 (50 ms at 1 kHz) before the kill."""
+def test_a_killed_recorder_loses_at_most_50_ms_of_samples(ros, tmp_path: Path,
+                                                         rig_params) -> None:
+    """SIGKILL of the recorder at several moments of a realtime episode (500 Hz, the loop
+    under SCHED_FIFO): the bag still holds every sample up to at most 50 ms before the kill,
+    counted by the samples' own stamps."""
     import numpy as np
 
     from ehs_pso_tuner.fault_drills import kill_recorder_at
-    from ehs_pso_tuner.graph import EpisodeRunner, GraphProcesses
-    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, mode='kalman')
-    procs = GraphProcesses(namespace='/reckill')
-    procs.start(spec)
-    runner = EpisodeRunner(procs, '/reckill')
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, period_s=2e-3,
+                       mode='kalman')
+    procs, runner = start_realtime_graph('/reckill', spec, params_file=rig_params,
+                                         rt_priority=RT_PRIORITY)
     try:
-        runner.wait_ready(120.0)
-        for i, at in enumerate(np.random.default_rng(7).integers(100, 1900, 3)):
+        for i, at in enumerate(np.random.default_rng(7).integers(100, 900, 3)):
             published, kept = kill_recorder_at(procs, runner, spec, tmp_path / f'k{i}', int(at))
-            assert published >= at and published - kept <= 50, (at, published, kept)
+            assert published >= at and (published - kept) * spec.period_s <= 0.050, \
+                (at, published, kept)
     finally:
         runner.close()
         procs.stop()

@@ -53,17 +53,27 @@ class LoopWatch:
         from ehs_plant_sim.ros_common import LOOP_QOS
         self.measurement = self.command = -1
         self.fired: list[tuple[int, int]] = []  # (measurement, command) when it fired
+        self.stamps_ns: dict[int, int] = {}       # every measurement's header stamp
         self._when, self._fire = when, fire
         self._node = rclpy.create_node('loop_watch', namespace=namespace or '/')
-        self._node.create_subscription(Measurement, topics.MEASUREMENT, self._on_measurement,
-                                       LOOP_QOS)
-        self._node.create_subscription(ValveCommand, topics.VALVE_COMMAND, self._on_command,
-                                       LOOP_QOS)
+        # Deep enough that a watcher far behind still gets every sample (its stamps count).
+        subs = [self._node.create_subscription(
+                    Measurement, topics.MEASUREMENT, self._on_measurement,
+                    LOOP_QOS.__class__(depth=100_000, reliability=LOOP_QOS.reliability)),
+                self._node.create_subscription(ValveCommand, topics.VALVE_COMMAND,
+                                               self._on_command, LOOP_QOS)]
         self._ex = SingleThreadedExecutor()
         self._ex.add_node(self._node)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
+        # Matched before the episode starts, so that it hears the episode from sample 0.
+        deadline = time.monotonic() + 30.0
+        while any(sub.get_publisher_count() < 1 for sub in subs):
+            if time.monotonic() > deadline:
+                self.close()
+                raise GraphError('the loop watcher never matched the loop topics')
+            time.sleep(0.01)
 
     def _spin(self) -> None:
         while not self._stop.is_set():
@@ -75,6 +85,7 @@ class LoopWatch:
             self.fired.append((self.measurement, self.command))
 
     def _on_measurement(self, m) -> None:  # noqa: ANN001
+        self.stamps_ns.setdefault(m.sample, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
         self.measurement = max(self.measurement, m.sample)
         self._check()
 
@@ -153,24 +164,40 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
 
 def kill_recorder_at(procs: GraphProcesses, runner: EpisodeRunner, spec: EpisodeSpec,
                      bag: Path, at_sample: int) -> tuple[int, int]:
-    """SIGKILL the recorder once the rig has published sample ``at_sample``; then start a new
-    one. Returns (samples the rig had published at the kill, complete samples in the bag).
+    """SIGKILL the recorder of a realtime graph once the rig has published about sample
+    ``at_sample``; then start a new one. Returns (samples the rig had published at the kill,
+    complete samples in the bag).
 
-    The runner must watch the processes: it sees the recorder die and aborts the episode.
+    What the rig had published is counted from the samples' stamps (the rig's wall clock in
+    realtime) against the kill's time, so a watcher that lags behind does not blur it. The
+    runner must watch the processes: it sees the recorder die and aborts the episode.
     """
     from .bag_io import BagError, read_episode
+    if not procs.realtime:
+        raise GraphError('the recorder drill needs a realtime graph (stamps on the wall clock)')
+    killed_ns: list[int] = []
 
     def kill() -> None:
         os.kill(procs.procs[topics.RECORDER_NODE].pid, signal.SIGKILL)
+        killed_ns.append(time.time_ns())  # ROS time in realtime is the system clock
     watch = LoopWatch(procs.namespace, lambda m, _c: m >= at_sample, kill)
+    error = 'ok'
     try:
-        runner.run_episode(spec, bag)
-    except GraphError:
-        pass  # the recorder died: the runner aborted the episode
+        try:
+            runner.run_episode(spec, bag)
+        except GraphError as exc:
+            error = str(exc)  # the recorder died: the runner aborted the episode
+        # The watcher may lag: let it hear every sample the rig published in the episode.
+        sent = _episode_samples(runner)
+        deadline = time.monotonic() + 30.0
+        while len(watch.stamps_ns) < sent and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if len(watch.stamps_ns) < sent:
+            raise GraphError(f'the watcher heard {len(watch.stamps_ns)} of {sent} samples')
     finally:
         watch.close()
-    if not watch.fired:
-        raise GraphError(f'the episode ended before sample {at_sample}')
+    if not killed_ns:
+        raise GraphError(f'the episode ended before sample {at_sample}: {error}')
     procs.procs[topics.RECORDER_NODE].wait(10)
     procs.respawn(topics.RECORDER_NODE)
     runner.wait_ready(60.0)
@@ -178,7 +205,20 @@ def kill_recorder_at(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
         kept = len(read_episode(bag))
     except BagError:
         kept = 0  # not even one chunk was finished
-    return watch.fired[0][0] + 1, kept
+    published = sum(1 for t in watch.stamps_ns.values() if t <= killed_ns[0])
+    return published, kept
+
+
+def _episode_samples(runner: EpisodeRunner, timeout_s: float = 5.0) -> int:
+    """Samples the rig published in the episode that just ended (its final status)."""
+    from ehs_interfaces.msg import EpisodeStatus
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = runner.status
+        if st is not None and st.status != EpisodeStatus.RUNNING:
+            return int(st.samples)
+        runner.spin_once(0.02)
+    raise GraphError('the rig never reported the end of the episode')
 
 
 def _wait_rig_stopped(runner: EpisodeRunner, seen: int, timeout_s: float = 5.0

@@ -213,7 +213,12 @@ class GraphProcesses:
     def _spawn(self, name: str, argv: list[str]) -> None:
         env = dict(os.environ)
         if name == topics.RECORDER_NODE:
-            env['EHS_NICE'] = '10'  # off the loop's critical path: yield the CPU to the loop
+            # Off a realtime loop's critical path under normal scheduling: yield the CPU to it.
+            # Not in lockstep (the loop waits for no one, and a recorder starved behind it
+            # loses its whole backlog when it dies: 700 ms of samples, with a core busy), nor
+            # under SCHED_FIFO (which no nice value competes with).
+            if self.realtime and not self.rt_priority:
+                env['EHS_NICE'] = '10'
         elif self.rt_priority and name != 'composed_graph':
             env['EHS_RT_PRIORITY'] = str(self.rt_priority)
         log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
@@ -328,6 +333,11 @@ class EpisodeRunner(Node):
 
     def _on_status(self, msg: EpisodeStatus) -> None:
         self._status = msg
+
+    @property
+    def status(self) -> EpisodeStatus | None:
+        """The rig's last episode status heard since the last start (None before any)."""
+        return self._status
 
     def diagnostics_count(self, node: str) -> int:
         """How many diagnostics messages came from ``node`` so far."""

@@ -3,6 +3,7 @@ and names a silent node. Each test graph runs under its own namespace in this ru
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -110,6 +111,7 @@ def test_bad_gains_are_refused_and_the_old_ones_stay(separate) -> None:
 def test_a_second_controller_stops_the_reset_naming_both(separate, tmp_path: Path) -> None:
     import subprocess
 
+    from ehs_plant_sim.outcomes import EpisodeEnd
     from ehs_pso_tuner.graph import executable
     procs, runner = separate
     log = (tmp_path / 'second.log').open('wb')
@@ -120,10 +122,21 @@ def test_a_second_controller_stops_the_reset_naming_both(separate, tmp_path: Pat
         while runner.count_publishers('ehs/valve_command') < 2:
             assert time.monotonic() < deadline and second.poll() is None
             runner.spin_once(0.05)
-        # (the second one's name may not be discovered yet: it may show as not named yet)
-        with pytest.raises(GraphError, match=r'has 2 publishers \((?=.*/sep/controller).*\), '
-                                             r'the loop allows 1'):
-            runner.run_episode(SPEC, tmp_path / 'two')
+        # Each node sees the newcomer when its own discovery does, which may be after the
+        # runner's: until then an episode may run (the newcomer silent, or refused mid-way
+        # as a conflict). Once the rig sees it, the reset refuses, naming the publishers.
+        short = EpisodeSpec(gains=SPEC.gains, duration_s=0.05, noise=True, seed=7)
+        while True:
+            assert time.monotonic() < deadline, 'the second controller was never refused'
+            try:
+                runner.run_episode(short, tmp_path / f'two{time.monotonic_ns()}')
+            except GraphError as exc:
+                if exc.end is EpisodeEnd.CONFLICT:
+                    continue  # caught mid-episode; the reset check is what this test is for
+                # (the second one's name may not be discovered yet: shown as not named yet)
+                assert re.search(r'has 2 publishers \((?=.*/sep/controller).*\), '
+                                 r'the loop allows 1', str(exc)), exc
+                break
     finally:
         second.send_signal(signal.SIGINT)  # a clean exit unregisters it at once (a kill
         try:                               # would leave it to the DDS lease, ~20 s)

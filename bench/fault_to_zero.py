@@ -77,16 +77,18 @@ def nan_drill(i: int, tmp: Path) -> float:
     ns = f'/drill_nan_{i}'
     procs, runner = start_realtime_graph(ns, SPEC, 'sim', **GRAPH)
     node = rclpy.create_node('hostile', namespace=ns)
-    pub = node.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
     sent: list[float] = []
 
     def started(_: int) -> None:
-        time.sleep(0.3)
+        # It appears mid-episode: one there before would stop the reset (a second publisher
+        # on the valve command is refused by name).
+        pub = node.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
+        while pub.get_subscription_count() < 1:  # the plant
+            time.sleep(0.001)
+        time.sleep(0.2)
         sent.append(time.monotonic())
         pub.publish(ValveCommand(sample=0, voltage_v=float('nan')))
     try:
-        while pub.get_subscription_count() < 3:  # plant, observer, recorder
-            time.sleep(0.01)
         try:
             runner.run_episode(SPEC, tmp / f'nan{i}', on_started=started)
         except GraphError:

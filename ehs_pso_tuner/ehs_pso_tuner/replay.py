@@ -19,6 +19,7 @@ from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 
 from .bag_io import BagError, stream_records, typestore
+from .session import EVALUATION_TOPIC
 
 
 @dataclass
@@ -145,8 +146,6 @@ class BagPlayer(Node):
         """Publish every message at its time; returns the lateness of each publication."""
         return _play_rows(self.rows, self._pubs, self.rate, self._clock_pub)
 
-
-EVALUATION_TOPIC = '/ehs/tuning/evaluation'
 
 
 def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None = None,

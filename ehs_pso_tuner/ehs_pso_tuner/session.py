@@ -49,6 +49,7 @@ from .pso import ParticleSwarm, PsoSettings
 
 SETTINGS_FILE = 'settings.json'
 LOG_FILE = 'evaluations.jsonl'
+EVALUATION_TOPIC = '/ehs/tuning/evaluation'  # in the session bag (log/) and on replay
 PENALTY = 1e9
 
 
@@ -405,7 +406,7 @@ def write_session_bag(session: Path, settings: TuningSettings) -> Path:
     writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     try:
-        c_eval = writer.add_connection('/ehs/tuning/evaluation',
+        c_eval = writer.add_connection(EVALUATION_TOPIC,
                                        'ehs_interfaces/msg/TuningEvaluation', typestore=ts)
         c_set = writer.add_connection('/ehs/tuning/settings', 'std_msgs/msg/String', typestore=ts)
         first = int((entries[0].ended_unix_s if entries else time.time()) * 1e9)

@@ -18,8 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ehs_controller.backstepping import Gains
+
 from .bag_io import BagError, episode_options, read_episode, typestore
 from .session import (
+    EVALUATION_TOPIC,
     SETTINGS_FILE,
     LogEntry,
     OutcomeKind,
@@ -28,8 +31,6 @@ from .session import (
     fitness_of,
     read_log,
 )
-
-EVALUATION_TOPIC = '/ehs/tuning/evaluation'
 
 
 @dataclass
@@ -49,18 +50,13 @@ def _options_problems(e: LogEntry, options: dict | None, s: TuningSettings) -> l
     out = []
     if [float(g) for g in options.get('gains', [])] != [float(g) for g in e.gains]:
         out.append(f'logged gains {e.gains} but the bag recorded {options.get("gains")}')
-    want = s.episode(_gains(e)).as_dict()
+    want = s.episode(Gains(*e.gains)).as_dict()
     for key in ('reference', 'duration_s', 'period_s', 'noise', 'seed', 'mode',
                 'derivative_cutoff_hz'):
         if options.get(key) != want[key]:
             out.append(f'the bag recorded {key} = {options.get(key)!r}, the session runs '
                        f'{want[key]!r}')
     return out
-
-
-def _gains(e: LogEntry):  # noqa: ANN202
-    from ehs_controller.backstepping import Gains
-    return Gains(*e.gains)
 
 
 def _log_bag(session: Path) -> list:

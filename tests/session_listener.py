@@ -1,15 +1,14 @@
 """Replay a tuning session into a listener node and return what it heard, in order."""
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 
 import rclpy
 from ehs_interfaces.msg import Measurement, TuningEvaluation
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from ehs_plant_sim.ros_common import SpinThread
 from ehs_pso_tuner.replay import play_session
 
 
@@ -34,19 +33,9 @@ def replay_session(session: Path, namespace: str, expected_messages: int,
     node.create_subscription(TuningEvaluation, 'ehs/tuning/evaluation',
                              lambda m: evaluations.append((m.iteration, m.particle)), reliable)
     node.create_subscription(Measurement, 'ehs/measurement', on_measurement, reliable)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    stop = threading.Event()
-
     def heard() -> int:
         return len(evaluations) + sum(map(len, episodes))
-
-    def spin() -> None:
-        deadline = time.monotonic() + timeout_s
-        while not stop.is_set() and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.01)
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    spinner = SpinThread(node)
     try:
         played = play_session(session, rate=20.0, topics=['/ehs/measurement'],
                               namespace=namespace, log=lambda _m: None, wait_s=timeout_s)
@@ -54,7 +43,6 @@ def replay_session(session: Path, namespace: str, expected_messages: int,
         while heard() < expected_messages and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
-        stop.set()
-        spinner.join(2.0)
+        spinner.stop()
         node.destroy_node()
     return played, evaluations, episodes

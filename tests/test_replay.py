@@ -70,12 +70,11 @@ def test_reestimate_in_measured_mode_on_a_bag_without_ground_truth(ros, tmp_path
 def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
     """At 2x: never a message before its time (the pace is a lower bound a loaded machine
     cannot break), and a subscriber hears exactly the recorded samples, in order."""
-    import threading
-
     import rclpy
     from ehs_interfaces.msg import Measurement
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from ehs_plant_sim.ros_common import SpinThread
 
     player = BagPlayer(kalman_bag, topics=['/ehs/measurement'], rate=2.0, namespace='/pace')
     listener = rclpy.create_node('pace_listener', namespace='/pace')
@@ -84,15 +83,7 @@ def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
                                  lambda m: heard.append((m.sample, m.force_n)),
                                  QoSProfile(depth=10_000,
                                             reliability=ReliabilityPolicy.RELIABLE))
-    ex = SingleThreadedExecutor()
-    ex.add_node(listener)
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.01)
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    spinner = SpinThread(listener)
     try:
         pub = player.pubs['/ehs/measurement']
         deadline = time.monotonic() + 30
@@ -105,8 +96,7 @@ def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
         while len(heard) < SPEC.samples and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
-        stop.set()
-        spinner.join(2.0)
+        spinner.stop()
         player.destroy_node()
         listener.destroy_node()
     assert min(stats.lateness_s) >= 0.0  # nothing published before its time

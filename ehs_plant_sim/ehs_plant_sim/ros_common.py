@@ -206,6 +206,29 @@ def stamp_ns(header: Any) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
+class SpinThread:
+    """Spins ``node`` in an executor of its own on a thread of its own until :meth:`stop`:
+    for a node that must keep hearing while the calling thread waits or blocks."""
+
+    def __init__(self, node: Node, period_s: float = 0.01) -> None:
+        import threading
+        self._executor = SingleThreadedExecutor(context=node.context)
+        self._executor.add_node(node)
+        self._stop = threading.Event()
+        self._period_s = period_s
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self._executor.spin_once(timeout_sec=self._period_s)
+
+    def stop(self) -> None:
+        """Stop spinning (the node stays: destroy it after)."""
+        self._stop.set()
+        self._thread.join(2.0)
+
+
 def make_executor(context: Any = None) -> Any:
     """The executor every node runs under: EventsExecutor unless EHS_EXECUTOR=single.
 

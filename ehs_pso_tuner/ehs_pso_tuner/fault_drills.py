@@ -48,9 +48,8 @@ class LoopWatch:
     def __init__(self, namespace: str, when, fire) -> None:  # noqa: ANN001
         import rclpy
         from ehs_interfaces.msg import Measurement, ValveCommand
-        from rclpy.executors import SingleThreadedExecutor
 
-        from ehs_plant_sim.ros_common import LOOP_QOS
+        from ehs_plant_sim.ros_common import LOOP_QOS, SpinThread
         self.measurement = self.command = -1
         self.fired: list[tuple[int, int]] = []  # (measurement, command) when it fired
         self.stamps_ns: dict[int, int] = {}       # every measurement's header stamp
@@ -62,11 +61,7 @@ class LoopWatch:
                     LOOP_QOS.__class__(depth=100_000, reliability=LOOP_QOS.reliability)),
                 self._node.create_subscription(ValveCommand, topics.VALVE_COMMAND,
                                                self._on_command, LOOP_QOS)]
-        self._ex = SingleThreadedExecutor()
-        self._ex.add_node(self._node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self._spinner = SpinThread(self._node)
         # Matched before the episode starts, so that it hears the episode from sample 0.
         deadline = time.monotonic() + 30.0
         while any(sub.get_publisher_count() < 1 for sub in subs):
@@ -74,10 +69,6 @@ class LoopWatch:
                 self.close()
                 raise GraphError('the loop watcher never matched the loop topics')
             time.sleep(0.01)
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self._ex.spin_once(timeout_sec=0.01)
 
     def _check(self) -> None:
         if not self.fired and self._when(self.measurement, self.command):
@@ -95,8 +86,7 @@ class LoopWatch:
 
     def close(self) -> None:
         """Stop watching."""
-        self._stop.set()
-        self._thread.join(2.0)
+        self._spinner.stop()
         self._node.destroy_node()
 
 

@@ -17,10 +17,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ehs_app.fault_drills import Flood, udp_no_ports
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.fault_drills import Flood, udp_no_ports
-from ehs_pso_tuner.graph import EpisodeRunner, GraphError, GraphProcesses, free_udp_port, init_ros
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses, free_udp_port, init_ros
 
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=2.0, mode='kalman',
                    reference='sine:1000:300:2')

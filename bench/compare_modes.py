@@ -12,8 +12,8 @@ import tempfile
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import EpisodeRunner, GraphProcesses, init_ros
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import EpisodeRunner, GraphProcesses, init_ros
 
 GAINS = {'2000, 500, 100': Gains(2000.0, 500.0, 100.0),
          'paper, measured (Table 3)': Gains(13550.7, 483.54, 32.03),

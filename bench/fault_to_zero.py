@@ -31,12 +31,12 @@ import rclpy
 import yaml
 from ehs_interfaces.msg import ValveCommand
 
+from ehs_app.fault_drills import VICTIMS, kill_mid_episode, start_realtime_graph
+from ehs_common import topics
+from ehs_common.ros_shell import LOOP_QOS
 from ehs_controller.backstepping import Gains
-from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LOOP_QOS
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.fault_drills import VICTIMS, kill_mid_episode, start_realtime_graph
-from ehs_pso_tuner.graph import GraphError, init_ros
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import GraphError, init_ros
 
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, mode='kalman',
                    reference='sine:1000:300:2')

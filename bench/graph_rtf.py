@@ -15,8 +15,8 @@ import tempfile
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import EpisodeRunner, GraphProcesses, init_ros
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import EpisodeRunner, GraphProcesses, init_ros
 
 
 def cpu_s(pid: int) -> float:

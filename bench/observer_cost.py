@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 
+from ehs_common.parameters import PlantParameters
 from ehs_observer.kalman import KalmanSettings, KalmanStates
 from ehs_observer.measured import MeasuredStates
-from ehs_plant_sim.parameters import PlantParameters
 
 
 def main() -> None:

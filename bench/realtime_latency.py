@@ -22,8 +22,8 @@ from pathlib import Path
 import yaml
 
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import EpisodeRunner, GraphError, GraphProcesses, init_ros
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses, init_ros
 
 RELAXED = {'/**': {'ros__parameters': {'safety': {'command_timeout_periods': 10_000,
                                                   'measurement_timeout_periods': 10_000}}}}

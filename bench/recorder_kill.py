@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ehs_app.fault_drills import kill_recorder_at, start_realtime_graph
+from ehs_common import topics
 from ehs_controller.backstepping import Gains
-from ehs_plant_sim import topics
-from ehs_pso_tuner.bag_io import CHUNK_BYTES
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.fault_drills import kill_recorder_at, start_realtime_graph
-from ehs_pso_tuner.graph import GraphError, init_ros
+from ehs_episodes.bag_io import CHUNK_BYTES
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import GraphError, init_ros
 
 SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, mode='kalman')
 

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import init_ros
-from ehs_pso_tuner.replay import BagPlayer
-from ehs_pso_tuner.twin import run_twin
-from ehs_pso_tuner.twin_bag import write_twin_bag
+from ehs_app.replay import BagPlayer
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import init_ros
+from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_bag import write_twin_bag
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ import argparse
 import time
 from pathlib import Path
 
-from ehs_pso_tuner.report import write_report
+from ehs_app.report import write_report
 from ehs_pso_tuner.session import read_log
 
 

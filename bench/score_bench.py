@@ -13,10 +13,10 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
-from ehs_pso_tuner.bag_io import read_episode, typestore
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.twin import run_twin
-from ehs_pso_tuner.twin_bag import write_twin_bag
+from ehs_episodes.bag_io import read_episode, typestore
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_bag import write_twin_bag
 
 
 def main() -> None:

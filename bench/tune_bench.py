@@ -14,8 +14,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from ehs_episodes.graph import init_ros
 from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
-from ehs_pso_tuner.graph import init_ros
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import TuningSettings, run_session
 

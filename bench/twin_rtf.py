@@ -9,14 +9,14 @@ import argparse
 import statistics
 import time
 
+from ehs_common.model import ReducedModel
+from ehs_common.parameters import PlantParameters, SimulationSettings
 from ehs_controller.backstepping import BacksteppingController, Gains, Reference
 from ehs_controller.reference import ReferenceSignal
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.twin import run_twin
 from ehs_observer.measured import MeasuredStates
-from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim.simulator import PlantSimulator
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.twin import run_twin
 
 
 def per_call_us(fn, n: int = 20000) -> float:

@@ -7,13 +7,13 @@
   <maintainer email="ehs@example.org">EHS maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ehs_common</exec_depend>
   <exec_depend>ehs_interfaces</exec_depend>
-  <exec_depend>ehs_plant_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

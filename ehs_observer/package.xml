@@ -7,8 +7,8 @@
   <maintainer email="ehs@example.org">EHS maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ehs_common</exec_depend>
   <exec_depend>ehs_interfaces</exec_depend>
-  <exec_depend>ehs_plant_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

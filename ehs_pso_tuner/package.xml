@@ -3,20 +3,14 @@
 <package format="3">
   <name>ehs_pso_tuner</name>
   <version>0.1.0</version>
-  <description>Episode runner, bag recorder, metrics and (later) the PSO tuner.</description>
+  <description>Tuning: the particle-swarm optimiser, tuning sessions (log, resume, check) and the evaluators that score candidates in the twin or the graph. Keeps the recorder, composed_graph, loop_graph, sim_loop, bridge_loop executable names as aliases of ehs_episodes.</description>
   <maintainer email="ehs@example.org">EHS maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>ehs_interfaces</exec_depend>
-  <exec_depend>ehs_plant_sim</exec_depend>
+  <exec_depend>ehs_common</exec_depend>
   <exec_depend>ehs_controller</exec_depend>
-  <exec_depend>ehs_observer</exec_depend>
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>ehs_episodes</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -9,8 +9,8 @@ import rclpy
 from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
 from rclpy.executors import SingleThreadedExecutor
 
-from ehs_plant_sim import topics
-from ehs_plant_sim.ros_common import LATCHED_QOS, LOOP_QOS
+from ehs_common import topics
+from ehs_common.ros_shell import LATCHED_QOS, LOOP_QOS
 
 
 class ManualClock:

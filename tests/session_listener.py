@@ -8,8 +8,8 @@ import rclpy
 from ehs_interfaces.msg import Measurement, TuningEvaluation
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from ehs_plant_sim.ros_common import SpinThread
-from ehs_pso_tuner.replay import play_session
+from ehs_app.replay import play_session
+from ehs_common.ros_shell import SpinThread
 
 
 def replay_session(session: Path, namespace: str, expected_messages: int,

@@ -16,11 +16,11 @@ from rclpy.parameter import Parameter
 from rig_probe import ManualClock, rig_probe
 from rig_probe import spin_until as _spin_until
 
-from ehs_plant_sim import rig_protocol as rp
-from ehs_plant_sim.bridge_node import BridgeNode
-from ehs_plant_sim.parameters import ParameterError
-from ehs_plant_sim.rig_driver import UdpDriver
-from ehs_pso_tuner.node_parameters import ROS_BUILTIN, declared
+from ehs_common.parameters import ParameterError
+from ehs_episodes.node_parameters import ROS_BUILTIN, declared
+from ehs_rig import rig_protocol as rp
+from ehs_rig.bridge_node import BridgeNode
+from ehs_rig.rig_driver import UdpDriver
 
 KEY = b'a-shared-key-of-32-bytes-length!'
 

@@ -12,7 +12,7 @@ COMMANDS = ('episode', 'tune', 'score', 'report', 'replay', 'reestimate', 'repro
 
 
 def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', *args],
+    return subprocess.run([sys.executable, '-m', 'ehs_app.cli', *args],
                           capture_output=True, text=True, timeout=timeout)
 
 

@@ -8,18 +8,18 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ehs_controller.backstepping import BacksteppingController, Gains, Reference
-from ehs_controller.reference import ReferenceSignal
-from ehs_observer.differentiator import FilteredDerivative
-from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import (
+from ehs_common.metrics import episode_metrics
+from ehs_common.model import ReducedModel
+from ehs_common.parameters import (
     ParameterError,
     PlantParameters,
     SimulationSettings,
     parameter_file_text,
     replace_validated,
 )
-from ehs_pso_tuner.metrics import episode_metrics
+from ehs_controller.backstepping import BacksteppingController, Gains, Reference
+from ehs_controller.reference import ReferenceSignal
+from ehs_observer.differentiator import FilteredDerivative
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ReducedModel.from_parameters(PlantParameters())
@@ -193,7 +193,7 @@ def test_square_wave_metrics_use_the_step_at_t0() -> None:
 @pytest.mark.parametrize('kind', ['itae', 'iae', 'ise', 'itse'])
 def test_each_fitness_kind_against_its_closed_form(kind: str) -> None:
     """Error e(t) = a + b t over [0, T] on a fine grid: each integral against its closed form."""
-    from ehs_pso_tuner.metrics import episode_metrics
+    from ehs_common.metrics import episode_metrics
     a, b, T = 30.0, 20.0, 2.0
     t = np.linspace(0.0, T, 200_001)
     m = episode_metrics(t, 1000.0 - (a + b * t), np.full_like(t, 1000.0))
@@ -207,7 +207,7 @@ def test_each_fitness_kind_against_its_closed_form(kind: str) -> None:
 @pytest.mark.parametrize('kind', ['iae', 'ise', 'itse'])
 def test_a_session_tunes_on_the_fitness_it_is_given(kind: str, tmp_path) -> None:
     """Every logged fitness is that kind of figure of its episode's bag."""
-    from ehs_pso_tuner.bag_io import read_episode
+    from ehs_episodes.bag_io import read_episode
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
     from ehs_pso_tuner.session import TuningSettings, read_log, run_session

@@ -26,16 +26,16 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ehs_controller.backstepping import Gains
-from ehs_plant_sim import topics
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.fault_drills import (
+from ehs_app.fault_drills import (
     VICTIMS,
     device_zero_events,
     kill_mid_episode,
     start_realtime_graph,
 )
-from ehs_pso_tuner.graph import executable, free_udp_port
+from ehs_common import topics
+from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import executable, free_udp_port
 from ehs_pso_tuner.session import read_log
 
 # 500 Hz: a loaded 2-core CI machine keeps up with the realtime graph in separate processes
@@ -117,7 +117,7 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
          '--period-ms', '2'],
         stdout=device_log.open('wb'), stderr=subprocess.STDOUT, start_new_session=True)
     session = tmp_path / 'session'
-    args = [sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--particles', '2',
+    args = [sys.executable, '-m', 'ehs_app.cli', 'tune', '--particles', '2',
             '--iterations', '2', '--duration', '1.0', '--period', '0.002', '--mode', 'kalman',
             '--rig', 'bridge',
             '--device', f'127.0.0.1:{device_port}', '--key-file', str(key),
@@ -175,7 +175,7 @@ def test_a_killed_recorder_loses_at_most_50_ms_of_samples(ros, tmp_path: Path,
     counted by the samples' own stamps."""
     import numpy as np
 
-    from ehs_pso_tuner.fault_drills import kill_recorder_at
+    from ehs_app.fault_drills import kill_recorder_at
     spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, period_s=2e-3,
                        mode='kalman')
     procs, runner = start_realtime_graph('/reckill', spec, params_file=rig_params,

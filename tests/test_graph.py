@@ -13,9 +13,9 @@ import pytest
 import yaml
 
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import EpisodeRunner, GraphError, GraphProcesses
-from ehs_pso_tuner.twin import run_twin
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
+from ehs_episodes.twin import run_twin
 
 SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.5, noise=True, seed=7)
 
@@ -111,8 +111,8 @@ def test_bad_gains_are_refused_and_the_old_ones_stay(separate) -> None:
 def test_a_second_controller_stops_the_reset_naming_both(separate, tmp_path: Path) -> None:
     import subprocess
 
-    from ehs_plant_sim.outcomes import EpisodeEnd
-    from ehs_pso_tuner.graph import executable
+    from ehs_common.outcomes import EpisodeEnd
+    from ehs_episodes.graph import executable
     procs, runner = separate
     log = (tmp_path / 'second.log').open('wb')
     second = subprocess.Popen([executable('ehs_controller', 'controller'), '--ros-args', '-r',
@@ -155,7 +155,7 @@ def test_a_diverging_candidate_ends_the_same_way_in_the_graph_and_the_twin(separ
                                                                            tmp_path: Path) -> None:
     """Gains that make the Kalman observer diverge: the controller holds 0 V, and the episode
     ends there as a safe hold (a result of the gains), at the same sample in both."""
-    from ehs_plant_sim.outcomes import EpisodeEnd
+    from ehs_common.outcomes import EpisodeEnd
     spec = EpisodeSpec(gains=Gains(8732.4, 47.1, 43.3), duration_s=1.0, mode='kalman')
     twin = run_twin(spec)
     assert twin.end is EpisodeEnd.SAFE_HOLD and 0 < len(twin) < spec.samples
@@ -188,7 +188,7 @@ def test_a_parameter_file_that_changes_the_physics_gives_the_twin_the_same(ros,
     """Plant, observer and controller each read their own sections of one file (the plant
     softer and with a valve lag; the observer and the controller keep Table 1: model error),
     and the twin loaded from the same file follows the graph to the last bit."""
-    from ehs_pso_tuner.node_parameters import GraphRecords
+    from ehs_episodes.node_parameters import GraphRecords
     params = tmp_path / 'rig.yaml'
     params.write_text('/**/plant_sim:\n  ros__parameters:\n    bulk_modulus_pa: 0.5e9\n'
                       '    valve_lag: true\n    safety:\n      force_limit_n: 3700\n'

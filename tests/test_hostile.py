@@ -18,18 +18,18 @@ from hypothesis import strategies as st
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
+from ehs_common.parameters import PlantParameters, SimulationSettings, problems
 from ehs_controller.backstepping import Gains
 from ehs_controller.controller_node import ControllerNode
+from ehs_episodes.bag_io import BagError, read_episode
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_bag import write_twin_bag
 from ehs_observer.kalman import KalmanSettings
 from ehs_observer.observer_node import ObserverNode
-from ehs_plant_sim import rig_protocol as rp
-from ehs_plant_sim.parameters import PlantParameters, SimulationSettings, problems
 from ehs_plant_sim.plant_node import PlantNode
-from ehs_plant_sim.safety import SafetyLimits, Supervisor
-from ehs_pso_tuner.bag_io import BagError, read_episode
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.twin import run_twin
-from ehs_pso_tuner.twin_bag import write_twin_bag
+from ehs_rig import rig_protocol as rp
+from ehs_rig.safety import SafetyLimits, Supervisor
 
 KEY = b'k' * 32
 PEER = ('127.0.0.1', 4000)
@@ -193,9 +193,9 @@ def test_bag_readers_raise_bag_errors_only(long_bag: Path, tmp_path_factory, cut
 
 
 def test_a_cut_bag_is_read_by_score_replay_and_report(long_bag: Path, tmp_path: Path) -> None:
+    from ehs_app.report import write_report
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.report import write_report
     from ehs_pso_tuner.session import TuningSettings, read_log, run_session
     session = tmp_path / 'session'
     settings_ = TuningSettings(duration_s=2.0, mode='kalman', backend='twin', twin_bags=True,
@@ -204,14 +204,14 @@ def test_a_cut_bag_is_read_by_score_replay_and_report(long_bag: Path, tmp_path: 
     best = min(read_log(session), key=lambda e: e.fitness)
     mcap = next((session / best.bag).glob('*.mcap'))
     mcap.write_bytes(mcap.read_bytes()[:int(mcap.stat().st_size * 0.9)])  # a killed recorder
-    cli = [sys.executable, '-m', 'ehs_pso_tuner.cli']
+    cli = [sys.executable, '-m', 'ehs_app.cli']
     score = subprocess.run([*cli, 'score', str(session / best.bag)], capture_output=True,
                            text=True, timeout=120)
     assert score.returncode == 0 and 'cut short' in score.stdout, score.stdout + score.stderr
     rescore = subprocess.run([*cli, 'score', str(session)], capture_output=True, text=True,
                              timeout=120)
     assert 'cut short' in rescore.stdout and rescore.returncode == 1  # fewer samples now
-    from ehs_pso_tuner.replay import BagPlayer
+    from ehs_app.replay import BagPlayer
     ctx = Context()
     rclpy.init(context=ctx)
     try:

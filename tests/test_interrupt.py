@@ -34,7 +34,7 @@ def _start(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, dict[str, str]
     domain = str((int(os.environ['ROS_DOMAIN_ID']) + 31) % 90 + 10)
     env = {**os.environ, 'ROS_DOMAIN_ID': domain}
     log = tmp_path / 'out.log'
-    proc = subprocess.Popen([sys.executable, '-m', 'ehs_pso_tuner.cli', *args], env=env,
+    proc = subprocess.Popen([sys.executable, '-m', 'ehs_app.cli', *args], env=env,
                             stdout=log.open('wb'), stderr=subprocess.STDOUT,
                             start_new_session=True)  # its own group, as a shell job
     return proc, env, log

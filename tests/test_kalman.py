@@ -6,11 +6,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ehs_common.parameters import ParameterError, PlantParameters
 from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.twin import run_twin
 from ehs_observer.kalman import KalmanSettings, KalmanStates, _detectable, design
-from ehs_plant_sim.parameters import ParameterError, PlantParameters
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.twin import run_twin
 
 P = PlantParameters()
 

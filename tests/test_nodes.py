@@ -13,12 +13,12 @@ from rclpy.parameter import Parameter
 from rig_probe import rig_probe
 from rig_probe import spin_until as _spin_until
 
+from ehs_common import topics
+from ehs_common.parameters import ParameterError
+from ehs_common.ros_shell import LOOP_QOS
 from ehs_controller.controller_node import ControllerNode
 from ehs_observer.observer_node import ObserverNode
-from ehs_plant_sim import topics
-from ehs_plant_sim.parameters import ParameterError
 from ehs_plant_sim.plant_node import PlantNode
-from ehs_plant_sim.ros_common import LOOP_QOS
 
 
 @pytest.fixture

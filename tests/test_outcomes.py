@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from ehs_interfaces.msg import EpisodeStatus
 
-from ehs_plant_sim.outcomes import EpisodeEnd, end_of_fault
+from ehs_common.outcomes import EpisodeEnd, end_of_fault
 
 
 def test_the_message_constants_are_the_enum() -> None:

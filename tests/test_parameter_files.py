@@ -8,11 +8,9 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
+from ehs_common import topics
 from ehs_controller.controller_node import ControllerNode
-from ehs_observer.observer_node import ObserverNode
-from ehs_plant_sim import topics
-from ehs_plant_sim.plant_node import PlantNode
-from ehs_pso_tuner.node_parameters import (
+from ehs_episodes.node_parameters import (
     NODE_RECORDS,
     ROS_BUILTIN,
     GraphRecords,
@@ -23,7 +21,9 @@ from ehs_pso_tuner.node_parameters import (
     read_parameter_file,
     values_for,
 )
-from ehs_pso_tuner.recorder_node import RecorderNode
+from ehs_episodes.recorder_node import RecorderNode
+from ehs_observer.observer_node import ObserverNode
+from ehs_plant_sim.plant_node import PlantNode
 
 
 def _file(tmp_path: Path, text: str) -> Path:

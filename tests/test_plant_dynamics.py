@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from ehs_common.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim.dynamics import rest_state
-from ehs_plant_sim.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim.simulator import PlantSimulator
 
 P = PlantParameters()

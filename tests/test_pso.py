@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehs_plant_sim.parameters import ParameterError
+from ehs_common.parameters import ParameterError
 from ehs_pso_tuner.pso import ParticleSwarm, PsoSettings, minimise
 
 

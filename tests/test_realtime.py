@@ -8,9 +8,9 @@ import pytest
 import yaml
 
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.graph import run_graph_episode
-from ehs_pso_tuner.twin import run_twin
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import run_graph_episode
+from ehs_episodes.twin import run_twin
 
 # 500 Hz, watchdogs of 100 periods, and the loop's processes under SCHED_FIFO: as a rig runs
 # it. Under normal scheduling, with another process keeping a core busy, the same loop misses
@@ -58,8 +58,8 @@ def test_ten_bridge_episodes_complete_under_a_flood_at_the_bridge_port(
     import subprocess
     import sys
 
-    from ehs_pso_tuner.fault_drills import Flood, udp_no_ports
-    from ehs_pso_tuner.graph import EpisodeRunner, GraphProcesses, free_udp_port
+    from ehs_app.fault_drills import Flood, udp_no_ports
+    from ehs_episodes.graph import EpisodeRunner, GraphProcesses, free_udp_port
     spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, period_s=2e-3, mode='kalman',
                        reference='sine:1000:300:2', noise=True)
     port = free_udp_port()

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 import yaml
 
+from ehs_app.reestimate import reestimate
+from ehs_app.replay import BagPlayer
 from ehs_controller.backstepping import Gains
-from ehs_pso_tuner.bag_io import BagError, read_episode
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.reestimate import reestimate
-from ehs_pso_tuner.replay import BagPlayer
-from ehs_pso_tuner.twin import run_twin
-from ehs_pso_tuner.twin_bag import write_twin_bag
+from ehs_episodes.bag_io import BagError, read_episode
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_bag import write_twin_bag
 
 SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.3, noise=True, seed=4,
                    mode='kalman')
@@ -49,8 +49,8 @@ def test_replay_into_the_observer_reproduces_the_recorded_estimates(ros, kalman_
 def test_reestimate_in_measured_mode_on_a_bag_without_ground_truth(ros, tmp_path: Path) -> None:
     """A bag as a bridge records it (no ground truth): the new estimates are compared with the
     recorded states, and measured mode with the episode's own settings gives them back."""
-    from ehs_plant_sim import topics
-    from ehs_pso_tuner.bag_io import EpisodeBagWriter, bag_topic, stream_records
+    from ehs_common import topics
+    from ehs_episodes.bag_io import EpisodeBagWriter, bag_topic, stream_records
     spec = dataclasses.replace(SPEC, mode='measured')
     full = tmp_path / 'full'
     write_twin_bag(run_twin(spec), full, spec)
@@ -74,7 +74,7 @@ def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
     from ehs_interfaces.msg import Measurement
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from ehs_plant_sim.ros_common import SpinThread
+    from ehs_common.ros_shell import SpinThread
 
     player = BagPlayer(kalman_bag, topics=['/ehs/measurement'], rate=2.0, namespace='/pace')
     listener = rclpy.create_node('pace_listener', namespace='/pace')
@@ -218,7 +218,7 @@ def test_a_twin_session_replays_episode_by_episode(ros, tmp_path: Path) -> None:
                                          pso=PsoSettings(particles=2, iterations=2, seed=5)),
                 TwinEvaluator)
     check_session_replay(session, '/replay_twin_session')
-    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'replay', str(session),
+    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'replay', str(session),
                           '--rate', '50', '--namespace', '/replay_cli'],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and 'replayed 4 episodes' in out.stdout, out.stdout + out.stderr

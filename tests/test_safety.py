@@ -9,14 +9,14 @@ from pathlib import Path
 
 import pytest
 
+from ehs_common.parameters import ParameterError, validated
 from ehs_controller.backstepping import Gains
-from ehs_plant_sim import rig_protocol as rp
-from ehs_plant_sim.parameters import ParameterError, validated
-from ehs_plant_sim.safety import SafetyLimits, Supervisor
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.twin import run_twin
 from ehs_plant_sim.sim_device import Impairments, SimulatedDevice
-from ehs_pso_tuner.episode import EpisodeSpec
-from ehs_pso_tuner.node_parameters import GraphRecords
-from ehs_pso_tuner.twin import run_twin
+from ehs_rig import rig_protocol as rp
+from ehs_rig.safety import SafetyLimits, Supervisor
 
 KEY = b'0123456789abcdef0123456789abcdef'
 PEER = ('127.0.0.1', 40000)

@@ -36,7 +36,7 @@ def twin_reference(tmp_path_factory) -> Path:
 def test_twin_session_log_and_bag(twin_reference: Path) -> None:
     from rosbags.highlevel import AnyReader
 
-    from ehs_pso_tuner.bag_io import typestore
+    from ehs_episodes.bag_io import typestore
     entries = read_log(twin_reference)
     assert len(entries) == 6
     assert [e.best_fitness for e in entries] == list(np.minimum.accumulate(
@@ -62,7 +62,7 @@ def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: P
         for key, (gains, fitness) in ref.items():
             assert got[key][0] == gains
             assert got[key][1] == pytest.approx(fitness, rel=1e-9, abs=1e-9)
-    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(serial)],
+    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'score', str(serial)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and '6 re-scored' in out.stdout, out.stdout + out.stderr
     from test_replay import check_session_replay
@@ -126,11 +126,11 @@ def test_score_exits_1_on_a_tampered_session(bagged_twin_session: Path, tmp_path
     import shutil
     session = tmp_path / 'tampered'
     shutil.copytree(bagged_twin_session, session)
-    ok = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(session)],
+    ok = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'score', str(session)],
                         capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0 and '0 problems' in ok.stdout, ok.stdout + ok.stderr
     _tamper(session, 'fitness and bag')
-    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'score', str(session)],
+    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'score', str(session)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 1 and 'no bag, but' in out.stdout, out.stdout + out.stderr
 
@@ -138,7 +138,7 @@ def test_score_exits_1_on_a_tampered_session(bagged_twin_session: Path, tmp_path
 def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: Path) -> None:
     """Kill the tuner (and with it its graph) in the middle of an episode, resume, compare."""
     session = tmp_path / 'killed'
-    args = [sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--particles', '3',
+    args = [sys.executable, '-m', 'ehs_app.cli', 'tune', '--particles', '3',
             '--iterations', '2', '--duration', '0.3', '--mode', 'kalman', '--seed', '2',
             '--pso-seed', '11', '--session', str(session)]
     env = {**os.environ, 'ROS_DOMAIN_ID': str((int(os.environ['ROS_DOMAIN_ID']) + 7) % 90 + 10)}
@@ -161,7 +161,7 @@ def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: P
             proc.kill()
     before = read_log(session)
     assert 2 <= len(before) < 6
-    out = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--resume',
+    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'tune', '--resume',
                           str(session)], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     after = read_log(session)
@@ -231,7 +231,7 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     args = ['--twin', '--particles', '5', '--iterations', '6', '--duration', '0.2',
             '--mode', 'kalman', '--pso-seed', '3']
     whole = tmp_path / 'whole'
-    ref = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', *args,
+    ref = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'tune', *args,
                           '--session', str(whole)], capture_output=True, timeout=300)
     assert ref.returncode == 0, ref.stderr
     session = tmp_path / 'killed'
@@ -239,7 +239,7 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     for kill in range(3):
         cmd = ['tune', '--resume', str(session)] if kill else ['tune', *args, '--session',
                                                                 str(session)]
-        proc = subprocess.Popen([sys.executable, '-m', 'ehs_pso_tuner.cli', *cmd],
+        proc = subprocess.Popen([sys.executable, '-m', 'ehs_app.cli', *cmd],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         before = len(read_log(session)) if (session / 'evaluations.jsonl').exists() else 0
         target = before + rng.randint(1, 6)
@@ -253,7 +253,7 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
         proc.wait(10)
         text = (session / 'evaluations.jsonl').read_text()
         assert text.endswith('\n') and len(read_log(session)) == text.count('\n')
-    done = subprocess.run([sys.executable, '-m', 'ehs_pso_tuner.cli', 'tune', '--resume',
+    done = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'tune', '--resume',
                            str(session)], capture_output=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert _results(session) == _results(whole)

@@ -9,8 +9,8 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import ParameterError, positive, validated
+from ehs_common.model import ReducedModel
+from ehs_common.parameters import ParameterError, positive, validated
 
 
 @dataclass(frozen=True)

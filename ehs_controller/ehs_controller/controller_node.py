@@ -16,10 +16,10 @@ from ehs_interfaces.msg import State, ValveCommand
 from ehs_interfaces.srv import Reset
 from rclpy.node import Node
 
-from ehs_plant_sim import topics
-from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import PlantParameters
-from ehs_plant_sim.ros_common import (
+from ehs_common import topics
+from ehs_common.model import ReducedModel
+from ehs_common.parameters import PlantParameters
+from ehs_common.ros_shell import (
     LOOP_QOS,
     Diagnostics,
     RecordParameters,
@@ -28,10 +28,9 @@ from ehs_plant_sim.ros_common import (
     stamp_ns,
     unmatched_links,
 )
-
-from .backstepping import BacksteppingController, Gains
-from .options import ControllerOptions
-from .reference import ReferenceSignal
+from ehs_controller.backstepping import BacksteppingController, Gains
+from ehs_controller.options import ControllerOptions
+from ehs_controller.reference import ReferenceSignal
 
 
 class ControllerNode(Node):

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ehs_plant_sim.parameters import ParameterError, positive, setting
-
-from .reference import ReferenceSignal
+from ehs_common.parameters import ParameterError, positive, setting
+from ehs_controller.reference import ReferenceSignal
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ehs_plant_sim.parameters import ParameterError
-
-from .backstepping import Reference
+from ehs_common.parameters import ParameterError
+from ehs_controller.backstepping import Reference
 
 KINDS = ('step', 'square', 'sine', 'ramp')
 

@@ -2,7 +2,7 @@
 uint8 RUNNING=0
 uint8 COMPLETED=1
 uint8 FAILED=2
-# Why it ended (ehs_plant_sim.outcomes.EpisodeEnd has the same values).
+# Why it ended (ehs_common.outcomes.EpisodeEnd has the same values).
 uint8 END_COMPLETED=0      # ran its whole duration (or is still running)
 uint8 END_STROKE=1         # the piston left its stroke
 uint8 END_SAFETY_LIMIT=2   # force, a pressure, the force rate or the command beyond its limit

@@ -17,7 +17,7 @@ import math
 
 from scipy.signal import cont2discrete
 
-from ehs_plant_sim.parameters import ParameterError
+from ehs_common.parameters import ParameterError
 
 
 class FilteredDerivative:

@@ -29,10 +29,9 @@ import numpy as np
 import scipy.linalg as la
 from scipy.signal import cont2discrete
 
-from ehs_plant_sim.model import ReducedModel
-from ehs_plant_sim.parameters import ParameterError, PlantParameters, setting
-
-from .measured import StateEstimate
+from ehs_common.model import ReducedModel
+from ehs_common.parameters import ParameterError, PlantParameters, setting
+from ehs_observer.measured import StateEstimate
 
 LINEARISATIONS = ('exact', 'eq13')
 

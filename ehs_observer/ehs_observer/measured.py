@@ -9,9 +9,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Protocol
 
-from ehs_plant_sim.parameters import PlantParameters
-
-from .differentiator import FilteredDerivative
+from ehs_common.parameters import PlantParameters
+from ehs_observer.differentiator import FilteredDerivative
 
 # Readings beyond these are treated as sensor faults, not as states [N], [Pa].
 ABSURD_FORCE_N = 1.0e7

@@ -25,9 +25,9 @@ from ehs_interfaces.msg import Measurement, State, ValveCommand
 from ehs_interfaces.srv import Reset
 from rclpy.node import Node
 
-from ehs_plant_sim import topics
-from ehs_plant_sim.parameters import ParameterError, PlantParameters
-from ehs_plant_sim.ros_common import (
+from ehs_common import topics
+from ehs_common.parameters import ParameterError, PlantParameters
+from ehs_common.ros_shell import (
     LOOP_QOS,
     Diagnostics,
     RecordParameters,
@@ -36,11 +36,10 @@ from ehs_plant_sim.ros_common import (
     stamp_ns,
     unmatched_links,
 )
-
-from .kalman import KalmanSettings, KalmanStates
-from .measured import StateSource, reading_problem
-from .options import ObserverOptions
-from .sources import make_source
+from ehs_observer.kalman import KalmanSettings, KalmanStates
+from ehs_observer.measured import StateSource, reading_problem
+from ehs_observer.options import ObserverOptions
+from ehs_observer.sources import make_source
 
 
 class ObserverNode(Node):

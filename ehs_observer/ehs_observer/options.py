@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ehs_plant_sim.parameters import positive, setting
-
-from .sources import MODES
+from ehs_common.parameters import positive, setting
+from ehs_observer.sources import MODES
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,9 @@
 """Build the state source of a mode; the observer node and the twin both use this."""
 from __future__ import annotations
 
-from ehs_plant_sim.parameters import ParameterError, PlantParameters
-
-from .kalman import KalmanSettings, KalmanStates
-from .measured import MeasuredStates, StateSource
+from ehs_common.parameters import ParameterError, PlantParameters
+from ehs_observer.kalman import KalmanSettings, KalmanStates
+from ehs_observer.measured import MeasuredStates, StateSource
 
 MODES = ('measured', 'kalman')
 

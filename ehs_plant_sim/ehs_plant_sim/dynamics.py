@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .parameters import PlantParameters, SimulationSettings
+from ehs_common.parameters import PlantParameters, SimulationSettings
 
 # Indices into the packed coefficient vector handed to the compiled kernels.
 _BETA, _C, _A1, _A2, _V01, _V02, _M, _KV, _KS, _GAMMA, _PS, _PT, _DPR, _WV = range(14)

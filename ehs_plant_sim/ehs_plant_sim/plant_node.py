@@ -22,13 +22,13 @@ import time
 
 from ehs_interfaces.msg import EpisodeStatus, GroundTruth, ValveCommand
 
-from . import topics
-from .options import PlantNodeOptions
-from .outcomes import EpisodeEnd
-from .parameters import SimulationSettings
-from .rig_node import RigNode
-from .ros_common import LOOP_QOS, RecordParameters, run_nodes, set_stamp, unmatched_links
-from .simulator import PlantFault, PlantSimulator
+from ehs_common import topics
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.parameters import SimulationSettings
+from ehs_common.ros_shell import LOOP_QOS, RecordParameters, run_nodes, set_stamp, unmatched_links
+from ehs_plant_sim.options import PlantNodeOptions
+from ehs_plant_sim.simulator import PlantFault, PlantSimulator
+from ehs_rig.rig_node import RigNode
 
 
 class PlantNode(RigNode):

@@ -19,13 +19,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from . import rig_protocol as rp
-from .parameters import PlantParameters, SimulationSettings, validated
-from .scheduling import apply_process_priority
-from .simulator import PlantFault, PlantSimulator
+from ehs_common.parameters import PlantParameters, SimulationSettings, validated
+from ehs_common.scheduling import apply_process_priority
+from ehs_plant_sim.simulator import PlantFault, PlantSimulator
+from ehs_rig import rig_protocol as rp
 
-DEVICE_ADDRESS = ('127.0.0.1', 47111)
-BRIDGE_ADDRESS = ('127.0.0.1', 47110)
+DEVICE_ADDRESS, BRIDGE_ADDRESS = rp.DEVICE_ADDRESS, rp.BRIDGE_ADDRESS
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .dynamics import pack_coefficients, rest_state, rk4_advance
-from .parameters import PlantParameters, SimulationSettings, validated
+from ehs_common.parameters import PlantParameters, SimulationSettings, validated
+from ehs_plant_sim.dynamics import pack_coefficients, rest_state, rk4_advance
 
 
 class Sample(NamedTuple):

@@ -8,11 +8,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
-
-from .graph import EpisodeRunner, GraphError, GraphProcesses
-from .node_parameters import GraphRecords
-from .session import Candidate, Outcome, OutcomeKind, TuningSettings, fitness_of
-from .twin import run_twin
+from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.twin import run_twin
+from ehs_pso_tuner.session import Candidate, Outcome, OutcomeKind, TuningSettings, fitness_of
 
 MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets the penalty
 
@@ -33,8 +32,8 @@ class TwinEvaluator:
             data = run_twin(spec, self.records)
             bag = ''
             if self.settings.twin_bags:
-                from .bag_io import read_episode
-                from .twin_bag import write_twin_bag
+                from ehs_episodes.bag_io import read_episode
+                from ehs_episodes.twin_bag import write_twin_bag
                 path = session / c.bag_name
                 shutil.rmtree(path, ignore_errors=True)
                 write_twin_bag(data, path, spec)

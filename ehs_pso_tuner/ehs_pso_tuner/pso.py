@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ehs_plant_sim.parameters import ParameterError
+from ehs_common.parameters import ParameterError
 
 PBEST_MODES = ('personal', 'iteration')
 

@@ -40,12 +40,11 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from ehs_common.metrics import FITNESS_KINDS
+from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
-from ehs_plant_sim.parameters import ParameterError
-
-from .episode import EpisodeData, EpisodeSpec
-from .metrics import FITNESS_KINDS
-from .pso import ParticleSwarm, PsoSettings
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_pso_tuner.pso import ParticleSwarm, PsoSettings
 
 SETTINGS_FILE = 'settings.json'
 LOG_FILE = 'evaluations.jsonl'
@@ -395,7 +394,7 @@ def write_session_bag(session: Path, settings: TuningSettings) -> Path:
     """(Re)write log/ from evaluations.jsonl: one TuningEvaluation per evaluation + settings."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from .bag_io import typestore
+    from ehs_episodes.bag_io import typestore
 
     entries = read_log(session)
     out = session / 'log'

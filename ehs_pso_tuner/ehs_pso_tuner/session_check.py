@@ -19,9 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ehs_controller.backstepping import Gains
-
-from .bag_io import BagError, episode_options, read_episode, typestore
-from .session import (
+from ehs_episodes.bag_io import BagError, episode_options, read_episode, typestore
+from ehs_pso_tuner.session import (
     EVALUATION_TOPIC,
     SETTINGS_FILE,
     LogEntry,

@@ -1,0 +1,377 @@
+"""Episode bags: rosbag2 directories (metadata.yaml + one .mcap file, ros2msg schemas).
+
+Written by the recorder node with the ``mcap`` writer (small chunks: a killed recorder loses
+little); read back here with ``rosbags`` (or, cut short, mcap's stream reader) into
+:class:`~ehs_episodes.episode.EpisodeData`. No rclpy import: bags can be scored anywhere.
+"""
+from __future__ import annotations
+
+import json
+import os
+import struct
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+from ehs_common import topics
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.parameters import setting
+from ehs_episodes.episode import EpisodeData
+
+
+class BagError(RuntimeError):
+    """A bag is missing, unreadable or lacks what an episode needs; the message says which."""
+
+
+def _msg_dir() -> Path:
+    """Where ehs_interfaces' .msg files are: the installed share, else the source tree."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('ehs_interfaces')) / 'msg'
+    except Exception:  # noqa: BLE001 (no ament index: fall back to the checkout)
+        return Path(__file__).resolve().parents[2] / 'ehs_interfaces' / 'msg'
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Typestore:
+    """Jazzy's standard types plus ehs_interfaces, registered from the .msg text."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    add: dict = {}
+    for path in sorted(_msg_dir().glob('*.msg')):
+        add.update(get_types_from_msg(path.read_text(), f'ehs_interfaces/msg/{path.stem}'))
+    ts.register(add)
+    return ts
+
+
+def bag_topic(name: str) -> str:
+    """The name a graph topic is stored under in a bag (absolute, no namespace)."""
+    return '/' + name
+
+
+def cdr_stamp_ns(data: bytes | memoryview) -> int:
+    """Stamp of a serialized message whose first field is a Header or a Time [ns].
+
+    Every topic the project records starts with one (std_msgs/Header, rosgraph_msgs/Clock,
+    diagnostic_msgs/DiagnosticArray), so the recorder can stamp bags in simulated time without
+    deserializing: after the 4-byte CDR encapsulation come int32 sec and uint32 nanosec.
+    """
+    fmt = '<iI' if data[1] == 1 else '>iI'
+    sec, nsec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+# The QoS each topic is published with (ehs_common.ros_shell), as recorded in the bag so
+# that a player can offer it again (a test compares these with the nodes' profiles).
+_LOOP_QOS = Qos(QosHistory.KEEP_LAST, 500, QosReliability.RELIABLE, QosDurability.VOLATILE,
+                *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC, QosTime(0, 0), False)
+_LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
+                   QosDurability.TRANSIENT_LOCAL, *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC,
+                   QosTime(0, 0), False)
+_DIAGNOSTICS_QOS = _LOOP_QOS._replace(depth=10)
+TOPIC_QOS = {name: _LOOP_QOS for name in topics.TOPIC_TYPES} | {
+    topics.EPISODE_STATUS: _LATCHED_QOS, topics.DIAGNOSTICS: _DIAGNOSTICS_QOS}
+
+# A recorder killed mid-episode loses what is not yet in a finished chunk, plus what it had
+# received and not yet written. At 1 kHz the loop's topics take ~0.8 kB a sample, so 4 KiB
+# chunks hold ~5 ms of samples (the target: lose at most 50 ms; 16 KiB chunks lost up to
+# 98 ms in bench/recorder_kill.py, the recorder's backlog on top of the chunk); the file is
+# unbuffered, so each finished chunk is in the OS at once.
+CHUNK_BYTES = 4 * 1024
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """The recorder node's parameters."""
+
+    chunk_size_bytes: int = setting(CHUNK_BYTES, 'MCAP chunk size [bytes]: a killed recorder '
+                                    'loses at most the chunk being filled (4 KiB: ~5 ms of '
+                                    'samples at 1 kHz)', 1024, 64 * 2**20)
+
+
+class _UnbufferedFile:
+    """A file whose every write reaches the OS at once (a SIGKILL loses none of it).
+
+    Not an ``io.RawIOBase``: the mcap writer wraps those in a buffer of its own, which it
+    neither flushes per chunk nor at the end.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, 'wb', buffering=0)  # noqa: SIM115 (closed in close())
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            view = view[self._f.write(view):]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing is held here."""
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class EpisodeBagWriter:
+    """A rosbag2 directory with one MCAP file (ros2msg schemas, CDR) for the graph's topics.
+
+    Written with the ``mcap`` writer in chunks of ``chunk_bytes``; ``episode`` (the episode's
+    options, gains included) goes into the file as an MCAP metadata record at the start, so
+    that even a bag cut short says what it recorded. ``metadata.yaml`` is written on close.
+    """
+
+    def __init__(self, path: str | os.PathLike, namespace: str = '',
+                 episode: dict | None = None, chunk_bytes: int = CHUNK_BYTES) -> None:
+        from mcap.writer import CompressionType, Writer
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{self.path} exists already; choose a new bag directory')
+        self.path.mkdir(parents=True)
+        self._file_name = f'{self.path.name}_0.mcap'
+        self._file = _UnbufferedFile(self.path / self._file_name)
+        self._mcap = Writer(self._file, chunk_size=chunk_bytes,
+                            compression=CompressionType.NONE)
+        self._mcap.start(profile='ros2', library='ehs')
+        self.custom_data = {'ehs.namespace': namespace or '/'}
+        if episode is not None:
+            self.custom_data['ehs.episode'] = json.dumps(episode)
+        self._mcap.add_metadata('ehs', self.custom_data)
+        ts = typestore()
+        self.connections: dict[str, int] = {}
+        self._meta = []
+        for name, msgtype in topics.TOPIC_TYPES.items():
+            msgdef, _ = ts.generate_msgdef(msgtype, ros_version=2)
+            schema = self._mcap.register_schema(name=msgtype, encoding='ros2msg',
+                                                data=msgdef.encode())
+            qos = dump_qos_v9([TOPIC_QOS[name]])
+            self.connections[name] = self._mcap.register_channel(
+                topic=bag_topic(name), message_encoding='cdr', schema_id=schema,
+                metadata={'offered_qos_profiles': yaml.safe_dump(qos)})
+            self._meta.append((name, msgtype, qos, ts.hash_rihs01(msgtype)))
+        self.counts = dict.fromkeys(topics.TOPIC_TYPES, 0)
+        self._t_min, self._t_max = 2**63 - 1, 0
+
+    def write(self, topic: str, data: bytes | memoryview, stamp_ns: int | None = None) -> None:
+        """Write one serialized message of a graph topic, stamped from its header by default."""
+        t = cdr_stamp_ns(data) if stamp_ns is None else stamp_ns
+        self._mcap.add_message(self.connections[topic], t, bytes(data), t)
+        self.counts[topic] += 1
+        self._t_min, self._t_max = min(self._t_min, t), max(self._t_max, t)
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary, index) and write metadata.yaml."""
+        self._mcap.finish()
+        self._file.close()
+        total = sum(self.counts.values())
+        start = self._t_min if total else 0
+        duration = max(0, self._t_max - self._t_min) if total else 0
+        info = {
+            'version': 9, 'storage_identifier': 'mcap',
+            'relative_file_paths': [self._file_name],
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': total,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': bag_topic(name), 'type': msgtype,
+                                    'serialization_format': 'cdr',
+                                    'offered_qos_profiles': qos,
+                                    'type_description_hash': rihs01},
+                 'message_count': self.counts[name]}
+                for name, msgtype, qos, rihs01 in self._meta],
+            'compression_format': '', 'compression_mode': '',
+            'files': [{'path': self._file_name, 'starting_time': {
+                'nanoseconds_since_epoch': start}, 'duration': {'nanoseconds': duration},
+                'message_count': total}],
+            'custom_data': self.custom_data, 'ros_distro': 'jazzy'}
+        tmp = self.path / 'metadata.yaml.tmp'
+        tmp.write_text(yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False))
+        tmp.replace(self.path / 'metadata.yaml')
+
+
+def episode_options(path: str | os.PathLike) -> dict | None:
+    """The episode options a bag was recorded with (``ehs.episode``), or None.
+
+    From metadata.yaml, else from the MCAP metadata record (a bag cut short has no
+    metadata.yaml).
+    """
+    path = Path(path)
+    meta = path / 'metadata.yaml'
+    if meta.is_file():
+        info = yaml.safe_load(meta.read_text()).get('rosbag2_bagfile_information', {})
+        text = (info.get('custom_data') or {}).get('ehs.episode')
+        return json.loads(text) if text else None
+    from mcap.records import Metadata
+    from mcap.stream_reader import StreamReader
+    for f in sorted(path.glob('*.mcap')):
+        with f.open('rb') as stream:
+            try:
+                for rec in StreamReader(stream, skip_magic=False).records:
+                    if isinstance(rec, Metadata) and 'ehs.episode' in rec.metadata:
+                        return json.loads(rec.metadata['ehs.episode'])
+            except Exception:  # noqa: BLE001 (a torn file ends the walk)
+                return None
+    return None
+
+
+# Fields read per topic, into EpisodeData columns.
+_COLUMNS = {
+    topics.MEASUREMENT: (('force_n', 'force_n'), ('p1_pa', 'p1_pa'), ('p2_pa', 'p2_pa')),
+    topics.STATE: (('x1_n', 'x1_force_n'), ('x2_n_per_s', 'x2_force_rate_n_per_s'),
+                   ('x3_n', 'x3_net_force_n')),
+    topics.REFERENCE: (('reference_n', 'force_n'),),
+    topics.VALVE_COMMAND: (('voltage_v', 'voltage_v'),),
+    topics.GROUND_TRUTH: (('true_force_n', 'x1_force_n'),
+                          ('true_x2_n_per_s', 'x2_force_rate_n_per_s'),
+                          ('true_x3_n', 'x3_net_force_n')),
+}
+
+
+def _messages_rosbags(path: Path, wanted: dict[str, str]):  # noqa: ANN202 (generator)
+    """(graph topic, message) of a complete bag, through rosbags and the bag's own index."""
+    with AnyReader([path], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for conn, _ts, raw in reader.messages(connections=conns):
+            yield wanted[conn.topic], reader.deserialize(raw, conn.msgtype)
+
+
+def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
+    """(topic, msgtype, log time [ns], CDR bytes) of every message, in file order.
+
+    For a bag cut short (no summary, a torn last chunk): mcap's stream reader walks the
+    records, every message before the tear comes out, and a note says the bag was cut short.
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    files = sorted(Path(path).glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path} holds no .mcap file')
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    with files[0].open('rb') as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    topic, msgtype = channels[rec.channel_id]
+                    yield topic, msgtype, rec.log_time, rec.data
+        except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
+            notes.append(f'the bag was cut short ({type(exc).__name__}): read what it holds '
+                         'up to its last complete chunk')
+
+
+def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
+    """(graph topic, message) of a bag cut short, through :func:`stream_records`."""
+    ts = typestore()
+    for topic, msgtype, _t, data in stream_records(path, notes):
+        if topic in wanted:
+            yield wanted[topic], ts.deserialize_cdr(data, msgtype)
+
+
+def _end_code(value: int) -> EpisodeEnd:
+    try:
+        return EpisodeEnd(value)
+    except ValueError:
+        raise BagError(f'episode status with an unknown end code {value}') from None
+
+
+def read_episode(path: str | os.PathLike) -> EpisodeData:
+    """Read an episode bag into per-sample arrays (first message per sample index wins).
+
+    Raises :class:`BagError` if the path is not a readable bag or lacks the measurement or
+    reference topic; other missing samples stay NaN and are listed in ``notes``. A bag whose
+    writer was killed (no index at the end) is read up to its last complete chunk.
+    """
+    path = Path(path)
+    if not (path / 'metadata.yaml').is_file() and not list(path.glob('*.mcap')):
+        raise BagError(f'{path} is not a rosbag2 directory (no metadata.yaml)')
+    rows: dict[str, dict[int, tuple]] = {t: {} for t in _COLUMNS}
+    stamps: dict[int, int] = {}
+    notes: list[str] = []
+    wanted = {bag_topic(t): t for t in (*_COLUMNS, topics.EPISODE_STATUS)}
+    ended: list = []  # the episode's final status, if the bag has one
+
+    def collect(messages) -> None:  # noqa: ANN001
+        for name, msg in messages:
+            if name == topics.EPISODE_STATUS:
+                if msg.status != 0:  # RUNNING
+                    ended[:] = [msg]
+                continue
+            k = int(msg.sample)
+            if k in rows[name]:
+                continue  # a retransmitted sample
+            rows[name][k] = tuple(getattr(msg, f) for _c, f in _COLUMNS[name])
+            if name == topics.MEASUREMENT:
+                stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    error: Exception | None = BagError('no metadata.yaml')
+    if (path / 'metadata.yaml').is_file():
+        try:
+            collect(_messages_rosbags(path, wanted))
+            error = None
+        except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds; fall back below)
+            error = exc
+            for r in rows.values():
+                r.clear()
+            stamps.clear()
+            ended.clear()
+    if error is not None:  # no index (a killed writer) or no metadata: stream the file
+        try:
+            collect(_messages_streamed(path, wanted, notes))
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(f'cannot read {path}: {error}; streaming it failed too: '
+                           f'{exc}') from error
+        if not rows[topics.MEASUREMENT]:
+            raise BagError(f'cannot read {path}: {error}') from error
+    for need in (topics.MEASUREMENT, topics.REFERENCE):
+        if not rows[need]:
+            raise BagError(f'{path} has no {bag_topic(need)} messages')
+    n = max(rows[topics.MEASUREMENT]) + 1
+    data = EpisodeData.empty(n)
+    data.notes.extend(notes)
+    if ended:
+        data.end = _end_code(ended[0].end)
+        if not data.end.ok:
+            data.notes.append(f'episode ended early ({data.end.name}): {ended[0].reason}')
+    t0 = stamps.get(0, min(stamps.values()))
+    for k, s in stamps.items():
+        data.t_s[k] = (s - t0) * 1e-9
+    for name, cols in _COLUMNS.items():
+        got = rows[name]
+        for k, vals in got.items():
+            if k < n:
+                for (col, _f), v in zip(cols, vals, strict=True):
+                    getattr(data, col)[k] = v
+        missing = n - len([k for k in got if k < n])
+        if missing:
+            data.notes.append(f'{bag_topic(name)}: {missing} of {n} samples missing')
+    # Samples without a measurement cannot be scored; keep the complete prefix.
+    ok = ~(np.isnan(data.t_s) | np.isnan(data.force_n) | np.isnan(data.reference_n))
+    if not ok.all():
+        last = int(np.argmin(ok))
+        data = data.head(last)
+        data.notes.append(f'scored the first {last} complete samples')
+    return data

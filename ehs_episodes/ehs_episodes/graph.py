@@ -1,0 +1,634 @@
+"""Start the ROS graph as processes and drive episodes through it.
+
+Deployments: ``separate`` (one process per node, as ``ros2 run`` starts them; how a rig runs),
+``composed`` (all nodes in one process under the events executor) and ``loop`` (observer and
+controller in one process: two process hops per sample, for the realtime loop). Either way the
+same node classes, topics and bags. The rig is the simulator (``lockstep`` or ``realtime``) or
+the hardware bridge in front of a device on the UDP protocol (``rig='bridge'``: a simulated
+device process, or an external one). :class:`EpisodeRunner` is a node of its own in the
+calling process: it waits for discovery, sets gains through the controller's parameter
+service, resets the nodes, records the episode and waits for the plant to say it is over.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ehs_interfaces.msg import EpisodeStatus
+from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from ehs_common import topics
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.ros_shell import LATCHED_QOS
+from ehs_episodes.bag_io import read_episode
+from ehs_episodes.dds_shm import clean_dead_segments
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_episodes.node_parameters import dump_sections, load_checked
+
+NODES = {  # node name -> (package, executable)
+    topics.PLANT_NODE: ('ehs_plant_sim', 'plant_sim'),
+    topics.OBSERVER_NODE: ('ehs_observer', 'observer'),
+    topics.CONTROLLER_NODE: ('ehs_controller', 'controller'),
+    topics.RECORDER_NODE: ('ehs_episodes', 'recorder'),
+}
+
+
+# separate: one process per node (as ros2 run starts them); composed: every node in one;
+# loop: observer and controller in one process, the rig and the recorder in their own;
+# rig_loop: the rig, observer and controller in one process, the recorder in its own.
+DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop')
+RIGS = ('sim', 'bridge')
+
+
+class GraphError(RuntimeError):
+    """The graph could not run the episode; the message names the node or link at fault.
+
+    ``end``: the rig ended the episode (its code; ``end.candidate_caused`` says whether the
+    gains did it); None when the graph itself failed (a node died, a service timed out).
+    ``fault_latched``: the rig refuses to go on until an operator clears its safety fault.
+    """
+
+    def __init__(self, message: str, end: EpisodeEnd | None = None,
+                 fault_latched: bool = False) -> None:
+        super().__init__(message)
+        self.end = end
+        self.fault_latched = fault_latched
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGKILL when the process that started it dies (Linux).
+
+    A tuner killed with SIGKILL must not leave its graph running: a resumed session would
+    find a second plant on the same topics.
+    """
+    import ctypes
+    pr_set_pdeathsig = 1
+    ctypes.CDLL('libc.so.6', use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
+def executable(package: str, name: str) -> str:
+    """Path of a node executable through the ament index, as ``ros2 run`` finds it."""
+    path = Path(get_package_prefix(package)) / 'lib' / package / name
+    if not os.access(path, os.X_OK):
+        raise GraphError(f'no executable {name} in package {package} ({path})')
+    return str(path)
+
+
+def shared_params_file() -> str:
+    """The Table 1 parameter file every node loads."""
+    return str(Path(get_package_share_directory('ehs_plant_sim')) / 'config' / 'ehs_params.yaml')
+
+
+def episode_params(spec: EpisodeSpec, plant_node: str = topics.PLANT_NODE) -> dict:
+    """``ros__parameters`` for the graph's nodes that carry this episode's options."""
+    g = spec.gains
+    return {
+        '/**': {'ros__parameters': {'period_s': spec.period_s}},
+        f'/**/{plant_node}': {'ros__parameters': {'noise': spec.noise, 'seed': spec.seed}},
+        f'/**/{topics.OBSERVER_NODE}': {'ros__parameters': {
+            'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)}},
+        f'/**/{topics.CONTROLLER_NODE}': {'ros__parameters': {
+            'k1': float(g.k1), 'k2': float(g.k2), 'k3': float(g.k3),
+            'reference': spec.reference}},
+    }
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nobody uses now."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class GraphProcesses:
+    """The node processes of one graph instance.
+
+    ``rig='bridge'`` starts the hardware bridge and, unless ``device`` (HOST:PORT of a rig's
+    I/O box, with its ``key_file``) is given, a simulated device process behind it (loopback
+    UDP, a fresh key in the log directory); ``clock_mode`` applies to the simulator.
+    ``params`` adds ``ros__parameters`` per node name; ``device_args`` go to ``sim_device``.
+    """
+
+    namespace: str = ''
+    deployment: str = 'separate'
+    rig: str = 'sim'
+    clock_mode: str = 'lockstep'
+    params: dict[str, dict] = field(default_factory=dict)
+    device_args: list[str] = field(default_factory=list)
+    rt_priority: int = 0  # SCHED_FIFO priority for the rig and loop processes (0: off)
+    device: str = ''      # HOST:PORT of an external device (bridge only)
+    key_file: str = ''    # its shared key
+    bridge_port: int = 0  # UDP port the bridge binds to (0: any free one; external: 47110)
+    params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    _argv: dict[str, list[str]] = field(default_factory=dict, repr=False)
+    log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
+
+    @property
+    def plant_node(self) -> str:
+        """Name of the node on the rig side of the contract."""
+        return topics.BRIDGE_NODE if self.rig == 'bridge' else topics.PLANT_NODE
+
+    @property
+    def realtime(self) -> bool:
+        """The rig runs on the wall clock (the bridge always does)."""
+        return self.rig == 'bridge' or self.clock_mode == 'realtime'
+
+    @property
+    def ground_truth(self) -> bool:
+        """Only a simulator knows the true states."""
+        return self.rig == 'sim'
+
+    def start(self, spec: EpisodeSpec) -> None:
+        """Start every node with the shared parameter file and this episode's options."""
+        if self.deployment not in DEPLOYMENTS:
+            raise GraphError(f'deployment must be one of {", ".join(DEPLOYMENTS)}, got '
+                             f'{self.deployment}')
+        if self.rig not in RIGS:
+            raise GraphError(f"rig must be 'sim' or 'bridge', got {self.rig}")
+        if self.rig == 'bridge' and self.deployment == 'composed':
+            raise GraphError('the bridge runs as its own process: use deployment separate or loop')
+        clean_dead_segments()
+        user_file = ''
+        if self.params_file:
+            # Checked before any process starts (a misspelled key is refused by name), and
+            # handed to the nodes as checked: ints for real-valued parameters made floats.
+            user_file = str(self.log_dir / 'user_params.yaml')
+            Path(user_file).write_text(dump_sections(load_checked(self.params_file,
+                                                                  self.namespace)))
+        values = episode_params(spec, self.plant_node)
+        plant = values[f'/**/{self.plant_node}']['ros__parameters']
+        units = dict(NODES)
+        if self.rig == 'bridge':
+            units.pop(topics.PLANT_NODE)
+            units = {topics.BRIDGE_NODE: ('ehs_rig', 'rig_bridge'), **units}
+            plant.update(self._external_device() if self.device else self._start_device(spec))
+        else:
+            plant['clock_mode'] = self.clock_mode
+        if self.realtime:
+            # The valve holds the latest command: the observer uses that one, never waits.
+            values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
+        if self.deployment == 'composed':
+            units = {'composed_graph': ('ehs_episodes', 'composed_graph')}
+        elif self.deployment == 'loop':
+            for node in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
+                units.pop(node)
+            units['loop_graph'] = ('ehs_episodes', 'loop_graph')
+        elif self.deployment == 'rig_loop':
+            units = {'rig_loop': ('ehs_episodes', f'{self.rig}_loop'),
+                     topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
+        for node, extra in self.params.items():
+            values.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'].update(
+                extra)
+        params = self.log_dir / 'episode_params.yaml'
+        params.write_text(yaml.safe_dump(values))
+        ros_args = ['--ros-args', '--params-file', shared_params_file(),
+                    '--params-file', str(params), '--log-level', 'warn']
+        if user_file:
+            ros_args[-2:-2] = ['--params-file', user_file]
+        if self.namespace:
+            ros_args += ['-r', f'__ns:={self.namespace}']
+        for name, (pkg, exe) in units.items():
+            self._spawn(name, [executable(pkg, exe), *ros_args])
+
+    def _spawn(self, name: str, argv: list[str]) -> None:
+        env = dict(os.environ)
+        if name == topics.RECORDER_NODE:
+            # Off a realtime loop's critical path under normal scheduling: yield the CPU to it.
+            # Not in lockstep (the loop waits for no one, and a recorder starved behind it
+            # loses its whole backlog when it dies: 700 ms of samples, with a core busy), nor
+            # under SCHED_FIFO (which no nice value competes with).
+            if self.realtime and not self.rt_priority:
+                env['EHS_NICE'] = '10'
+        elif self.rt_priority and name != 'composed_graph':
+            env['EHS_RT_PRIORITY'] = str(self.rt_priority)
+        log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
+        self._argv[name] = argv
+        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True, env=env,
+                                            preexec_fn=_die_with_parent)
+
+    def respawn(self, name: str) -> None:
+        """Start process ``name`` again, as it was started (after it died)."""
+        old = self.procs[name]
+        if old.poll() is None:
+            raise GraphError(f'{name} is still running (pid {old.pid})')
+        self._spawn(name, self._argv[name])
+
+    def _external_device(self) -> dict:
+        host, _, port = self.device.rpartition(':')
+        if not (host and port.isdigit() and self.key_file):
+            raise GraphError(f'device must be HOST:PORT with a key file, got {self.device!r}')
+        return {'key_file': self.key_file, 'device_host': host, 'device_port': int(port),
+                'bind_port': self.bridge_port or 47110}
+
+    def _start_device(self, spec: EpisodeSpec) -> dict:
+        """The simulated rig behind the bridge; returns the bridge's link parameters."""
+        key = self.log_dir / 'rig.key'
+        key.write_bytes(os.urandom(24).hex().encode())
+        key.chmod(0o600)
+        bridge_port, device_port = self.bridge_port or free_udp_port(), free_udp_port()
+        self._spawn('sim_device', [
+            executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
+            '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
+            '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
+            '--period-ms', repr(spec.period_s * 1e3),
+            *self.device_args])
+        return {'key_file': str(key), 'bind_port': bridge_port, 'device_port': device_port}
+
+    def dead(self) -> dict[str, int]:
+        """Processes that have exited, with their return codes."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def log_tail(self, name: str, lines: int = 8) -> str:
+        """The end of a process's output, for error messages."""
+        path = self.log_dir / f'{name}.log'
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:]) if path.exists() \
+            else ''
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGINT every process, then SIGKILL what is left after ``timeout_s``."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        clean_dead_segments()  # of those that had to be killed, and of any before them
+
+
+@dataclass
+class EpisodeResult:
+    """What one graph episode produced."""
+
+    bag: Path
+    data: EpisodeData
+    samples: int
+    wall_s: float        # whole episode: gains, resets, loop, closing and reading the bag [s]
+    loop_wall_s: float   # from the plant's start to its end of episode [s]
+    counts: dict[str, int]
+    rig: dict[str, str] = field(default_factory=dict)  # the rig's diagnostics at the end
+
+
+class EpisodeRunner(Node):
+    """Drives episodes on one running graph instance (namespace)."""
+
+    def __init__(self, processes: GraphProcesses | None = None, namespace: str = '',
+                 clear_faults: bool = True, watch_processes: bool = True) -> None:
+        super().__init__('episode_runner', namespace=namespace or '/')
+        self.processes = processes
+        # watch_processes=False: a dead node is left to the rig's own watchdogs (tests do this).
+        self._watch = watch_processes
+        self.plant_node = processes.plant_node if processes else topics.PLANT_NODE
+        self.ground_truth = processes.ground_truth if processes else True
+        # A simulated rig's latched safety fault is cleared before the next episode (logged);
+        # with clear_faults=False a latched fault stops the runner, for an operator to clear.
+        self.clear_faults = clear_faults
+        # The runner only waits on services and one status topic, so the plain executor is
+        # enough here (and its spin_once(timeout) is what the waits are built on).
+        self._executor = SingleThreadedExecutor()
+        self._executor.add_node(self)
+        self._set_params = {n: self.create_client(SetParametersAtomically,
+                                                  f'{n}/set_parameters_atomically')
+                            for n in (topics.CONTROLLER_NODE, topics.OBSERVER_NODE,
+                                      self.plant_node)}
+        self._plant_clear = self.create_client(Trigger, topics.PLANT_CLEAR_FAULT)
+        self._plant_abort = self.create_client(Trigger, topics.PLANT_ABORT)
+        self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
+        self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
+        self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
+        self._ctl_reset = self.create_client(Reset, topics.CONTROLLER_RESET)
+        self._rec_start = self.create_client(StartRecording, topics.RECORDER_START)
+        self._rec_stop = self.create_client(StopRecording, topics.RECORDER_STOP)
+        self._status: EpisodeStatus | None = None
+        self.create_subscription(EpisodeStatus, topics.EPISODE_STATUS, self._on_status,
+                                 LATCHED_QOS)
+        # The last diagnostics key/values of each node (by its short name), with a count.
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self._diag_count: dict[str, int] = {}
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 50)
+
+    def _on_status(self, msg: EpisodeStatus) -> None:
+        self._status = msg
+
+    @property
+    def status(self) -> EpisodeStatus | None:
+        """The rig's last episode status heard since the last start (None before any)."""
+        return self._status
+
+    def diagnostics_count(self, node: str) -> int:
+        """How many diagnostics messages came from ``node`` so far."""
+        return self._diag_count.get(node, 0)
+
+    def spin_once(self, timeout_s: float) -> None:
+        """Serve the runner's subscriptions for up to ``timeout_s``."""
+        self._executor.spin_once(timeout_sec=timeout_s)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            name = st.name.rsplit('/', 1)[-1]
+            if st.name.rsplit('/', 1)[0] != self.get_namespace().rstrip('/'):
+                continue
+            level = ord(st.level) if isinstance(st.level, bytes) else int(st.level)
+            self.diagnostics[name] = {'level': str(level),
+                                      'message': st.message,
+                                      **{kv.key: kv.value for kv in st.values}}
+            self._diag_count[name] = self._diag_count.get(name, 0) + 1
+
+    def _check_alive(self) -> None:
+        if self.processes is None or not self._watch:
+            return
+        dead = self.processes.dead()
+        if dead:
+            name, code = next(iter(dead.items()))
+            raise GraphError(f'node process {name} exited with code {code}:\n'
+                             f'{self.processes.log_tail(name)}')
+
+    def _spin_until(self, done, timeout_s: float, what: str) -> None:  # noqa: ANN001
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            self._check_alive()
+            if time.monotonic() > deadline:
+                raise GraphError(f'timed out after {timeout_s:g} s waiting for {what}')
+            self._executor.spin_once(timeout_sec=0.02)
+
+    def _call(self, client, request, timeout_s: float = 10.0):  # noqa: ANN001, ANN202
+        future = client.call_async(request)
+        self._spin_until(future.done, timeout_s, f'an answer from {client.srv_name}')
+        return future.result()
+
+    def wait_ready(self, timeout_s: float = 60.0) -> None:
+        """Wait until every service answers and every loop link is matched (discovery).
+
+        A service counts as ready once it has answered a harmless probe request: the server
+        being discovered is not enough, since its reply can still be lost while the reply
+        path is being matched.
+        """
+        deadline = time.monotonic() + timeout_s
+        # Every probe is refused without effect, so that one delivered late is harmless.
+        nan = float('nan')
+        probes = [*((c, SetParametersAtomically.Request()) for c in self._set_params.values()),
+                  (self._plant_reset, Reset.Request(initial_force_n=nan)),
+                  (self._obs_reset, Reset.Request(initial_force_n=nan)),
+                  (self._ctl_reset, Reset.Request(initial_force_n=nan)),
+                  (self._plant_start, StartEpisode.Request(duration_s=0.0)),
+                  (self._rec_start, StartRecording.Request(bag_path='')),
+                  (self._rec_stop, StopRecording.Request(expected_samples=2**63, force=False))]
+        for client, request in probes:
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise GraphError(f'timed out after {timeout_s:g} s waiting for '
+                                     f'{client.srv_name} to answer')
+                self._spin_until(lambda c=client: c.service_is_ready(), left,
+                                 f'the service {client.srv_name}')
+                future = client.call_async(request)
+                try:
+                    self._spin_until(future.done, min(1.0, left), client.srv_name)
+                    break
+                except GraphError:
+                    self._check_alive()
+                    client.remove_pending_request(future)
+        # Each loop topic needs its consumer in the loop and the recorder.
+        links = {topics.MEASUREMENT: 2, topics.STATE: 2, topics.VALVE_COMMAND: 2,
+                 topics.REFERENCE: 1}
+        if self.ground_truth:
+            links[topics.GROUND_TRUTH] = 1
+        self._spin_until(lambda: all(self.count_subscribers(t) >= n and self.count_publishers(t)
+                                     >= 1 for t, n in links.items()),
+                         max(0.1, deadline - time.monotonic()), 'the loop topics to be matched')
+        if self.count_publishers(topics.MEASUREMENT) > 1:
+            name = self.resolve_topic_name(topics.MEASUREMENT)
+            raise GraphError(f'more than one plant publishes {name}'
+                             ': another graph runs in this ROS domain and namespace; use another '
+                             '--namespace or ROS_DOMAIN_ID')
+
+    def set_parameters(self, node: str, values: dict[str, float | bool | int | str],
+                       what: str) -> None:
+        """Set parameters of one node as one atomic change; raise with the node's reason."""
+        req = SetParametersAtomically.Request()
+        req.parameters = [Parameter(name=n, value=_parameter_value(v)) for n, v in values.items()]
+        res = self._call(self._set_params[node], req).result
+        if not res.successful:
+            raise GraphError(f'{node} refused {what}: {res.reason}')
+
+    def set_gains(self, k1: float, k2: float, k3: float) -> None:
+        """Set the controller's gains as one atomic parameter change; raise with its reason."""
+        self.set_parameters(topics.CONTROLLER_NODE, {'k1': float(k1), 'k2': float(k2),
+                                                      'k3': float(k3)},
+                            f'gains ({k1:g}, {k2:g}, {k3:g})')
+
+    def configure(self, spec: EpisodeSpec) -> None:
+        """Apply an episode's runtime options to the running nodes (the period is fixed)."""
+        g = spec.gains
+        self.set_parameters(topics.CONTROLLER_NODE, {'k1': float(g.k1), 'k2': float(g.k2),
+                                                      'k3': float(g.k3),
+                                                      'reference': spec.reference},
+                            f'gains ({g.k1:g}, {g.k2:g}, {g.k3:g}) / reference {spec.reference}')
+        self.set_parameters(topics.OBSERVER_NODE, {
+            'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)},
+            f'mode {spec.mode}')
+        self.set_parameters(self.plant_node, {'noise': spec.noise, 'seed': int(spec.seed)},
+                            'noise/seed')
+
+    def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
+                    timeout_s: float | None = None,
+                    on_started: Callable[[int], None] | None = None) -> EpisodeResult:
+        """One episode: gains, resets, record, run, stop recording, read the bag back.
+
+        ``on_started(samples)`` is called once the plant has accepted the start.
+        """
+        t_start = time.monotonic()
+        self.configure(spec)
+        reset = Reset.Request(initial_force_n=initial_force_n, expect_recorder=True)
+        self._reset_plant(reset)
+        for client in (self._obs_reset, self._ctl_reset):
+            self._call_until_ready(client, reset, 'reset')
+        self._call_until_ready(self._rec_start, StartRecording.Request(
+            bag_path=str(bag), ground_truth=self.ground_truth,
+            episode_json=json.dumps(spec.as_dict())), 'start recording')
+        self._status = None
+        diag_seen = self._diag_count.get(self.plant_node, 0)
+        start = self._call(self._plant_start, StartEpisode.Request(duration_s=spec.duration_s))
+        if not start.success:
+            self._stop_recording(0, force=True)
+            raise GraphError(f'plant refused to start: {start.message}')
+        n = start.samples
+        t_loop = time.monotonic()
+        if on_started is not None:
+            on_started(n)
+        limit = timeout_s if timeout_s is not None else 60.0 + n * 0.05
+        try:
+            self._spin_until(lambda: self._status is not None and
+                             self._status.status != EpisodeStatus.RUNNING, limit,
+                             'the plant to end the episode')
+        except GraphError:
+            self.abort()  # a node died or the loop stalled: valve to 0 V before anything else
+            raise
+        status = self._status
+        loop_wall = time.monotonic() - t_loop
+        # The rig publishes its diagnostics (latency, faults, link counters) as it ends.
+        try:
+            # The one it publishes as the episode ends, not a periodic one from its middle.
+            self._spin_until(lambda: self._diag_count.get(self.plant_node, 0) > diag_seen and
+                             self.diagnostics[self.plant_node].get('running') == 'False', 2.0,
+                             f'diagnostics from {self.plant_node}')
+        except GraphError:
+            pass  # diagnostics are best effort; the episode's outcome is the status
+        rig = dict(self.diagnostics.get(self.plant_node, {}))
+        counts = self._stop_recording(n, force=False)
+        if status.status == EpisodeStatus.FAILED:
+            raise GraphError(self._explain(status, counts), end=EpisodeEnd(status.end))
+        data = read_episode(bag)
+        return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts, rig)
+
+    def abort(self, timeout_s: float = 1.0) -> bool:
+        """Ask the rig to end the episode and hold 0 V; False if it did not answer in time."""
+        future = self._plant_abort.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            self._executor.spin_once(timeout_sec=0.005)
+        if not future.done():
+            self._plant_abort.remove_pending_request(future)
+            return False
+        return True
+
+    def _reset_plant(self, request: Reset.Request) -> None:
+        """Reset the rig; one that refuses for a latched fault is cleared first (simulation),
+        or the runner stops (a real rig: an operator's call)."""
+        res = self._call(self._plant_reset, request)
+        if res.success:
+            return
+        if res.fault_latched:
+            if not self.clear_faults:
+                raise GraphError(f'{self.plant_node}: {res.message}', fault_latched=True)
+            cleared = self._call(self._plant_clear, Trigger.Request())
+            self.get_logger().warning(f'{self.plant_node}: safety fault {cleared.message}')
+        elif not res.not_ready:
+            raise GraphError(f'{self._plant_reset.srv_name} refused to reset: {res.message}')
+        self._call_until_ready(self._plant_reset, request, 'reset')
+
+    def _call_until_ready(self, client, request, what: str, timeout_s: float = 30.0):  # noqa: ANN001, ANN202
+        """Call until the node stops answering not_ready (its links are matched)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            res = self._call(client, request)
+            if res.success:
+                return res
+            if not res.not_ready or time.monotonic() > deadline:
+                raise GraphError(f'{client.srv_name} refused to {what}: {res.message}')
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def _stop_recording(self, n: int, force: bool, wait_s: float = 10.0) -> dict[str, int]:
+        deadline = time.monotonic() + wait_s
+        while True:
+            late = force or time.monotonic() > deadline
+            res = self._call(self._rec_stop, StopRecording.Request(expected_samples=n,
+                                                                   force=late))
+            if res.success:
+                return dict(zip(res.topics, res.counts, strict=True))
+            if late:
+                raise GraphError(f'recorder could not close the bag: {res.message}')
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def _explain(self, status: EpisodeStatus, counts: dict[str, int]) -> str:
+        """Say why: a safe hold with the observer's word for it; a silence with the node
+        that fell silent, from process states and what the recorder heard."""
+        reason = status.reason
+        end = EpisodeEnd(status.end)
+        if end is EpisodeEnd.SAFE_HOLD:
+            obs = self.diagnostics.get(topics.OBSERVER_NODE, {})
+            if obs.get('level') == str(ord(DiagnosticStatus.ERROR)):
+                return f'episode failed: {reason}: {topics.OBSERVER_NODE}: {obs["message"]}'
+            return f'episode failed: {reason}'
+        if end is not EpisodeEnd.WATCHDOG:
+            return f'episode failed: {reason}'
+        if self.processes is not None and (dead := self.processes.dead()):
+            who = ', '.join(f'{n} (exit code {c})' for n, c in dead.items())
+            return f'episode failed: {reason}; silent node: {who} exited'
+        m, s = counts.get(topics.MEASUREMENT, 0), counts.get(topics.STATE, 0)
+        v = counts.get(topics.VALVE_COMMAND, 0)
+        ns = self.get_namespace().rstrip('/')
+        heard = f'recorded {m} measurements, {s} states, {v} valve commands'
+        if s < m or v < s:
+            who = topics.OBSERVER_NODE if s < m else topics.CONTROLLER_NODE
+            return f'episode failed: {reason}; silent node: {ns}/{who} ({heard})'
+        # Every sample that went out was answered: the rig side stopped sending samples
+        # (a simulator or a device that fell silent), or its answers came too late.
+        late = ''
+        rig = self.diagnostics.get(self.plant_node, {})
+        if rig.get('latency_p50_ms'):
+            late = (f'; loop latency p50 {rig["latency_p50_ms"]} ms, p99 '
+                    f'{rig.get("latency_p99_ms")} ms, {rig.get("late", "0")} late packets')
+        return (f'episode failed: {reason}; no node fell behind ({heard}): the rig '
+                f'{ns}/{self.plant_node} stopped getting fresh samples or answers in time{late}')
+
+    def close(self) -> None:
+        """Destroy the runner node."""
+        self._executor.remove_node(self)
+        self.destroy_node()
+
+
+def _parameter_value(v: float | bool | int | str) -> ParameterValue:
+    if isinstance(v, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
+    if isinstance(v, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
+    if isinstance(v, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+    return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=v)
+
+
+def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
+                      ready_timeout_s: float = 90.0, **graph) -> EpisodeResult:
+    """Start a graph, run one episode into ``bag``, stop the graph (rclpy must be initialised).
+
+    ``graph`` are :class:`GraphProcesses` options (deployment, rig, clock_mode, ...).
+    """
+    procs = GraphProcesses(namespace=namespace, **graph)
+    runner = None
+    try:
+        procs.start(spec)
+        runner = EpisodeRunner(procs, namespace, clear_faults=not procs.device)
+        runner.wait_ready(ready_timeout_s)
+        return runner.run_episode(spec, bag)
+    finally:
+        if runner is not None:
+            runner.close()
+        procs.stop()
+
+
+def init_ros() -> None:
+    """rclpy.init() once, with DDS discovery kept on this machine unless the user chose.
+
+    rclpy's own SIGINT handler is left out: it shuts the context down under the running
+    code, which then dies with ExternalShutdownException before it can stop its graph.
+    Without it Ctrl-C is a KeyboardInterrupt, the ``finally`` blocks stop the node
+    processes with the context still valid, and the command says so in one line.
+    """
+    from rclpy.signals import SignalHandlerOptions
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if not rclpy.ok():
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

@@ -1,0 +1,124 @@
+"""The bridge's view of a rig's I/O: a small driver interface, and its UDP implementation.
+
+A driver delivers fresh measurements and takes valve commands; everything about the wire
+(addresses, authentication, ordering, staleness) stays behind it. The bridge node needs only
+:class:`RigDriver`; :class:`UdpDriver` speaks :mod:`.rig_protocol`. No rclpy.
+"""
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Callable
+from typing import NamedTuple, Protocol
+
+from ehs_rig import rig_protocol as rp
+
+
+class RigSample(NamedTuple):
+    """One fresh measurement from the rig (SI units)."""
+
+    device_sample: int   # the device's own sample counter (echoed in the command)
+    force_n: float
+    p1_pa: float
+    p2_pa: float
+    valve_v: float       # what the valve holds, as the device reports it [V]
+    device_watchdog: bool  # the device holds 0 V: no command came in time
+    reset_done: bool     # first sample after a reset request
+    fresh: bool = True   # False: authentic and in order but too old to forward (late)
+
+
+class RigDriver(Protocol):
+    """What the bridge needs from a rig's I/O."""
+
+    def receive(self, timeout_s: float) -> RigSample | None:
+        """The next authentic in-order measurement (``fresh`` False when too old to forward),
+        or None after ``timeout_s`` or a dropped packet."""
+
+    def command(self, voltage_v: float, device_sample: int, safe_hold: bool = False) -> None:
+        """Send a valve command answering ``device_sample`` (0 V with safe_hold: a fault)."""
+
+    def reset(self, initial_force_n: float) -> None:
+        """Ask the rig to come to rest at a force (a simulated one does; a real one may home)."""
+
+    def counters(self) -> dict[str, int]:
+        """Link statistics for diagnostics."""
+
+    def close(self) -> None:
+        """Release the I/O (the device's watchdog then holds the valve)."""
+
+
+class UdpDriver:
+    """:class:`RigDriver` over the authenticated UDP protocol of :mod:`.rig_protocol`.
+
+    Binds to exactly ``bind`` (the wildcard address is refused) and is connected to
+    ``device``: the kernel delivers packets from that address only. Measurements older than
+    ``max_age_s`` are dropped as stale. ``clock_ns`` stamps what is sent and dates what
+    arrives (monotonic [ns]; tests inject their own).
+    """
+
+    RECEIVE_BUFFER_BYTES = 1 << 20  # ~1 s of the device's packets at 1 kHz, with overhead
+
+    def __init__(self, key: bytes, bind: tuple[str, int], device: tuple[str, int],
+                 max_age_s: float, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self._clock_ns = clock_ns
+        self.device = rp.check_endpoint(*device, 'device')
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.RECEIVE_BUFFER_BYTES)
+            self._sock.bind(rp.check_endpoint(*bind, 'bind'))
+            # Connected to the device: the kernel drops datagrams from any other address
+            # before they take buffer space or a moment of this process (a flood of 60 KB
+            # datagrams at the port filled the default buffer and starved the loop).
+            self._sock.connect(self.device)
+        except OSError:
+            self._sock.close()
+            raise
+        self._filter = rp.PacketFilter(key, self.device, max_age_s=max_age_s)
+        self._sender = rp.Sender(key)
+        self.sent = 0
+
+    @property
+    def link(self) -> rp.LinkCounters:
+        """What the receiver saw from the device."""
+        return self._filter.counters
+
+    def receive(self, timeout_s: float) -> RigSample | None:
+        """See :class:`RigDriver`; raises OSError once closed."""
+        self._sock.settimeout(timeout_s)
+        try:
+            data, source = self._sock.recvfrom(2048)
+        except (TimeoutError, socket.timeout):
+            return None
+        except ConnectionRefusedError:
+            return None  # ICMP: nobody listens at the device's address yet (or any more)
+        self._filter.last_late = None
+        p = self._filter.accept(data, source, self._clock_ns())
+        fresh = p is not None
+        p = p or self._filter.last_late
+        if p is None or p.kind != rp.MEASUREMENT:
+            return None
+        return RigSample(p.ref, p.a, p.b, p.c, p.d, bool(p.flags & rp.DEVICE_WATCHDOG),
+                         bool(p.flags & rp.RESET_DONE), fresh)
+
+    def _send(self, kind: int, ref: int, a: float, flags: int = 0) -> None:
+        try:
+            self._sock.send(self._sender.packet(kind, self._clock_ns(), ref, a, flags=flags))
+            self.sent += 1
+        except OSError:
+            pass  # closed, or nobody listens: the device's watchdog holds the valve
+
+    def command(self, voltage_v: float, device_sample: int, safe_hold: bool = False) -> None:
+        """See :class:`RigDriver`."""
+        self._send(rp.COMMAND, device_sample, voltage_v, rp.SAFE_HOLD if safe_hold else 0)
+
+    def reset(self, initial_force_n: float) -> None:
+        """See :class:`RigDriver`."""
+        self._send(rp.RESET, 0, initial_force_n)
+
+    def counters(self) -> dict[str, int]:
+        """See :class:`RigDriver`."""
+        return {**self.link.__dict__, 'packets_sent': self.sent}
+
+    def close(self) -> None:
+        """See :class:`RigDriver`."""
+        self._sock.close()

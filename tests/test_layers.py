@@ -1,0 +1,128 @@
+"""The package layout: imports point only down the layers, never across, and the cores are ROS-free.
+
+Read from the source (``ast``), not by importing it, so a wrong import fails here even when no
+other test reaches it.
+"""
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.pure
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Lower layers first; a package may import its own modules and any package of a lower layer.
+LAYERS: dict[str, int] = {
+    'ehs_interfaces': 0,   # messages and services
+    'ehs_common': 1,       # parameter records, topics, reduced model, outcomes, ROS shell helpers
+    'ehs_controller': 2,   # the control law and its node
+    'ehs_observer': 2,     # the state sources and their node
+    'ehs_rig': 2,          # supervisor, driver interface, UDP protocol, rig node base, bridge
+    'ehs_plant_sim': 3,    # the simulated plant (a rig node with a simulator for a driver)
+    'ehs_episodes': 4,     # graph bring-up, episode runner, recorder, bags, the twin
+    'ehs_pso_tuner': 5,    # optimisers, sessions, evaluators
+    'ehs_app': 6,          # the CLI and the workflows: report, reproduce, replay, drills
+}
+
+# The pure cores: no rclpy, directly or through the ehs modules they import.
+ROS_FREE = [
+    'ehs_common.parameters', 'ehs_common.topics', 'ehs_common.model', 'ehs_common.outcomes',
+    'ehs_common.metrics', 'ehs_common.scheduling',
+    'ehs_controller.backstepping', 'ehs_controller.reference', 'ehs_controller.options',
+    'ehs_controller.core',
+    'ehs_observer.kalman', 'ehs_observer.measured', 'ehs_observer.differentiator',
+    'ehs_observer.sources', 'ehs_observer.options',
+    'ehs_rig.safety', 'ehs_rig.rig_protocol', 'ehs_rig.rig_driver', 'ehs_rig.options',
+    'ehs_plant_sim.dynamics', 'ehs_plant_sim.simulator', 'ehs_plant_sim.options',
+    'ehs_episodes.episode', 'ehs_episodes.twin', 'ehs_episodes.node_parameters',
+    'ehs_pso_tuner.pso', 'ehs_pso_tuner.session',
+]
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in sorted(ROOT.glob('ehs_*/ehs_*/**/*.py')):
+        pkg_dir = path.relative_to(ROOT).parts[1]
+        rel = path.relative_to(ROOT / path.relative_to(ROOT).parts[0]).with_suffix('')
+        parts = list(rel.parts)
+        if parts[-1] == '__init__':
+            parts.pop()
+        assert parts[0] == pkg_dir
+        out['.'.join(parts)] = path
+    return out
+
+
+def _imports(module: str, path: Path, top_level_only: bool = False) -> set[str]:
+    """Absolute names of the modules ``module`` imports (relative imports resolved)."""
+    tree = ast.parse(path.read_text())
+    nodes = tree.body if top_level_only else list(ast.walk(tree))
+    package = module if path.name == '__init__.py' else module.rpartition('.')[0]
+    found = set()
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split('.')
+                base = base[:len(base) - (node.level - 1)]
+                name = '.'.join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ''
+            found.add(name)
+            found.update(f'{name}.{a.name}' for a in node.names)
+    return found
+
+
+MODULES = _modules()
+
+
+def test_every_package_has_a_layer() -> None:
+    packages = {p.name for p in ROOT.glob('ehs_*') if (p / 'package.xml').exists()}
+    assert packages == set(LAYERS), 'give every package a layer in LAYERS (and the README)'
+
+
+@pytest.mark.parametrize('module', sorted(MODULES))
+def test_imports_point_down_the_layers(module: str) -> None:
+    own = module.split('.')[0]
+    wrong = sorted({
+        name for name in _imports(module, MODULES[module])
+        if (pkg := name.split('.')[0]) in LAYERS and pkg != own
+        and LAYERS[pkg] >= LAYERS[own]})
+    assert not wrong, (f'{module} (layer {LAYERS[own]}) imports {wrong}: up or across the '
+                       f'layers {LAYERS}')
+
+
+@pytest.mark.parametrize('package', sorted(p for p in LAYERS if p != 'ehs_interfaces'))
+def test_package_xml_declares_what_the_code_imports(package: str) -> None:
+    xml = (ROOT / package / 'package.xml').read_text()
+    declared = set(re.findall(r'<exec_depend>(ehs_\w+)</exec_depend>', xml))
+    used = {name.split('.')[0] for module, path in MODULES.items()
+            if module.split('.')[0] == package for name in _imports(module, path)}
+    missing = sorted((used & set(LAYERS)) - declared - {package})
+    assert not missing, f'{package}/package.xml lacks exec_depend on {missing}'
+
+
+@pytest.mark.parametrize('module', ROS_FREE)
+def test_the_cores_import_no_rclpy(module: str) -> None:
+    assert module in MODULES, f'{module} is gone: update ROS_FREE'
+    seen, todo = set(), [module]
+    while todo:
+        current = todo.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        for name in _imports(current, MODULES[current], top_level_only=True):
+            assert not name.startswith('rclpy'), f'{module} imports rclpy through {current}'
+            todo.extend(n for n in (name, name.rpartition('.')[0]) if n in MODULES)
+
+
+def test_the_layer_test_catches_an_upward_import(tmp_path: Path) -> None:
+    """The checker itself: an import of the CLI from the controller is found."""
+    bad = tmp_path / 'x.py'
+    bad.write_text('from ehs_app.cli import main\nfrom .backstepping import Gains\n')
+    names = _imports('ehs_controller.x', bad)
+    assert 'ehs_app.cli' in names and 'ehs_controller.backstepping' in names

@@ -14,10 +14,13 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import init_ros
+from ehs_episodes.graph_options import GraphOptions
+from ehs_observer.sources import MODES
 from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import TuningSettings, run_session
+from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
 
 FULL = 5 * 250
 
@@ -25,12 +28,13 @@ FULL = 5 * 250
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--iterations', type=int, default=12)
-    ap.add_argument('--mode', default='measured', choices=('measured', 'kalman'))
+    ap.add_argument('--mode', default='measured', choices=MODES)
     a = ap.parse_args()
-    base = TuningSettings(duration_s=2.0, mode=a.mode)
+    base = TuningSettings(episode=EpisodeSpec(duration_s=2.0, mode=a.mode))
     with tempfile.TemporaryDirectory(prefix='ehs-tune-bench-') as tmp:
         t0 = time.perf_counter()
-        r = run_session(Path(tmp) / 'twin', replace(base, backend='twin'), TwinEvaluator)
+        r = run_session(Path(tmp) / 'twin', replace(base, backend=BackendOptions(kind='twin')),
+                        TwinEvaluator)
         wall = time.perf_counter() - t0
         print(f'twin      5 x 250 of 2 s: {wall:6.1f} s wall (target <= 30 s), '
               f'{r.evaluations / wall * 60:7.0f} episodes/min, best {r.best_fitness:.3f}',
@@ -39,8 +43,10 @@ def main() -> None:
         short = PsoSettings(iterations=a.iterations)
         for label, settings in (
                 ('separate', replace(base, pso=short)),
-                ('composed', replace(base, pso=short, deployment='composed')),
-                ('separate, --workers 2', replace(base, pso=short, workers=2))):
+                ('composed', replace(base, pso=short, backend=BackendOptions(
+                    graph=GraphOptions(deployment='composed')))),
+                ('separate, --workers 2', replace(base, pso=short,
+                                                  backend=BackendOptions(workers=2)))):
             t0 = time.perf_counter()
             r = run_session(Path(tmp) / label.replace(' ', '_'), settings, GraphEvaluator)
             wall = time.perf_counter() - t0

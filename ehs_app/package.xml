@@ -11,6 +11,7 @@
   <exec_depend>ehs_rig</exec_depend>
   <exec_depend>ehs_controller</exec_depend>
   <exec_depend>ehs_observer</exec_depend>
+  <exec_depend>ehs_plant_sim</exec_depend>
   <exec_depend>ehs_episodes</exec_depend>
   <exec_depend>ehs_pso_tuner</exec_depend>
   <exec_depend>ehs_interfaces</exec_depend>

@@ -22,3 +22,25 @@ def ros():
     rclpy.init()
     yield
     rclpy.try_shutdown()
+
+
+# Test tiers (pytest.ini): a test marked with one keeps it; a module below has one for all its
+# tests; elsewhere a test that takes the ``ros`` or ``nodes`` fixture gets its module's ROS tier
+# (``node`` unless listed) and every other test is ``pure``.
+TIERS = ('pure', 'node', 'graph')
+WHOLE_MODULE_TIER = {'test_cli': 'graph', 'test_faults': 'graph', 'test_graph': 'graph',
+                     'test_interrupt': 'graph', 'test_realtime': 'graph', 'test_bridge': 'node',
+                     'test_nodes': 'node'}
+ROS_TIER = {'test_replay': 'graph', 'test_tuning': 'graph'}  # their ROS tests start processes
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if any(item.get_closest_marker(t) for t in TIERS):
+            continue
+        module = item.module.__name__.rpartition('.')[2]  # type: ignore[attr-defined]
+        tier = WHOLE_MODULE_TIER.get(module)
+        if tier is None:
+            uses_ros = {'ros', 'nodes'} & set(getattr(item, 'fixturenames', ()))
+            tier = ROS_TIER.get(module, 'node') if uses_ros else 'pure'
+        item.add_marker(getattr(pytest.mark, tier))

@@ -19,6 +19,7 @@ from ehs_common.parameters import (
 )
 from ehs_controller.backstepping import BacksteppingController, Gains, Reference
 from ehs_controller.reference import ReferenceSignal
+from ehs_episodes.episode import EpisodeSpec
 from ehs_observer.differentiator import FilteredDerivative
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,9 +211,10 @@ def test_a_session_tunes_on_the_fitness_it_is_given(kind: str, tmp_path) -> None
     from ehs_episodes.bag_io import read_episode
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import TuningSettings, read_log, run_session
-    settings = TuningSettings(duration_s=0.2, mode='kalman', fitness=kind, twin_bags=True,
-                              backend='twin', pso=PsoSettings(particles=2, iterations=1))
+    from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+    settings = TuningSettings(episode=EpisodeSpec(duration_s=0.2, mode='kalman'), fitness=kind,
+                              backend=BackendOptions(kind='twin', twin_bags=True),
+                              pso=PsoSettings(particles=2, iterations=1))
     run_session(tmp_path / 's', settings, TwinEvaluator)
     for e in read_log(tmp_path / 's'):
         metrics = read_episode(tmp_path / 's' / e.bag).metrics()

@@ -134,7 +134,7 @@ def test_validation_of_any_value_never_raises(data) -> None:
                        st.booleans()))
 def test_refused_parameters_are_never_applied(nodes, name, value) -> None:
     _, ctl, _ = nodes
-    before = ctl.law.gains, ctl.reference.spec
+    before = ctl.step.law.gains, ctl.step.reference.spec
     try:
         result = ctl.set_parameters([Parameter(name, value=value)])[0]
     except Exception as exc:  # noqa: BLE001 (rclpy refuses a wrong type by raising)
@@ -142,8 +142,8 @@ def test_refused_parameters_are_never_applied(nodes, name, value) -> None:
             'range' in str(exc).lower(), exc
         result = None
     if result is None or not result.successful:
-        assert (ctl.law.gains, ctl.reference.spec) == before
-    for g in dataclasses.astuple(ctl.law.gains):
+        assert (ctl.step.law.gains, ctl.step.reference.spec) == before
+    for g in dataclasses.astuple(ctl.step.law.gains):
         assert math.isfinite(g) and g > 0
     ctl.set_parameters([Parameter('k1', value=2000.0), Parameter('k2', value=500.0),
                         Parameter('k3', value=100.0), Parameter('reference', value='step:1000')])
@@ -192,13 +192,15 @@ def test_bag_readers_raise_bag_errors_only(long_bag: Path, tmp_path_factory, cut
     assert 0 < len(data) <= 2001 and all(math.isfinite(v) for v in data.force_n)
 
 
+@pytest.mark.graph
 def test_a_cut_bag_is_read_by_score_replay_and_report(long_bag: Path, tmp_path: Path) -> None:
     from ehs_app.report import write_report
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import TuningSettings, read_log, run_session
+    from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
     session = tmp_path / 'session'
-    settings_ = TuningSettings(duration_s=2.0, mode='kalman', backend='twin', twin_bags=True,
+    settings_ = TuningSettings(episode=EpisodeSpec(duration_s=2.0, mode='kalman'),
+                               backend=BackendOptions(kind='twin', twin_bags=True),
                                pso=PsoSettings(particles=2, iterations=1, seed=3))
     run_session(session, settings_, TwinEvaluator)
     best = min(read_log(session), key=lambda e: e.fitness)

@@ -33,7 +33,7 @@ ROS_FREE = [
     'ehs_common.parameters', 'ehs_common.topics', 'ehs_common.model', 'ehs_common.outcomes',
     'ehs_common.metrics', 'ehs_common.scheduling',
     'ehs_controller.backstepping', 'ehs_controller.reference', 'ehs_controller.options',
-    'ehs_controller.core',
+    'ehs_controller.command_step', 'ehs_observer.state_step',
     'ehs_observer.kalman', 'ehs_observer.measured', 'ehs_observer.differentiator',
     'ehs_observer.sources', 'ehs_observer.options',
     'ehs_rig.safety', 'ehs_rig.rig_protocol', 'ehs_rig.rig_driver', 'ehs_rig.options',

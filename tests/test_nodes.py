@@ -47,10 +47,10 @@ def test_runtime_parameter_changes_are_validated(context) -> None:
         res = node.set_parameters_atomically([Parameter('k1', value=3000.0),
                                               Parameter('k2', value=0.0)])
         assert not res.successful and 'k2 must be > 0' in res.reason
-        assert node.law.gains.k1 == 2000.0  # nothing of the refused set applied
+        assert node.step.law.gains.k1 == 2000.0  # nothing of the refused set applied
         assert node.set_parameters_atomically([Parameter('k1', value=3000.0),
                                                Parameter('k2', value=10.0)]).successful
-        assert (node.law.gains.k1, node.law.gains.k2) == (3000.0, 10.0)
+        assert (node.step.law.gains.k1, node.step.law.gains.k2) == (3000.0, 10.0)
         bad = node.set_parameters([Parameter('reference', value='pulse:3')])[0]
         assert not bad.successful and 'reference kind' in bad.reason
         ro = node.set_parameters([Parameter('piston_mass_kg', value=6.0)])[0]
@@ -128,7 +128,7 @@ def test_bad_measurements_are_not_passed_on(context, bad: float) -> None:
         assert states[1].valid is False
         assert states[1].x1_force_n == 0.0
         assert cmds[1].voltage_v == 0.0 and cmds[1].safe_hold
-        assert obs.counts['rejected'] == 1 and ctl.counts['safe_holds'] == 1
+        assert obs.step.counts['rejected'] == 1 and ctl.step.counts['safe_holds'] == 1
         pub.publish(Measurement(sample=2, force_n=10.0, p1_pa=1e6, p2_pa=1e6))
         _spin_until(ex, lambda: len(cmds) >= 3)
         assert states[2].valid and not cmds[2].safe_hold  # still running

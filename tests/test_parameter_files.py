@@ -93,6 +93,7 @@ def test_the_shared_file_passes_its_own_check() -> None:
     assert GraphRecords.from_sections(sections) == GraphRecords()
 
 
+@pytest.mark.node
 def test_the_declared_parameters_are_those_of_the_live_nodes() -> None:
     ctx = Context()
     rclpy.init(context=ctx)

@@ -129,6 +129,7 @@ def test_metadata_is_valid_rosbag2_metadata(kalman_bag: Path) -> None:
     assert info['duration']['nanoseconds'] == pytest.approx(SPEC.duration_s * 1e9)
 
 
+@pytest.mark.graph
 def test_custom_messages_decode_from_the_bag_alone(kalman_bag: Path) -> None:
     """In a Python that cannot import ehs_interfaces, both readers decode from the schemas."""
     code = '''
@@ -211,11 +212,11 @@ def check_session_replay(session: Path, namespace: str) -> None:
 def test_a_twin_session_replays_episode_by_episode(ros, tmp_path: Path) -> None:
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import TuningSettings, run_session
+    from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
     session = tmp_path / 'twin'
-    run_session(session, TuningSettings(duration_s=0.2, mode='kalman', seed=3, twin_bags=True,
-                                         backend='twin',
-                                         pso=PsoSettings(particles=2, iterations=2, seed=5)),
+    run_session(session, TuningSettings(episode=EpisodeSpec(duration_s=0.2, mode='kalman', seed=3),
+                                        backend=BackendOptions(kind='twin', twin_bags=True),
+                                        pso=PsoSettings(particles=2, iterations=2, seed=5)),
                 TwinEvaluator)
     check_session_replay(session, '/replay_twin_session')
     out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'replay', str(session),

@@ -13,12 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import Candidate, TuningSettings, read_log, run_session
+from ehs_pso_tuner.session import (
+    BackendOptions,
+    Candidate,
+    TuningSettings,
+    read_log,
+    run_session,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = TuningSettings(duration_s=0.3, mode='kalman', noise=True, seed=2,
+SMALL = TuningSettings(episode=EpisodeSpec(duration_s=0.3, mode='kalman', noise=True, seed=2),
                        pso=PsoSettings(particles=3, iterations=2, seed=11))
 
 
@@ -54,7 +61,7 @@ def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: P
     serial, parallel = tmp_path / 'serial', tmp_path / 'parallel'
     run_session(serial, SMALL, GraphEvaluator)
     from dataclasses import replace
-    run_session(parallel, replace(SMALL, workers=2), GraphEvaluator)
+    run_session(parallel, replace(SMALL, backend=BackendOptions(workers=2)), GraphEvaluator)
     ref = _results(twin_reference)
     for path in (serial, parallel):
         got = _results(path)
@@ -73,7 +80,8 @@ def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: P
 def bagged_twin_session(tmp_path_factory) -> Path:
     from dataclasses import replace
     path = tmp_path_factory.mktemp('bagged') / 'session'
-    run_session(path, replace(SMALL, twin_bags=True, backend='twin'), TwinEvaluator)
+    run_session(path, replace(SMALL, backend=BackendOptions(kind='twin', twin_bags=True)),
+                TwinEvaluator)
     return path
 
 
@@ -122,6 +130,7 @@ def test_score_fails_on_every_tampering_naming_the_line(bagged_twin_session: Pat
     assert any(re.search(words, p) for p in problems), problems
 
 
+@pytest.mark.graph
 def test_score_exits_1_on_a_tampered_session(bagged_twin_session: Path, tmp_path: Path) -> None:
     import shutil
     session = tmp_path / 'tampered'
@@ -207,7 +216,7 @@ def test_a_candidate_that_fails_the_loop_is_scored_once_not_retried(ros, tmp_pat
     """A diverging observer (these gains) is the candidate's result: the same penalty and
     reason in the twin and on the graph, and no fresh graph tried for it."""
     from dataclasses import replace
-    settings = replace(SMALL, duration_s=1.0, seed=0,
+    settings = replace(SMALL, episode=replace(SMALL.episode, duration_s=1.0, seed=0),
                        pso=PsoSettings(particles=1, iterations=1, seed=11))
     candidate = Candidate(0, 0, 0, (8732.4, 47.1, 43.3))
     twin: list = []
@@ -224,6 +233,7 @@ def test_a_candidate_that_fails_the_loop_is_scored_once_not_retried(ros, tmp_pat
         assert o.status.startswith('penalty: safe_hold: ') and 'sample 277' in o.status
 
 
+@pytest.mark.graph
 def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     """SIGKILL of a twin session at random moments: each evaluation line is whole or absent,
     and the resumed session ends as an uninterrupted one."""

@@ -18,9 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from ehs_common.metrics import EpisodeMetrics
-from ehs_common.parameters import ParameterError
+from ehs_common.parameters import PERIOD_S, ParameterError
 from ehs_controller.backstepping import Gains
-from ehs_episodes.episode import DEFAULT_CUTOFF_HZ, EpisodeSpec
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph_options import BRIDGE_PORT, DEPLOYMENTS, RIGS, GraphOptions
+from ehs_observer.sources import MODES
+from ehs_plant_sim.options import CLOCK_MODES
 
 ESTIMATE_TRANSIENT_S = 0.5  # state errors are reported after this start-up transient
 
@@ -28,16 +31,23 @@ ROOT = Path(os.environ.get('EHS_ROOT', Path.cwd()))
 
 
 def _add_episode_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--gains', default='2000,500,100', help='K1,K2,K3 (default %(default)s)')
-    p.add_argument('--reference', default='step:1000',
-                   help='step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | ramp:F0:F1:T [N, Hz, s]')
-    p.add_argument('--duration', type=float, default=2.0, help='episode length [s]')
-    p.add_argument('--period', type=float, default=1e-3, help='control period [s]')
-    p.add_argument('--noise', choices=('on', 'off'), default='on', help='sensor noise')
-    p.add_argument('--seed', type=int, default=0, help='noise seed')
-    p.add_argument('--mode', choices=('measured', 'kalman'), default='measured',
-                   help='state source: sensors + differentiator, or the Kalman observer')
-    p.add_argument('--cutoff', type=float, default=DEFAULT_CUTOFF_HZ,
+    d = EpisodeSpec()  # the one source of the defaults
+    p.add_argument('--gains', default=','.join(f'{k:g}' for k in dataclasses.astuple(d.gains)),
+                   help='K1,K2,K3 (default %(default)s)')
+    p.add_argument('--reference', default=d.reference,
+                   help='step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | ramp:F0:F1:T [N, Hz, s] '
+                   '(default %(default)s)')
+    p.add_argument('--duration', type=float, default=d.duration_s,
+                   help='episode length [s] (default %(default)s)')
+    p.add_argument('--period', type=float, default=d.period_s,
+                   help='control period [s] (default %(default)s)')
+    p.add_argument('--noise', choices=('on', 'off'), default='on' if d.noise else 'off',
+                   help='sensor noise')
+    p.add_argument('--seed', type=int, default=d.seed, help='noise seed')
+    p.add_argument('--mode', choices=MODES, default=d.mode,
+                   help='state source: sensors + differentiator, or the Kalman observer '
+                   '(default %(default)s)')
+    p.add_argument('--cutoff', type=float, default=d.derivative_cutoff_hz,
                    help='low-pass corner on the force derivative [Hz], 0 = off')
 
 
@@ -86,10 +96,10 @@ def cmd_episode(a: argparse.Namespace) -> int:
         bag = Path(a.bag) if a.bag else _default_bag('episode')
         init_ros()
         graph = _graph_options(a)
-        print(f'starting the graph ({_describe(graph)}, namespace {a.namespace or "/"}) ...',
+        print(f'starting the graph ({graph.describe()}, namespace {a.namespace or "/"}) ...',
               file=sys.stderr, flush=True)
         try:
-            res = run_graph_episode(spec, bag, namespace=a.namespace, **graph)
+            res = run_graph_episode(spec, bag, namespace=a.namespace, options=graph)
         except GraphError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 1
@@ -212,7 +222,13 @@ def _progress_printer(stream=sys.stderr):  # noqa: ANN001, ANN202
 def cmd_tune(a: argparse.Namespace) -> int:
     """A PSO tuning session on the graph (or the twin); every episode recorded and scored."""
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import SETTINGS_FILE, SessionError, TuningSettings, run_session
+    from ehs_pso_tuner.session import (
+        SETTINGS_FILE,
+        BackendOptions,
+        SessionError,
+        TuningSettings,
+        run_session,
+    )
 
     if a.resume and a.session:
         print('error: give the session either with --session or as --resume SESSION',
@@ -225,14 +241,13 @@ def cmd_tune(a: argparse.Namespace) -> int:
     lo = tuple(float(v) for v in a.lower.split(','))
     hi = tuple(float(v) for v in a.upper.split(','))
     settings = TuningSettings(
-        reference=a.reference, duration_s=a.duration, period_s=a.period, noise=a.noise == 'on',
-        seed=a.seed, mode=a.mode, derivative_cutoff_hz=a.cutoff, fitness=a.fitness,
+        episode=_spec(a), fitness=a.fitness,
         pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
                         seed=a.pso_seed, lower=lo, upper=hi,
                         max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
-        backend='twin' if a.twin else 'graph', workers=a.workers, twin_bags=a.twin_bags,
-        **_graph_options(a))
-    if settings.backend == 'graph':
+        backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=_graph_options(a),
+                               workers=a.workers, twin_bags=a.twin_bags))
+    if settings.backend.kind == 'graph':
         from ehs_episodes.graph import init_ros
         from ehs_pso_tuner.evaluators import GraphEvaluator
         init_ros()
@@ -241,12 +256,13 @@ def cmd_tune(a: argparse.Namespace) -> int:
         from ehs_pso_tuner.evaluators import TwinEvaluator
         factory = TwinEvaluator
     saved = session / SETTINGS_FILE
-    rig = dataclasses.asdict(settings)
+    backend = settings.backend
     if a.resume and saved.exists():  # the rig of a resumed session is the saved one
-        rig.update({k: v for k, v in json.loads(saved.read_text()).items()
-                    if k in ('rig', 'clock_mode', 'device')})
-    how = (f'graph, {_describe(rig)}, {settings.workers} worker(s)'
-           if settings.backend == 'graph' else 'twin')
+        was = TuningSettings.from_json(json.loads(saved.read_text())).backend.graph
+        backend = dataclasses.replace(backend, graph=dataclasses.replace(
+            backend.graph, rig=was.rig, clock_mode=was.clock_mode,
+            device=backend.graph.device or was.device))
+    how = backend.describe()
     print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
           flush=True)
     try:
@@ -394,20 +410,21 @@ def cmd_reestimate(a: argparse.Namespace) -> int:
 
 
 def _add_graph_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--deployment', choices=('separate', 'composed', 'loop', 'rig_loop'),
-                   default='separate', help='one process per node; all in one; observer + '
+    g = GraphOptions()  # the one source of the defaults
+    p.add_argument('--deployment', choices=DEPLOYMENTS,
+                   default=g.deployment, help='one process per node; all in one; observer + '
                    'controller in one; rig + observer + controller in one (default %(default)s)')
     p.add_argument('--composed', action='store_true', help='same as --deployment composed')
-    p.add_argument('--rig', choices=('sim', 'bridge'), default='sim',
+    p.add_argument('--rig', choices=RIGS, default=g.rig,
                    help='the simulator node, or the hardware bridge (default %(default)s)')
-    p.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep',
+    p.add_argument('--clock', choices=CLOCK_MODES, default=g.clock_mode,
                    help='simulator clock (the bridge is always realtime)')
     p.add_argument('--device', default='', help='bridge: HOST:PORT of the rig I/O box '
                    '(default: start a simulated device on loopback)')
     p.add_argument('--key-file', default='', help='bridge with --device: the shared HMAC key')
     p.add_argument('--bridge-port', type=int, default=0,
-                   help='UDP port the bridge binds to (default: 47110 with --device, else any '
-                   'free one), on its bind_host: 127.0.0.1 unless a --params file sets it')
+                   help=f'UDP port the bridge binds to (default: {BRIDGE_PORT} with --device, '
+                   'else any free one), on its bind_host: 127.0.0.1 unless a --params file sets it')
     p.add_argument('--rt-priority', type=int, default=0,
                    help='SCHED_FIFO priority of the loop processes, 1..99 (default off)')
     p.add_argument('--params', dest='params_file', default='',
@@ -415,18 +432,12 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
                    'safety.* limits)')
 
 
-def _graph_options(a: argparse.Namespace) -> dict:
+def _graph_options(a: argparse.Namespace) -> GraphOptions:
     clock = 'realtime' if a.rig == 'bridge' else a.clock
-    return {'deployment': 'composed' if a.composed else a.deployment, 'rig': a.rig,
-            'clock_mode': clock, 'device': a.device, 'key_file': a.key_file,
-            'bridge_port': a.bridge_port, 'rt_priority': a.rt_priority,
-            'params_file': str(Path(a.params_file).resolve()) if a.params_file else ''}
-
-
-def _describe(g: dict) -> str:
-    rig = ('bridge to ' + (g['device'] or 'a simulated device')) if g['rig'] == 'bridge' \
-        else f'simulator, {g["clock_mode"]}'
-    return f'{g["deployment"]}, {rig}'
+    return GraphOptions(deployment='composed' if a.composed else a.deployment, rig=a.rig,
+                        clock_mode=clock, device=a.device, key_file=a.key_file,
+                        bridge_port=a.bridge_port, rt_priority=a.rt_priority,
+                        params_file=str(Path(a.params_file).resolve()) if a.params_file else '')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -451,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser('design', help='print the observer design for a parameter file')
     d.add_argument('--params', help='a ros__parameters YAML (default: Table 1)')
     d.add_argument('--period', type=float, default=None,
-                   help="sample period [s] (default: the file's period_s, else 0.001)")
+                   help=f"sample period [s] (default: the file's period_s, else {PERIOD_S:g})")
     d.add_argument('--linearisation', choices=('exact', 'eq13'), default=None,
                    help="exact | eq13 (default: the file's, else exact)")
     d.add_argument('--operating-force', type=float, help='x1op [N] (default 1000)')
@@ -498,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     re_ = sub.add_parser('reestimate', help='replay an episode into an observer with other '
                          'settings and compare its estimates')
     re_.add_argument('bag')
-    re_.add_argument('--mode', default='kalman', choices=('kalman', 'measured'))
+    re_.add_argument('--mode', default='kalman', choices=MODES)
     re_.add_argument('--set', action='append', metavar='NAME:=VALUE',
                      help='observer parameter, e.g. process_noise_v:=0.1 (repeatable)')
     re_.add_argument('--after', type=float, default=0.0, help='compare from this time on [s]')

@@ -8,6 +8,7 @@ equals the graph to 1e-6 N, tests/test_graph.py) and recorded as a bag under rep
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ import numpy as np
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.bag_io import BagError, read_episode
-from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_episodes.episode import EpisodeData
 from ehs_pso_tuner.session import LogEntry, SessionError, TuningSettings, read_log
 
 PAPER = {
@@ -107,7 +108,7 @@ def fig_fitness(v: SessionView, out: Path) -> Path:
     ax.set_xlabel('iteration')
     ax.set_ylabel(f'{v.settings.fitness.upper()} [N s^2]' if v.settings.fitness == 'itae'
                   else v.settings.fitness.upper())
-    ax.set_title(f'Fitness against iteration ({v.settings.mode} states, pbest '
+    ax.set_title(f'Fitness against iteration ({v.settings.episode.mode} states, pbest '
                  f'{v.settings.pso.pbest})', fontsize=10)
     ax.grid(alpha=0.3, which='both')
     ax.legend(fontsize=8)
@@ -192,12 +193,11 @@ def validation_episode(v: SessionView, gains: Gains, reference: str, out: Path) 
     from ehs_episodes.twin import run_twin
     from ehs_episodes.twin_bag import write_twin_bag
     s = v.settings
-    spec = EpisodeSpec(gains=gains, reference=reference, duration_s=s.duration_s,
-                       period_s=s.period_s, noise=s.noise, seed=s.seed, mode=s.mode,
-                       derivative_cutoff_hz=s.derivative_cutoff_hz)
+    spec = dataclasses.replace(s.spec(gains), reference=reference)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
-    write_twin_bag(run_twin(spec, GraphRecords.from_file(s.params_file)), out, spec)
+    write_twin_bag(run_twin(spec, GraphRecords.from_file(s.backend.graph.params_file)), out,
+                   spec)
     return read_episode(out)
 
 
@@ -208,6 +208,7 @@ def write_report(session: Path) -> Path:
     out = session / 'report'
     out.mkdir(exist_ok=True)
     s = v.settings
+    e = s.episode
     best = v.best()
     gains = Gains(*best.gains)
     figs = {'fitness': fig_fitness(v, out / 'fig5_fitness.png'),
@@ -222,45 +223,44 @@ def write_report(session: Path) -> Path:
             v.notes.append(f'the best episode bag {best.bag} is unreadable ({exc}); '
                            're-ran it in the twin')
     if step is None:
-        step = validation_episode(v, gains, s.reference, out / 'best_step_bag')
+        step = validation_episode(v, gains, e.reference, out / 'best_step_bag')
     k = f'k = {gains.k1:.1f}, {gains.k2:.2f}, {gains.k3:.2f}'
-    figs['step'] = fig_response(step, out / 'fig7_step.png', f'{s.reference} with the best '
-                                f'gains ({k}), {s.mode} states')
+    figs['step'] = fig_response(step, out / 'fig7_step.png', f'{e.reference} with the best '
+                                f'gains ({k}), {e.mode} states')
     figs['step_states'] = fig_states(step, out / 'fig8_step_states.png',
-                                     f'States on the step ({s.mode} mode)', p.area_head_m2,
-                                     p.area_rod_m2, s.period_s)
+                                     f'States on the step ({e.mode} mode)', p.area_head_m2,
+                                     p.area_rod_m2, e.period_s)
     square = validation_episode(v, gains, 'square:200:1000:1', out / 'square_bag')
     figs['square'] = fig_response(square, out / 'fig9_square.png',
                                   f'square 200 <-> 1000 N at 1 Hz, best gains ({k})')
     figs['square_states'] = fig_states(square, out / 'fig10_square_states.png',
-                                       f'States on the square wave ({s.mode} mode)',
-                                       p.area_head_m2, p.area_rod_m2, s.period_s)
+                                       f'States on the square wave ({e.mode} mode)',
+                                       p.area_head_m2, p.area_rod_m2, e.period_s)
     ms, mq = step.metrics(), square.metrics()
-    paper = PAPER.get(s.mode, PAPER['measured'])
+    paper = PAPER.get(e.mode, PAPER['measured'])
     summary = json.loads((session / 'summary.json').read_text()) \
         if (session / 'summary.json').exists() else {}
     wall = summary.get('wall_s')
     lines = [
         f'# Tuning session `{session.name}`', '',
-        f'{s.mode} states, {s.fitness.upper()} on `{s.reference}`, {s.duration_s:g} s episodes at '
-        f'{s.period_s * 1e3:g} ms, noise {"on" if s.noise else "off"} (seed {s.seed}); PSO '
+        f'{e.mode} states, {s.fitness.upper()} on `{e.reference}`, {e.duration_s:g} s episodes at '
+        f'{e.period_s * 1e3:g} ms, noise {"on" if e.noise else "off"} (seed {e.seed}); PSO '
         f'{s.pso.particles} particles x {s.pso.iterations} iterations, c1 = {s.pso.c1:g}, '
         f'c2 = {s.pso.c2:g}, w = {s.pso.inertia:g}, Pbest {s.pso.pbest}, swarm seed '
-        f'{s.pso.seed}; backend {s.backend}'
-        + (f' ({s.deployment}, {s.workers} worker(s))' if s.backend == 'graph' else '') + '.', '',
+        f'{s.pso.seed}; backend {s.backend.describe()}.', '',
         *(f'> {n}' for n in v.notes), '' if v.notes else '',
         '| | this session | paper (Table 3) |', '| --- | --- | --- |',
         f'| best fitness | {best.fitness:.3f} | {paper["fitness"]} |',
         f'| gains k1, k2, k3 | {gains.k1:.2f}, {gains.k2:.3f}, {gains.k3:.3f} | '
         f'{", ".join(f"{g:g}" for g in paper["gains"])} |',
-        f'| episode length | {s.duration_s:g} s | 9 s cycle (rig) |',
-        f'| sample period | {s.period_s * 1e3:g} ms | not stated |',
-        f'| noise | {"10 N load cell, 42.5 kPa pressures" if s.noise else "off"} | the rig |',
+        f'| episode length | {e.duration_s:g} s | 9 s cycle (rig) |',
+        f'| sample period | {e.period_s * 1e3:g} ms | not stated |',
+        f'| noise | {"10 N load cell, 42.5 kPa pressures" if e.noise else "off"} | the rig |',
         f'| evaluations | {len(v.entries)} | 250 cycles |',
         f'| wall time | {wall:.0f} s |' if wall is not None else '| wall time | ? |',
         '', '| validation (best gains) | ITAE [N s^2] | rise 10-90 % [s] | overshoot [%] | '
         'steady-state error [N] |', '| --- | ---: | ---: | ---: | ---: |',
-        f'| step ({s.reference}) | {ms.itae_n_s2:.2f} | {ms.rise_time_s:.3f} | '
+        f'| step ({e.reference}) | {ms.itae_n_s2:.2f} | {ms.rise_time_s:.3f} | '
         f'{ms.overshoot_pct:.2f} | {ms.steady_state_error_n:.2f} |',
         f'| square 200 <-> 1000 N, 1 Hz | {mq.itae_n_s2:.2f} | {mq.rise_time_s:.3f} | '
         f'{mq.overshoot_pct:.2f} | {mq.steady_state_error_n:.2f} |',

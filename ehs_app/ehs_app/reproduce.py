@@ -16,9 +16,13 @@ from pathlib import Path
 
 from ehs_app.report import PAPER, write_report
 from ehs_controller.backstepping import Gains
+from ehs_controller.reference import DEFAULT_REFERENCE
 from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.twin import run_twin
-from ehs_pso_tuner.session import TuningSettings, run_session
+from ehs_observer.sources import MODES
+from ehs_pso_tuner.pso import PsoSettings
+from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
 
 
 def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers: int = 1,
@@ -29,12 +33,14 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
     out.mkdir(parents=True, exist_ok=True)
     rows, confirm = [], []
     init_ros()
-    for mode in ('measured', 'kalman'):
-        settings = TuningSettings(mode=mode, backend='graph' if graph else 'twin',
-                                  deployment='composed', workers=workers)
-        settings = replace(settings, pso=replace(settings.pso, iterations=iterations))
+    for mode in MODES:
+        settings = TuningSettings(
+            episode=EpisodeSpec(mode=mode), pso=PsoSettings(iterations=iterations),
+            backend=BackendOptions(kind='graph' if graph else 'twin',
+                                   graph=GraphOptions(deployment='composed'), workers=workers))
         session = out / mode
-        log(f'tuning {mode} states ({settings.backend}, 5 x {iterations}) into {session} ...')
+        log(f'tuning {mode} states ({settings.backend.kind}, 5 x {iterations}) into {session} '
+            '...')
         t0 = time.perf_counter()
         r = run_session(session, settings, GraphEvaluator if graph else TwinEvaluator,
                         resume=(session / 'settings.json').exists(), progress=progress)
@@ -43,9 +49,8 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
             f'{wall:.0f} s')
         report = write_report(session)
         rows.append((mode, r, wall, report))
-        for reference in ('step:1000', 'square:200:1000:1'):
-            spec = EpisodeSpec(gains=Gains(*r.best_gains), reference=reference, mode=mode,
-                               duration_s=settings.duration_s, seed=settings.seed)
+        for reference in (DEFAULT_REFERENCE, 'square:200:1000:1'):
+            spec = replace(settings.spec(Gains(*r.best_gains)), reference=reference)
             bag = out / 'confirm' / f'{mode}-{reference.split(":")[0]}'
             shutil.rmtree(bag, ignore_errors=True)
             res = run_graph_episode(spec, bag)

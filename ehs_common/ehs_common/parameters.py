@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
+PERIOD_S = 1e-3  # the paper's control period (1 kHz) [s]: every record's default
+
 
 class ParameterError(ValueError):
     """A setting was refused; the message says which one and why."""
@@ -150,7 +152,7 @@ class PlantParameters:
 class SimulationSettings:
     """How the simulated rig runs: clock, integration, valve options and sensor noise."""
 
-    period_s: float = positive(1e-3, 'control (sample) period [s]', 1.0)
+    period_s: float = positive(PERIOD_S, 'control (sample) period [s]', 1.0)
     max_substep_s: float = positive(5e-5, 'largest RK4 step inside one period [s]', 1e-3)
     voltage_limit_v: float = positive(10.0, 'valve command saturation +/- [V]', 1e3)
     valve_lag: bool = setting(False, 'first-order valve lag on (the paper neglects it)')

@@ -2,8 +2,9 @@
 
 Gains ``k1``, ``k2``, ``k3`` are parameters, settable at runtime (use
 ``set_parameters_atomically`` to change all three as one: refused as a whole, applied from the
-next sample). The reference is evaluated at the sample's stamp relative to sample 0 of the
-episode, and published on ``ehs/reference`` with the sample it belongs to.
+next sample). Each state goes through :class:`~.command_step.ControllerStep` (the twin's
+step too): the reference at the sample's stamp relative to sample 0 of the episode, published
+on ``ehs/reference`` with the sample it belongs to, and the law or the safe hold.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from ehs_common.ros_shell import (
     unmatched_links,
 )
 from ehs_controller.backstepping import BacksteppingController, Gains
+from ehs_controller.command_step import ControllerStep
 from ehs_controller.options import ControllerOptions
 from ehs_controller.reference import ReferenceSignal
 
@@ -41,32 +43,31 @@ class ControllerNode(Node):
         self._plant = RecordParameters(self, PlantParameters())
         self._gains = RecordParameters(self, Gains(), on_change=self._set_gains)
         self._opts = RecordParameters(self, ControllerOptions(), on_change=self._set_reference)
-        self.law = BacksteppingController(ReducedModel.from_parameters(self._plant.value),
-                                          self._gains.value, self._opts.value.voltage_limit_v)
-        self.reference = ReferenceSignal.parse(self._opts.value.reference)
+        self.step = ControllerStep(
+            BacksteppingController(ReducedModel.from_parameters(self._plant.value),
+                                   self._gains.value, self._opts.value.voltage_limit_v),
+            ReferenceSignal.parse(self._opts.value.reference))
         self._pub_cmd = self.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
         self._pub_ref = self.create_publisher(ReferenceMsg, topics.REFERENCE, LOOP_QOS)
         self._sub = self.create_subscription(State, topics.STATE, self._on_state, LOOP_QOS)
         self.create_service(Reset, topics.CONTROLLER_RESET, self._on_reset)
         self._cmd = ValveCommand()
         self._ref = ReferenceMsg()
-        self._origin_ns: int | None = None
         self._last_sample = -1
-        self.counts = {'samples': 0, 'safe_holds': 0, 'saturated': 0, 'repeated': 0,
-                       'gain_changes': 0}
+        self.counts = {'repeated': 0, 'gain_changes': 0}
         self._diag = Diagnostics(self, self._diag_values)
 
     def _diag_values(self) -> dict:
-        g = self.law.gains
-        return {**self.counts, 'k1': g.k1, 'k2': g.k2, 'k3': g.k3,
-                'reference': self.reference.spec}
+        g = self.step.law.gains
+        return {**self.step.counts, **self.counts, 'k1': g.k1, 'k2': g.k2, 'k3': g.k3,
+                'reference': self.step.reference.spec}
 
     def _set_gains(self, gains: Gains) -> None:
-        self.law.set_gains(gains)
+        self.step.law.set_gains(gains)
         self.counts['gain_changes'] += 1
 
     def _set_reference(self, opts: ControllerOptions) -> None:
-        self.reference = ReferenceSignal.parse(opts.reference)
+        self.step.reference = ReferenceSignal.parse(opts.reference)
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
@@ -80,7 +81,7 @@ class ControllerNode(Node):
         if waiting:
             res.success, res.not_ready, res.message = False, True, waiting
             return res
-        self._origin_ns = None
+        self.step.reset()
         self._last_sample = -1
         res.success, res.message = True, 'controller reset'
         return res
@@ -93,27 +94,16 @@ class ControllerNode(Node):
             return
         self._last_sample = s.sample
         t_ns = stamp_ns(s.header)
-        if s.sample == 0 or self._origin_ns is None:
-            self._origin_ns = t_ns  # the reference starts with the episode's sample 0
-        r = self.reference.at((t_ns - self._origin_ns) * 1e-9)
-        ref.header = s.header
-        ref.sample = s.sample
+        out = self.step.step(s.sample, t_ns, s.x1_force_n, s.x2_force_rate_n_per_s,
+                             s.x3_net_force_n, s.valid)
+        ref.header = cmd.header = s.header
+        ref.sample = cmd.sample = s.sample
         (ref.force_n, ref.force_rate_n_per_s, ref.force_accel_n_per_s2,
-         ref.force_jerk_n_per_s3) = r
-        cmd.header = s.header
-        cmd.sample = s.sample
-        x = (s.x1_force_n, s.x2_force_rate_n_per_s, s.x3_net_force_n)
-        if not s.valid or not all(math.isfinite(v) and abs(v) < 1e9 for v in x):
-            self.counts['safe_holds'] += 1
+         ref.force_jerk_n_per_s3) = out.reference
+        cmd.voltage_v, cmd.u_v, cmd.saturated = out.output
+        cmd.safe_hold = out.safe_hold
+        if out.safe_hold:
             self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: bad state, holding 0 V')
-            cmd.voltage_v = cmd.u_v = 0.0
-            cmd.saturated, cmd.safe_hold = False, True
-        else:
-            out = self.law.compute(*x, r)
-            cmd.voltage_v, cmd.u_v, cmd.saturated = out
-            cmd.safe_hold = False
-            self.counts['saturated'] += out.saturated
-        self.counts['samples'] += 1
         self._diag.stamp_ns = t_ns
         self._pub_cmd.publish(cmd)  # first: the plant is waiting for it
         self._pub_ref.publish(ref)

@@ -5,14 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ehs_common.parameters import ParameterError, positive, setting
-from ehs_controller.reference import ReferenceSignal
+from ehs_controller.reference import DEFAULT_REFERENCE, ReferenceSignal
 
 
 @dataclass(frozen=True)
 class ControllerOptions:
     """Reference and valve limit."""
 
-    reference: str = setting('step:1000', 'step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | '
+    reference: str = setting(DEFAULT_REFERENCE, 'step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | '
                              'ramp:F0:F1:T (forces in N)', read_only=False)
     voltage_limit_v: float = positive(10.0, 'valve command limit +/- [V]', 1e3)
 

@@ -21,6 +21,7 @@ from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Reference
 
 KINDS = ('step', 'square', 'sine', 'ramp')
+DEFAULT_REFERENCE = 'step:1000'  # the paper's step experiment (Table 3) [N]
 
 
 @dataclass(frozen=True)

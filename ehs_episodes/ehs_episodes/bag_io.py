@@ -253,6 +253,12 @@ def _messages_rosbags(path: Path, wanted: dict[str, str]):  # noqa: ANN202 (gene
             yield wanted[conn.topic], reader.deserialize(raw, conn.msgtype)
 
 
+class ReadNotes(list[str]):
+    """What a reader noticed, in words; ``cut_short``: the bag ends in a torn record."""
+
+    cut_short = False
+
+
 def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
     """(topic, msgtype, log time [ns], CDR bytes) of every message, in file order.
 
@@ -279,6 +285,8 @@ def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
         except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
             notes.append(f'the bag was cut short ({type(exc).__name__}): read what it holds '
                          'up to its last complete chunk')
+            if isinstance(notes, ReadNotes):
+                notes.cut_short = True
 
 
 def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
@@ -308,7 +316,7 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
         raise BagError(f'{path} is not a rosbag2 directory (no metadata.yaml)')
     rows: dict[str, dict[int, tuple]] = {t: {} for t in _COLUMNS}
     stamps: dict[int, int] = {}
-    notes: list[str] = []
+    notes = ReadNotes()
     wanted = {bag_topic(t): t for t in (*_COLUMNS, topics.EPISODE_STATUS)}
     ended: list = []  # the episode's final status, if the bag has one
 
@@ -352,6 +360,7 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
     n = max(rows[topics.MEASUREMENT]) + 1
     data = EpisodeData.empty(n)
     data.notes.extend(notes)
+    data.cut_short = notes.cut_short
     if ended:
         data.end = _end_code(ended[0].end)
         if not data.end.ok:

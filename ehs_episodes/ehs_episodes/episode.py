@@ -7,13 +7,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ehs_common import topics
 from ehs_common.metrics import EpisodeMetrics, episode_metrics
 from ehs_common.outcomes import EpisodeEnd
-from ehs_common.parameters import ParameterError, SimulationSettings
+from ehs_common.parameters import PERIOD_S, ParameterError, SimulationSettings
 from ehs_controller.backstepping import Gains
-from ehs_controller.reference import ReferenceSignal
+from ehs_controller.reference import DEFAULT_REFERENCE, ReferenceSignal
+from ehs_observer.options import ObserverOptions
+from ehs_observer.sources import MODES
 
-DEFAULT_CUTOFF_HZ = 0.0  # derivative low-pass off: see ehs_observer.differentiator
+DEFAULT_CUTOFF_HZ = ObserverOptions().derivative_cutoff_hz  # the observer node's default
 
 
 @dataclass(frozen=True)
@@ -21,12 +24,12 @@ class EpisodeSpec:
     """The options of one episode (``./ehs episode`` flags)."""
 
     gains: Gains = field(default_factory=Gains)
-    reference: str = 'step:1000'
+    reference: str = DEFAULT_REFERENCE
     duration_s: float = 2.0
-    period_s: float = 1e-3
+    period_s: float = PERIOD_S
     noise: bool = True
     seed: int = 0
-    mode: str = 'measured'
+    mode: str = MODES[0]
     derivative_cutoff_hz: float = DEFAULT_CUTOFF_HZ
 
     def __post_init__(self) -> None:
@@ -37,10 +40,24 @@ class EpisodeSpec:
             raise ParameterError(f'period must be in (0, 0.1] s, got {self.period_s}')
         if self.duration_s / self.period_s > 1e7:
             raise ParameterError('more than 1e7 samples: use a longer period or a shorter episode')
-        if self.mode not in ('measured', 'kalman'):
-            raise ParameterError(f"mode must be 'measured' or 'kalman', got {self.mode!r}")
+        if self.mode not in MODES:
+            raise ParameterError(f'mode must be one of {", ".join(MODES)}, got {self.mode!r}')
         if self.seed < 0:
             raise ParameterError(f'seed must be >= 0, got {self.seed}')
+
+    def node_parameters(self, plant_node: str = topics.PLANT_NODE) -> dict[str, dict]:
+        """The nodes' ROS parameters that carry this episode's options, by node name (all
+        but the period, which is fixed when the graph starts): the one mapping from an episode
+        to the graph, used for the nodes' start-up file and to reconfigure them between
+        episodes."""
+        g = self.gains
+        return {
+            topics.CONTROLLER_NODE: {'k1': float(g.k1), 'k2': float(g.k2), 'k3': float(g.k3),
+                                     'reference': self.reference},
+            topics.OBSERVER_NODE: {'mode': self.mode,
+                                   'derivative_cutoff_hz': float(self.derivative_cutoff_hz)},
+            plant_node: {'noise': self.noise, 'seed': int(self.seed)},
+        }
 
     def as_dict(self) -> dict:
         """The options as JSON-able values (stored in each episode's bag)."""
@@ -77,6 +94,7 @@ class EpisodeData:
     true_x3_n: np.ndarray
     notes: list[str] = field(default_factory=list)
     end: EpisodeEnd = EpisodeEnd.COMPLETED  # why it ended (a failed one ends early)
+    cut_short: bool = False  # read from a bag whose writer died: what it held before
 
     COLUMNS = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
                'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n')
@@ -89,7 +107,7 @@ class EpisodeData:
     def head(self, n: int) -> EpisodeData:
         """The first ``n`` samples."""
         return EpisodeData(*(getattr(self, c)[:n] for c in self.COLUMNS), notes=list(self.notes),
-                           end=self.end)
+                           end=self.end, cut_short=self.cut_short)
 
     def estimation_rms(self, after_s: float = 0.0) -> tuple[float, float]:
         """RMS of x2 - true x2 [N/s] and x3 - true x3 [N] from ``after_s`` on (NaN if no truth)."""

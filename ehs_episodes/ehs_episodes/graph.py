@@ -18,7 +18,7 @@ import subprocess
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import rclpy
@@ -39,6 +39,7 @@ from ehs_common.ros_shell import LATCHED_QOS
 from ehs_episodes.bag_io import read_episode
 from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_episodes.graph_options import BRIDGE_PORT, GraphOptions
 from ehs_episodes.node_parameters import dump_sections, load_checked
 
 NODES = {  # node name -> (package, executable)
@@ -49,11 +50,6 @@ NODES = {  # node name -> (package, executable)
 }
 
 
-# separate: one process per node (as ros2 run starts them); composed: every node in one;
-# loop: observer and controller in one process, the rig and the recorder in their own;
-# rig_loop: the rig, observer and controller in one process, the recorder in its own.
-DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop')
-RIGS = ('sim', 'bridge')
 
 
 class GraphError(RuntimeError):
@@ -97,16 +93,10 @@ def shared_params_file() -> str:
 
 def episode_params(spec: EpisodeSpec, plant_node: str = topics.PLANT_NODE) -> dict:
     """``ros__parameters`` for the graph's nodes that carry this episode's options."""
-    g = spec.gains
-    return {
-        '/**': {'ros__parameters': {'period_s': spec.period_s}},
-        f'/**/{plant_node}': {'ros__parameters': {'noise': spec.noise, 'seed': spec.seed}},
-        f'/**/{topics.OBSERVER_NODE}': {'ros__parameters': {
-            'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)}},
-        f'/**/{topics.CONTROLLER_NODE}': {'ros__parameters': {
-            'k1': float(g.k1), 'k2': float(g.k2), 'k3': float(g.k3),
-            'reference': spec.reference}},
-    }
+    out = {'/**': {'ros__parameters': {'period_s': spec.period_s}}}
+    for node, values in spec.node_parameters(plant_node).items():
+        out[f'/**/{node}'] = {'ros__parameters': dict(values)}
+    return out
 
 
 def free_udp_port() -> int:
@@ -117,62 +107,63 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-@dataclass
 class GraphProcesses:
-    """The node processes of one graph instance.
+    """The node processes of one graph instance, deployed and wired as ``options`` say.
 
     ``rig='bridge'`` starts the hardware bridge and, unless ``device`` (HOST:PORT of a rig's
     I/O box, with its ``key_file``) is given, a simulated device process behind it (loopback
     UDP, a fresh key in the log directory); ``clock_mode`` applies to the simulator.
     ``params`` adds ``ros__parameters`` per node name; ``device_args`` go to ``sim_device``.
+    Options may also be given one by one: ``GraphProcesses(namespace='/a', rig='bridge')``.
     """
 
-    namespace: str = ''
-    deployment: str = 'separate'
-    rig: str = 'sim'
-    clock_mode: str = 'lockstep'
-    params: dict[str, dict] = field(default_factory=dict)
-    device_args: list[str] = field(default_factory=list)
-    rt_priority: int = 0  # SCHED_FIFO priority for the rig and loop processes (0: off)
-    device: str = ''      # HOST:PORT of an external device (bridge only)
-    key_file: str = ''    # its shared key
-    bridge_port: int = 0  # UDP port the bridge binds to (0: any free one; external: 47110)
-    params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
-    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
-    _argv: dict[str, list[str]] = field(default_factory=dict, repr=False)
-    log_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='ehs-graph-')))
+    def __init__(self, namespace: str = '', options: GraphOptions | None = None, *,
+                 params: dict[str, dict] | None = None, device_args: list[str] | None = None,
+                 **graph: str | int) -> None:
+        self.namespace = namespace
+        self.options = replace(options or GraphOptions(), **graph)  # type: ignore[arg-type]
+        self.params = params or {}
+        self.device_args = device_args or []
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._argv: dict[str, list[str]] = {}
+        self.log_dir = Path(tempfile.mkdtemp(prefix='ehs-graph-'))
+
+    @property
+    def rig(self) -> str:
+        """sim or bridge."""
+        return self.options.rig
+
+    @property
+    def device(self) -> str:
+        """HOST:PORT of an external device ('' = a simulated one or none)."""
+        return self.options.device
 
     @property
     def plant_node(self) -> str:
         """Name of the node on the rig side of the contract."""
-        return topics.BRIDGE_NODE if self.rig == 'bridge' else topics.PLANT_NODE
+        return self.options.plant_node
 
     @property
     def realtime(self) -> bool:
         """The rig runs on the wall clock (the bridge always does)."""
-        return self.rig == 'bridge' or self.clock_mode == 'realtime'
+        return self.options.realtime
 
     @property
     def ground_truth(self) -> bool:
         """Only a simulator knows the true states."""
-        return self.rig == 'sim'
+        return self.options.ground_truth
 
     def start(self, spec: EpisodeSpec) -> None:
         """Start every node with the shared parameter file and this episode's options."""
-        if self.deployment not in DEPLOYMENTS:
-            raise GraphError(f'deployment must be one of {", ".join(DEPLOYMENTS)}, got '
-                             f'{self.deployment}')
-        if self.rig not in RIGS:
-            raise GraphError(f"rig must be 'sim' or 'bridge', got {self.rig}")
-        if self.rig == 'bridge' and self.deployment == 'composed':
+        if self.rig == 'bridge' and self.options.deployment == 'composed':
             raise GraphError('the bridge runs as its own process: use deployment separate or loop')
         clean_dead_segments()
         user_file = ''
-        if self.params_file:
+        if self.options.params_file:
             # Checked before any process starts (a misspelled key is refused by name), and
             # handed to the nodes as checked: ints for real-valued parameters made floats.
             user_file = str(self.log_dir / 'user_params.yaml')
-            Path(user_file).write_text(dump_sections(load_checked(self.params_file,
+            Path(user_file).write_text(dump_sections(load_checked(self.options.params_file,
                                                                   self.namespace)))
         values = episode_params(spec, self.plant_node)
         plant = values[f'/**/{self.plant_node}']['ros__parameters']
@@ -182,17 +173,17 @@ class GraphProcesses:
             units = {topics.BRIDGE_NODE: ('ehs_rig', 'rig_bridge'), **units}
             plant.update(self._external_device() if self.device else self._start_device(spec))
         else:
-            plant['clock_mode'] = self.clock_mode
+            plant['clock_mode'] = self.options.clock_mode
         if self.realtime:
             # The valve holds the latest command: the observer uses that one, never waits.
             values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
-        if self.deployment == 'composed':
+        if self.options.deployment == 'composed':
             units = {'composed_graph': ('ehs_episodes', 'composed_graph')}
-        elif self.deployment == 'loop':
+        elif self.options.deployment == 'loop':
             for node in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
                 units.pop(node)
             units['loop_graph'] = ('ehs_episodes', 'loop_graph')
-        elif self.deployment == 'rig_loop':
+        elif self.options.deployment == 'rig_loop':
             units = {'rig_loop': ('ehs_episodes', f'{self.rig}_loop'),
                      topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
         for node, extra in self.params.items():
@@ -216,10 +207,10 @@ class GraphProcesses:
             # Not in lockstep (the loop waits for no one, and a recorder starved behind it
             # loses its whole backlog when it dies: 700 ms of samples, with a core busy), nor
             # under SCHED_FIFO (which no nice value competes with).
-            if self.realtime and not self.rt_priority:
+            if self.realtime and not self.options.rt_priority:
                 env['EHS_NICE'] = '10'
-        elif self.rt_priority and name != 'composed_graph':
-            env['EHS_RT_PRIORITY'] = str(self.rt_priority)
+        elif self.options.rt_priority and name != 'composed_graph':
+            env['EHS_RT_PRIORITY'] = str(self.options.rt_priority)
         log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
         self._argv[name] = argv
         self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
@@ -235,17 +226,17 @@ class GraphProcesses:
 
     def _external_device(self) -> dict:
         host, _, port = self.device.rpartition(':')
-        if not (host and port.isdigit() and self.key_file):
+        if not (host and port.isdigit() and self.options.key_file):
             raise GraphError(f'device must be HOST:PORT with a key file, got {self.device!r}')
-        return {'key_file': self.key_file, 'device_host': host, 'device_port': int(port),
-                'bind_port': self.bridge_port or 47110}
+        return {'key_file': self.options.key_file, 'device_host': host, 'device_port': int(port),
+                'bind_port': self.options.bridge_port or BRIDGE_PORT}
 
     def _start_device(self, spec: EpisodeSpec) -> dict:
         """The simulated rig behind the bridge; returns the bridge's link parameters."""
         key = self.log_dir / 'rig.key'
         key.write_bytes(os.urandom(24).hex().encode())
         key.chmod(0o600)
-        bridge_port, device_port = self.bridge_port or free_udp_port(), free_udp_port()
+        bridge_port, device_port = self.options.bridge_port or free_udp_port(), free_udp_port()
         self._spawn('sim_device', [
             executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
             '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
@@ -442,16 +433,8 @@ class EpisodeRunner(Node):
 
     def configure(self, spec: EpisodeSpec) -> None:
         """Apply an episode's runtime options to the running nodes (the period is fixed)."""
-        g = spec.gains
-        self.set_parameters(topics.CONTROLLER_NODE, {'k1': float(g.k1), 'k2': float(g.k2),
-                                                      'k3': float(g.k3),
-                                                      'reference': spec.reference},
-                            f'gains ({g.k1:g}, {g.k2:g}, {g.k3:g}) / reference {spec.reference}')
-        self.set_parameters(topics.OBSERVER_NODE, {
-            'mode': spec.mode, 'derivative_cutoff_hz': float(spec.derivative_cutoff_hz)},
-            f'mode {spec.mode}')
-        self.set_parameters(self.plant_node, {'noise': spec.noise, 'seed': int(spec.seed)},
-                            'noise/seed')
+        for node, values in spec.node_parameters(self.plant_node).items():
+            self.set_parameters(node, values, ', '.join(f'{k} {v}' for k, v in values.items()))
 
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
                     timeout_s: float | None = None,
@@ -605,7 +588,7 @@ def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
                       ready_timeout_s: float = 90.0, **graph) -> EpisodeResult:
     """Start a graph, run one episode into ``bag``, stop the graph (rclpy must be initialised).
 
-    ``graph`` are :class:`GraphProcesses` options (deployment, rig, clock_mode, ...).
+    ``graph``: :class:`GraphProcesses` options (``options=GraphOptions(...)``, or one by one).
     """
     procs = GraphProcesses(namespace=namespace, **graph)
     runner = None

@@ -155,6 +155,8 @@ def design(params: PlantParameters, s: KalmanSettings, period_s: float) -> Obser
 class KalmanStates:
     """Estimated x2, x3 (and filtered x1) from the force and the valve command alone."""
 
+    uses_command = True
+
     def __init__(self, params: PlantParameters, period_s: float, settings: KalmanSettings) -> None:
         self.design = design(params, settings, period_s)
         self.settings = settings

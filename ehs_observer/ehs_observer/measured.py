@@ -40,7 +40,15 @@ def reading_problem(force_n: float, p1_pa: float, p2_pa: float) -> str | None:
 
 
 class StateSource(Protocol):
-    """What the observer node needs from an estimator."""
+    """What the observer's per-sample step (:mod:`.state_step`) needs from an estimator.
+
+    ``uses_command``: the estimate of sample k needs the valve command held since k-1 (the
+    step then matches commands to measurements). ``diverged``: the estimate can no longer be
+    trusted; it stays so until :meth:`reset`.
+    """
+
+    uses_command: bool
+    diverged: bool
 
     def reset(self, initial_force_n: float) -> None: ...
 
@@ -50,6 +58,9 @@ class StateSource(Protocol):
 
 class MeasuredStates:
     """x1 and x3 from sensors, x2 from a filtered derivative of x1."""
+
+    uses_command = False
+    diverged = False  # sensors do not diverge
 
     def __init__(self, params: PlantParameters, period_s: float, cutoff_hz: float = 0.0) -> None:
         self._a1 = params.area_head_m2

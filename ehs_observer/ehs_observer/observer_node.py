@@ -9,6 +9,7 @@ Modes (parameter ``mode``, switchable at runtime; the controller does not care w
   until it arrives. With ``latest`` (a realtime rig) the latest command received is used, as
   the valve holds it: nothing waits, so the loop's stages run as a pipeline.
 
+Every sample goes through :class:`~.state_step.ObserverStep` (the twin's step too).
 Bad samples (non-finite, absurd) are not passed on: the node publishes a State with
 ``valid = false`` for that sample, so the lockstep loop goes on and the controller holds 0 V.
 The same happens while the Kalman observer has diverged (innovation beyond
@@ -37,15 +38,14 @@ from ehs_common.ros_shell import (
     unmatched_links,
 )
 from ehs_observer.kalman import KalmanSettings, KalmanStates
-from ehs_observer.measured import StateSource, reading_problem
+from ehs_observer.measured import StateSource
 from ehs_observer.options import ObserverOptions
 from ehs_observer.sources import make_source
+from ehs_observer.state_step import ObservedState, ObserverStep, StateOutcome
 
 
 class ObserverNode(Node):
     """Subscribes to measurements and valve commands, publishes states."""
-
-    KEEP_COMMANDS = 2000  # valve commands remembered for measurements that overtook them
 
     def __init__(self, **kwargs) -> None:
         super().__init__(topics.OBSERVER_NODE, **kwargs)
@@ -54,7 +54,7 @@ class ObserverNode(Node):
                                         check=lambda k: self._design_problem(None, k))
         self._opts = RecordParameters(self, ObserverOptions(), on_change=self._rebuild,
                                       check=lambda o: self._design_problem(o, None))
-        self.source: StateSource = self._make_source()
+        self.step = ObserverStep(self._make_source(), self._opts.value.command_input)
         self._pub = self.create_publisher(State, topics.STATE, LOOP_QOS)
         self._sub = self.create_subscription(Measurement, topics.MEASUREMENT,
                                              self._on_measurement, LOOP_QOS)
@@ -62,14 +62,15 @@ class ObserverNode(Node):
                                                  self._on_command, LOOP_QOS)
         self.create_service(Reset, topics.OBSERVER_RESET, self._on_reset)
         self._out = State()
-        self._last_sample = -1
-        self._commands: dict[int, float] = {}   # recent valve commands by sample [V]
-        self._latest_v = 0.0                      # the last valve command received [V]
-        self._waiting: dict[int, Measurement] = {}
         self._initial_force_n = 0.0
-        self.counts = {'samples': 0, 'rejected': 0, 'repeated': 0, 'held_for_command': 0,
-                       'diverged_samples': 0}
-        self._diag = Diagnostics(self, lambda: {**self.counts, 'mode': self._opts.value.mode})
+        self.counts = {'repeated': 0}
+        self._diag = Diagnostics(self, lambda: {**self.step.counts, **self.counts,
+                                                'mode': self._opts.value.mode})
+
+    @property
+    def source(self) -> StateSource:
+        """The estimator of the current mode."""
+        return self.step.source
 
     # -- configuration -----------------------------------------------------------------------
     def _design_problem(self, opts: ObserverOptions | None,
@@ -92,12 +93,13 @@ class ObserverNode(Node):
 
     def _rebuild(self, _record: object) -> None:
         last = self._out
-        self.source = self._make_source()
-        self.source.reset(self._initial_force_n)
-        if isinstance(self.source, KalmanStates) and self._last_sample >= 0 and last.valid:
+        source = self._make_source()
+        source.reset(self._initial_force_n)
+        if isinstance(source, KalmanStates) and self.step.last_sample >= 0 and last.valid:
             # Switched on mid-episode: carry on from the states the controller last got.
-            self.source.start_from(last.x1_force_n, last.x2_force_rate_n_per_s,
-                                   last.x3_net_force_n)
+            source.start_from(last.x1_force_n, last.x2_force_rate_n_per_s, last.x3_net_force_n)
+        self.step.source = source
+        self.step.command_input = self._opts.value.command_input
         self.get_logger().info(f'state source: {self._opts.value.mode}')
 
     # -- services ---------------------------------------------------------------------------
@@ -114,11 +116,7 @@ class ObserverNode(Node):
             res.success, res.not_ready, res.message = False, True, waiting
             return res
         self._initial_force_n = req.initial_force_n
-        self.source.reset(req.initial_force_n)
-        self._last_sample = -1
-        self._commands.clear()
-        self._waiting.clear()
-        self._latest_v = 0.0
+        self.step.reset(req.initial_force_n)
         self._diag.set(DiagnosticStatus.OK, 'ok')
         res.success = True
         res.message = f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
@@ -126,70 +124,37 @@ class ObserverNode(Node):
 
     # -- the loop ---------------------------------------------------------------------------
     def _on_command(self, c: ValveCommand) -> None:
-        v = c.voltage_v
-        # As the plant does: a bad command is 0 V at the valve.
-        self._commands[c.sample] = self._latest_v = v if math.isfinite(v) and abs(v) < 1e6 \
-            else 0.0
-        if len(self._commands) > self.KEEP_COMMANDS:
-            del self._commands[min(self._commands)]
-        self._drain()
+        self._publish(self.step.command(c.sample, c.voltage_v))
 
     def _on_measurement(self, m: Measurement) -> None:
-        if m.sample == self._last_sample:
+        if m.sample == self.step.last_sample:
             self.counts['repeated'] += 1
             self._pub.publish(self._out)
             return
-        if isinstance(self.source, KalmanStates) and m.sample > 0 and \
-                self._opts.value.command_input == 'latest':
-            self._process(m, self._latest_v)
-            return
-        if isinstance(self.source, KalmanStates) and m.sample > 0:
-            # The command held since sample k-1 is needed: hold the measurement until it is
-            # here (lockstep never has more than one waiting; a replay may have several).
-            self._waiting[m.sample] = m
-            self.counts['held_for_command'] += int(m.sample - 1 not in self._commands)
-            self._drain()
-            return
-        self._process(m, 0.0)
+        self._publish(self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m))
 
-    def _drain(self) -> None:
-        """Process held measurements in sample order while their commands are known."""
-        while self._waiting:
-            k = min(self._waiting)
-            if k - 1 not in self._commands:
-                return
-            self._process(self._waiting.pop(k), self._commands[k - 1])
-
-    def _process(self, m: Measurement, voltage: float) -> None:
-        """Estimate and publish the states of one sample (``voltage``: command of k-1 [V])."""
+    def _publish(self, states: list[ObservedState]) -> None:
+        """Publish the states of the samples the step completed, in sample order."""
         out = self._out
-        self._last_sample = m.sample
-        out.header = m.header
-        out.sample = m.sample
-        problem = reading_problem(m.force_n, m.p1_pa, m.p2_pa)
-        if problem is not None:
-            self.counts['rejected'] += 1
-            self._diag.set(DiagnosticStatus.WARN, f'sample {m.sample}: {problem}')
-            out.x1_force_n = out.x2_force_rate_n_per_s = out.x3_net_force_n = 0.0
-            out.valid = False
-        else:
-            est = self.source.update(m.force_n, m.p1_pa, m.p2_pa, voltage)
+        for s in states:
+            m: Measurement = s.tag
+            out.header = m.header
+            out.sample = s.sample
+            est = s.estimate
             out.x1_force_n, out.x2_force_rate_n_per_s, out.x3_net_force_n = est[:3]
             out.estimated, out.innovation_n = est.estimated, est.innovation_n
             out.variance = list(est.variance)
-            out.valid = True
-            if getattr(self.source, 'diverged', False):
-                self.counts['diverged_samples'] += 1
-                out.valid = False
-                if self._diag.level != DiagnosticStatus.ERROR:
-                    self._diag.set(DiagnosticStatus.ERROR, f'Kalman observer diverged at sample '
-                                   f'{m.sample} (innovation {est.innovation_n:.1f} N): holding '
-                                   '0 V until reset')
-                    self.get_logger().error(self._diag.message)
-                    self._diag.publish()
-        self.counts['samples'] += 1
-        self._diag.stamp_ns = stamp_ns(m.header)
-        self._pub.publish(out)
+            out.valid = s.valid
+            if s.outcome is StateOutcome.REJECTED:
+                self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: {s.problem}')
+            elif s.outcome is StateOutcome.DIVERGED and self._diag.level != DiagnosticStatus.ERROR:
+                self._diag.set(DiagnosticStatus.ERROR, f'Kalman observer diverged at sample '
+                               f'{s.sample} (innovation {est.innovation_n:.1f} N): holding '
+                               '0 V until reset')
+                self.get_logger().error(self._diag.message)
+                self._diag.publish()
+            self._diag.stamp_ns = stamp_ns(m.header)
+            self._pub.publish(out)
 
 
 def main(args: list[str] | None = None) -> None:

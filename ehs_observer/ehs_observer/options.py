@@ -4,27 +4,30 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ehs_common.parameters import positive, setting
+from ehs_common.parameters import PERIOD_S, positive, setting
 from ehs_observer.sources import MODES
+from ehs_observer.state_step import COMMAND_INPUTS
 
 
 @dataclass(frozen=True)
 class ObserverOptions:
     """Observer settings; the Kalman design settings are a record of their own."""
 
-    mode: str = setting('measured', 'measured (sensors + differentiator) | kalman (force + '
+    mode: str = setting(MODES[0], 'measured (sensors + differentiator) | kalman (force + '
                         'valve command)', read_only=False)
-    period_s: float = positive(1e-3, 'sample period [s] (must match the plant)', 1.0)
+    period_s: float = positive(PERIOD_S, 'sample period [s] (must match the plant)', 1.0)
     derivative_cutoff_hz: float = setting(
         0.0, 'low-pass corner on the force derivative [Hz], 0 = off', 0.0, 1e6, read_only=False)
-    command_input: str = setting('matched', 'kalman: valve command used for sample k: matched '
-                                 '(that of k-1, waited for) | latest (realtime)', read_only=False)
+    command_input: str = setting(COMMAND_INPUTS[0], 'kalman: valve command used for sample k: '
+                                 'matched (that of k-1, waited for) | latest (realtime)',
+                                 read_only=False)
 
     def cross_checks(self) -> list[str]:
         """Mode and command input known, cutoff below Nyquist."""
         out = []
-        if self.command_input not in ('matched', 'latest'):
-            out.append(f"command_input must be 'matched' or 'latest', got {self.command_input!r}")
+        if self.command_input not in COMMAND_INPUTS:
+            out.append(f'command_input must be one of {", ".join(COMMAND_INPUTS)}, got '
+                       f'{self.command_input!r}')
         if self.mode not in MODES:
             out.append(f'mode must be one of {", ".join(MODES)}, got {self.mode!r}')
         if self.derivative_cutoff_hz >= 0.5 / self.period_s:

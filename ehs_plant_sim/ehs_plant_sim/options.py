@@ -6,12 +6,16 @@ from dataclasses import dataclass
 
 from ehs_common.parameters import positive, setting
 
+# lockstep: the simulator waits for each command (exact, reproducible); realtime: it runs on
+# the wall clock as a rig does and holds the last command.
+CLOCK_MODES = ('lockstep', 'realtime')
+
 
 @dataclass(frozen=True)
 class PlantNodeOptions:
     """How the node drives the simulation."""
 
-    clock_mode: str = setting('lockstep', 'lockstep | realtime')
+    clock_mode: str = setting(CLOCK_MODES[0], ' | '.join(CLOCK_MODES))
     command_timeout_s: float = positive(2.0, 'lockstep: wall time to wait for a command [s]',
                                         3600.0, read_only=False)
     retransmit_s: float = positive(0.25, 'lockstep: resend the pending sample after [s]',
@@ -22,6 +26,7 @@ class PlantNodeOptions:
 
     def cross_checks(self) -> list[str]:
         """clock_mode must be known."""
-        if self.clock_mode not in ('lockstep', 'realtime'):
-            return [f"clock_mode must be 'lockstep' or 'realtime', got {self.clock_mode!r}"]
+        if self.clock_mode not in CLOCK_MODES:
+            return [f'clock_mode must be one of {", ".join(CLOCK_MODES)}, got '
+                    f'{self.clock_mode!r}']
         return []

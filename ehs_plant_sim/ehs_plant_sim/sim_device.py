@@ -66,7 +66,10 @@ class SimulatedDevice:
         self.sample = 0
         # (monotonic time [s], reason) each time the valve is put at 0 V by a safety path.
         self.zero_events: list[tuple[float, str]] = []
+        # Told when the valve goes to 0 V (monotonic time [s], why) and when commands release
+        # it again (a test compares these times with the moment it killed a process).
         self.on_zero: Callable[[float, str], None] | None = None
+        self.on_release: Callable[[float], None] | None = None
         self.plant_faults = 0
         self.commands = 0
 
@@ -102,8 +105,8 @@ class SimulatedDevice:
         v = 0.0 if safe else self._command_v
         if safe and not self._watchdog_on and self._last_command_s > -math.inf:
             self._zeroed(now_s, 'device watchdog')
-        elif self._watchdog_on and not safe and self.on_zero is not None:
-            self.on_zero(now_s, 'released: commands again')
+        elif self._watchdog_on and not safe and self.on_release is not None:
+            self.on_release(now_s)
         self._watchdog_on = safe
         self.voltage_v = v
         try:
@@ -209,10 +212,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f'error: {exc}') from None
     dev.sim.reset(args.initial_force)
     # CLOCK_MONOTONIC is one clock for every process: tests compare these with kill times.
-    dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})'
-                                       if not why.startswith('released') else
-                                       f'valve released at monotonic {t:.6f} s ({why})',
+    dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})',
                                        flush=True)
+    dev.on_release = lambda t: print(f'valve released at monotonic {t:.6f} s (released: '
+                                     'commands again)', flush=True)
     print(f'simulated device on {args.bind}, bridge {args.bridge}, watchdog '
           f'{args.watchdog_ms:g} ms', flush=True)
     gc.collect()

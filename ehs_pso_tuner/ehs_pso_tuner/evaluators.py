@@ -21,17 +21,18 @@ class TwinEvaluator:
 
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
-        self.records = GraphRecords.from_file(settings.params_file)  # as the graph's nodes
+        # What the graph's nodes would hold:
+        self.records = GraphRecords.from_file(settings.backend.graph.params_file)
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:
         """Run each candidate in turn."""
         for c in candidates:
             t0 = time.perf_counter()
-            spec = self.settings.episode(Gains(*c.gains))
+            spec = self.settings.spec(Gains(*c.gains))
             data = run_twin(spec, self.records)
             bag = ''
-            if self.settings.twin_bags:
+            if self.settings.backend.twin_bags:
                 from ehs_episodes.bag_io import read_episode
                 from ehs_episodes.twin_bag import write_twin_bag
                 path = session / c.bag_name
@@ -56,15 +57,11 @@ class _Worker:
         self.restarts = 0
 
     def start(self) -> None:
-        spec = self.settings.episode(Gains())
-        s = self.settings
-        self.procs = GraphProcesses(namespace=self.namespace, deployment=s.deployment, rig=s.rig,
-                                    clock_mode=s.clock_mode, device=s.device,
-                                    key_file=s.key_file, bridge_port=s.bridge_port,
-                                    rt_priority=s.rt_priority, params_file=s.params_file)
-        self.procs.start(spec)
+        graph = self.settings.backend.graph
+        self.procs = GraphProcesses(self.namespace, graph)
+        self.procs.start(self.settings.episode)
         # A simulated rig's latched fault is cleared for the next episode; a real one's is not.
-        self.runner = EpisodeRunner(self.procs, self.namespace, clear_faults=not s.device)
+        self.runner = EpisodeRunner(self.procs, self.namespace, clear_faults=not graph.device)
         self.runner.wait_ready(120.0)
 
     def stop(self) -> None:
@@ -81,7 +78,7 @@ class _Worker:
 
     def run(self, c: Candidate, session: Path) -> Outcome:
         """One episode, retried on a fresh instance when a node dies or falls silent."""
-        spec = self.settings.episode(Gains(*c.gains))
+        spec = self.settings.spec(Gains(*c.gains))
         path = session / c.bag_name
         reason = ''
         for attempt in range(1 + MAX_RETRIES):
@@ -103,7 +100,7 @@ class _Worker:
                     return Outcome(self.settings.penalty,
                                    f'penalty: {exc.end.name.lower()}: {reason}', c.bag_name,
                                    time.perf_counter() - t0, OutcomeKind.PENALTY)
-                if self.settings.device:
+                if self.settings.backend.graph.device:
                     # A real rig's loop failed (a watchdog, a node): not the candidate's doing,
                     # and not to be tried again unattended. The session resumes from its log.
                     raise
@@ -122,7 +119,7 @@ class GraphEvaluator:
 
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
-        self.workers = [_Worker(settings, f'/tune{i}') for i in range(settings.workers)]
+        self.workers = [_Worker(settings, f'/tune{i}') for i in range(settings.backend.workers)]
         for w in self.workers:
             w.start()
         self._pool = ThreadPoolExecutor(max_workers=len(self.workers)) \

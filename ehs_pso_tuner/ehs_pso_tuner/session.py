@@ -44,6 +44,7 @@ from ehs_common.metrics import FITNESS_KINDS
 from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_episodes.graph_options import GraphOptions
 from ehs_pso_tuner.pso import ParticleSwarm, PsoSettings
 
 SETTINGS_FILE = 'settings.json'
@@ -56,81 +57,98 @@ class SessionError(RuntimeError):
     """A session cannot start or resume; the message says why."""
 
 
-@dataclass(frozen=True)
-class TuningSettings:
-    """Everything a session runs with (episode options, fitness, PSO, backend)."""
+BACKENDS = ('graph', 'twin')
 
-    reference: str = 'step:1000'
-    duration_s: float = 2.0
-    period_s: float = 1e-3
-    noise: bool = True
-    seed: int = 0                 # noise seed of every episode
-    mode: str = 'measured'
-    derivative_cutoff_hz: float = 0.0
-    fitness: str = 'itae'
-    penalty: float = PENALTY
-    force_limit_n: float = 3600.0  # 90 % of the force at the end of the stroke
-    pso: PsoSettings = field(default_factory=PsoSettings)
-    backend: str = 'graph'         # graph | twin
-    deployment: str = 'separate'   # separate | composed | loop | rig_loop
-    rig: str = 'sim'               # sim | bridge (to a simulated or an external device)
-    clock_mode: str = 'lockstep'   # sim only: lockstep | realtime (a bridge is realtime)
-    device: str = ''               # bridge: HOST:PORT of an external device ('' = simulated)
-    key_file: str = ''             # bridge with an external device: the shared key
-    bridge_port: int = 0           # bridge: UDP port it binds to (0: 47110 / any free one)
-    rt_priority: int = 0           # SCHED_FIFO priority of the loop's processes (0: off)
-    params_file: str = ''          # ros__parameters YAML for the nodes (e.g. safety limits)
+
+@dataclass(frozen=True)
+class BackendOptions:
+    """Where a session's episodes run: the graph (deployed as ``graph`` says, ``workers``
+    instances) or the in-process twin (episode bags only with ``twin_bags``)."""
+
+    kind: str = BACKENDS[0]
+    graph: GraphOptions = field(default_factory=GraphOptions)
     workers: int = 1
     twin_bags: bool = False
 
     def __post_init__(self) -> None:
-        if self.fitness not in FITNESS_KINDS:
-            raise ParameterError(f'fitness must be one of {", ".join(FITNESS_KINDS)}')
-        if self.backend not in ('graph', 'twin'):
-            raise ParameterError("backend must be 'graph' or 'twin'")
-        if self.rig not in ('sim', 'bridge'):
-            raise ParameterError("rig must be 'sim' or 'bridge'")
-        if self.clock_mode not in ('lockstep', 'realtime'):
-            raise ParameterError("clock_mode must be 'lockstep' or 'realtime'")
-        if self.device and self.rig != 'bridge':
-            raise ParameterError('a device needs rig bridge')
-        if self.backend == 'twin' and self.realtime:
+        if self.kind not in BACKENDS:
+            raise ParameterError(f'backend must be one of {", ".join(BACKENDS)}, got '
+                                 f'{self.kind!r}')
+        if self.kind == 'twin' and self.graph.realtime:
             raise ParameterError('the twin is the lockstep simulator: no bridge, no realtime')
         if self.workers < 1:
             raise ParameterError('workers must be >= 1')
+
+    @property
+    def keeps_bags(self) -> bool:
+        """Every episode that ran has a bag."""
+        return self.kind == 'graph' or self.twin_bags
+
+    def describe(self) -> str:
+        """One phrase for progress lines."""
+        if self.kind == 'twin':
+            return 'twin'
+        return f'graph, {self.graph.describe()}, {self.workers} worker(s)'
+
+
+@dataclass(frozen=True)
+class TuningSettings:
+    """Everything a session runs with: the episode every candidate runs (with its own gains),
+    the fitness, the optimiser and the backend."""
+
+    episode: EpisodeSpec = field(default_factory=EpisodeSpec)
+    fitness: str = FITNESS_KINDS[0]
+    penalty: float = PENALTY
+    force_limit_n: float = 3600.0  # 90 % of the force at the end of the stroke
+    pso: PsoSettings = field(default_factory=PsoSettings)
+    backend: BackendOptions = field(default_factory=BackendOptions)
+
+    def __post_init__(self) -> None:
+        if self.fitness not in FITNESS_KINDS:
+            raise ParameterError(f'fitness must be one of {", ".join(FITNESS_KINDS)}')
         if not (math.isfinite(self.penalty) and self.penalty > 0):
             raise ParameterError('penalty must be a finite number > 0')
-        self.episode(Gains())  # validates the episode options
 
-    def episode(self, gains: Gains) -> EpisodeSpec:
+    def spec(self, gains: Gains) -> EpisodeSpec:
         """The episode spec for one candidate."""
-        return EpisodeSpec(gains=gains, reference=self.reference, duration_s=self.duration_s,
-                           period_s=self.period_s, noise=self.noise, seed=self.seed,
-                           mode=self.mode, derivative_cutoff_hz=self.derivative_cutoff_hz)
+        return dataclasses.replace(self.episode, gains=gains)
 
     def to_json(self) -> dict:
-        """JSON-able dict."""
-        d = asdict(self)
-        d['pso'] = self.pso.as_dict()
-        return d
+        """JSON-able dict (``settings.json``, the session bag)."""
+        episode = self.episode.as_dict()
+        del episode['gains']  # each evaluation has its own
+        return {'episode': episode, 'fitness': self.fitness, 'penalty': self.penalty,
+                'force_limit_n': self.force_limit_n, 'pso': self.pso.as_dict(),
+                'backend': asdict(self.backend)}
 
     @classmethod
     def from_json(cls, d: dict) -> TuningSettings:
-        """Back from :meth:`to_json`."""
+        """Back from :meth:`to_json` (or from the flat settings.json of earlier versions)."""
         d = dict(d)
+        if not isinstance(d.get('backend'), dict):
+            d = _nested(d)
         pso = dict(d.pop('pso'))
         pso['lower'], pso['upper'] = tuple(pso['lower']), tuple(pso['upper'])
-        return cls(pso=PsoSettings(**pso), **d)
-
-    # The settings that decide the result; the backend and the workers do not.
-    RESULT_KEYS = ('reference', 'duration_s', 'period_s', 'noise', 'seed', 'mode',
-                   'derivative_cutoff_hz', 'fitness', 'penalty', 'force_limit_n', 'pso', 'rig',
-                   'clock_mode')
+        backend = dict(d.pop('backend'))
+        backend['graph'] = GraphOptions(**backend['graph'])
+        return cls(episode=EpisodeSpec(**d.pop('episode')), pso=PsoSettings(**pso),
+                   backend=BackendOptions(**backend), **d)
 
     @property
     def realtime(self) -> bool:
         """Episodes paced by the wall clock (the bridge always is): not reproducible exactly."""
-        return self.rig == 'bridge' or self.clock_mode == 'realtime'
+        return self.backend.graph.realtime
+
+
+def _nested(flat: dict) -> dict:
+    """A settings.json written before the settings were composed: one flat dict."""
+    episode_keys = {f.name for f in dataclasses.fields(EpisodeSpec)} - {'gains'}
+    graph_keys = {f.name for f in dataclasses.fields(GraphOptions)}
+    out: dict = {'episode': {k: flat.pop(k) for k in list(flat) if k in episode_keys}}
+    graph = {k: flat.pop(k) for k in list(flat) if k in graph_keys}
+    out['backend'] = {'kind': flat.pop('backend', BACKENDS[0]), 'graph': graph,
+                      **{k: flat.pop(k) for k in ('workers', 'twin_bags') if k in flat}}
+    return {**out, **flat}
 
 
 @dataclass(frozen=True)
@@ -190,7 +208,7 @@ def fitness_of(data: EpisodeData, s: TuningSettings) -> Scored:
         return Scored(s.penalty, f'penalty: {why}', OutcomeKind.PENALTY)
     if not data.end.ok:
         return penalty(f'{data.end.name.lower()}: ' + '; '.join(data.notes))
-    if len(data) < s.episode(Gains()).samples:
+    if len(data) < s.episode.samples:
         return penalty(f'only {len(data)} samples')
     peak = float(np.nanmax(np.abs(data.force_n))) if len(data) else math.inf
     if not math.isfinite(peak) or peak > s.force_limit_n:
@@ -296,14 +314,15 @@ def _check_settings(session: Path, settings: TuningSettings, resume: bool) -> Tu
         if not path.exists():
             raise SessionError(f'{session} is not a tuning session (no {SETTINGS_FILE})')
         saved = TuningSettings.from_json(json.loads(path.read_text()))
-        # How to run (backend, workers, where the device is) may change on resume; what
-        # decides the result may not.
-        where = {k: getattr(settings, k) for k in ('device', 'key_file', 'bridge_port',
-                                                     'rt_priority', 'params_file')
-                 if getattr(settings, k)}
-        return dataclasses.replace(saved, backend=settings.backend,
-                                   deployment=settings.deployment, workers=settings.workers,
-                                   twin_bags=settings.twin_bags, **where)
+        # How to run (backend, deployment, workers, where the device is) may change on
+        # resume; what decides the result (the episode, the fitness, the swarm, the rig and
+        # its clock) may not.
+        now, was = settings.backend.graph, saved.backend.graph
+        where = {k: getattr(now, k) for k in ('device', 'key_file', 'bridge_port',
+                                              'rt_priority', 'params_file') if getattr(now, k)}
+        graph = dataclasses.replace(was, deployment=now.deployment, **where)
+        return dataclasses.replace(saved, backend=dataclasses.replace(settings.backend,
+                                                                      graph=graph))
     if session.exists() and any(session.iterdir()):
         raise SessionError(f'{session} exists and is not empty: use --resume to continue it, or '
                            'choose a new --session')
@@ -385,8 +404,8 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
                            sum(1 for e in log.entries if e.status != 'ok'))
     (session / 'summary.json').write_text(json.dumps({
         **asdict(result), 'pbest': settings.pso.pbest, 'fitness': settings.fitness,
-        'backend': settings.backend, 'deployment': settings.deployment,
-        'workers': settings.workers}, indent=2))
+        'backend': settings.backend.kind, 'deployment': settings.backend.graph.deployment,
+        'workers': settings.backend.workers}, indent=2))
     return result
 
 

@@ -49,7 +49,7 @@ def _options_problems(e: LogEntry, options: dict | None, s: TuningSettings) -> l
     out = []
     if [float(g) for g in options.get('gains', [])] != [float(g) for g in e.gains]:
         out.append(f'logged gains {e.gains} but the bag recorded {options.get("gains")}')
-    want = s.episode(Gains(*e.gains)).as_dict()
+    want = s.spec(Gains(*e.gains)).as_dict()
     for key in ('reference', 'duration_s', 'period_s', 'noise', 'seed', 'mode',
                 'derivative_cutoff_hz'):
         if options.get(key) != want[key]:
@@ -103,7 +103,7 @@ def check_session(session: Path, log: Callable[[str], None] = print) -> SessionC
         out.wall_s = time.perf_counter() - t0
         return out
     out.evaluations = len(entries)
-    keeps_bags = settings.backend == 'graph' or settings.twin_bags
+    keeps_bags = settings.backend.keeps_bags
     for number, e in enumerate(entries, 1):
         where = f'line {number} (evaluation {e.evaluation}, {e.bag or "no bag"})'
         if not e.bag:
@@ -118,9 +118,8 @@ def check_session(session: Path, log: Callable[[str], None] = print) -> SessionC
         except BagError as exc:
             problem(f'{where}: {exc}')
             continue
-        for note in data.notes:
-            if 'cut short' in note:
-                log(f'  {where}: {note}')
+        if data.cut_short:
+            log(f'  {where}: ' + '; '.join(data.notes))
         for text in _options_problems(e, options, settings):
             problem(f'{where}: {text}')
         f = fitness_of(data, settings).fitness

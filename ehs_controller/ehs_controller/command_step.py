@@ -1,0 +1,55 @@
+"""The controller's per-sample step: a sample's state and stamp in, the valve command out.
+
+One implementation for the controller node and the twin: the reference runs from the stamp of
+the episode's sample 0, a state the observer marks invalid (or that is not finite, or absurd)
+gives the safe hold (0 V, flagged), any other goes through the law. No rclpy.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from ehs_controller.backstepping import BacksteppingController, ControlOutput, Reference
+from ehs_controller.reference import ReferenceSignal
+
+# A state component beyond this is no state (a diverged or corrupted estimate) [N, N/s].
+ABSURD_STATE = 1.0e9
+SAFE_HOLD = ControlOutput(0.0, 0.0, False)
+
+
+class ControlStep(NamedTuple):
+    """What the controller answers for one sample."""
+
+    sample: int
+    reference: Reference
+    output: ControlOutput
+    safe_hold: bool  # 0 V because the state could not be used
+
+
+class ControllerStep:
+    """The law and the reference, applied sample by sample."""
+
+    def __init__(self, law: BacksteppingController, reference: ReferenceSignal) -> None:
+        self.law = law
+        self.reference = reference
+        self._origin_ns: int | None = None
+        self.counts = {'samples': 0, 'safe_holds': 0, 'saturated': 0}
+
+    def reset(self) -> None:
+        """A new episode: the reference restarts at the next sample 0."""
+        self._origin_ns = None
+
+    def step(self, sample: int, stamp_ns: int, x1: float, x2: float, x3: float,
+             valid: bool) -> ControlStep:
+        """The command for the state (x1 [N], x2 [N/s], x3 [N]) of ``sample`` stamped
+        ``stamp_ns`` [ns]; ``valid`` is the observer's word on it."""
+        if sample == 0 or self._origin_ns is None:
+            self._origin_ns = stamp_ns  # the reference starts with the episode's sample 0
+        ref = self.reference.at((stamp_ns - self._origin_ns) * 1e-9)
+        self.counts['samples'] += 1
+        if not valid or not all(math.isfinite(v) and abs(v) < ABSURD_STATE for v in (x1, x2, x3)):
+            self.counts['safe_holds'] += 1
+            return ControlStep(sample, ref, SAFE_HOLD, True)
+        out = self.law.compute(x1, x2, x3, ref)
+        self.counts['saturated'] += out.saturated
+        return ControlStep(sample, ref, out, False)

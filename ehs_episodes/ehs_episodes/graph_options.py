@@ -1,0 +1,70 @@
+"""How a graph is deployed and which rig it drives, as one record. No rclpy.
+
+The one source of these choices and their defaults: the graph launcher, the tuning sessions
+and the CLI's flags all take them from here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ehs_common import topics
+from ehs_common.parameters import ParameterError
+from ehs_plant_sim.options import CLOCK_MODES
+
+# separate: one process per node (as ros2 run starts them); composed: every node in one;
+# loop: observer and controller in one process, the rig and the recorder in their own;
+# rig_loop: the rig, observer and controller in one process, the recorder in its own.
+DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop')
+# sim: the simulator node; bridge: the hardware bridge to a device on the UDP protocol (a
+# simulated device process, or a rig's I/O box).
+RIGS = ('sim', 'bridge')
+BRIDGE_PORT = 47110  # the bridge's port in front of an external device (0: any free one)
+
+
+@dataclass(frozen=True)
+class GraphOptions:
+    """Where and how a graph's episodes run."""
+
+    deployment: str = DEPLOYMENTS[0]
+    rig: str = RIGS[0]
+    clock_mode: str = CLOCK_MODES[0]  # sim only (a bridge is realtime)
+    device: str = ''       # bridge: HOST:PORT of an external device ('' = a simulated one)
+    key_file: str = ''     # bridge with an external device: the shared key
+    bridge_port: int = 0   # bridge: UDP port it binds to (0: BRIDGE_PORT / any free one)
+    rt_priority: int = 0   # SCHED_FIFO priority of the rig and loop processes (0: off)
+    params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
+
+    def __post_init__(self) -> None:
+        for name, value, choices in (('deployment', self.deployment, DEPLOYMENTS),
+                                     ('rig', self.rig, RIGS),
+                                     ('clock_mode', self.clock_mode, CLOCK_MODES)):
+            if value not in choices:
+                raise ParameterError(f'{name} must be one of {", ".join(choices)}, got '
+                                     f'{value!r}')
+        if self.device and self.rig != 'bridge':
+            raise ParameterError('a device needs rig bridge')
+        if not 0 <= self.rt_priority <= 99:
+            raise ParameterError(f'rt_priority must be 0 (off) to 99, got {self.rt_priority}')
+        if not 0 <= self.bridge_port <= 65535:
+            raise ParameterError(f'bridge_port must be 0 to 65535, got {self.bridge_port}')
+
+    @property
+    def realtime(self) -> bool:
+        """The rig runs on the wall clock (the bridge always does)."""
+        return self.rig == 'bridge' or self.clock_mode == 'realtime'
+
+    @property
+    def plant_node(self) -> str:
+        """Name of the node on the rig side of the contract."""
+        return topics.BRIDGE_NODE if self.rig == 'bridge' else topics.PLANT_NODE
+
+    @property
+    def ground_truth(self) -> bool:
+        """Only a simulator knows the true states."""
+        return self.rig == 'sim'
+
+    def describe(self) -> str:
+        """One phrase for progress lines: ``separate, simulator, lockstep``."""
+        rig = ('bridge to ' + (self.device or 'a simulated device')) if self.rig == 'bridge' \
+            else f'simulator, {self.clock_mode}'
+        return f'{self.deployment}, {rig}'

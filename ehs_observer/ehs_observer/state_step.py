@@ -1,0 +1,118 @@
+"""The observer's per-sample step: a measurement and the valve commands in, the state out.
+
+One implementation for the observer node and the twin: the reading check, the matching of a
+measurement to the command held since the sample before it, and the divergence flag. No rclpy.
+
+``command_input`` says which command an estimator that uses it gets for sample k:
+``matched`` (lockstep, replay): the command that answered sample k-1, holding the measurement
+until that command is here; ``latest`` (a realtime rig): the latest command received, as the
+valve holds it, so nothing waits.
+"""
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+from typing import Any, NamedTuple
+
+from ehs_observer.measured import StateEstimate, StateSource, reading_problem
+
+COMMAND_INPUTS = ('matched', 'latest')
+ZERO_ESTIMATE = StateEstimate(0.0, 0.0, 0.0, False)
+# A command beyond this is no valve command: as the plant does, the valve gets 0 V [V].
+ABSURD_COMMAND_V = 1.0e6
+
+
+class StateOutcome(IntEnum):
+    """Whether the controller may use a sample's state."""
+
+    OK = 0
+    REJECTED = 1   # the reading is unusable (non-finite or absurd): no estimate
+    DIVERGED = 2   # the estimator has diverged: its estimate is not to be used
+
+
+class ObservedState(NamedTuple):
+    """The state of one sample; ``tag`` is what the caller passed with the measurement."""
+
+    sample: int
+    estimate: StateEstimate
+    outcome: StateOutcome
+    problem: str  # why the reading was rejected ('' otherwise)
+    tag: Any
+
+    @property
+    def valid(self) -> bool:
+        """The controller may act on this state."""
+        return self.outcome is StateOutcome.OK
+
+
+class ObserverStep:
+    """Measurements and commands in arrival order in, states in sample order out."""
+
+    KEEP_COMMANDS = 2000  # valve commands remembered for measurements that overtook them
+
+    def __init__(self, source: StateSource, command_input: str = 'matched') -> None:
+        if command_input not in COMMAND_INPUTS:
+            raise ValueError(f'command_input must be one of {COMMAND_INPUTS}, got '
+                             f'{command_input!r}')
+        self.source = source
+        self.command_input = command_input
+        self.last_sample = -1
+        self._commands: dict[int, float] = {}   # recent valve commands by sample [V]
+        self._latest_v = 0.0                      # the last valve command received [V]
+        self._waiting: dict[int, tuple[float, float, float, Any]] = {}
+        self.counts = {'samples': 0, 'rejected': 0, 'held_for_command': 0,
+                       'diverged_samples': 0}
+
+    def reset(self, initial_force_n: float) -> None:
+        """A new episode: the rig rests at ``initial_force_n`` [N]; no command is known."""
+        self.source.reset(initial_force_n)
+        self.last_sample = -1
+        self._commands.clear()
+        self._waiting.clear()
+        self._latest_v = 0.0
+
+    def command(self, sample: int, voltage_v: float) -> list[ObservedState]:
+        """The valve command that answered ``sample``; returns the states it completes."""
+        v = voltage_v if math.isfinite(voltage_v) and abs(voltage_v) < ABSURD_COMMAND_V else 0.0
+        self._commands[sample] = self._latest_v = v
+        if len(self._commands) > self.KEEP_COMMANDS:
+            del self._commands[min(self._commands)]
+        return self._drain()
+
+    def measurement(self, sample: int, force_n: float, p1_pa: float, p2_pa: float,
+                    tag: Any = None) -> list[ObservedState]:
+        """One sample's readings [N, Pa]; returns the states now known (none while held)."""
+        if not self.source.uses_command or sample == 0:
+            return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
+        if self.command_input == 'latest':
+            return [self._estimate(sample, force_n, p1_pa, p2_pa, self._latest_v, tag)]
+        # The command held since sample k-1 is needed: hold the measurement until it is here
+        # (lockstep never has more than one waiting; a replay may have several).
+        self._waiting[sample] = (force_n, p1_pa, p2_pa, tag)
+        self.counts['held_for_command'] += int(sample - 1 not in self._commands)
+        return self._drain()
+
+    def _drain(self) -> list[ObservedState]:
+        """Estimate held measurements in sample order while their commands are known."""
+        out = []
+        while self._waiting:
+            k = min(self._waiting)
+            if k - 1 not in self._commands:
+                break
+            force_n, p1_pa, p2_pa, tag = self._waiting.pop(k)
+            out.append(self._estimate(k, force_n, p1_pa, p2_pa, self._commands[k - 1], tag))
+        return out
+
+    def _estimate(self, sample: int, force_n: float, p1_pa: float, p2_pa: float,
+                  voltage_v: float, tag: Any) -> ObservedState:
+        self.last_sample = sample
+        self.counts['samples'] += 1
+        problem = reading_problem(force_n, p1_pa, p2_pa)
+        if problem is not None:
+            self.counts['rejected'] += 1
+            return ObservedState(sample, ZERO_ESTIMATE, StateOutcome.REJECTED, problem, tag)
+        est = self.source.update(force_n, p1_pa, p2_pa, voltage_v)
+        if self.source.diverged:
+            self.counts['diverged_samples'] += 1
+            return ObservedState(sample, est, StateOutcome.DIVERGED, '', tag)
+        return ObservedState(sample, est, StateOutcome.OK, '', tag)

@@ -235,9 +235,11 @@ def _realtime_rig(context, ns: str, answer: bool, clock=time.monotonic, **params
 def test_realtime_clock_steps_on_the_wall_clock(context) -> None:
     from ehs_interfaces.msg import EpisodeStatus
     from ehs_interfaces.srv import StartEpisode
+    # Pacing only: the watchdogs (tested on an injected clock below) are set beyond any stall
+    # of a loaded machine (1000 s), so a stall cannot end this episode.
     plant, probe, ex, got, status = _realtime_rig(
-        context, '/realtime', True, **{'safety.command_timeout_periods': 200,
-                                       'safety.measurement_timeout_periods': 200})
+        context, '/realtime', True, **{'safety.command_timeout_periods': 1_000_000,
+                                       'safety.measurement_timeout_periods': 1_000_000})
     try:
         t0 = time.monotonic()
         res = plant._on_start(StartEpisode.Request(duration_s=0.2), StartEpisode.Response())

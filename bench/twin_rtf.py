@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
 
 from ehs_common.model import ReducedModel
 from ehs_common.parameters import PlantParameters, SimulationSettings
@@ -19,7 +20,7 @@ from ehs_observer.measured import MeasuredStates
 from ehs_plant_sim.simulator import PlantSimulator
 
 
-def per_call_us(fn, n: int = 20000) -> float:
+def per_call_us(fn: Callable[[], object], n: int = 20000) -> float:
     """Mean cost of one call [us]."""
     t0 = time.perf_counter()
     for _ in range(n):

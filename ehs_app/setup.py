@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='EHS maintainers',
     maintainer_email='ehs@example.org',
-    description=('The application: the ehs CLI (cli/ package of thin commands), report, reproduce, replay, re-estimation and the fault drills.'),
+    description=('The application: the ehs CLI (cli/ package of thin commands), report, '
+                 'reproduce, replay, re-estimation and the fault drills.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -14,7 +14,9 @@ setup(
     zip_safe=True,
     maintainer='EHS maintainers',
     maintainer_email='ehs@example.org',
-    description=('Shared layer: Table 1 and the other parameter records, topic names, the reduced model, typed episode outcomes, metrics, scheduling and the ROS shell helpers. Imports no other ehs package.'),
+    description=('Shared layer: Table 1 and the other parameter records, topic names, the '
+                 'reduced model, typed episode outcomes, metrics, scheduling and the ROS shell '
+                 'helpers. Imports no other ehs package.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -10,7 +10,8 @@ import pytest
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 80))
 
-from ehs_episodes.dds_shm import clean_dead_segments  # noqa: E402 (after the DDS settings)
+# (imported only now: the DDS settings above come first)
+from ehs_episodes.dds_shm import clean_dead_segments
 
 clean_dead_segments()  # what earlier runs' killed processes left
 

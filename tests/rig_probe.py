@@ -31,7 +31,7 @@ class ManualClock:
         self.t_s += dt_s
 
 
-def spin_until(executor, cond: Callable[[], bool], timeout_s: float = 10.0) -> None:  # noqa: ANN001
+def spin_until(executor, cond: Callable[[], bool], timeout_s: float = 10.0) -> None:
     """Spin ``executor`` until ``cond()`` holds; fail the test after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while not cond() and time.monotonic() < deadline:
@@ -39,7 +39,7 @@ def spin_until(executor, cond: Callable[[], bool], timeout_s: float = 10.0) -> N
     assert cond(), 'timed out'
 
 
-def rig_probe(context, rig, namespace: str = '', answer_v: float | None = None):  # noqa: ANN001, ANN201
+def rig_probe(context, rig, namespace: str = '', answer_v: float | None = None):
     """A probe node beside ``rig`` in one executor, both links matched.
 
     Returns (probe node, executor, measurements, statuses, command publisher); with

@@ -102,7 +102,7 @@ class Device:
 
 
 def _bridge(context, key_file: Path, clock: ManualClock, bridge_port: int, device_port: int,
-            **more) -> BridgeNode:  # noqa: ANN001
+            **more) -> BridgeNode:
     """A bridge whose link and supervisor run on ``clock``."""
     driver = UdpDriver(KEY, ('127.0.0.1', bridge_port), ('127.0.0.1', device_port),
                        max_age_s=1e-3, clock_ns=clock.ns)  # the default: one 1 ms period

@@ -107,7 +107,7 @@ def test_supervisor_output_is_finite_and_zero_once_tripped(steps) -> None:
             assert out == 0.0
 
 
-def _field_values(record) -> st.SearchStrategy:  # noqa: ANN001
+def _field_values(record) -> st.SearchStrategy:
     names = [f.name for f in dataclasses.fields(record)]
     return st.dictionaries(st.sampled_from(names), st.one_of(
         ANY_FLOAT, st.integers(-2**70, 2**70), st.booleans(), st.text(max_size=8)), max_size=4)

@@ -40,7 +40,7 @@ def _start(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, dict[str, str]
     return proc, env, log
 
 
-def _wait(cond, proc: subprocess.Popen, log: Path, timeout_s: float = 120.0) -> None:  # noqa: ANN001
+def _wait(cond, proc: subprocess.Popen, log: Path, timeout_s: float = 120.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not cond():
         assert proc.poll() is None, log.read_text()

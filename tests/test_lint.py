@@ -1,4 +1,4 @@
-"""The code passes ruff (config in ruff.toml)."""
+"""The code passes ruff (config in ruff.toml) and mypy (config in mypy.ini)."""
 from __future__ import annotations
 
 import subprocess
@@ -12,4 +12,15 @@ def test_ruff_is_clean() -> None:
     paths = [str(p) for p in sorted(ROOT.glob('ehs_*/ehs_*'))] + ['tests', 'bench']
     out = subprocess.run([sys.executable, '-m', 'ruff', 'check', *paths], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+PACKAGES = sorted(p.name for p in ROOT.glob('ehs_*') if (p / p.name / '__init__.py').exists())
+
+
+def test_mypy_is_clean() -> None:
+    """Every package type-checks (config in mypy.ini: strict on the ROS-free cores)."""
+    args = [arg for p in PACKAGES for arg in ('-p', p)]
+    out = subprocess.run([sys.executable, '-m', 'mypy', *args], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr

@@ -59,7 +59,7 @@ def test_runtime_parameter_changes_are_validated(context) -> None:
         node.destroy_node()
 
 
-def _observer_and_controller(context, ns: str, observer_overrides: list | None = None):  # noqa: ANN001, ANN202
+def _observer_and_controller(context, ns: str, observer_overrides: list | None = None):
     """Observer and controller nodes with a probe node that feeds and watches them."""
     obs = ObserverNode(context=context, namespace=ns,
                        parameter_overrides=observer_overrides or [])
@@ -223,7 +223,7 @@ class SampleClock:
         return 0.0 if self.plant is None else self.plant.sim.sample * 1e-3
 
 
-def _realtime_rig(context, ns: str, answer: bool, clock=time.monotonic, **params):  # noqa: ANN001, ANN202
+def _realtime_rig(context, ns: str, answer: bool, clock=time.monotonic, **params):
     """A realtime plant and a probe that answers each sample with 0.5 V (if ``answer``)."""
     plant = PlantNode(context=context, namespace=ns, clock=clock, parameter_overrides=[
         Parameter('clock_mode', value='realtime'), Parameter('noise', value=False),

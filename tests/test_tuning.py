@@ -194,7 +194,7 @@ def test_a_dead_plant_is_retried_on_a_fresh_instance(ros, tmp_path: Path,
         worker = ev.workers[0]
         real = worker.runner.run_episode
 
-        def run_and_kill_plant(spec, bag, **kw):  # noqa: ANN001, ANN003, ANN202
+        def run_and_kill_plant(spec, bag, **kw):
             plant = worker.procs.procs['plant_sim']
             worker.runner.run_episode = real  # only the first attempt
             return real(spec, bag, on_started=lambda _n: os.killpg(plant.pid, signal.SIGKILL),

@@ -13,6 +13,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ehs_common import topics
 from ehs_episodes.episode import EpisodeSpec
@@ -224,7 +225,7 @@ def _wait_rig_stopped(runner: EpisodeRunner, seen: int, timeout_s: float = 5.0
 
 
 def start_realtime_graph(namespace: str, spec: EpisodeSpec, rig: str = 'sim',
-                         watch_processes: bool = True, **graph) -> tuple[GraphProcesses,
+                         watch_processes: bool = True, **graph: Any) -> tuple[GraphProcesses,
                                                                        EpisodeRunner]:
     """A realtime graph (one process per node) and its runner, ready.
 

@@ -13,6 +13,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -59,8 +60,11 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     got: dict[int, tuple[float, float, float]] = {}
-    node.create_subscription(State, topics.STATE, lambda m: got.setdefault(
-        m.sample, (m.x1_force_n, m.x2_force_rate_n_per_s, m.x3_net_force_n)), LOOP_QOS)
+
+    def on_state(m: Any) -> None:
+        got.setdefault(m.sample, (m.x1_force_n, m.x2_force_rate_n_per_s, m.x3_net_force_n))
+
+    node.create_subscription(State, topics.STATE, on_state, LOOP_QOS)
     reset = node.create_client(Reset, topics.OBSERVER_RESET)
     player = BagPlayer(bag, topics=['/' + topics.MEASUREMENT, '/' + topics.VALVE_COMMAND],
                        namespace=namespace)

@@ -12,6 +12,7 @@ import importlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from rclpy.node import Node
 from rclpy.publisher import Publisher
@@ -58,7 +59,7 @@ def _load(path: Path, topics: list[str] | None, start_s: float,
             types = {c.topic: c.msgtype for c in conns}
     except BagError:
         raise
-    except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds)
+    except Exception as exc:
         # No index (a recorder killed mid-write): stream what the file holds.
         try:
             records = [r for r in stream_records(path, notes) if wanted(r[0])]
@@ -126,7 +127,7 @@ class BagPlayer(Node):
     """A node that publishes a bag's messages at the recorded pace."""
 
     def __init__(self, bag: Path, *, rate: float = 1.0, topics: list[str] | None = None,
-                 start_s: float = 0.0, namespace: str = '', **kwargs) -> None:
+                 start_s: float = 0.0, namespace: str = '', **kwargs: Any) -> None:
         super().__init__('bag_player', namespace=namespace or '/', **kwargs)
         if not rate > 0:
             raise BagError(f'rate must be > 0, got {rate}')
@@ -169,7 +170,7 @@ def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None =
     if (log_bag / 'metadata.yaml').exists():
         notes: list[str] = []
         for _ts, _topic, raw in _load(log_bag, [EVALUATION_TOPIC], 0.0, notes)[0]:
-            msg = typestore().deserialize_cdr(raw, 'ehs_interfaces/msg/TuningEvaluation')
+            msg: Any = typestore().deserialize_cdr(raw, 'ehs_interfaces/msg/TuningEvaluation')
             evaluations[(msg.iteration, msg.particle)] = raw
         for note in notes:
             log(f'session log: {note}')

@@ -13,6 +13,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from ehs_episodes.bag_io import BagError, read_episode
 from ehs_episodes.episode import EpisodeData
 from ehs_pso_tuner.session import LogEntry, SessionError, TuningSettings, read_log
 
-PAPER = {
+PAPER: dict[str, dict[str, Any]] = {
     'measured': {'fitness': 427.76, 'gains': (13550.7, 483.54, 32.03)},
     'kalman': {'fitness': 433.17, 'gains': (14510.07, 401.77, 27.49)},
 }
@@ -86,7 +87,7 @@ class SessionView:
         return np.array(its), np.array(best_f), np.array(it_min), np.array(best_g)
 
 
-def _plt():
+def _plt() -> Any:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import sys
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Reference as ReferenceMsg
@@ -38,7 +39,7 @@ from ehs_controller.reference import ReferenceSignal
 class ControllerNode(Node):
     """Subscribes to states, publishes valve commands and the reference."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.CONTROLLER_NODE, **kwargs)
         self._plant = RecordParameters(self, PlantParameters())
         self._gains = RecordParameters(self, Gains(), on_change=self._set_gains)

@@ -148,7 +148,8 @@ class EpisodeBagWriter:
         self.path.mkdir(parents=True)
         self._file_name = f'{self.path.name}_0.mcap'
         self._file = _UnbufferedFile(self.path / self._file_name)
-        self._mcap = Writer(self._file, chunk_size=chunk_bytes,
+        # (the mcap writer needs only write() and tell(), which _UnbufferedFile has)
+        self._mcap = Writer(self._file, chunk_size=chunk_bytes,  # type: ignore[arg-type]
                             compression=CompressionType.NONE)
         self._mcap.start(profile='ros2', library='ehs')
         self.custom_data = {'ehs.namespace': namespace or '/'}

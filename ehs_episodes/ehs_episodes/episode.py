@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ class EpisodeSpec:
         if self.seed < 0:
             raise ParameterError(f'seed must be >= 0, got {self.seed}')
 
-    def node_parameters(self, plant_node: str = topics.PLANT_NODE) -> dict[str, dict]:
+    def node_parameters(self, plant_node: str = topics.PLANT_NODE) -> dict[str, dict[str, Any]]:
         """The nodes' ROS parameters that carry this episode's options, by node name (all
         but the period, which is fixed when the graph starts): the one mapping from an episode
         to the graph, used for the nodes' start-up file and to reconfigure them between
@@ -59,7 +60,7 @@ class EpisodeSpec:
             plant_node: {'noise': self.noise, 'seed': int(self.seed)},
         }
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """The options as JSON-able values (stored in each episode's bag)."""
         d = dataclasses.asdict(self)
         d['gains'] = [self.gains.k1, self.gains.k2, self.gains.k3]
@@ -102,12 +103,13 @@ class EpisodeData:
     @classmethod
     def empty(cls, n: int) -> EpisodeData:
         """Arrays of NaN to be filled sample by sample."""
-        return cls(*(np.full(n, np.nan) for _ in cls.COLUMNS))
+        arrays: dict[str, Any] = {c: np.full(n, np.nan) for c in cls.COLUMNS}
+        return cls(**arrays)
 
     def head(self, n: int) -> EpisodeData:
         """The first ``n`` samples."""
-        return EpisodeData(*(getattr(self, c)[:n] for c in self.COLUMNS), notes=list(self.notes),
-                           end=self.end, cut_short=self.cut_short)
+        return EpisodeData(**{c: getattr(self, c)[:n] for c in self.COLUMNS},
+                           notes=list(self.notes), end=self.end, cut_short=self.cut_short)
 
     def estimation_rms(self, after_s: float = 0.0) -> tuple[float, float]:
         """RMS of x2 - true x2 [N/s] and x3 - true x3 [N] from ``after_s`` on (NaN if no truth)."""

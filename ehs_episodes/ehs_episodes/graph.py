@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import rclpy
 import yaml
@@ -416,7 +417,7 @@ class EpisodeRunner(Node):
                              ': another graph runs in this ROS domain and namespace; use another '
                              '--namespace or ROS_DOMAIN_ID')
 
-    def set_parameters(self, node: str, values: dict[str, float | bool | int | str],
+    def set_node_parameters(self, node: str, values: dict[str, float | bool | int | str],
                        what: str) -> None:
         """Set parameters of one node as one atomic change; raise with the node's reason."""
         req = SetParametersAtomically.Request()
@@ -427,14 +428,14 @@ class EpisodeRunner(Node):
 
     def set_gains(self, k1: float, k2: float, k3: float) -> None:
         """Set the controller's gains as one atomic parameter change; raise with its reason."""
-        self.set_parameters(topics.CONTROLLER_NODE, {'k1': float(k1), 'k2': float(k2),
+        self.set_node_parameters(topics.CONTROLLER_NODE, {'k1': float(k1), 'k2': float(k2),
                                                       'k3': float(k3)},
                             f'gains ({k1:g}, {k2:g}, {k3:g})')
 
     def configure(self, spec: EpisodeSpec) -> None:
         """Apply an episode's runtime options to the running nodes (the period is fixed)."""
         for node, values in spec.node_parameters(self.plant_node).items():
-            self.set_parameters(node, values, ', '.join(f'{k} {v}' for k, v in values.items()))
+            self.set_node_parameters(node, values, ', '.join(f'{k} {v}' for k, v in values.items()))
 
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
                     timeout_s: float | None = None,
@@ -471,6 +472,7 @@ class EpisodeRunner(Node):
             self.abort()  # a node died or the loop stalled: valve to 0 V before anything else
             raise
         status = self._status
+        assert status is not None  # waited for above
         loop_wall = time.monotonic() - t_loop
         # The rig publishes its diagnostics (latency, faults, link counters) as it ends.
         try:
@@ -585,7 +587,7 @@ def _parameter_value(v: float | bool | int | str) -> ParameterValue:
 
 
 def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
-                      ready_timeout_s: float = 90.0, **graph) -> EpisodeResult:
+                      ready_timeout_s: float = 90.0, **graph: Any) -> EpisodeResult:
     """Start a graph, run one episode into ``bag``, stop the graph (rclpy must be initialised).
 
     ``graph``: :class:`GraphProcesses` options (``options=GraphOptions(...)``, or one by one).

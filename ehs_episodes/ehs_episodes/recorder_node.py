@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ehs_interfaces.msg import (
@@ -43,7 +44,7 @@ _TYPES = {topics.MEASUREMENT: Measurement, topics.STATE: State, topics.REFERENCE
 class RecorderNode(Node):
     """Writes what it hears into the bag that is open, if any."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.RECORDER_NODE, **kwargs)
         self._bag: EpisodeBagWriter | None = None
         self._opts = RecordParameters(self, RecorderOptions())

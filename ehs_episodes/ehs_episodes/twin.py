@@ -9,6 +9,8 @@ the plant holds it for one period. The nodes call the same two steps.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ehs_common.model import ReducedModel
@@ -59,8 +61,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         t = t_ns * 1e-9
         meas = plant.measure()
         if not supervisor.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa, t):
-            notes.append(f'safety: {supervisor.fault.reason}')
-            end = end_of_fault(supervisor.fault.kind)
+            end = _safety_end(supervisor, notes)
             break
         true_x1, true_x2, true_x3 = plant.true_states()
         (state,) = observer.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa)
@@ -70,8 +71,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         out = step.output
         voltage = supervisor.command(out.voltage_v, t)
         if not supervisor.ok:
-            notes.append(f'safety: {supervisor.fault.reason}')
-            end = end_of_fault(supervisor.fault.kind)
+            end = _safety_end(supervisor, notes)
             break
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, step.reference.force_n,
@@ -93,4 +93,14 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
             notes.append(str(exc))
             end = EpisodeEnd.STROKE
             break
-    return EpisodeData(*np.array(rows).reshape(-1, 12).T, notes=notes, end=end)
+    columns = np.array(rows).reshape(-1, len(EpisodeData.COLUMNS)).T
+    arrays: dict[str, Any] = dict(zip(EpisodeData.COLUMNS, columns, strict=True))
+    return EpisodeData(**arrays, notes=notes, end=end)
+
+
+def _safety_end(supervisor: Supervisor, notes: list[str]) -> EpisodeEnd:
+    """The supervisor latched a fault: its note and its end code."""
+    fault = supervisor.fault
+    assert fault is not None
+    notes.append(f'safety: {fault.reason}')
+    return end_of_fault(fault.kind)

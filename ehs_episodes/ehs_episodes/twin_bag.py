@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from ehs_episodes.episode import EpisodeData, EpisodeSpec
 def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
     """Serialize the twin's samples (rosbags CDR) into a rosbag2/MCAP directory."""
     ts = typestore()
-    t = ts.types
+    t: dict[str, Any] = ts.types  # rosbags types its message classes loosely
     Header, Time = t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time']
     writer = EpisodeBagWriter(path, episode=spec.as_dict())
     ks = PlantParameters().spring_stiffness_n_per_m

@@ -167,7 +167,7 @@ class KalmanStates:
         self._ad = [[float(v) for v in row] for row in d.ad]
         self._bd = [float(v) for v in d.bd.ravel()]
         self._l = [float(v) for v in d.l_discrete.ravel()]
-        self._var = tuple(float(d.p_post[i, i]) for i in range(3))
+        self._var = (float(d.p_post[0, 0]), float(d.p_post[1, 1]), float(d.p_post[2, 2]))
         self._sigma = math.sqrt(d.innovation_var_n2)
         self.x = [0.0, 0.0, 0.0]
         self.misses = 0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import sys
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Measurement, State, ValveCommand
@@ -47,7 +48,7 @@ from ehs_observer.state_step import ObservedState, ObserverStep, StateOutcome
 class ObserverNode(Node):
     """Subscribes to measurements and valve commands, publishes states."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.OBSERVER_NODE, **kwargs)
         self._plant = RecordParameters(self, PlantParameters())
         self._kalman = RecordParameters(self, KalmanSettings(), on_change=self._rebuild,

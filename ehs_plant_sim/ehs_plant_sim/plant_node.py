@@ -19,6 +19,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from typing import Any
 
 from ehs_interfaces.msg import EpisodeStatus, GroundTruth, ValveCommand
 
@@ -34,7 +35,7 @@ from ehs_rig.rig_node import RigNode
 class PlantNode(RigNode):
     """The simulated rig behind the topic contract of the real one."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.PLANT_NODE, **kwargs)
         self._opts = RecordParameters(self, PlantNodeOptions())
         self.sim = PlantSimulator(self._params.value, self._sim_params.value)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
@@ -87,6 +87,7 @@ class _Worker:
             try:
                 if self.runner is None:
                     self.start()
+                assert self.runner is not None
                 res = self.runner.run_episode(spec, path)
             except GraphError as exc:
                 reason = str(exc)
@@ -134,7 +135,7 @@ class GraphEvaluator:
             return
         queue = list(candidates)
         free = list(self.workers)
-        pending = {}
+        pending: dict[Future[Outcome], tuple[_Worker, Candidate]] = {}
         while queue or pending:
             while queue and free:
                 w, c = free.pop(0), queue.pop(0)

@@ -23,7 +23,9 @@ improved by more than ``stall_tolerance`` (relative) for ``stall_iterations`` it
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +74,7 @@ class PsoSettings:
         if reasons:
             raise ParameterError('; '.join(reasons))
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """Plain dict (lists for the bounds), for logs."""
         d = asdict(self)
         d['lower'], d['upper'] = list(self.lower), list(self.upper)
@@ -164,7 +166,8 @@ class ParticleSwarm:
         return self.swarm.gbest_x.copy(), self.swarm.gbest_f
 
 
-def minimise(f, settings: PsoSettings) -> tuple[np.ndarray, float, ParticleSwarm]:  # noqa: ANN001
+def minimise(f: Callable[[np.ndarray], float],
+             settings: PsoSettings) -> tuple[np.ndarray, float, ParticleSwarm]:
     """Run the whole swarm on a plain function of one position (for tests and the twin)."""
     pso = ParticleSwarm(settings)
     while not pso.done:

@@ -254,7 +254,7 @@ def read_log(session: Path) -> list[LogEntry]:
         lines.pop()
     elif lines:
         lines.pop()  # torn: no newline at its end
-    out = []
+    out: list[LogEntry] = []
     for number, line in enumerate(lines, 1):
         try:
             e = LogEntry(**json.loads(line))
@@ -337,8 +337,8 @@ def _replay(pso: ParticleSwarm, entries: list[LogEntry]) -> dict[tuple[int, int]
     n = pso.settings.particles
     while not pso.done:
         it = pso.swarm.iteration
-        got = [by_key.get((it, p)) for p in range(n)]
-        if any(g is None for g in got):
+        got = [g for p in range(n) if (g := by_key.get((it, p))) is not None]
+        if len(got) < n:
             break
         x = pso.ask()
         for p, e in enumerate(got):
@@ -377,7 +377,7 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
             it = pso.swarm.iteration
             x = pso.ask()
             results: dict[int, float] = {p: e.fitness for (i, p), e in partial.items() if i == it}
-            todo = [Candidate(len(log.entries) + k, it, p, tuple(float(v) for v in x[p]))
+            todo = [Candidate(len(log.entries) + k, it, p, _gains(x[p]))
                     for k, p in enumerate(p for p in range(n) if (it, p) not in logged)]
 
             def done(c: Candidate, o: Outcome, results: dict[int, float] = results) -> None:
@@ -387,6 +387,7 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
                 new += 1
 
             if todo:
+                assert evaluator is not None  # made unless the swarm was done
                 evaluator.evaluate(todo, session, done)
             pso.tell([results[p] for p in range(n)])
             partial = {}
@@ -399,7 +400,7 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
             evaluator.close()
         write_session_bag(session, settings)
     best_x, best_f = pso.best
-    result = SessionResult(tuple(float(v) for v in best_x), best_f, len(log.entries), new,
+    result = SessionResult(_gains(best_x), best_f, len(log.entries), new,
                            pso.swarm.iteration, time.monotonic() - t0,
                            sum(1 for e in log.entries if e.status != 'ok'))
     (session / 'summary.json').write_text(json.dumps({
@@ -407,6 +408,11 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
         'backend': settings.backend.kind, 'deployment': settings.backend.graph.deployment,
         'workers': settings.backend.workers}, indent=2))
     return result
+
+
+def _gains(x: np.ndarray) -> tuple[float, float, float]:
+    """A swarm position as (k1, k2, k3)."""
+    return float(x[0]), float(x[1]), float(x[2])
 
 
 def write_session_bag(session: Path, settings: TuningSettings) -> Path:

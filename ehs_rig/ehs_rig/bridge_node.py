@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+from typing import Any
 
 from ehs_interfaces.msg import EpisodeStatus, ValveCommand
 
@@ -34,7 +35,7 @@ from ehs_rig.rig_node import RigNode
 class BridgeNode(RigNode):
     """The rig's I/O behind the same topic contract as the simulator."""
 
-    def __init__(self, driver: RigDriver | None = None, **kwargs) -> None:
+    def __init__(self, driver: RigDriver | None = None, **kwargs: Any) -> None:
         """``driver``: the rig's I/O; by default a :class:`UdpDriver` from the parameters."""
         super().__init__(topics.BRIDGE_NODE, **kwargs)
         self._opts = RecordParameters(self, BridgeOptions())

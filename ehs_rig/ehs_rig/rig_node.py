@@ -14,6 +14,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
@@ -47,7 +48,7 @@ class RigNode(Node):
     """
 
     def __init__(self, name: str, clock: Callable[[], float] = time.monotonic,
-                 **kwargs) -> None:
+                 **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self._now = clock
         self._params = RecordParameters(self, PlantParameters())
@@ -242,6 +243,7 @@ class RigNode(Node):
         """The supervisor has latched a fault: valve to 0 V, episode FAILED, report at once."""
         self._valve_zero()
         fault = self.supervisor.fault
+        assert fault is not None  # called once the supervisor latched one
         reason = f'safety: {fault.reason}: valve held at 0 V'
         if self._running:
             self._finish(EpisodeStatus.FAILED, reason, end_of_fault(fault.kind))

@@ -1,0 +1,115 @@
+"""A tuning session: ``./ehs tune``."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+from ehs_app.cli.common import (
+    Interrupted,
+    add_episode_options,
+    add_graph_options,
+    default_bag,
+    episode_spec,
+    graph_options,
+    progress_printer,
+)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the command's arguments."""
+    t = sub.add_parser('tune', help='a PSO tuning session (graph by default, --twin in-process)')
+    add_episode_options(t)
+    t.add_argument('--particles', type=int, default=5)
+    t.add_argument('--iterations', type=int, default=250)
+    t.add_argument('--pbest', choices=('personal', 'iteration'), default='personal',
+                   help="personal: standard PSO; iteration: the paper's best of the iteration")
+    t.add_argument('--pso-seed', type=int, default=0, help='seed of the swarm')
+    t.add_argument('--lower', default='0,0,0', help='lower bounds of k1,k2,k3 (kept > 0)')
+    t.add_argument('--upper', default='15000,500,100', help='upper bounds of k1,k2,k3')
+    t.add_argument('--max-velocity', type=float, default=0.0,
+                   help='velocity clamp as a fraction of each range (0 = off)')
+    t.add_argument('--stall', type=int, default=0, help='stop after N iterations without gain')
+    t.add_argument('--fitness', choices=('itae', 'iae', 'ise', 'itse'), default='itae')
+    t.add_argument('--workers', type=int, default=1, help='graph instances in parallel')
+    add_graph_options(t)
+    t.add_argument('--twin', action='store_true', help='episodes in-process, no DDS')
+    t.add_argument('--twin-bags', action='store_true', help='with --twin: record bags too')
+    t.add_argument('--session', help='new session directory (default bags/session-...)')
+    t.add_argument('--resume', metavar='SESSION', help='continue this session')
+    t.set_defaults(func=cmd_tune)
+
+
+def cmd_tune(a: argparse.Namespace) -> int:
+    """A PSO tuning session on the graph (or the twin); every episode recorded and scored."""
+    from ehs_pso_tuner.pso import PsoSettings
+    from ehs_pso_tuner.session import (
+        SETTINGS_FILE,
+        BackendOptions,
+        SessionError,
+        TuningSettings,
+        run_session,
+    )
+
+    if a.resume and a.session:
+        print('error: give the session either with --session or as --resume SESSION',
+              file=sys.stderr)
+        return 2
+    if a.params_file:  # refused before a session directory is made
+        from ehs_episodes.node_parameters import load_checked
+        load_checked(a.params_file)
+    session = Path(a.resume or a.session or default_bag('session'))
+    lo = tuple(float(v) for v in a.lower.split(','))
+    hi = tuple(float(v) for v in a.upper.split(','))
+    settings = TuningSettings(
+        episode=episode_spec(a), fitness=a.fitness,
+        pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
+                        seed=a.pso_seed, lower=lo, upper=hi,
+                        max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
+        backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=graph_options(a),
+                               workers=a.workers, twin_bags=a.twin_bags))
+    if settings.backend.kind == 'graph':
+        from ehs_episodes.graph import init_ros
+        from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
+        init_ros()
+        factory: type[GraphEvaluator | TwinEvaluator] = GraphEvaluator
+    else:
+        from ehs_pso_tuner.evaluators import TwinEvaluator
+        factory = TwinEvaluator
+    saved = session / SETTINGS_FILE
+    backend = settings.backend
+    if a.resume and saved.exists():  # the rig of a resumed session is the saved one
+        was = TuningSettings.from_json(json.loads(saved.read_text())).backend.graph
+        backend = dataclasses.replace(backend, graph=dataclasses.replace(
+            backend.graph, rig=was.rig, clock_mode=was.clock_mode,
+            device=backend.graph.device or was.device))
+    how = backend.describe()
+    print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
+          flush=True)
+    try:
+        r = run_session(session, settings, factory, resume=bool(a.resume),
+                        progress=progress_printer())
+    except Interrupted as exc:
+        from ehs_pso_tuner.session import read_log
+        print(f'\ninterrupted ({exc}): the graph is stopped; session {session} kept with '
+              f'{len(read_log(session))} evaluations; continue it with: ./ehs tune --resume '
+              f'{session}', file=sys.stderr)
+        return exc.exit_code
+    except SessionError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # GraphError: e.g. a real rig's latched safety fault
+        print(f'error: {exc}\nthe session is kept: fix the rig, then resume it with '
+              f'--resume {session}', file=sys.stderr)
+        return 1
+    k = r.best_gains
+    print(f'best gains     k1 = {k[0]:.2f}, k2 = {k[1]:.3f}, k3 = {k[2]:.3f}')
+    print(f'best fitness   {r.best_fitness:.4f} ({settings.fitness}, pbest {settings.pso.pbest})')
+    print(f'evaluations    {r.evaluations} ({r.new_evaluations} in this run, {r.penalties} '
+          f'penalised), {r.iterations} iterations')
+    print(f'wall time      {r.wall_s:.1f} s')
+    print(f'session        {session}  (episodes/, log/, evaluations.jsonl, summary.json)')
+    return 0 if math.isfinite(r.best_fitness) and r.penalties < r.evaluations else 1

@@ -126,3 +126,24 @@ def test_the_layer_test_catches_an_upward_import(tmp_path: Path) -> None:
     bad.write_text('from ehs_app.cli import main\nfrom .backstepping import Gains\n')
     names = _imports('ehs_controller.x', bad)
     assert 'ehs_app.cli' in names and 'ehs_controller.backstepping' in names
+
+
+OLD_EXECUTABLES = [  # names from before the layout change, kept for users' scripts
+    ('ehs_plant_sim', 'rig_bridge'), ('ehs_pso_tuner', 'recorder'),
+    ('ehs_pso_tuner', 'composed_graph'), ('ehs_pso_tuner', 'loop_graph'),
+    ('ehs_pso_tuner', 'sim_loop'), ('ehs_pso_tuner', 'bridge_loop')]
+
+
+def _documented_executables() -> set[tuple[str, str]]:
+    text = '\n'.join(p.read_text() for p in [ROOT / 'README.md', *ROOT.glob('docs/*.md')])
+    found = set(re.findall(r'ros2 run (ehs_\w+) (\w+)', text))
+    found |= set(re.findall(r'\(`(ehs_\w+)/(\w+)`', text))  # the README's node table
+    return found
+
+
+def test_every_documented_and_every_old_executable_is_installed() -> None:
+    wanted = _documented_executables() | set(OLD_EXECUTABLES)
+    assert len(wanted) >= 12
+    missing = sorted(f'{pkg}/{exe}' for pkg, exe in wanted
+                     if not (ROOT / 'install' / pkg / 'lib' / pkg / exe).is_file())
+    assert not missing, f'not installed (ros2 run would fail): {missing}'

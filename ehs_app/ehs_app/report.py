@@ -197,7 +197,7 @@ def validation_episode(v: SessionView, gains: Gains, reference: str, out: Path) 
     spec = dataclasses.replace(s.spec(gains), reference=reference)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
-    write_twin_bag(run_twin(spec, GraphRecords.from_file(s.backend.graph.params_file)), out,
+    write_twin_bag(run_twin(spec, GraphRecords.for_graph(s.backend.graph)), out,
                    spec)
     return read_episode(out)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,14 +20,18 @@ from ehs_controller.backstepping import Gains
 from ehs_controller.reference import DEFAULT_REFERENCE
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
+from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_observer.sources import MODES
+from ehs_plant_sim.rig_effects import PROFILES
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
 
 
 def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers: int = 1,
-              docs: Path | None = None, log=print, progress=None) -> Path:  # noqa: ANN001
+              docs: Path | None = None, log: Callable[[str], None] = print,
+              progress: Callable[[int, int, float, int, float], None] | None = None,
+              plant: str = PROFILES[0]) -> Path:
     """Run everything into ``out``; returns the path of the combined report."""
     from ehs_episodes.graph import init_ros, run_graph_episode
     from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
@@ -37,7 +42,8 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
         settings = TuningSettings(
             episode=EpisodeSpec(mode=mode), pso=PsoSettings(iterations=iterations),
             backend=BackendOptions(kind='graph' if graph else 'twin',
-                                   graph=GraphOptions(deployment='composed'), workers=workers))
+                                   graph=GraphOptions(deployment='composed', plant=plant),
+                                   workers=workers))
         session = out / mode
         log(f'tuning {mode} states ({settings.backend.kind}, 5 x {iterations}) into {session} '
             '...')
@@ -53,8 +59,10 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
             spec = replace(settings.spec(Gains(*r.best_gains)), reference=reference)
             bag = out / 'confirm' / f'{mode}-{reference.split(":")[0]}'
             shutil.rmtree(bag, ignore_errors=True)
-            res = run_graph_episode(spec, bag)
-            g, tw = res.data.metrics(), run_twin(spec).metrics()
+            confirm_graph = GraphOptions(plant=plant)  # one process per node
+            res = run_graph_episode(spec, bag, options=confirm_graph)
+            g = res.data.metrics()
+            tw = run_twin(spec, GraphRecords.for_graph(confirm_graph)).metrics()
             confirm.append((mode, reference, g, abs(g.itae_n_s2 - tw.itae_n_s2)))
             log(f'  graph {reference}: ITAE {g.itae_n_s2:.3f} (twin gap {confirm[-1][3]:.2e})')
     lines = ['# Reproducing the paper', '',

@@ -42,6 +42,7 @@ from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import BRIDGE_PORT, GraphOptions
 from ehs_episodes.node_parameters import dump_sections, load_checked
+from ehs_plant_sim.rig_effects import profile_parameters
 
 NODES = {  # node name -> (package, executable)
     topics.PLANT_NODE: ('ehs_plant_sim', 'plant_sim'),
@@ -175,6 +176,7 @@ class GraphProcesses:
             plant.update(self._external_device() if self.device else self._start_device(spec))
         else:
             plant['clock_mode'] = self.options.clock_mode
+            plant.update(profile_parameters(self.options.plant))
         if self.realtime:
             # The valve holds the latest command: the observer uses that one, never waits.
             values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
@@ -242,7 +244,7 @@ class GraphProcesses:
             executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
             '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
             '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
-            '--period-ms', repr(spec.period_s * 1e3),
+            '--period-ms', repr(spec.period_s * 1e3), '--plant', self.options.plant,
             *self.device_args])
         return {'key_file': str(key), 'bind_port': bridge_port, 'device_port': device_port}
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from ehs_common import topics
 from ehs_common.parameters import ParameterError
 from ehs_plant_sim.options import CLOCK_MODES
+from ehs_plant_sim.rig_effects import PROFILES
 
 # separate: one process per node (as ros2 run starts them); composed: every node in one;
 # loop: observer and controller in one process, the rig and the recorder in their own;
@@ -33,14 +34,19 @@ class GraphOptions:
     bridge_port: int = 0   # bridge: UDP port it binds to (0: BRIDGE_PORT / any free one)
     rt_priority: int = 0   # SCHED_FIFO priority of the rig and loop processes (0: off)
     params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
+    plant: str = PROFILES[0]  # the simulated plant's profile, paper | rig (the twin's too)
 
     def __post_init__(self) -> None:
         for name, value, choices in (('deployment', self.deployment, DEPLOYMENTS),
                                      ('rig', self.rig, RIGS),
-                                     ('clock_mode', self.clock_mode, CLOCK_MODES)):
+                                     ('clock_mode', self.clock_mode, CLOCK_MODES),
+                                     ('plant', self.plant, PROFILES)):
             if value not in choices:
                 raise ParameterError(f'{name} must be one of {", ".join(choices)}, got '
                                      f'{value!r}')
+        if self.plant != PROFILES[0] and self.device:
+            raise ParameterError('a plant profile is for a simulated plant: an external device '
+                                 'is a real one')
         if self.device and self.rig != 'bridge':
             raise ParameterError('a device needs rig bridge')
         if not 0 <= self.rt_priority <= 99:
@@ -66,5 +72,5 @@ class GraphOptions:
     def describe(self) -> str:
         """One phrase for progress lines: ``separate, simulator, lockstep``."""
         rig = ('bridge to ' + (self.device or 'a simulated device')) if self.rig == 'bridge' \
-            else f'simulator, {self.clock_mode}'
+            else f'simulator ({self.plant} plant), {self.clock_mode}'
         return f'{self.deployment}, {rig}'

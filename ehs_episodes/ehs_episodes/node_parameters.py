@@ -27,9 +27,17 @@ from ehs_common.parameters import (
 from ehs_controller.backstepping import Gains
 from ehs_controller.options import ControllerOptions
 from ehs_episodes.bag_io import RecorderOptions
+from ehs_episodes.graph_options import GraphOptions
 from ehs_observer.kalman import KalmanSettings
 from ehs_observer.options import ObserverOptions
 from ehs_plant_sim.options import PlantNodeOptions
+from ehs_plant_sim.rig_effects import (
+    PAPER,
+    PROFILES,
+    PlantProfile,
+    RigEffects,
+    profile_defaults,
+)
 from ehs_rig.options import BridgeOptions
 from ehs_rig.safety import SafetyLimits
 
@@ -37,7 +45,8 @@ from ehs_rig.safety import SafetyLimits
 # compares these with the parameters that live nodes declare.
 NODE_RECORDS: dict[str, tuple[tuple[type, str], ...]] = {
     topics.PLANT_NODE: ((PlantParameters, ''), (SimulationSettings, ''),
-                        (SafetyLimits, 'safety.'), (PlantNodeOptions, '')),
+                        (SafetyLimits, 'safety.'), (PlantNodeOptions, ''), (PlantProfile, ''),
+                        (RigEffects, '')),
     topics.BRIDGE_NODE: ((PlantParameters, ''), (SimulationSettings, ''),
                          (SafetyLimits, 'safety.'), (BridgeOptions, '')),
     topics.OBSERVER_NODE: ((PlantParameters, ''), (KalmanSettings, ''), (ObserverOptions, '')),
@@ -218,6 +227,7 @@ class GraphRecords:
 
     plant: PlantParameters = PlantParameters()
     simulation: SimulationSettings = SimulationSettings()
+    effects: RigEffects = PAPER
     safety: SafetyLimits = SafetyLimits()
     observer_plant: PlantParameters = PlantParameters()
     kalman: KalmanSettings = KalmanSettings()
@@ -226,14 +236,19 @@ class GraphRecords:
     controller: ControllerOptions = ControllerOptions()
 
     @classmethod
-    def from_sections(cls, sections: Sections, namespace: str = '') -> GraphRecords:
-        """What the simulator, the observer and the controller get from ``sections``."""
+    def from_sections(cls, sections: Sections, namespace: str = '',
+                      plant_profile: str = PROFILES[0]) -> GraphRecords:
+        """What the simulator, the observer and the controller get from ``sections``; the
+        simulator's settings start from ``plant_profile`` (a file's ``plant_profile`` wins)."""
         plant = values_for(sections, topics.PLANT_NODE, namespace)
         obs = values_for(sections, topics.OBSERVER_NODE, namespace)
         ctl = values_for(sections, topics.CONTROLLER_NODE, namespace)
+        name = record_for(PlantProfile(plant_profile), plant, node=topics.PLANT_NODE)
+        sim_defaults, effect_defaults = profile_defaults(name.plant_profile)
         return cls(
             plant=record_for(PlantParameters(), plant, node=topics.PLANT_NODE),
-            simulation=record_for(SimulationSettings(), plant, node=topics.PLANT_NODE),
+            simulation=record_for(sim_defaults, plant, node=topics.PLANT_NODE),
+            effects=record_for(effect_defaults, plant, node=topics.PLANT_NODE),
             safety=record_for(SafetyLimits(), plant, 'safety.', topics.PLANT_NODE),
             observer_plant=record_for(PlantParameters(), obs, node=topics.OBSERVER_NODE),
             kalman=record_for(KalmanSettings(), obs, node=topics.OBSERVER_NODE),
@@ -242,8 +257,13 @@ class GraphRecords:
             controller=record_for(ControllerOptions(), ctl, node=topics.CONTROLLER_NODE))
 
     @classmethod
-    def from_file(cls, path: str | Path | None, namespace: str = '') -> GraphRecords:
-        """From a user's parameter file ('' or None: Table 1 defaults)."""
-        if not path:
-            return cls()
-        return cls.from_sections(load_checked(path, namespace), namespace)
+    def from_file(cls, path: str | Path | None, namespace: str = '',
+                  plant_profile: str = PROFILES[0]) -> GraphRecords:
+        """From a user's parameter file ('' or None: the profile's defaults, Table 1)."""
+        sections = load_checked(path, namespace) if path else []
+        return cls.from_sections(sections, namespace, plant_profile)
+
+    @classmethod
+    def for_graph(cls, options: GraphOptions, namespace: str = '') -> GraphRecords:
+        """What the nodes of a graph started with ``options`` hold (its file, its plant)."""
+        return cls.from_file(options.params_file, namespace, options.plant)

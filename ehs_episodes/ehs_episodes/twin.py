@@ -39,7 +39,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
     """
     r = records or GraphRecords()
     settings = spec.simulation(r.simulation)
-    plant = PlantSimulator(r.plant, settings)
+    plant = PlantSimulator(r.plant, settings, r.effects)
     supervisor = Supervisor(r.safety, settings.period_s)
     observer = ObserverStep(make_source(spec.mode, r.observer_plant, spec.period_s,
                                         spec.derivative_cutoff_hz, r.kalman))

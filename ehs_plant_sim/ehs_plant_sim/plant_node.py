@@ -28,6 +28,7 @@ from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import SimulationSettings
 from ehs_common.ros_shell import LOOP_QOS, RecordParameters, run_nodes, set_stamp, unmatched_links
 from ehs_plant_sim.options import PlantNodeOptions
+from ehs_plant_sim.rig_effects import PlantProfile, profile_defaults
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_rig.rig_node import RigNode
 
@@ -38,7 +39,9 @@ class PlantNode(RigNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.PLANT_NODE, **kwargs)
         self._opts = RecordParameters(self, PlantNodeOptions())
-        self.sim = PlantSimulator(self._params.value, self._sim_params.value)
+        self._effects = RecordParameters(self, self._effect_defaults)
+        self.sim = PlantSimulator(self._params.value, self._sim_params.value,
+                                  self._effects.value)
         self._pub_truth = self.create_publisher(GroundTruth, topics.GROUND_TRUTH, LOOP_QOS)
         self._pending_since = 0.0
         self._last_sent = 0.0
@@ -56,14 +59,21 @@ class PlantNode(RigNode):
         return self._opts.value.clock_mode == 'realtime'
 
     # -- RigNode ----------------------------------------------------------------------------
+    def _simulation_defaults(self) -> SimulationSettings:
+        # The profile is declared first: the other plant settings start from its defaults.
+        self._profile = RecordParameters(self, PlantProfile())
+        sim, self._effect_defaults = profile_defaults(self._profile.value.plant_profile)
+        return sim
+
     def _on_settings(self, settings: SimulationSettings) -> None:
         # Noise and seed take effect at the next reset; keep the current state meanwhile.
         x, k = self.sim.x.copy(), self.sim.sample
-        self.sim = PlantSimulator(self._params.value, settings)
+        self.sim = PlantSimulator(self._params.value, settings, self._effects.value)
         self.sim.x[:], self.sim.sample = x, k
 
     def _extra_diagnostics(self) -> dict:
         return {'sample': self.sim.sample, 'clock_mode': self._opts.value.clock_mode,
+                'plant_profile': self._profile.value.plant_profile,
                 'valve_v': self._held_v if self._realtime else self.sim.truth().valve_voltage_v}
 
     def _extra_links(self, expect_recorder: bool) -> str | None:

@@ -11,6 +11,7 @@ Run it alone: ``python -m ehs_plant_sim.sim_device --key-file KEY`` (``--help`` 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import math
 import socket
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 
 from ehs_common.parameters import PlantParameters, SimulationSettings, validated
 from ehs_common.scheduling import apply_process_priority
+from ehs_plant_sim.rig_effects import PAPER, PROFILES, RigEffects, profile_defaults
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_rig import rig_protocol as rp
 
@@ -44,8 +46,10 @@ class SimulatedDevice:
                  bridge: tuple[str, int] = BRIDGE_ADDRESS, watchdog_s: float = 0.02,
                  params: PlantParameters | None = None,
                  settings: SimulationSettings | None = None,
-                 impairments: Impairments = Impairments()) -> None:
-        self.sim = PlantSimulator(params or PlantParameters(), settings or SimulationSettings())
+                 impairments: Impairments = Impairments(),
+                 effects: RigEffects = PAPER) -> None:
+        self.sim = PlantSimulator(params or PlantParameters(), settings or SimulationSettings(),
+                                  effects)
         self.period_s = self.sim.settings.period_s
         self.watchdog_s = watchdog_s
         self.impairments = impairments
@@ -198,16 +202,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--noise', action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
+    ap.add_argument('--plant', choices=PROFILES, default=PROFILES[0],
+                    help='plant profile: paper (eqs 1-5) or rig (the rig effects on)')
     args = ap.parse_args(argv)
     if refused := apply_process_priority():
         print(f'warning: {refused}', flush=True)
+    sim_defaults, effects = profile_defaults(args.plant)
     try:
         key = rp.load_key(args.key_file)
         dev = SimulatedDevice(key, _endpoint(args.bind), _endpoint(args.bridge),
                               args.watchdog_ms * 1e-3,
-                              settings=validated(SimulationSettings(
-                                  period_s=args.period_ms * 1e-3, noise=args.noise,
-                                  seed=args.seed)))
+                              settings=validated(dataclasses.replace(
+                                  sim_defaults, period_s=args.period_ms * 1e-3,
+                                  noise=args.noise, seed=args.seed)), effects=effects)
     except (rp.ProtocolError, OSError, ValueError) as exc:  # ParameterError is a ValueError
         raise SystemExit(f'error: {exc}') from None
     dev.sim.reset(args.initial_force)

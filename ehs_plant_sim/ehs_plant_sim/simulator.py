@@ -5,13 +5,15 @@ gives the same trajectory in either.
 """
 from __future__ import annotations
 
+import collections
 import math
 from typing import NamedTuple
 
 import numpy as np
 
 from ehs_common.parameters import PlantParameters, SimulationSettings, validated
-from ehs_plant_sim.dynamics import pack_coefficients, rest_state, rk4_advance
+from ehs_plant_sim.dynamics import effect_flags, pack_coefficients, rest_state, rk4_advance
+from ehs_plant_sim.rig_effects import PAPER, RigEffects
 
 
 class Sample(NamedTuple):
@@ -43,23 +45,26 @@ class SensorNoise:
     """Seeded Gaussian noise on force and both pressures, drawn in blocks for speed.
 
     Drawing a block of rows gives the same numbers as drawing them one row at a time, and both
-    the node and the twin use this class, so the sequence depends on the seed alone.
+    the node and the twin use this class, so the sequence depends on the seed alone. White per
+    sample by default; with ``pole`` = exp(-2 pi f_n T) > 0 it is band-limited, a first-order
+    (AR(1)) process n_k = pole n_{k-1} + sqrt(1 - pole^2) w_k of the same RMS, started in its
+    stationary distribution.
     """
 
     BLOCK = 1024
 
     def __init__(self, seed: int, force_std_n: float, pressure_std_pa: float,
-                 enabled: bool) -> None:
+                 enabled: bool, pole: float = 0.0) -> None:
         self._rng = np.random.Generator(np.random.PCG64(seed))
         self._scale = np.array([force_std_n, pressure_std_pa, pressure_std_pa])
         self._enabled = enabled
         self._block = np.zeros((0, 3))
         self._next = 0
+        self._pole = pole
+        self._gain = math.sqrt(1.0 - pole * pole)
+        self._state: list[float] | None = None
 
-    def draw(self) -> tuple[float, float, float]:
-        """Noise to add to (force [N], p1 [Pa], p2 [Pa])."""
-        if not self._enabled:
-            return (0.0, 0.0, 0.0)
+    def _white(self) -> tuple[float, float, float]:
         if self._next >= len(self._block):
             self._block = self._rng.standard_normal((self.BLOCK, 3)) * self._scale
             self._next = 0
@@ -67,14 +72,66 @@ class SensorNoise:
         self._next += 1
         return (float(row[0]), float(row[1]), float(row[2]))
 
+    def draw(self) -> tuple[float, float, float]:
+        """Noise to add to (force [N], p1 [Pa], p2 [Pa])."""
+        if not self._enabled:
+            return (0.0, 0.0, 0.0)
+        w = self._white()
+        if self._pole == 0.0:
+            return w
+        if self._state is None:
+            self._state = list(w)
+        else:
+            a, g, s = self._pole, self._gain, self._state
+            self._state = [a * s[0] + g * w[0], a * s[1] + g * w[1], a * s[2] + g * w[2]]
+        return (self._state[0], self._state[1], self._state[2])
+
+
+class SensorChain:
+    """What the rig's electronics do to a reading after the noise: ADC steps and range, and a
+    delay of whole samples (:class:`~.rig_effects.RigEffects`)."""
+
+    def __init__(self, e: RigEffects) -> None:
+        self._adc = e.adc
+        self._lsb = (e.adc_force_lsb_n, e.adc_pressure_lsb_pa)
+        self._range_n = e.force_range_n
+        self._range_pa = e.pressure_range_pa
+        self._delay = e.sensor_delay_samples
+        self._queue: collections.deque[Sample] = collections.deque()
+
+    def reset(self) -> None:
+        """Forget the delayed samples."""
+        self._queue.clear()
+
+    def __call__(self, s: Sample) -> Sample:
+        if self._adc:
+            f_lsb, p_lsb = self._lsb
+            s = Sample(min(max(round(s.force_n / f_lsb) * f_lsb, -self._range_n), self._range_n),
+                       min(max(round(s.p1_pa / p_lsb) * p_lsb, 0.0), self._range_pa),
+                       min(max(round(s.p2_pa / p_lsb) * p_lsb, 0.0), self._range_pa))
+        if not self._delay:
+            return s
+        self._queue.append(s)
+        while len(self._queue) > self._delay + 1:
+            self._queue.popleft()
+        return self._queue[0]  # the oldest: the first samples repeat the first reading
+
 
 class PlantSimulator:
     """Fixed-step simulation of the four-state plant at the control period."""
 
-    def __init__(self, params: PlantParameters, settings: SimulationSettings) -> None:
+    def __init__(self, params: PlantParameters, settings: SimulationSettings,
+                 effects: RigEffects = PAPER) -> None:
         self.params = validated(params)
         self.settings = validated(settings)
-        self._coeffs = pack_coefficients(params, settings)
+        self.effects = validated(effects)
+        self._coeffs = pack_coefficients(params, settings, effects)
+        self._fx = effect_flags(effects)
+        self._sensors_dynamic = effects.sensor_dynamics
+        self._noise_pole = (math.exp(-2.0 * math.pi * effects.noise_bandwidth_hz
+                                     * settings.period_s) if effects.band_limited_noise else 0.0)
+        self._chain = SensorChain(effects)
+        self._plain_sensors = not (effects.adc or effects.sensor_delay_samples)
         self._steps = settings.substeps()
         self._dt = settings.period_s / self._steps
         self._limit = settings.voltage_limit_v
@@ -87,7 +144,7 @@ class PlantSimulator:
         # Load the compiled integrator now, not at the first sample: a realtime loop would
         # stall for its first period by the ~0.3 s this takes.
         rk4_advance(self.x.copy(), 0.0, self._coeffs, self._lag, self._orifice, self._dt, 1,
-                    self._stroke)
+                    self._stroke, self._fx)
 
     @property
     def time_s(self) -> float:
@@ -103,17 +160,22 @@ class PlantSimulator:
         self.x = rest_state(self.params, s, initial_force_n)
         self.sample = 0
         self._noise = SensorNoise(s.seed if seed is None else seed, s.force_noise_std_n,
-                                  s.pressure_noise_std_pa, s.noise)
+                                  s.pressure_noise_std_pa, s.noise, self._noise_pole)
+        self._chain.reset()
 
     def measure(self) -> Sample:
         """Sensor readings at the current sample (noise drawn once per call)."""
         nf, n1, n2 = self._noise.draw()
         x = self.x
-        return Sample(self.params.spring_stiffness_n_per_m * x[0] + nf, x[2] + n1, x[3] + n2)
+        if self._sensors_dynamic:
+            raw = Sample(float(x[6]) + nf, float(x[7]) + n1, float(x[8]) + n2)
+        else:
+            raw = Sample(self.params.spring_stiffness_n_per_m * x[0] + nf, x[2] + n1, x[3] + n2)
+        return raw if self._plain_sensors else self._chain(raw)
 
     def truth(self) -> Truth:
         """Noise-free states at the current sample."""
-        xp, vp, p1, p2, veff = (float(v) for v in self.x)
+        xp, vp, p1, p2, veff = (float(v) for v in self.x[:5])
         return Truth(xp, vp, p1, p2, *self.true_states(), veff)
 
     def true_states(self) -> tuple[float, float, float]:
@@ -135,7 +197,7 @@ class PlantSimulator:
         Raises :class:`PlantFault` if the piston leaves its stroke or a state stops being finite.
         """
         ok = rk4_advance(self.x, self.saturate(voltage_v), self._coeffs, self._lag,
-                         self._orifice, self._dt, self._steps, self._stroke)
+                         self._orifice, self._dt, self._steps, self._stroke, self._fx)
         self.sample += 1
         if not ok:
             raise PlantFault(f'piston left its stroke or state diverged at t = {self.time_s:.4f} s '

@@ -22,7 +22,7 @@ class TwinEvaluator:
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
         # What the graph's nodes would hold:
-        self.records = GraphRecords.from_file(settings.backend.graph.params_file)
+        self.records = GraphRecords.for_graph(settings.backend.graph)
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:

@@ -52,7 +52,7 @@ class RigNode(Node):
         super().__init__(name, **kwargs)
         self._now = clock
         self._params = RecordParameters(self, PlantParameters())
-        self._sim_params = RecordParameters(self, SimulationSettings(),
+        self._sim_params = RecordParameters(self, self._simulation_defaults(),
                                             on_change=self._on_settings)
         self._limits = RecordParameters(self, SafetyLimits(), prefix='safety.')
         period = self._sim_params.value.period_s
@@ -83,6 +83,10 @@ class RigNode(Node):
         self._valve_zero_s = math.nan  # monotonic time the last episode put the valve at 0 V
 
     # -- for subclasses ---------------------------------------------------------------------
+    def _simulation_defaults(self) -> SimulationSettings:
+        """The defaults of the simulation settings parameters (before any file)."""
+        return SimulationSettings()
+
     def _on_settings(self, settings: SimulationSettings) -> None:
         """Runtime change of the simulation settings (noise, seed)."""
 

@@ -17,6 +17,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import BRIDGE_PORT, DEPLOYMENTS, RIGS, GraphOptions
 from ehs_observer.sources import MODES
 from ehs_plant_sim.options import CLOCK_MODES
+from ehs_plant_sim.rig_effects import PROFILES
 
 ESTIMATE_TRANSIENT_S = 0.5  # state errors are reported after this start-up transient
 
@@ -96,6 +97,11 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
                    default=g.deployment, help='one process per node; all in one; observer + '
                    'controller in one; rig + observer + controller in one (default %(default)s)')
     p.add_argument('--composed', action='store_true', help='same as --deployment composed')
+    p.add_argument('--plant', choices=PROFILES, default=g.plant,
+                   help="the simulated plant: paper (eqs 1-5, Table 1) or rig (valve orifice "
+                   "and spool, cavitation, relief, entrained air, leakage, friction, sensor "
+                   "bandwidth, noise and ADC; docs/fidelity.md); --params overrides any value "
+                   "(default %(default)s)")
     p.add_argument('--rig', choices=RIGS, default=g.rig,
                    help='the simulator node, or the hardware bridge (default %(default)s)')
     p.add_argument('--clock', choices=CLOCK_MODES, default=g.clock_mode,
@@ -118,7 +124,8 @@ def graph_options(a: argparse.Namespace) -> GraphOptions:
     return GraphOptions(deployment='composed' if a.composed else a.deployment, rig=a.rig,
                         clock_mode=clock, device=a.device, key_file=a.key_file,
                         bridge_port=a.bridge_port, rt_priority=a.rt_priority,
-                        params_file=str(Path(a.params_file).resolve()) if a.params_file else '')
+                        params_file=str(Path(a.params_file).resolve()) if a.params_file else '',
+                        plant=a.plant)
 
 
 class Interrupted(KeyboardInterrupt):

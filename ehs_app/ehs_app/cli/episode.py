@@ -42,7 +42,7 @@ def cmd_episode(a: argparse.Namespace) -> int:
     if a.twin:
         from ehs_episodes.node_parameters import GraphRecords
         from ehs_episodes.twin import run_twin
-        records = GraphRecords.from_file(a.params_file, a.namespace)  # as the graph's nodes
+        records = GraphRecords.for_graph(graph_options(a), a.namespace)  # as the graph's nodes
         run_twin(EpisodeSpec(duration_s=spec.period_s * 3))  # compile the numba kernels first
         t0 = time.perf_counter()
         data = run_twin(spec, records)

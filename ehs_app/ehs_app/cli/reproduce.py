@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from ehs_app.cli.common import default_bag, progress_printer
+from ehs_plant_sim.rig_effects import PROFILES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -15,6 +16,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     help='tune over the graph (composed; ~15 min a mode) instead of the twin')
     rr.add_argument('--iterations', type=int, default=250)
     rr.add_argument('--workers', type=int, default=1, help='with --graph: graph instances')
+    rr.add_argument('--plant', choices=PROFILES, default=PROFILES[0],
+                    help='the simulated plant: paper (Table 3 as documented) or rig')
     rr.add_argument('--out', help='output directory (default bags/reproduce-...)')
     rr.add_argument('--docs', help='also copy the reports (figures, no bags) here')
     rr.set_defaults(func=cmd_reproduce)
@@ -27,6 +30,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     out = Path(a.out) if a.out else default_bag('reproduce')
     try:
         path = reproduce(out, graph=a.graph, iterations=a.iterations, workers=a.workers,
+                         plant=a.plant,
                          docs=Path(a.docs) if a.docs else None,
                          log=lambda m: print(m, flush=True), progress=progress_printer())
     except SessionError as exc:

@@ -84,7 +84,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
     if a.resume and saved.exists():  # the rig of a resumed session is the saved one
         was = TuningSettings.from_json(json.loads(saved.read_text())).backend.graph
         backend = dataclasses.replace(backend, graph=dataclasses.replace(
-            backend.graph, rig=was.rig, clock_mode=was.clock_mode,
+            backend.graph, rig=was.rig, clock_mode=was.clock_mode, plant=was.plant,
             device=backend.graph.device or was.device))
     how = backend.describe()
     print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,

@@ -212,3 +212,34 @@ def test_a_parameter_file_that_changes_the_physics_gives_the_twin_the_same(ros,
     np.testing.assert_array_equal(res.data.voltage_v, twin.voltage_v)
     nominal = run_twin(spec)
     assert np.max(np.abs(nominal.force_n - twin.force_n)) > 10.0  # the file did change it
+
+
+def test_the_rig_plant_in_the_graph_is_the_rig_plant_of_the_twin(ros, tmp_path: Path) -> None:
+    """--plant rig with a file that overrides one of its values: the graph's plant node (its
+    profile, then the file) and the twin's records agree to the last bit, and the rig plant is
+    not the paper's."""
+    from ehs_episodes.graph_options import GraphOptions
+    from ehs_episodes.node_parameters import GraphRecords
+    params = tmp_path / 'friction.yaml'
+    params.write_text('/**/plant_sim:\n  ros__parameters:\n    coulomb_friction_n: 70.0\n')
+    options = GraphOptions(plant='rig', params_file=str(params))
+    records = GraphRecords.for_graph(options, '/rigp')
+    assert records.effects.friction and records.effects.coulomb_friction_n == 70.0
+    assert records.simulation.orifice_valve and records.observer_plant == records.plant
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=3)
+    procs = GraphProcesses('/rigp', options)
+    procs.start(spec)
+    runner = EpisodeRunner(procs, '/rigp')
+    try:
+        runner.wait_ready(120.0)
+        res = runner.run_episode(spec, tmp_path / 'bag')
+    finally:
+        runner.close()
+        procs.stop()
+    twin = run_twin(spec, records)
+    np.testing.assert_array_equal(res.data.force_n, twin.force_n)
+    np.testing.assert_array_equal(res.data.p1_pa, twin.p1_pa)
+    np.testing.assert_array_equal(res.data.voltage_v, twin.voltage_v)
+    assert res.rig.get('plant_profile') == 'rig'
+    paper = run_twin(spec)
+    assert np.max(np.abs(paper.force_n - twin.force_n)) > 10.0

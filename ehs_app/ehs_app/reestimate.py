@@ -40,6 +40,9 @@ class Reestimate:
     against: str             # 'ground truth' | 'recorded states'
 
 
+REQUEST_TIMEOUT_S = 3.0  # one reset request, before it is sent again [s]
+
+
 def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate',
                after_s: float = 0.0, timeout_s: float = 120.0) -> Reestimate:
     """Run it (rclpy must be initialised); ``overrides`` are ``name:=value`` parameters."""
@@ -81,13 +84,19 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
             if time.monotonic() > deadline:
                 raise BagError(f'the observer never got ready: {last}')
             if reset.service_is_ready():
+                # A request sent before the server has matched this client's writer is lost
+                # (DDS discovery is per endpoint): give each one a few seconds, then ask again.
                 future = reset.call_async(Reset.Request(initial_force_n=0.0))
-                while not future.done() and time.monotonic() < deadline:
+                give_up = min(deadline, time.monotonic() + REQUEST_TIMEOUT_S)
+                while not future.done() and time.monotonic() < give_up:
                     ex.spin_once(timeout_sec=0.05)
                 if future.done():
                     if future.result().success:
                         break
                     last = future.result().message
+                else:
+                    reset.remove_pending_request(future)
+                    last = 'its reset service never answered (asked again and again)'
             ex.spin_once(timeout_sec=0.05)
         # Play in a thread and take the answers meanwhile, so no history queue overflows.
         playing = threading.Thread(target=player.play, daemon=True)

@@ -6,7 +6,6 @@ gives the safe hold (0 V, flagged), any other goes through the law. No rclpy.
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 from ehs_controller.backstepping import BacksteppingController, ControlOutput, Reference
@@ -47,7 +46,9 @@ class ControllerStep:
             self._origin_ns = stamp_ns  # the reference starts with the episode's sample 0
         ref = self.reference.at((stamp_ns - self._origin_ns) * 1e-9)
         self.counts['samples'] += 1
-        if not valid or not all(math.isfinite(v) and abs(v) < ABSURD_STATE for v in (x1, x2, x3)):
+        # (abs(NaN) < limit is False: non-finite states fail the same test)
+        if not (valid and abs(x1) < ABSURD_STATE and abs(x2) < ABSURD_STATE
+                and abs(x3) < ABSURD_STATE):
             self.counts['safe_holds'] += 1
             return ControlStep(sample, ref, SAFE_HOLD, True)
         out = self.law.compute(x1, x2, x3, ref)

@@ -30,6 +30,9 @@ class StateEstimate(NamedTuple):
 
 def reading_problem(force_n: float, p1_pa: float, p2_pa: float) -> str | None:
     """Why a sensor sample is unusable (non-finite or absurd), or None."""
+    if abs(force_n) <= ABSURD_FORCE_N and abs(p1_pa) <= ABSURD_PRESSURE_PA \
+            and abs(p2_pa) <= ABSURD_PRESSURE_PA:
+        return None  # the usual case, at once (a NaN fails these comparisons)
     for name, v, lim in (('force', force_n, ABSURD_FORCE_N), ('p1', p1_pa, ABSURD_PRESSURE_PA),
                          ('p2', p2_pa, ABSURD_PRESSURE_PA)):
         if not math.isfinite(v):

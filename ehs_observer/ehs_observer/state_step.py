@@ -10,7 +10,6 @@ valve holds it, so nothing waits.
 """
 from __future__ import annotations
 
-import math
 from enum import IntEnum
 from typing import Any, NamedTuple
 
@@ -73,7 +72,7 @@ class ObserverStep:
 
     def command(self, sample: int, voltage_v: float) -> list[ObservedState]:
         """The valve command that answered ``sample``; returns the states it completes."""
-        v = voltage_v if math.isfinite(voltage_v) and abs(voltage_v) < ABSURD_COMMAND_V else 0.0
+        v = voltage_v if abs(voltage_v) < ABSURD_COMMAND_V else 0.0  # NaN, inf fail too
         self._commands[sample] = self._latest_v = v
         if len(self._commands) > self.KEEP_COMMANDS:
             del self._commands[min(self._commands)]

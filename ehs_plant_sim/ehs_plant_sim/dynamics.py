@@ -145,7 +145,7 @@ def friction_force_n(vp: float, c: np.ndarray) -> float:
     return float(level * math.tanh(vp / c[_VEPS]))
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def plant_rhs(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: bool,
               out: np.ndarray, fx: int = 0) -> None:
     """Time derivative of the plant state ``x`` under the (saturated) command ``vcmd`` [V].
@@ -238,12 +238,14 @@ def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: b
 
     Returns False if the piston left +/- ``stroke_m`` or a pressure stopped being finite.
     """
-    n = N_STATES
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    y = np.empty(n)
+    # Without the spool and the sensors the last four states stand still: skip them.
+    n = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
+    k1 = np.empty(N_STATES)
+    k2 = np.empty(N_STATES)
+    k3 = np.empty(N_STATES)
+    k4 = np.empty(N_STATES)
+    y = np.empty(N_STATES)
+    y[:] = x  # (states beyond n are read only when their effect is on)
     h2 = 0.5 * dt
     for _ in range(steps):
         plant_rhs(x, vcmd, c, lag, orifice, k1, fx)

@@ -12,13 +12,24 @@ import argparse
 import signal
 import sys
 
-from ehs_app.cli import episode, params, reestimate, replay, report, reproduce, run, score, tune
+from ehs_app.cli import (
+    episode,
+    params,
+    reestimate,
+    replay,
+    report,
+    reproduce,
+    run,
+    score,
+    study,
+    tune,
+)
 from ehs_app.cli.common import Interrupted, raise_interrupted
 from ehs_common.parameters import ParameterError
 
 __all__ = ['Interrupted', 'build_parser', 'main']
 
-COMMANDS = (episode, run, params, tune, score, replay, reproduce, reestimate, report)
+COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report)
 
 
 def build_parser() -> argparse.ArgumentParser:

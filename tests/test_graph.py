@@ -183,6 +183,18 @@ def test_silent_controller_is_named_and_nothing_hangs(separate, tmp_path: Path) 
     assert time.monotonic() - t0 < 30.0
 
 
+def _one_episode(procs: GraphProcesses, spec: EpisodeSpec, bag: Path):
+    """Start the graph, run one episode, stop the graph."""
+    procs.start(spec)
+    runner = EpisodeRunner(procs, procs.namespace)
+    try:
+        runner.wait_ready(120.0)
+        return runner.run_episode(spec, bag)
+    finally:
+        runner.close()
+        procs.stop()
+
+
 def test_a_parameter_file_that_changes_the_physics_gives_the_twin_the_same(ros,
                                                                            tmp_path: Path) -> None:
     """Plant, observer and controller each read their own sections of one file (the plant
@@ -197,15 +209,8 @@ def test_a_parameter_file_that_changes_the_physics_gives_the_twin_the_same(ros,
     records = GraphRecords.from_file(params, '/params')
     assert (records.plant.bulk_modulus_pa, records.observer_plant.bulk_modulus_pa) == (5e8, 1.5e9)
     assert records.safety.force_limit_n == 3700.0 and records.kalman.process_noise_v == 0.05
-    procs = GraphProcesses(namespace='/params', params_file=str(params))
-    procs.start(spec)
-    runner = EpisodeRunner(procs, '/params')
-    try:
-        runner.wait_ready(120.0)
-        res = runner.run_episode(spec, tmp_path / 'bag')
-    finally:
-        runner.close()
-        procs.stop()
+    res = _one_episode(GraphProcesses(namespace='/params', params_file=str(params)), spec,
+                       tmp_path / 'bag')
     twin = run_twin(spec, records)
     np.testing.assert_array_equal(res.data.force_n, twin.force_n)
     np.testing.assert_array_equal(res.data.x2_n_per_s, twin.x2_n_per_s)
@@ -227,15 +232,7 @@ def test_the_rig_plant_in_the_graph_is_the_rig_plant_of_the_twin(ros, tmp_path: 
     assert records.effects.friction and records.effects.coulomb_friction_n == 70.0
     assert records.simulation.orifice_valve and records.observer_plant == records.plant
     spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=3)
-    procs = GraphProcesses('/rigp', options)
-    procs.start(spec)
-    runner = EpisodeRunner(procs, '/rigp')
-    try:
-        runner.wait_ready(120.0)
-        res = runner.run_episode(spec, tmp_path / 'bag')
-    finally:
-        runner.close()
-        procs.stop()
+    res = _one_episode(GraphProcesses('/rigp', options), spec, tmp_path / 'bag')
     twin = run_twin(spec, records)
     np.testing.assert_array_equal(res.data.force_n, twin.force_n)
     np.testing.assert_array_equal(res.data.p1_pa, twin.p1_pa)

@@ -66,11 +66,13 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
             confirm.append((mode, reference, g, abs(g.itae_n_s2 - tw.itae_n_s2)))
             log(f'  graph {reference}: ITAE {g.itae_n_s2:.3f} (twin gap {confirm[-1][3]:.2e})')
     lines = ['# Reproducing the paper', '',
-             'Produced by `./ehs reproduce' + (' --graph' if graph else '') + '`: Table 2 PSO '
+             'Produced by `./ehs reproduce' + (' --graph' if graph else '')
+             + (f' --plant {plant}' if plant != PROFILES[0] else '') + '`: Table 2 PSO '
              f'(5 particles x {iterations} iterations, c1 = c2 = 2, w = 0.8, bounds [0 0 0] to '
              '[15000 500 100], personal-best PSO) on a 1000 N step, ITAE over 2 s episodes at '
              '1 ms, the paper\'s noise (10 N load cell; 42.5 kPa pressures), the same noise '
-             'seed for every episode.', '',
+             'seed for every episode'
+             + (', on the rig plant (docs/fidelity.md)' if plant != PROFILES[0] else '') + '.', '',
              '| | paper, measured | this, measured | paper, estimated | this, estimated |',
              '| --- | --- | --- | --- | --- |']
     m, k = rows[0][1], rows[1][1]
@@ -89,13 +91,19 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
     for mode, reference, g, gap in confirm:
         lines.append(f'| {mode}, {reference} | {g.itae_n_s2:.2f} | {g.rise_time_s:.3f} | '
                      f'{g.overshoot_pct:.2f} | {g.steady_state_error_n:.2f} | {gap:.1e} |')
-    lines += ['', 'Why the numbers differ from the paper (details in docs/tuning.md):', '',
-              '- At a 1 ms period the differentiated load cell (measured x2) carries tens of '
-              'kN/s of noise, so measured states give a chattering valve; the Kalman observer '
-              'does not, so here estimated states win by far (the paper: 1 % worse).',
-              '- The simulated plant is the very model the observer is built on: no model error.',
-              '- k2 and k3 end on their Table 2 upper bounds: the bounds stop the swarm.',
-              '- ITAE grows with the episode length and the noise floor (~8 T^2/2 N s^2 from '
+    if plant == PROFILES[0]:
+        lines += ['', 'Why the numbers differ from the paper (details in docs/tuning.md):', '',
+                  '- At a 1 ms period the differentiated load cell (measured x2) carries tens '
+                  'of kN/s of noise, so measured states give a chattering valve; the Kalman '
+                  'observer does not, so here estimated states win by far (the paper: 1 % '
+                  'worse).',
+                  '- The simulated plant is the very model the observer is built on: no model '
+                  'error.',
+                  '- k2 and k3 end on their Table 2 upper bounds: the bounds stop the swarm.']
+    else:
+        lines += ['', f'The {plant} plant differs from the reduced model the observer and the '
+                  'controller are built on: real model error (docs/fidelity.md).']
+    lines += ['- ITAE grows with the episode length and the noise floor (~8 T^2/2 N s^2 from '
               '10 N of noise alone): 2 s episodes here, 9 s cycles on the rig.']
     lines += ['', 'Session reports (figures as in the paper):', '']
     for mode, _r, _w, report in rows:

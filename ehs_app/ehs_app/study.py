@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ehs_common.metrics import EpisodeMetrics
+from ehs_common.parameters import PERIOD_S
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import DEFAULT_REFERENCE
 from ehs_episodes.episode import EpisodeSpec
@@ -28,9 +28,16 @@ from ehs_episodes.twin import run_twin
 from ehs_observer.sources import MODES
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+from ehs_pso_tuner.session import (
+    PENALTY,
+    BackendOptions,
+    TuningSettings,
+    read_log,
+    run_session,
+)
 
 SQUARE = 'square:200:1000:1'
+FORCE_RATE_WINDOW_S = 0.01  # the supervisor's default window (10 samples at 1 ms) [s]
 
 
 @dataclass(frozen=True)
@@ -47,9 +54,18 @@ class Condition:
 
     def params_text(self) -> str:
         """The ros__parameters file of the condition ('' when none is needed)."""
-        text = ''
+        plant = []
         if self.plant == 'rig' and self.white_noise:
-            text += '/**/plant_sim:\n  ros__parameters:\n    band_limited_noise: false\n'
+            plant.append('band_limited_noise: false')
+        if self.period_s != PERIOD_S:
+            # The supervisor takes the force rate over a number of samples: keep its window
+            # at 10 ms, or at 0.1 ms the load cell's noise alone crosses the rate limit.
+            window = round(FORCE_RATE_WINDOW_S / self.period_s)
+            plant.append(f'safety:\n      force_rate_window: {window}')
+        text = ''
+        if plant:
+            text += '/**/plant_sim:\n  ros__parameters:\n' + ''.join(f'    {line}\n'
+                                                                   for line in plant)
         if self.observer_q_v:
             text += (f'/**/observer:\n  ros__parameters:\n    process_noise_v: '
                      f'{self.observer_q_v!r}\n')
@@ -68,6 +84,7 @@ CONDITIONS = (
     Condition('rig, 1.8 s episodes', duration_s=1.8),
     Condition('rig, 9 s episodes', duration_s=9.0),
     Condition('paper, 9 s episodes', plant='paper', duration_s=9.0),
+    Condition('rig, Kalman q 0.1 V, 9 s episodes', observer_q_v=0.1, duration_s=9.0),
 )
 
 
@@ -103,9 +120,9 @@ def _spec(c: Condition, mode: str, gains: Gains | None = None,
                        reference=reference)
 
 
-def _convergence(session: Path) -> tuple[int, float]:
+def _convergence(session: Path) -> tuple[int, float, float]:
     """(iteration at which the best fitness came within 1 % of its final value, the best of
-    iteration 0)."""
+    iteration 0, the episodes' wall time in all [s])."""
     entries = read_log(session)
     best_by_it: dict[int, float] = {}
     for e in entries:
@@ -116,7 +133,7 @@ def _convergence(session: Path) -> tuple[int, float]:
         trace.append((it, running))
     final = trace[-1][1]
     first = next(it for it, f in trace if f <= 1.01 * final)
-    return first, trace[0][1]
+    return first, trace[0][1], sum(e.wall_s for e in entries)
 
 
 def tune(c: Condition, mode: str, out: Path, iterations: int,
@@ -126,12 +143,10 @@ def tune(c: Condition, mode: str, out: Path, iterations: int,
     graph = _graph(c, out)
     settings = TuningSettings(episode=_spec(c, mode), pso=PsoSettings(iterations=iterations),
                               backend=BackendOptions(kind='twin', graph=graph))
-    t0 = time.perf_counter()
     r = run_session(session, settings, TwinEvaluator,
                     resume=(session / 'settings.json').exists(), progress=progress)
-    wall = time.perf_counter() - t0
     data = run_twin(_spec(c, mode, Gains(*r.best_gains)), GraphRecords.for_graph(graph))
-    within, first = _convergence(session)
+    within, first, wall = _convergence(session)
     return Row(c.name, mode, r.best_fitness, r.best_gains, data.metrics(), within, first, wall)
 
 
@@ -198,15 +213,17 @@ def write_tables(rows: list[Row], transfers: list[Transfer], iterations: int, ou
              'episode. Rise time, overshoot and steady-state error are those of the best gains '
              'on the step.', '',
              '| condition | mode | best ITAE [N s^2] | k1, k2, k3 | rise [s] | overshoot [%] '
-             '| ss error [N] | iteration within 1 % | ITAE at iteration 0 | wall [s] |',
+             '| ss error [N] | iteration within 1 % | ITAE at iteration 0 | episodes wall [s] |',
              '| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |']
     for r in rows:
         m = r.metrics
-        lines.append(f'| {r.condition} | {r.mode} | {r.fitness:.2f} | '
+        best = f'{r.fitness:.2f}' if r.fitness < PENALTY else 'penalty: every candidate failed'
+        first = f'{r.first_fitness:.1f}' if r.first_fitness < PENALTY else 'penalty'
+        lines.append(f'| {r.condition} | {r.mode} | {best} | '
                      f'{r.gains[0]:.0f}, {r.gains[1]:.1f}, {r.gains[2]:.1f} | '
                      f'{_fmt(m.rise_time_s)} | {_fmt(m.overshoot_pct, ".2f")} | '
                      f'{_fmt(m.steady_state_error_n, ".1f")} | {r.within_1pct_iteration} | '
-                     f'{r.first_fitness:.1f} | {r.wall_s:.0f} |')
+                     f'{first} | {r.wall_s:.0f} |')
     lines += ['', '## Gain transfer', '',
               'Gains tuned on one plant (1 ms, 2 s episodes) run on the other: ITAE, overshoot, '
               'steady-state error and how the episode ended (a safety trip or a safe hold is '
@@ -215,8 +232,10 @@ def write_tables(rows: list[Row], transfers: list[Transfer], iterations: int, ou
               'ss error [N] | end |', '| --- | --- | --- | --- | ---: | ---: | ---: | --- |']
     for t in transfers:
         m = t.metrics
+        itae = f'{m.itae_n_s2:.2f}' if t.end == 'COMPLETED' else \
+            f'({m.itae_n_s2:.2f} over the {m.duration_s:.2f} s it ran)'
         lines.append(f'| {t.mode} | {t.tuned_on} | {t.run_on} | {t.reference} | '
-                     f'{m.itae_n_s2:.2f} | {_fmt(m.overshoot_pct, ".2f")} | '
+                     f'{itae} | {_fmt(m.overshoot_pct, ".2f")} | '
                      f'{_fmt(m.steady_state_error_n, ".1f")} | {t.end} |')
     _figure(rows, out / 'fidelity.png')
     lines += ['', '![best ITAE per condition](fidelity.png)', '']

@@ -148,7 +148,6 @@ class BagPlayer(Node):
         return _play_rows(self.rows, self._pubs, self.rate, self._clock_pub)
 
 
-
 def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None = None,
                  namespace: str = '', log=print, wait_s: float = 0.0) -> int:  # noqa: ANN001
     """Play a session's episodes in evaluation order, each announced by its TuningEvaluation.

@@ -12,7 +12,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ehs_app.report import PAPER, write_report
@@ -23,26 +23,61 @@ from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_observer.sources import MODES
-from ehs_plant_sim.rig_effects import PROFILES
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+
+
+@dataclass(frozen=True)
+class ReproduceProfile:
+    """The conditions the paper's experiment is reproduced under."""
+
+    name: str
+    plant: str
+    duration_s: float
+    observer_q_v: float = 0.0  # the Kalman design's process noise [V] (0: its default)
+    why: str = ''
+
+    def params_text(self) -> str:
+        """The ros__parameters file it needs ('' for none)."""
+        if not self.observer_q_v:
+            return ''
+        return f'/**/observer:\n  ros__parameters:\n    process_noise_v: {self.observer_q_v!r}\n'
+
+
+REPRODUCE_PROFILES = {
+    'paper': ReproduceProfile('paper', 'paper', 2.0, why='the paper\'s model and Table 3'),
+    # The conditions of ./ehs study that came closest to the paper's findings (docs/fidelity.md):
+    # the rig plant, 9 s episodes (one reading of "9 s per cycle"), and a Kalman design that
+    # allows for model error (q = 0.1 V instead of 0.01 V).
+    'rig': ReproduceProfile('rig', 'rig', 9.0, 0.1, why='the rig plant, 9 s episodes and '
+                            'a Kalman design with q = 0.1 V: the conditions of docs/fidelity.md '
+                            'closest to the paper\'s findings'),
+}
 
 
 def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers: int = 1,
               docs: Path | None = None, log: Callable[[str], None] = print,
               progress: Callable[[int, int, float, int, float], None] | None = None,
-              plant: str = PROFILES[0]) -> Path:
+              profile: str = 'paper') -> Path:
     """Run everything into ``out``; returns the path of the combined report."""
     from ehs_episodes.graph import init_ros, run_graph_episode
     from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
+    prof = REPRODUCE_PROFILES[profile]
+    plant = prof.plant
     out.mkdir(parents=True, exist_ok=True)
+    params_file = ''
+    if prof.params_text():
+        (out / 'params.yaml').write_text(prof.params_text())
+        params_file = str((out / 'params.yaml').resolve())
     rows, confirm = [], []
     init_ros()
     for mode in MODES:
         settings = TuningSettings(
-            episode=EpisodeSpec(mode=mode), pso=PsoSettings(iterations=iterations),
+            episode=EpisodeSpec(mode=mode, duration_s=prof.duration_s),
+            pso=PsoSettings(iterations=iterations),
             backend=BackendOptions(kind='graph' if graph else 'twin',
-                                   graph=GraphOptions(deployment='composed', plant=plant),
+                                   graph=GraphOptions(deployment='composed', plant=plant,
+                                                      params_file=params_file),
                                    workers=workers))
         session = out / mode
         log(f'tuning {mode} states ({settings.backend.kind}, 5 x {iterations}) into {session} '
@@ -59,7 +94,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
             spec = replace(settings.spec(Gains(*r.best_gains)), reference=reference)
             bag = out / 'confirm' / f'{mode}-{reference.split(":")[0]}'
             shutil.rmtree(bag, ignore_errors=True)
-            confirm_graph = GraphOptions(plant=plant)  # one process per node
+            confirm_graph = GraphOptions(plant=plant, params_file=params_file)  # separate
             res = run_graph_episode(spec, bag, options=confirm_graph)
             g = res.data.metrics()
             tw = run_twin(spec, GraphRecords.for_graph(confirm_graph)).metrics()
@@ -67,12 +102,13 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
             log(f'  graph {reference}: ITAE {g.itae_n_s2:.3f} (twin gap {confirm[-1][3]:.2e})')
     lines = ['# Reproducing the paper', '',
              'Produced by `./ehs reproduce' + (' --graph' if graph else '')
-             + (f' --plant {plant}' if plant != PROFILES[0] else '') + '`: Table 2 PSO '
+             + (f' --profile {profile}' if profile != 'paper' else '') + '`: Table 2 PSO '
              f'(5 particles x {iterations} iterations, c1 = c2 = 2, w = 0.8, bounds [0 0 0] to '
-             '[15000 500 100], personal-best PSO) on a 1000 N step, ITAE over 2 s episodes at '
+             f'[15000 500 100], personal-best PSO) on a 1000 N step, ITAE over '
+             f'{prof.duration_s:g} s episodes at '
              '1 ms, the paper\'s noise (10 N load cell; 42.5 kPa pressures), the same noise '
              'seed for every episode'
-             + (', on the rig plant (docs/fidelity.md)' if plant != PROFILES[0] else '') + '.', '',
+             + (f'; {prof.why}' if profile != 'paper' else '') + '.', '',
              '| | paper, measured | this, measured | paper, estimated | this, estimated |',
              '| --- | --- | --- | --- | --- |']
     m, k = rows[0][1], rows[1][1]
@@ -91,7 +127,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
     for mode, reference, g, gap in confirm:
         lines.append(f'| {mode}, {reference} | {g.itae_n_s2:.2f} | {g.rise_time_s:.3f} | '
                      f'{g.overshoot_pct:.2f} | {g.steady_state_error_n:.2f} | {gap:.1e} |')
-    if plant == PROFILES[0]:
+    if plant == 'paper':
         lines += ['', 'Why the numbers differ from the paper (details in docs/tuning.md):', '',
                   '- At a 1 ms period the differentiated load cell (measured x2) carries tens '
                   'of kN/s of noise, so measured states give a chattering valve; the Kalman '
@@ -104,7 +140,8 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
         lines += ['', f'The {plant} plant differs from the reduced model the observer and the '
                   'controller are built on: real model error (docs/fidelity.md).']
     lines += ['- ITAE grows with the episode length and the noise floor (~8 T^2/2 N s^2 from '
-              '10 N of noise alone): 2 s episodes here, 9 s cycles on the rig.']
+              f'10 N of noise alone): {prof.duration_s:g} s episodes here, 9 s cycles on the '
+              'rig.']
     lines += ['', 'Session reports (figures as in the paper):', '']
     for mode, _r, _w, report in rows:
         lines.append(f'- {mode}: [{report.relative_to(out)}]({report.relative_to(out)})')

@@ -52,8 +52,6 @@ NODES = {  # node name -> (package, executable)
 }
 
 
-
-
 class GraphError(RuntimeError):
     """The graph could not run the episode; the message names the node or link at fault.
 

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from ehs_app.cli.common import default_bag, progress_printer
-from ehs_plant_sim.rig_effects import PROFILES
+from ehs_app.reproduce import REPRODUCE_PROFILES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -16,8 +16,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     help='tune over the graph (composed; ~15 min a mode) instead of the twin')
     rr.add_argument('--iterations', type=int, default=250)
     rr.add_argument('--workers', type=int, default=1, help='with --graph: graph instances')
-    rr.add_argument('--plant', choices=PROFILES, default=PROFILES[0],
-                    help='the simulated plant: paper (Table 3 as documented) or rig')
+    rr.add_argument('--profile', choices=list(REPRODUCE_PROFILES), default='paper',
+                    help="paper: the paper's model (Table 3 as documented); rig: the rig plant "
+                    'under the conditions of docs/fidelity.md closest to the paper\'s findings')
     rr.add_argument('--out', help='output directory (default bags/reproduce-...)')
     rr.add_argument('--docs', help='also copy the reports (figures, no bags) here')
     rr.set_defaults(func=cmd_reproduce)
@@ -30,7 +31,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     out = Path(a.out) if a.out else default_bag('reproduce')
     try:
         path = reproduce(out, graph=a.graph, iterations=a.iterations, workers=a.workers,
-                         plant=a.plant,
+                         profile=a.profile,
                          docs=Path(a.docs) if a.docs else None,
                          log=lambda m: print(m, flush=True), progress=progress_printer())
     except SessionError as exc:

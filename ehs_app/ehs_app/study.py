@@ -225,9 +225,9 @@ def write_tables(rows: list[Row], transfers: list[Transfer], iterations: int, ou
                      f'{_fmt(m.steady_state_error_n, ".1f")} | {r.within_1pct_iteration} | '
                      f'{first} | {r.wall_s:.0f} |')
     lines += ['', '## Gain transfer', '',
-              'Gains tuned on one plant (1 ms, 2 s episodes) run on the other: ITAE, overshoot, '
-              'steady-state error and how the episode ended (a safety trip or a safe hold is '
-              'not COMPLETED).', '',
+              'Gains tuned on one plant (the first plain condition of each) run on the other: '
+              'ITAE, overshoot, steady-state error and how the episode ended (a safety trip or '
+              'a safe hold is not COMPLETED).', '',
               '| mode | tuned on | run on | reference | ITAE [N s^2] | overshoot [%] | '
               'ss error [N] | end |', '| --- | --- | --- | --- | ---: | ---: | ---: | --- |']
     for t in transfers:
@@ -261,9 +261,11 @@ def study(out: Path, *, iterations: int = 250, conditions: tuple[Condition, ...]
             log(f'  best ITAE {row.fitness:.2f} at k = {row.gains[0]:.0f}, {row.gains[1]:.1f}, '
                 f'{row.gains[2]:.1f} ({row.wall_s:.0f} s)')
     by_key = {(r.condition, r.mode): r for r in rows}
+    # The transfer runs between each plant's first plain condition (default period, sensors,
+    # derivative and observer).
     plants = {c.plant: c for c in reversed(conditions)
-              if c.period_s == 1e-3 and c.duration_s == 2.0 and not c.cutoff_hz
-              and not c.white_noise}
+              if c.period_s == PERIOD_S and not c.cutoff_hz and not c.white_noise
+              and not c.observer_q_v}
     transfers = transfer(by_key, plants, out) if len(plants) > 1 else []
     path = write_tables(rows, transfers, iterations, out)
     for t in transfers:

@@ -38,6 +38,7 @@ ROS_FREE = [
     'ehs_observer.sources', 'ehs_observer.options',
     'ehs_rig.safety', 'ehs_rig.rig_protocol', 'ehs_rig.rig_driver', 'ehs_rig.options',
     'ehs_plant_sim.dynamics', 'ehs_plant_sim.simulator', 'ehs_plant_sim.options',
+    'ehs_plant_sim.rig_effects', 'ehs_episodes.graph_options',
     'ehs_episodes.episode', 'ehs_episodes.twin', 'ehs_episodes.node_parameters',
     'ehs_pso_tuner.pso', 'ehs_pso_tuner.session',
 ]

@@ -112,12 +112,12 @@ class RigEffects:
     @property
     def adc_force_lsb_n(self) -> float:
         """One ADC step of the load cell [N]."""
-        return 2.0 * self.force_range_n / 2 ** self.adc_bits
+        return 2.0 * self.force_range_n / (1 << self.adc_bits)
 
     @property
     def adc_pressure_lsb_pa(self) -> float:
         """One ADC step of a pressure transducer [Pa]."""
-        return self.pressure_range_pa / 2 ** self.adc_bits
+        return self.pressure_range_pa / (1 << self.adc_bits)
 
     def any_state_effect(self) -> bool:
         """Whether an effect changes the plant's differential equations."""

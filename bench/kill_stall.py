@@ -1,0 +1,101 @@
+"""Does a process dying outside the loop stall the loop? The realtime loop's latency in
+episodes where the recorder is SIGKILLed mid-episode against episodes without a kill, in one
+run, for each Fast DDS transport setting of the node processes.
+
+A realtime graph (one process per node, normal scheduling, 2 ms period as the fault tests
+run it) with the rig's watchdogs at 1 s, so that a stall is measured, not cut short; the
+runner does not watch the processes, so the episode goes on after the kill. Episodes alternate
+kill / no kill; after a kill a new recorder is started. The rig's own figures of each episode
+(the latency from measurement to command, its maximum, the periods past 20 periods) are
+compared. Run: ./ehs bench kill_stall [--episodes 10] [--transports default,UDPv4]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import statistics
+import tempfile
+from pathlib import Path
+
+from ehs_app.fault_drills import LoopWatch, start_realtime_graph
+from ehs_common import topics
+from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph import GraphError, init_ros
+
+SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, period_s=2e-3,
+                   mode='kalman')
+KILL_AT_SAMPLE = 400
+SLOW = {'safety.command_timeout_periods': 500, 'safety.measurement_timeout_periods': 500}
+
+
+def run(transport: str, episodes: int, out: Path) -> dict[bool, list[dict[str, float]]]:
+    """Episodes with and without a recorder kill; the rig's latency figures of each."""
+    if transport == 'default':
+        os.environ.pop('FASTDDS_BUILTIN_TRANSPORTS', None)
+    else:
+        os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = transport  # the node processes inherit it
+    ns = f'/stall_{transport.lower()}'
+    procs, runner = start_realtime_graph(ns, SPEC, watch_processes=False,
+                                         params={topics.PLANT_NODE: SLOW})
+    got: dict[bool, list[dict[str, float]]] = {True: [], False: []}
+    try:
+        for i in range(2 * episodes):
+            kill = i % 2 == 1
+            watch = None
+            if kill:
+                pid = procs.procs[topics.RECORDER_NODE].pid
+                watch = LoopWatch(ns, lambda m, _c: m >= KILL_AT_SAMPLE,
+                                  lambda pid=pid: os.kill(pid, signal.SIGKILL))
+            failed = 0.0
+            try:
+                runner.run_episode(SPEC, out / f'{transport}-{i}')
+            except GraphError as exc:
+                # The dead recorder's bag cannot close; anything else is a failed episode.
+                failed = 0.0 if exc.end is None and kill else 1.0
+            finally:
+                if watch is not None:
+                    watch.close()
+            rig = runner.diagnostics.get(procs.plant_node, {})
+            got[kill].append({'failed': failed, **{
+                k: float(rig[k]) for k in
+                ('latency_p99_ms', 'latency_max_ms', 'latency_over_20_periods') if k in rig}})
+            if kill:
+                if watch is not None and not watch.fired:  # ended before the kill sample
+                    got[kill][-1]['failed'] = 1.0
+                    os.kill(procs.procs[topics.RECORDER_NODE].pid, signal.SIGKILL)
+                procs.procs[topics.RECORDER_NODE].wait(10)
+                procs.respawn(topics.RECORDER_NODE)
+                runner.wait_ready(60.0)
+    finally:
+        runner.close()
+        procs.stop()
+    return got
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--episodes', type=int, default=10, help='of each kind, per transport')
+    ap.add_argument('--transports', default='default,UDPv4',
+                    help='FASTDDS_BUILTIN_TRANSPORTS of the nodes (default: shared memory + UDP)')
+    a = ap.parse_args()
+    init_ros()
+    print(f'realtime loop at {SPEC.period_s * 1e3:g} ms, normal scheduling, recorder killed at '
+          f'sample {KILL_AT_SAMPLE} in every second episode ({a.episodes} of each):')
+    with tempfile.TemporaryDirectory(prefix='ehs-stall-') as tmp:
+        for transport in a.transports.split(','):
+            got = run(transport, a.episodes, Path(tmp))
+            for kill in (False, True):
+                rows = got[kill]
+                worst = [r.get('latency_max_ms', float('nan')) for r in rows]
+                stalls = sum(r.get('latency_over_20_periods', 0) for r in rows)
+                failed = sum(r['failed'] for r in rows)
+                print(f'  {transport:8s} {"kill" if kill else "none":5s}: max latency median '
+                      f'{statistics.median(worst):7.1f} ms, worst {max(worst):7.1f} ms; p99 '
+                      f'median {statistics.median(r["latency_p99_ms"] for r in rows):6.2f} ms; '
+                      f'periods past 20: {stalls:.0f}; episodes failed: {failed:.0f}', flush=True)
+
+
+if __name__ == '__main__':
+    main()

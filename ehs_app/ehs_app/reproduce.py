@@ -16,10 +16,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ehs_app.report import PAPER, write_report
+from ehs_app.study import Condition, condition_graph
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import DEFAULT_REFERENCE
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_observer.sources import MODES
@@ -29,29 +29,22 @@ from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
 
 @dataclass(frozen=True)
 class ReproduceProfile:
-    """The conditions the paper's experiment is reproduced under."""
+    """The conditions the paper's experiment is reproduced under (a condition of the study)."""
 
-    name: str
-    plant: str
-    duration_s: float
-    observer_q_v: float = 0.0  # the Kalman design's process noise [V] (0: its default)
+    condition: Condition
     why: str = ''
-
-    def params_text(self) -> str:
-        """The ros__parameters file it needs ('' for none)."""
-        if not self.observer_q_v:
-            return ''
-        return f'/**/observer:\n  ros__parameters:\n    process_noise_v: {self.observer_q_v!r}\n'
 
 
 REPRODUCE_PROFILES = {
-    'paper': ReproduceProfile('paper', 'paper', 2.0, why='the paper\'s model and Table 3'),
+    'paper': ReproduceProfile(Condition('paper', plant='paper'),
+                              why='the paper\'s model and Table 3'),
     # The conditions of ./ehs study that came closest to the paper's findings (docs/fidelity.md):
     # the rig plant, 9 s episodes (one reading of "9 s per cycle"), and a Kalman design that
     # allows for model error (q = 0.1 V instead of 0.01 V).
-    'rig': ReproduceProfile('rig', 'rig', 9.0, 0.1, why='the rig plant, 9 s episodes and '
-                            'a Kalman design with q = 0.1 V: the conditions of docs/fidelity.md '
-                            'closest to the paper\'s findings'),
+    'rig': ReproduceProfile(Condition('rig', duration_s=9.0, observer_q_v=0.1),
+                            why='the rig plant, 9 s episodes and a Kalman design with '
+                            'q = 0.1 V: the conditions of docs/fidelity.md closest to the '
+                            'paper\'s findings'),
 }
 
 
@@ -63,21 +56,18 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
     from ehs_episodes.graph import init_ros, run_graph_episode
     from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
     prof = REPRODUCE_PROFILES[profile]
-    plant = prof.plant
+    condition = prof.condition
+    plant = condition.plant
     out.mkdir(parents=True, exist_ok=True)
-    params_file = ''
-    if prof.params_text():
-        (out / 'params.yaml').write_text(prof.params_text())
-        params_file = str((out / 'params.yaml').resolve())
+    nodes = condition_graph(condition, out)  # one process per node (the confirmations)
     rows, confirm = [], []
     init_ros()
     for mode in MODES:
         settings = TuningSettings(
-            episode=EpisodeSpec(mode=mode, duration_s=prof.duration_s),
+            episode=EpisodeSpec(mode=mode, duration_s=condition.duration_s),
             pso=PsoSettings(iterations=iterations),
             backend=BackendOptions(kind='graph' if graph else 'twin',
-                                   graph=GraphOptions(deployment='composed', plant=plant,
-                                                      params_file=params_file),
+                                   graph=replace(nodes, deployment='composed'),
                                    workers=workers))
         session = out / mode
         log(f'tuning {mode} states ({settings.backend.kind}, 5 x {iterations}) into {session} '
@@ -94,10 +84,9 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
             spec = replace(settings.spec(Gains(*r.best_gains)), reference=reference)
             bag = out / 'confirm' / f'{mode}-{reference.split(":")[0]}'
             shutil.rmtree(bag, ignore_errors=True)
-            confirm_graph = GraphOptions(plant=plant, params_file=params_file)  # separate
-            res = run_graph_episode(spec, bag, options=confirm_graph)
+            res = run_graph_episode(spec, bag, options=nodes)
             g = res.data.metrics()
-            tw = run_twin(spec, GraphRecords.for_graph(confirm_graph)).metrics()
+            tw = run_twin(spec, GraphRecords.for_graph(nodes)).metrics()
             confirm.append((mode, reference, g, abs(g.itae_n_s2 - tw.itae_n_s2)))
             log(f'  graph {reference}: ITAE {g.itae_n_s2:.3f} (twin gap {confirm[-1][3]:.2e})')
     lines = ['# Reproducing the paper', '',
@@ -105,7 +94,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
              + (f' --profile {profile}' if profile != 'paper' else '') + '`: Table 2 PSO '
              f'(5 particles x {iterations} iterations, c1 = c2 = 2, w = 0.8, bounds [0 0 0] to '
              f'[15000 500 100], personal-best PSO) on a 1000 N step, ITAE over '
-             f'{prof.duration_s:g} s episodes at '
+             f'{condition.duration_s:g} s episodes at '
              '1 ms, the paper\'s noise (10 N load cell; 42.5 kPa pressures), the same noise '
              'seed for every episode'
              + (f'; {prof.why}' if profile != 'paper' else '') + '.', '',
@@ -140,7 +129,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
         lines += ['', f'The {plant} plant differs from the reduced model the observer and the '
                   'controller are built on: real model error (docs/fidelity.md).']
     lines += ['- ITAE grows with the episode length and the noise floor (~8 T^2/2 N s^2 from '
-              f'10 N of noise alone): {prof.duration_s:g} s episodes here, 9 s cycles on the '
+              f'10 N of noise alone): {condition.duration_s:g} s episodes here, 9 s cycles on the '
               'rig.']
     lines += ['', 'Session reports (figures as in the paper):', '']
     for mode, _r, _w, report in rows:

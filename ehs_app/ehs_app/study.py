@@ -26,7 +26,6 @@ from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_observer.sources import MODES
-from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import (
     PENALTY,
@@ -102,14 +101,16 @@ class Row:
     wall_s: float
 
 
-def _graph(c: Condition, out: Path) -> GraphOptions:
+def condition_graph(c: Condition, out: Path) -> GraphOptions:
+    """The graph options of a condition; its parameter file (if it needs one) written to
+    ``out/params.yaml``."""
     text = c.params_text()
     params = ''
     if text:
         path = out / 'params.yaml'
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
-        params = str(path)
+        params = str(path.resolve())
     return GraphOptions(plant=c.plant, params_file=params)
 
 
@@ -139,8 +140,9 @@ def _convergence(session: Path) -> tuple[int, float, float]:
 def tune(c: Condition, mode: str, out: Path, iterations: int,
          progress: Callable[[int, int, float, int, float], None] | None) -> Row:
     """One PSO session (Table 2's swarm, ``iterations`` long) and the best gains' metrics."""
+    from ehs_pso_tuner.evaluators import TwinEvaluator  # (rclpy: only when a study runs)
     session = out / mode
-    graph = _graph(c, out)
+    graph = condition_graph(c, out)
     settings = TuningSettings(episode=_spec(c, mode), pso=PsoSettings(iterations=iterations),
                               backend=BackendOptions(kind='twin', graph=graph))
     r = run_session(session, settings, TwinEvaluator,
@@ -170,7 +172,7 @@ def transfer(rows: dict[tuple[str, str], Row], tuned: dict[str, Condition],
         for tuned_on, c_tuned in tuned.items():
             gains = Gains(*rows[(c_tuned.name, mode)].gains)
             for run_on, c_run in tuned.items():
-                records = GraphRecords.for_graph(_graph(c_run, out / 'transfer' / run_on))
+                records = GraphRecords.for_graph(condition_graph(c_run, out / 'transfer' / run_on))
                 for reference in (DEFAULT_REFERENCE, SQUARE):
                     data = run_twin(_spec(c_run, mode, gains, reference), records)
                     result.append(Transfer(mode, tuned_on, run_on, reference, data.metrics(),

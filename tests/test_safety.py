@@ -59,6 +59,22 @@ def test_force_rate_limit_passes_the_valve_limited_ramp_with_noise_and_trips_on_
     assert sup.fault.kind == 'force_rate'
 
 
+@pytest.mark.parametrize('period_s', [1e-3, 5e-4, 1e-4])
+def test_the_force_rate_window_is_a_time_so_noise_alone_never_trips_it(period_s: float) -> None:
+    import numpy as np
+    rng = np.random.default_rng(2)
+    sup = Supervisor(SafetyLimits(), period_s)
+    n = round(2.0 / period_s)  # 2 s of the 10 N load-cell noise at rest, at any period
+    for k in range(n):
+        assert sup.measurement(k, 10.0 * rng.standard_normal(), 1e6, 1e6, k * period_s), \
+            sup.fault
+    # A ramp at 60 kN/s trips within the 10 ms window (plus a sample), whatever the period.
+    for j in range(1, n):
+        if not sup.measurement(n + j, 60e3 * j * period_s, 1e6, 1e6, (n + j) * period_s):
+            break
+    assert sup.fault.kind == 'force_rate' and j * period_s <= 0.01 + 1.5 * period_s
+
+
 def test_watchdogs_trip_after_their_periods_only_when_armed() -> None:
     lim = SafetyLimits(measurement_timeout_periods=5, command_timeout_periods=8)
     sup = Supervisor(lim, 1e-3)

@@ -36,7 +36,6 @@ from ehs_pso_tuner.session import (
 )
 
 SQUARE = 'square:200:1000:1'
-FORCE_RATE_WINDOW_S = 0.01  # the supervisor's default window (10 samples at 1 ms) [s]
 
 
 @dataclass(frozen=True)
@@ -56,11 +55,6 @@ class Condition:
         plant = []
         if self.plant == 'rig' and self.white_noise:
             plant.append('band_limited_noise: false')
-        if self.period_s != PERIOD_S:
-            # The supervisor takes the force rate over a number of samples: keep its window
-            # at 10 ms, or at 0.1 ms the load cell's noise alone crosses the rate limit.
-            window = round(FORCE_RATE_WINDOW_S / self.period_s)
-            plant.append(f'safety:\n      force_rate_window: {window}')
         text = ''
         if plant:
             text += '/**/plant_sim:\n  ros__parameters:\n' + ''.join(f'    {line}\n'

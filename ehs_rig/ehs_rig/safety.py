@@ -39,11 +39,14 @@ class SafetyLimits:
     command_limit_v: float = positive(
         10.0, '|valve command| above which the command is a fault [V] (the valve rating)', 1e3)
     force_rate_limit_n_per_s: float = positive(
-        5e4, '|force rate| limit, taken over force_rate_window samples [N/s] (the valve can '
+        5e4, '|force rate| limit, taken over force_rate_window_s [N/s] (the valve can '
         'drive ~6 kN/s on Table 1)', 1e12)
-    force_rate_window: int = setting(
-        10, 'samples the force rate is taken over (10 N sensor noise gives ~1.4 kN/s 1 sigma '
-        'at 10 samples of 1 ms)', 1, 100_000)
+    # A time, not a sample count: the rate of a noisy reading over a window of n samples has
+    # a spread of ~sqrt(2) sigma / (n T), so a fixed count would trip on noise alone at a
+    # shorter period (10 samples of 0.1 ms: ~14 kN/s 1 sigma).
+    force_rate_window_s: float = positive(
+        0.01, 'time the force rate is taken over [s], rounded to whole samples (at least one; '
+        '10 N sensor noise gives ~1.4 kN/s 1 sigma over 10 ms)', 10.0)
     measurement_timeout_periods: int = setting(
         20, 'realtime: periods without a measurement before the valve is closed', 1, 1_000_000)
     command_timeout_periods: int = setting(
@@ -77,8 +80,9 @@ class Supervisor:
         self.period_s = period_s
         self.fault: Fault | None = None
         self.counts = {'faults': 0, 'commands_zeroed': 0, 'watchdog_trips': 0}
-        self._ring_k = [0] * (limits.force_rate_window + 1)
-        self._ring_f = [0.0] * (limits.force_rate_window + 1)
+        window = max(1, round(limits.force_rate_window_s / period_s))  # [samples]
+        self._ring_k = [0] * (window + 1)
+        self._ring_f = [0.0] * (window + 1)
         self._n = 0
         self._rate_per_sample = limits.force_rate_limit_n_per_s * period_s  # [N per sample]
         self._armed = False
@@ -127,7 +131,7 @@ class Supervisor:
                 and p2_lo <= p2_pa <= p2_hi):
             self._limit_fault(sample, force_n, p1_pa, p2_pa, now_s)
             return False
-        # Force rate over the last `force_rate_window` samples, from a ring of (sample, force).
+        # Force rate over the last `force_rate_window_s`, from a ring of (sample, force).
         n, ring_k, ring_f = self._n, self._ring_k, self._ring_f
         if n and sample <= ring_k[(n - 1) % len(ring_k)]:
             n = 0  # a new episode or a reset: the rate starts over

@@ -120,7 +120,8 @@ def test_non_finite_state_gives_zero_volts() -> None:
     assert out.voltage_v == 0.0
 
 
-@pytest.mark.parametrize('spec', ['sine:500:200:2', 'ramp:0:1000:0.5'])
+@pytest.mark.parametrize('spec', ['sine:500:200:2', 'ramp:0:1000:0.5', 'chirp:1000:300:1:40:0.2',
+                                  'multisine:1000:300:0.5:40:12'])
 def test_reference_derivatives_are_consistent(spec: str) -> None:
     sig = ReferenceSignal.parse(spec)
     h = 1e-6
@@ -135,6 +136,33 @@ def test_square_and_step_references() -> None:
     assert [sq.at(t).force_n for t in (0.0, 0.49, 0.5, 0.99, 1.0)] == [1000, 1000, 200, 200, 1000]
     assert ReferenceSignal.parse('step:1000').at(0.0) == Reference(1000.0)
     for bad in ('pulse:1', 'step:', 'square:1:2', 'sine:0:1:-1', 'step:nan'):
+        with pytest.raises(ParameterError):
+            ReferenceSignal.parse(bad)
+
+
+def test_excitations_stay_within_their_amplitude_and_cover_their_band() -> None:
+    t = np.arange(0.0, 4.0, 1e-4)
+    ms = ReferenceSignal.parse('multisine:1000:300:0.5:40:12')
+    f = np.array([ms.at(x).force_n for x in t])
+    assert np.max(np.abs(f - 1000.0)) == pytest.approx(300.0, rel=2e-3)  # the peak is AMP
+    # 12 lines, the lowest at 0.5 Hz and the highest at 40 Hz: the spectrum of two periods.
+    spec = np.abs(np.fft.rfft(f - f.mean()))
+    freqs = np.fft.rfftfreq(len(f), 1e-4)
+    lines = freqs[spec > 0.05 * spec.max()]
+    assert len(lines) == 12 and lines[0] == pytest.approx(0.5) and lines[-1] == pytest.approx(40)
+    ch = ReferenceSignal.parse('chirp:0:1:2:10:1')
+    # The instantaneous frequency at t is F0 + (F1 - F0) t / T: zero crossings 1/(2 f) apart.
+    x = np.array([ch.at(v).force_n for v in t])
+    zc = t[1:][np.diff(np.sign(x)) != 0]
+    mid = (zc[1:] + zc[:-1]) / 2
+    gaps = np.diff(zc)[mid < 1.0]
+    assert 1.0 / (2.0 * gaps) == pytest.approx(2.0 + 8.0 * mid[mid < 1.0], rel=2e-2)
+    pr = ReferenceSignal.parse('prbs:1000:200:0.01:5')
+    levels = [pr.at(k * 0.01 + 0.005).force_n for k in range(31)]
+    assert set(levels) == {800.0, 1200.0} and levels.count(1200.0) == 16  # a 5-bit m-sequence
+    assert [pr.at(k * 0.01 + 0.005).force_n for k in range(31, 62)] == levels  # periodic
+    for bad in ('chirp:0:1:5:2:1', 'multisine:0:1:1:5:6', 'multisine:0:1:1:5:2.5',
+                'prbs:0:1:0', 'prbs:0:1:0.1:40', 'chirp:0:-1:1:2:1'):
         with pytest.raises(ParameterError):
             ReferenceSignal.parse(bad)
 

@@ -29,8 +29,9 @@ def add_episode_options(p: argparse.ArgumentParser) -> None:
     p.add_argument('--gains', default=','.join(f'{k:g}' for k in dataclasses.astuple(d.gains)),
                    help='K1,K2,K3 (default %(default)s)')
     p.add_argument('--reference', default=d.reference,
-                   help='step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | ramp:F0:F1:T [N, Hz, s] '
-                   '(default %(default)s)')
+                   help='step:F | square:LOW:HIGH:HZ | sine:MEAN:AMP:HZ | ramp:F0:F1:T | '
+                   'chirp:MEAN:AMP:F0:F1:T | multisine:MEAN:AMP:F0:F1:N | prbs:MEAN:AMP:HOLD '
+                   '[N, Hz, s] (default %(default)s)')
     p.add_argument('--duration', type=float, default=d.duration_s,
                    help='episode length [s] (default %(default)s)')
     p.add_argument('--period', type=float, default=d.period_s,

@@ -14,6 +14,7 @@
   <exec_depend>ehs_plant_sim</exec_depend>
   <exec_depend>ehs_episodes</exec_depend>
   <exec_depend>ehs_pso_tuner</exec_depend>
+  <exec_depend>ehs_identification</exec_depend>
   <exec_depend>ehs_interfaces</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -35,6 +35,9 @@ class GraphOptions:
     rt_priority: int = 0   # SCHED_FIFO priority of the rig and loop processes (0: off)
     params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
     plant: str = PROFILES[0]  # the simulated plant's profile, paper | rig (the twin's too)
+    # the simulated plant's own file (the simulator node's, or the simulated device's behind a
+    # bridge): a stand-in rig whose plant differs from the model the other nodes hold
+    device_params_file: str = ''
 
     def __post_init__(self) -> None:
         for name, value, choices in (('deployment', self.deployment, DEPLOYMENTS),
@@ -49,6 +52,9 @@ class GraphOptions:
                                  'is a real one')
         if self.device and self.rig != 'bridge':
             raise ParameterError('a device needs rig bridge')
+        if self.device_params_file and self.device:
+            raise ParameterError('device_params_file is for a simulated plant: an external '
+                                 'device is a real one')
         if not 0 <= self.rt_priority <= 99:
             raise ParameterError(f'rt_priority must be 0 (off) to 99, got {self.rt_priority}')
         if not 0 <= self.bridge_port <= 65535:

@@ -274,3 +274,54 @@ def rest_state(p: PlantParameters, s: SimulationSettings, force_n: float) -> np.
     return np.array([force_n / p.spring_stiffness_n_per_m, 0.0, p1, p2, 0.0, 0.0, force_n, p1,
                      p2])
 
+
+
+@njit(cache=True)
+def sensor_outputs(x: np.ndarray, c: np.ndarray, fx: int, out: np.ndarray) -> None:
+    """The noise-free readings (F [N], P1 [Pa], P2 [Pa]) of state ``x`` into ``out[0:3]``:
+    the sensor states with sensor dynamics, else the true values (what ``measure`` reads)."""
+    if fx & FX_SENSORS:
+        out[0], out[1], out[2] = x[6], x[7], x[8]
+    else:
+        out[0], out[1], out[2] = c[_KS] * x[0], x[2], x[3]
+
+
+@njit(cache=True)
+def simulate_commands(x0: np.ndarray, volts: np.ndarray, c: np.ndarray, lag: bool,
+                      orifice: bool, dt: float, steps: int, stroke_m: float, fx: int,
+                      limit_v: float, out: np.ndarray, readings: np.ndarray,
+                      nudge_samples: int = 0, nudge_gain: float = 0.0) -> int:
+    """Run the plant from ``x0`` under a recorded command, sample by sample, as the simulator
+    does: ``out[k]`` gets the readings of sample k, then ``volts[k]`` (saturated at +/-
+    ``limit_v``) is held for one period of ``steps`` RK4 steps of ``dt`` [s].
+
+    For the first ``nudge_samples`` samples the recorded ``readings`` (N, 3) pull the state
+    toward them (position and both pressures, true and sensed, by ``nudge_gain`` of each
+    reading's error per sample): the actuator integrates its command, so errors of the start
+    state in position and in the pressures' common level would otherwise never die away.
+    Returns the number of samples simulated: ``len(volts)``, or fewer if the piston left its
+    stroke or a state diverged (the rows after it are left as they were).
+    """
+    x = x0.copy()
+    sensors = (fx & FX_SENSORS) != 0
+    for k in range(len(volts)):
+        row = out[k]
+        sensor_outputs(x, c, fx, row)
+        if k < nudge_samples:
+            ef = nudge_gain * (readings[k, 0] - row[0])
+            e1 = nudge_gain * (readings[k, 1] - row[1])
+            e2 = nudge_gain * (readings[k, 2] - row[2])
+            x[0] += ef / c[_KS]
+            x[2] += e1
+            x[3] += e2
+            if sensors:
+                x[6] += ef
+                x[7] += e1
+                x[8] += e2
+        v = volts[k]
+        if not math.isfinite(v):
+            v = 0.0
+        v = min(max(v, -limit_v), limit_v)
+        if not rk4_advance(x, v, c, lag, orifice, dt, steps, stroke_m, fx):
+            return k + 1
+    return len(volts)

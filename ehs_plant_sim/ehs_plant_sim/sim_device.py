@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 from ehs_common.parameters import PlantParameters, SimulationSettings, validated
 from ehs_common.scheduling import apply_process_priority
-from ehs_plant_sim.rig_effects import PAPER, PROFILES, RigEffects, profile_defaults
+from ehs_plant_sim.plant_file import plant_records_from_file
+from ehs_plant_sim.rig_effects import PAPER, PROFILES, RigEffects
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_rig import rig_protocol as rp
 
@@ -204,17 +205,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
     ap.add_argument('--plant', choices=PROFILES, default=PROFILES[0],
                     help='plant profile: paper (eqs 1-5) or rig (the rig effects on)')
+    ap.add_argument('--params', default='',
+                    help="a ros__parameters YAML: the plant_sim node's values on top of the "
+                    "profile (a stand-in rig that differs from the nodes' model)")
     args = ap.parse_args(argv)
     if refused := apply_process_priority():
         print(f'warning: {refused}', flush=True)
-    sim_defaults, effects = profile_defaults(args.plant)
     try:
+        plant = plant_records_from_file(args.params, args.plant)
         key = rp.load_key(args.key_file)
         dev = SimulatedDevice(key, _endpoint(args.bind), _endpoint(args.bridge),
-                              args.watchdog_ms * 1e-3,
+                              args.watchdog_ms * 1e-3, params=plant.plant,
                               settings=validated(dataclasses.replace(
-                                  sim_defaults, period_s=args.period_ms * 1e-3,
-                                  noise=args.noise, seed=args.seed)), effects=effects)
+                                  plant.simulation, period_s=args.period_ms * 1e-3,
+                                  noise=args.noise, seed=args.seed)), effects=plant.effects)
     except (rp.ProtocolError, OSError, ValueError) as exc:  # ParameterError is a ValueError
         raise SystemExit(f'error: {exc}') from None
     dev.sim.reset(args.initial_force)

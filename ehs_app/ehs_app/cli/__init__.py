@@ -14,6 +14,8 @@ import sys
 
 from ehs_app.cli import (
     episode,
+    excite,
+    identify,
     params,
     reestimate,
     replay,
@@ -26,10 +28,12 @@ from ehs_app.cli import (
 )
 from ehs_app.cli.common import Interrupted, raise_interrupted
 from ehs_common.parameters import ParameterError
+from ehs_identification.errors import IdentificationError
 
 __all__ = ['Interrupted', 'build_parser', 'main']
 
-COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report)
+COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report,
+            excite, identify)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     except ParameterError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    except IdentificationError as exc:  # the data cannot give what was asked
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
     except Interrupted as exc:
         print(f'\ninterrupted ({exc}): {args.command} stopped, its node processes with it',
               file=sys.stderr)

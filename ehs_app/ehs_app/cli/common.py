@@ -24,8 +24,9 @@ ESTIMATE_TRANSIENT_S = 0.5  # state errors are reported after this start-up tran
 ROOT = Path(os.environ.get('EHS_ROOT', Path.cwd()))
 
 
-def add_episode_options(p: argparse.ArgumentParser) -> None:
-    d = EpisodeSpec()  # the one source of the defaults
+def add_episode_options(p: argparse.ArgumentParser, d: EpisodeSpec | None = None) -> None:
+    """The episode's flags, with ``d``'s values as defaults (EpisodeSpec's own if None)."""
+    d = d or EpisodeSpec()  # the one source of the defaults
     p.add_argument('--gains', default=','.join(f'{k:g}' for k in dataclasses.astuple(d.gains)),
                    help='K1,K2,K3 (default %(default)s)')
     p.add_argument('--reference', default=d.reference,
@@ -118,6 +119,10 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
     p.add_argument('--params', dest='params_file', default='',
                    help='a ros__parameters YAML for the nodes, loaded last (e.g. the rig\'s '
                    'safety.* limits)')
+    p.add_argument('--device-params', dest='device_params_file', default='',
+                   help='the simulated plant\'s own ros__parameters file (the simulator\'s, or '
+                   'the simulated device\'s behind --rig bridge), on top of --params: a '
+                   'stand-in rig whose plant differs from the model the other nodes hold')
 
 
 def graph_options(a: argparse.Namespace) -> GraphOptions:
@@ -126,7 +131,8 @@ def graph_options(a: argparse.Namespace) -> GraphOptions:
                         clock_mode=clock, device=a.device, key_file=a.key_file,
                         bridge_port=a.bridge_port, rt_priority=a.rt_priority,
                         params_file=str(Path(a.params_file).resolve()) if a.params_file else '',
-                        plant=a.plant)
+                        plant=a.plant, device_params_file=str(Path(a.device_params_file).resolve())
+                        if a.device_params_file else '')
 
 
 class Interrupted(KeyboardInterrupt):

@@ -37,7 +37,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_episode(a: argparse.Namespace) -> int:
     """Run one episode on the graph (or the twin), print its metrics from the bag."""
-    spec = episode_spec(a)
+    return run_and_report(episode_spec(a), a)
+
+
+def run_and_report(spec: EpisodeSpec, a: argparse.Namespace, kind: str = 'episode') -> int:
+    """Run ``spec`` on the graph or the twin as ``a`` (the episode's flags) says, print its
+    metrics read back from the bag, write its figure; the exit code."""
     bag = None
     if a.twin:
         from ehs_episodes.node_parameters import GraphRecords
@@ -56,7 +61,7 @@ def cmd_episode(a: argparse.Namespace) -> int:
             where = f'twin, bag: {a.bag}'
     else:
         from ehs_episodes.graph import GraphError, init_ros, run_graph_episode
-        bag = Path(a.bag) if a.bag else default_bag('episode')
+        bag = Path(a.bag) if a.bag else default_bag(kind)
         init_ros()
         graph = graph_options(a)
         print(f'starting the graph ({graph.describe()}, namespace {a.namespace or "/"}) ...',

@@ -1,0 +1,96 @@
+"""Fit the plant model to recorded episodes: ``./ehs identify``."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ehs_plant_sim.rig_effects import PROFILES
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the command's arguments."""
+    i = sub.add_parser(
+        'identify', help='fit plant parameters to recorded episodes; writes a --params file',
+        description='Fits the chosen parameters of the plant model to the recorded force and '
+        'both pressures, with the recorded valve command as the input (simulation error over '
+        'segments, scipy least_squares), prints each with its 95 %% interval and the fit per '
+        'channel, draws measured against simulated, and writes a ros__parameters file that '
+        'every command takes with --params.')
+    i.add_argument('bags', nargs='+', help='episode bags (./ehs excite makes good ones)')
+    i.add_argument('--out', required=True, help='the ros__parameters YAML to write')
+    i.add_argument('--free', default='',
+                   help='comma-separated parameters to fit (default: bulk modulus, flow gain, '
+                   'valve leakage, Coulomb friction, spool frequency for --plant rig; bulk '
+                   'modulus, flow gain, damping for --plant paper)')
+    i.add_argument('--plant', choices=PROFILES, default='rig',
+                   help='the model structure to fit (default %(default)s)')
+    i.add_argument('--params', dest='params_file', default='',
+                   help="start values: a ros__parameters YAML (the plant_sim node's values)")
+    i.add_argument('--segment', type=float, default=None,
+                   help='length of each simulated segment [s] (default 1)')
+    i.add_argument('--delay', type=int, default=-1,
+                   help='loop delay in samples between command and readings (default: the '
+                   'best of 0..2)')
+    i.add_argument('--max-std', type=float, default=None,
+                   help='refuse a parameter known worse than this, relative 1 sigma (0.25)')
+    i.add_argument('--predict', nargs='*', default=[], metavar='BAG',
+                   help='episodes not used in the fit: simulate each whole from rest, print '
+                   'its NRMSE')
+    i.add_argument('--figure', default='',
+                   help='PNG of measured against simulated (default: next to --out)')
+    i.set_defaults(func=cmd_identify)
+
+
+def cmd_identify(a: argparse.Namespace) -> int:
+    """Load, fit, print, draw, write."""
+    import dataclasses
+
+    from ehs_common.parameter_files import read_parameter_file
+    from ehs_identification import recordings as rec
+    from ehs_identification.fit import FitSettings, fit_traces, identify, predict
+    from ehs_identification.free_parameters import DEFAULT_FREE, PAPER_FREE
+    from ehs_identification.parameter_out import identified_sections, write_parameter_file
+    from ehs_identification.plots import plot_fit
+    from ehs_plant_sim.plant_file import plant_records
+
+    base = read_parameter_file(a.params_file) if a.params_file else []
+    records = plant_records(base, '', a.plant)
+    free = [n.strip() for n in a.free.split(',') if n.strip()] or \
+        list(DEFAULT_FREE if a.plant == 'rig' else PAPER_FREE)
+    settings = FitSettings(delay_samples=a.delay)
+    if a.segment is not None:
+        settings = dataclasses.replace(settings, segment_s=a.segment)
+    if a.max_std is not None:
+        settings = dataclasses.replace(settings, max_relative_std=a.max_std)
+    recs = [rec.load(b) for b in a.bags]
+    for r in recs:
+        print(f'{r.name}: {len(r)} samples ({r.duration_s:g} s at {r.period_s * 1e3:g} ms)',
+              file=sys.stderr)
+    result = identify(recs, records, free, settings,
+                      progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print(f'identified {len(free)} parameters of the {a.plant} model from {len(recs)} '
+          f'recording(s) in {result.wall_s:.1f} s ({result.evaluations} simulations); loop '
+          f'delay {result.delay_samples} samples')
+    print(f'  {"parameter":32s} {"start":>12s} {"identified":>12s}   95 % interval')
+    for e in result.estimates:
+        print(f'  {e.name:32s} {e.start:12.5g} {e.value:12.5g}   [{e.low:.5g}, {e.high:.5g}] '
+              f'(+/-{196 * e.relative_std:.1f} %)')
+    print('  fit NRMSE: ' + ', '.join(f'{k} {100 * v:.2f} %' for k, v in result.nrmse.items())
+          + f' over {result.samples} samples')
+    for note in result.notes:
+        print(f'  note: {note}')
+    out = write_parameter_file(a.out, identified_sections(result, a.plant, base, records),
+                               result, [str(b) for b in a.bags])
+    print(f'parameters: {out}  (use: --params {out})')
+    figure = Path(a.figure) if a.figure else out.with_suffix('.png')
+    plot_fit(fit_traces(recs, result, settings), recs[0].period_s, figure,
+             f'{recs[0].name}: the identified {a.plant} model against the readings')
+    print(f'figure: {figure}')
+    for b in a.predict:
+        r = rec.load(b)
+        p = predict(r, result.records)
+        print(f'  predicted {r.name}: NRMSE ' + ', '.join(f'{k} {100 * v:.2f} %'
+                                                          for k, v in p.nrmse.items())
+              + ('' if p.completed else ' (the model left the stroke before the end)'))
+    return 0

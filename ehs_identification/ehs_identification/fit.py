@@ -1,0 +1,483 @@
+"""Fit plant parameters to recordings: simulation error over segments, by least squares.
+
+The model is the simulator's own (:func:`ehs_plant_sim.dynamics.simulate_commands`, the
+kernel the plant node and the twin integrate with), driven by the recorded valve command.
+An electro-hydraulic actuator integrates its command, so one simulation of a whole record
+drifts with any error in the leakage; the record is cut into segments (1 s by default), each
+started from the state the readings give at its first sample (Savitzky-Golay smoothed, the
+velocity from the force's derivative) and pulled toward the readings during a warm-up (0.1 s)
+that is not scored: the position and the chamber pressures' common level are integrators,
+and an error in their start would otherwise last the whole segment. This is multiple
+shooting with the shooting states taken from the data, not fitted.
+
+Residuals are weighted per channel, first by the noise level read off the data (the readings
+less their smoothing), then by each channel's residual RMS (the maximum-likelihood weights
+for Gaussian errors of unknown level), and scipy's ``least_squares`` (trust-region
+reflective) fits theta = ln(value / start). The 95 % intervals come from batch means: the fit
+repeated on disjoint blocks of segments, the spread of the block estimates over sqrt(blocks)
+with Student's t. The Jacobian's curvature (s^2 (J^T J)^-1) is not used for them: the cost of
+a chattering, frictional plant is rugged at small scales, and its curvature promised
+intervals 10-50 times narrower than the spread over noise seeds measured on the same rig.
+No rclpy.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+from scipy.optimize import least_squares
+from scipy.signal import savgol_filter
+from scipy.stats import qmc
+from scipy.stats import t as student_t
+
+from ehs_common.parameters import ParameterError
+from ehs_identification.errors import IdentificationError, MissingData, NotIdentifiable
+from ehs_identification.free_parameters import (
+    apply_theta,
+    check_free,
+    relative_factor,
+    start_values,
+)
+from ehs_identification.recordings import Recording
+from ehs_plant_sim.dynamics import (
+    N_STATES,
+    effect_flags,
+    pack_coefficients,
+    simulate_commands,
+)
+from ehs_plant_sim.plant_file import PlantRecords
+
+CHANNELS = ('force', 'p1', 'p2')
+MAX_DELAY_SAMPLES = 2
+_FAILED_RESIDUAL = 1e3  # per sample of a segment whose simulation left the stroke
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """How the fit cuts and scores the recordings."""
+
+    segment_s: float = 1.0       # length of each simulated segment [s]
+    warmup_s: float = 0.1        # unscored start of each segment, the readings pulling it [s]
+    nudge_gain: float = 0.05     # how hard, per sample, during the warm-up [-]
+    smoothing_s: float = 0.021   # Savitzky-Golay window for the segments' start states [s]
+    max_relative_std: float = 0.25  # a parameter known worse than this (1 sigma) is refused
+    blocks: int = 4              # disjoint blocks of segments the intervals come from
+    scout_starts: int = 3        # spread starts tried before the fit (0: from the start only)
+    whiten: bool = True          # second pass on AR(1)-whitened errors (a noise model)
+    scout_factor: float = 1.5    # ... within this factor of the start values
+    max_evaluations: int = 200   # simulations in a fit's first pass, half in its second
+    ftol: float = 1e-5           # stop when a step lowers the cost by less than this share
+    # The fit's RK4 step [s]; 0: the structure's own (the simulator's: the model the twin
+    # runs). Twice the default (0.1 ms) halves the time but biases the fit: the friction's
+    # tanh has lambda h = 1.6 there, and on the hidden rig of the tests the bulk modulus came
+    # out 0.46 % low against 0.08 % at the simulator's 0.05 ms.
+    max_substep_s: float = 0.0
+    bound_factor: float = 5.0    # theta is kept within a factor of this of its start
+    # Whole samples of delay in the loop between a recorded command and the readings it
+    # moves: the sensors' delay plus the link's (0 in lockstep, ~1 over a realtime link, whose
+    # device applies a command from its next period). -1: pick the best of
+    # 0..MAX_DELAY_SAMPLES by the start model's cost.
+    delay_samples: int = -1
+
+    def __post_init__(self) -> None:
+        if not (0 < self.warmup_s < self.segment_s):
+            raise ParameterError(f'need 0 < warmup_s < segment_s, got {self.warmup_s:g}, '
+                                 f'{self.segment_s:g} s')
+        if not self.max_relative_std > 0 or not self.bound_factor > 1:
+            raise ParameterError('max_relative_std must be > 0 and bound_factor > 1')
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One fitted parameter: its value and 95 % interval (in its unit), relative 1 sigma."""
+
+    name: str
+    start: float
+    value: float
+    low: float
+    high: float
+    relative_std: float
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` lies in the 95 % interval."""
+        return self.low <= value <= self.high
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The result of :func:`identify`."""
+
+    estimates: tuple[Estimate, ...]
+    records: PlantRecords           # the structure with the fitted values and the loop delay
+    nrmse: dict[str, float]         # per channel, over the scored samples [-]
+    blocks: int                     # disjoint blocks the intervals' spread was taken over
+    delay_samples: int              # between a recorded command and the readings it moves
+    evaluations: int
+    wall_s: float
+    samples: int                    # scored samples per channel
+    notes: tuple[str, ...] = field(default=())
+
+    def value(self, name: str) -> float:
+        """The fitted value of ``name``."""
+        return next(e.value for e in self.estimates if e.name == name)
+
+
+@njit(cache=True, parallel=True)
+def _simulate_segments(x0s: np.ndarray, volts: np.ndarray, readings: np.ndarray,
+                       starts: np.ndarray, lengths: np.ndarray, c: np.ndarray, lag: bool,
+                       orifice: bool, dt: float, steps: int, stroke: float, fx: int,
+                       limit: float, nudge: int, gain: float, out: np.ndarray) -> np.ndarray:
+    """Every segment from its start state under its slice of the command (one per thread),
+    the readings pulling it during its warm-up; returns the samples each simulated (fewer
+    than its length if it left the stroke)."""
+    done = np.zeros(len(starts), dtype=np.int64)
+    for i in prange(len(starts)):
+        a, n = starts[i], lengths[i]
+        done[i] = simulate_commands(x0s[i], volts[a:a + n], c, lag, orifice, dt, steps, stroke,
+                                    fx, limit, out[a:a + n], readings[a:a + n], nudge, gain)
+    return done
+
+
+@dataclass
+class _Problem:
+    """The recordings cut into segments, with everything the residual function needs."""
+
+    records: PlantRecords
+    outputs: np.ndarray      # (N, 3) measured readings, recordings end to end
+    volts: np.ndarray        # (N,)
+    starts: np.ndarray       # first sample of each segment
+    lengths: np.ndarray      # samples of each segment
+    smooth: np.ndarray       # (N, 3) smoothed readings (the segments' start states)
+    rate: np.ndarray         # (N,) smoothed force rate [N/s]
+    scored: np.ndarray       # (N,) bool: the samples that count
+    period_s: float
+    warmup: int              # samples of each segment's warm-up (the readings pull the state)
+    nudge_gain: float
+    segment_of: np.ndarray   # (N,) the segment each sample belongs to
+    max_substep_s: float
+
+    def simulate(self, records: PlantRecords) -> tuple[np.ndarray, np.ndarray]:
+        """The readings the model gives for every segment, and the samples each completed."""
+        p, s, e = records
+        s = dataclasses.replace(s, period_s=self.period_s,
+                                max_substep_s=self.max_substep_s or s.max_substep_s)
+        c = pack_coefficients(p, s, e)
+        steps = s.substeps()
+        x0s = self.start_states(p.spring_stiffness_n_per_m)
+        out = np.zeros_like(self.outputs)
+        done = _simulate_segments(x0s, self.volts, self.outputs, self.starts, self.lengths, c,
+                                  s.valve_lag, s.orifice_valve, self.period_s / steps, steps,
+                                  p.stroke_m, effect_flags(e), s.voltage_limit_v, self.warmup,
+                                  self.nudge_gain, out)
+        return out, done
+
+    def start_states(self, ks: float) -> np.ndarray:
+        """Each segment's start: xp = F/ks, vp = F'/ks, pressures, the spool at the command
+        held before it (at rest with it), sensors reading the smoothed values."""
+        x0 = np.zeros((len(self.starts), N_STATES))
+        for i, a in enumerate(self.starts):
+            f, p1, p2 = self.smooth[a]
+            v = self.volts[a - 1] if a > 0 else 0.0
+            x0[i] = (f / ks, self.rate[a] / ks, p1, p2, v if math.isfinite(v) else 0.0, 0.0,
+                     f, p1, p2)
+        return x0
+
+    def subset(self, segments: np.ndarray) -> _Problem:
+        """The same problem on some of its segments only (the others are not simulated)."""
+        return dataclasses.replace(self, starts=self.starts[segments],
+                                   lengths=self.lengths[segments],
+                                   scored=self.scored & np.isin(self.segment_of, segments))
+
+    def errors(self, records: PlantRecords) -> np.ndarray:
+        """(N, 3) simulated minus measured readings, NaN where not scored, a large constant
+        where a segment's simulation failed."""
+        sim, done = self.simulate(records)
+        err = sim - self.outputs
+        for a, n, d in zip(self.starts, self.lengths, done, strict=True):
+            if d < n:
+                err[a + d:a + n] = np.nan
+        err[~self.scored] = np.nan
+        return err
+
+
+def _delayed(volts: np.ndarray, delay: int) -> np.ndarray:
+    """The command as the valve got it ``delay`` samples late (0 V before the first)."""
+    if delay <= 0:
+        return volts
+    return np.concatenate([np.zeros(delay), volts[:-delay]])
+
+
+def _problem(recordings: Sequence[Recording], records: PlantRecords,
+             settings: FitSettings, delay: int = 0) -> _Problem:
+    periods = {r.period_s for r in recordings}
+    if len(periods) != 1:
+        raise MissingData(f'the recordings have different sample periods {sorted(periods)} s: '
+                          'fit them separately')
+    period = periods.pop()
+    seg = max(2, round(settings.segment_s / period))
+    warm = max(1, round(settings.warmup_s / period))
+    win = max(5, round(settings.smoothing_s / period) | 1)  # odd
+    outs, volts, smooth, rate, starts, lengths, scored = [], [], [], [], [], [], []
+    offset = 0
+    for r in recordings:
+        n = len(r)
+        y = r.outputs()
+        outs.append(y)
+        volts.append(_delayed(r.voltage_v, delay))
+        smooth.append(savgol_filter(y, win, 2, axis=0, mode='interp'))
+        rate.append(savgol_filter(r.force_n, win, 2, deriv=1, delta=period, mode='interp'))
+        mask = np.zeros(n, dtype=bool)
+        for a in range(0, n - warm - 1, seg):
+            length = min(seg, n - a)
+            starts.append(offset + a)
+            lengths.append(length)
+            mask[a + warm:a + length] = True
+        scored.append(mask)
+        offset += n
+    segment_of = np.zeros(offset, dtype=int)
+    for i, (a, length) in enumerate(zip(starts, lengths, strict=True)):
+        segment_of[a:a + length] = i
+    return _Problem(records, np.vstack(outs), np.concatenate(volts), np.array(starts),
+                    np.array(lengths), np.vstack(smooth), np.concatenate(rate),
+                    np.concatenate(scored), period, warm, settings.nudge_gain, segment_of,
+                    settings.max_substep_s)
+
+
+def _nrmse(err: np.ndarray, outputs: np.ndarray, keep: np.ndarray) -> dict[str, float]:
+    """||sim - meas|| / ||meas - mean(meas)|| per channel over the kept samples."""
+    out = {}
+    for j, name in enumerate(CHANNELS):
+        e = err[keep, j]
+        y = outputs[keep, j]
+        out[name] = float(np.sqrt(np.sum(e * e) / np.sum((y - y.mean()) ** 2)))
+    return out
+
+
+def _whitened(err: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """e[k] - rho e[k-1] per channel (the sample before a segment's first scored one counts
+    as 0): the prediction errors of an AR(1) noise model."""
+    if not np.any(rho):
+        return err
+    prev = np.vstack([np.zeros((1, err.shape[1])), err[:-1]])
+    return err - rho * np.nan_to_num(prev, nan=0.0)
+
+
+def _weighted(err: np.ndarray, mask: np.ndarray, weights: np.ndarray,
+              rho: np.ndarray | None = None) -> np.ndarray:
+    """The scored errors (whitened with ``rho``) times their channel's weight, a failed
+    simulation's samples at a large constant, as one vector."""
+    e = (_whitened(err, rho) if rho is not None else err)[mask] * weights
+    return np.where(np.isnan(e), _FAILED_RESIDUAL, e).ravel()
+
+
+def _lag1(err: np.ndarray) -> np.ndarray:
+    """Lag-1 autocorrelation of each channel's errors over consecutive scored samples."""
+    a, b = err[1:], err[:-1]
+    both = ~(np.isnan(a) | np.isnan(b))
+    out = np.zeros(err.shape[1])
+    for j in range(err.shape[1]):
+        x, y = a[both[:, j], j], b[both[:, j], j]
+        out[j] = float(np.dot(x - x.mean(), y - y.mean()) / max(np.dot(y - y.mean(),
+                                                                      y - y.mean()), 1e-300))
+    return np.clip(out, 0.0, 0.95)
+
+
+def identify(recordings: Sequence[Recording], records: PlantRecords, free: Sequence[str],
+             settings: FitSettings = FitSettings(),
+             progress: Callable[[str], None] | None = None) -> Identification:
+    """Fit ``free`` parameters of the plant ``records`` to ``recordings``.
+
+    Raises :class:`NotIdentifiable` naming the parameters the data cannot determine (no
+    sensitivity, or a relative 1-sigma beyond ``settings.max_relative_std``), MissingData for
+    unusable recordings, UnknownParameter for a name that cannot be fitted.
+    """
+    t0 = time.perf_counter()
+    names = check_free(free, records)
+    if not recordings:
+        raise MissingData('no recordings to fit')
+    say = progress or (lambda _m: None)
+    start = start_values(names, records)
+    bound = math.log(settings.bound_factor)
+    evaluations = 0
+
+    def errors_at_records(part: _Problem, th: np.ndarray) -> np.ndarray:
+        nonlocal evaluations
+        evaluations += 1
+        try:
+            recs = apply_theta(records, names, start, th)
+        except ParameterError:  # outside a record's own bounds: as a failed simulation
+            return np.full_like(part.outputs, np.nan)
+        return part.errors(recs)
+
+    def fit(part: _Problem, theta: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:
+        """Two passes of least squares on ``part``: (theta, the last Jacobian)."""
+        keep = part.scored
+
+        def errors_at(th: np.ndarray) -> np.ndarray:
+            return errors_at_records(part, th)
+
+        # First the noise weights, then 1 / each channel's residual RMS (the maximum-
+        # likelihood weights for Gaussian errors of unknown level).
+        weights = noise_weights(part)
+        jac = np.zeros((0, len(names)))
+        rho = np.zeros(3)
+        for npass in (1, 2):
+            result = least_squares(
+                lambda th, w=weights, r=rho: _weighted(errors_at(th), keep, w, r), theta,
+                bounds=(-bound, bound), method='trf', x_scale='jac', diff_step=1e-4,
+                ftol=settings.ftol, max_nfev=settings.max_evaluations // npass)
+            theta, jac = result.x, result.jac
+            err = errors_at(theta)
+            rms = np.sqrt(np.nanmean(err[keep] ** 2, axis=0))
+            if settings.whiten:
+                # Band-limited sensor noise and a loop that feeds it back to the valve make
+                # the errors correlated with the command the model is driven by: simulation
+                # error alone is then biased (most in the spool's frequency, +1-2 %); the
+                # errors of an AR(1) noise model are not.
+                err[~keep] = np.nan
+                rho = _lag1(err)
+                rms = np.sqrt(np.nanmean(_whitened(err, rho)[keep] ** 2, axis=0))
+            weights = 1.0 / np.maximum(rms, 1e-300)
+            say(f'{label} pass {npass} of 2: {evaluations} simulations, residual RMS force '
+                f'{rms[0]:.3g} N, P1 {rms[1]:.4g} Pa, P2 {rms[2]:.4g} Pa')
+        return theta, jac
+
+    def noise_weights(part: _Problem) -> np.ndarray:
+        """1 / each channel's noise level, read off the data (what the smoothing of the start
+        states removes), so that force [N] and pressures [Pa] count alike."""
+        keep = part.scored
+        noise = np.std(part.outputs[keep] - part.smooth[keep], axis=0)
+        return 1.0 / np.maximum(noise, 1e-9 * np.std(part.outputs[keep], axis=0) + 1e-300)
+
+    def short_fit(part: _Problem, th0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+        """A few coarse steps from ``th0``: (theta, cost)."""
+        r = least_squares(lambda th: _weighted(errors_at_records(part, th), part.scored, w),
+                          th0, bounds=(-bound, bound), method='trf', x_scale='jac',
+                          diff_step=1e-4, ftol=1e-3, max_nfev=4 * (len(names) + 1))
+        return r.x, float(r.cost)
+
+    def scout(part: _Problem) -> np.ndarray:
+        """The best of short fits from the start and from spread starts (a Latin hypercube
+        within a factor ``scout_factor`` of it): the cost has local minima where two
+        high-frequency parameters trade off (spool frequency and bulk modulus)."""
+        w = noise_weights(part)
+        spread = math.log(settings.scout_factor)
+        cube = qmc.LatinHypercube(d=len(names), seed=0).random(settings.scout_starts)
+        best, best_cost = np.zeros(len(names)), math.inf
+        for i, th0 in enumerate([np.zeros(len(names)), *(spread * (2.0 * cube - 1.0))]):
+            th, cost = short_fit(part, th0, w)
+            if cost < best_cost:
+                best, best_cost = th, cost
+            say(f'scouting start {i + 1} of {settings.scout_starts + 1}: cost {2 * cost:.4g} '
+                f'({evaluations} simulations)')
+        return best
+
+    delay = settings.delay_samples
+    if delay < 0:  # the delay whose short fit from the start ends lowest
+        costs = []
+        for d in range(MAX_DELAY_SAMPLES + 1):
+            part = _problem(recordings, records, settings, d)
+            costs.append(short_fit(part, np.zeros(len(names)), noise_weights(part))[1])
+            say(f'loop delay {d} samples: cost {2 * costs[-1]:.4g} ({evaluations} simulations)')
+        delay = int(np.argmin(costs))
+    prob = _problem(recordings, records, settings, delay)
+    say(f'fitting {len(names)} parameters to {int(prob.scored.sum())} samples x 3 channels '
+        f'({len(prob.starts)} segments of {settings.segment_s:g} s), loop delay {delay} '
+        'samples')
+    first = scout(prob) if settings.scout_starts else np.zeros(len(names))
+    theta, jac = fit(prob, first, 'fit:')
+    final = apply_theta(records, names, start, theta)
+    err_all = prob.errors(final)
+    col = np.linalg.norm(jac, axis=0)
+    dead = [n for n, c in zip(names, col, strict=True) if not c > 1e-9 * max(col.max(), 1e-300)]
+    if dead:
+        raise NotIdentifiable(f'the data cannot determine {", ".join(dead)}: the recordings '
+                              'do not depend on it (not excited; free fewer parameters or '
+                              'record an excitation that reaches it)', dead)
+    # The intervals from batch means: the same fit, from the same start, on disjoint blocks
+    # of segments, each block simulating only its own. The cost of a chattering, frictional
+    # plant is rugged at small scales, and its curvature (J^T J) promises far more than the
+    # data hold; independent fits on parts of the data show what they do hold.
+    groups = np.array_split(np.arange(len(prob.starts)), min(settings.blocks, len(prob.starts)))
+    if len(groups) < 2:
+        raise MissingData('the recordings make one segment: record longer than '
+                          f'{2 * settings.segment_s:g} s (or shorten segment_s) for intervals')
+    blocks = [fit(prob.subset(g), first, f'interval block {i + 1} of {len(groups)}:')[0]
+              for i, g in enumerate(groups)]
+    spread = np.std(np.array(blocks), axis=0, ddof=1) / math.sqrt(len(groups))
+    quantile = float(student_t.ppf(0.975, len(groups) - 1))
+    estimates = []
+    for n, s0, sd in zip(names, start, spread, strict=True):
+        value, low, high = relative_factor(n, names, start, theta, quantile * sd, records)
+        estimates.append(Estimate(n, float(s0), value, low, high,
+                                  (high - low) / (2.0 * quantile * value) if value > 0
+                                  else math.inf))
+    vague = [e for e in estimates if not e.relative_std <= settings.max_relative_std]
+    if vague:
+        raise NotIdentifiable(
+            'the data cannot determine ' + ', '.join(
+                f'{e.name} (+/-{100 * e.relative_std:.0f} % at 1 sigma)' for e in vague)
+            + f': limit {100 * settings.max_relative_std:.0f} %; free fewer or excite longer '
+            'or wider', [e.name for e in vague])
+    notes = tuple(n for r in recordings for n in r.notes)
+    hit = [n for n, t in zip(names, theta, strict=True) if abs(abs(t) - bound) < 1e-6]
+    if hit:
+        notes += (f'at the fit bound (x{settings.bound_factor:g} of the start): '
+                  f'{", ".join(hit)}',)
+    # The identified model carries the loop delay as the simulator's sensor delay (a delay
+    # of whole samples acts the same anywhere in the loop): predict() and the twin use it.
+    final = final._replace(effects=dataclasses.replace(final.effects,
+                                                       sensor_delay_samples=delay))
+    return Identification(tuple(estimates), final,
+                          _nrmse(err_all, prob.outputs, prob.scored), len(groups), delay,
+                          evaluations,
+                          time.perf_counter() - t0, int(prob.scored.sum()), notes)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A model's simulation of a whole recording from its first sample, with the fit."""
+
+    simulated: np.ndarray   # (N, 3) force [N], P1 [Pa], P2 [Pa]
+    measured: np.ndarray
+    nrmse: dict[str, float]
+    scored_from: int        # first scored sample (after the warm-up)
+    completed: bool         # the simulation ran to the end (else it left the stroke)
+
+
+def predict(recording: Recording, records: PlantRecords,
+            settings: FitSettings = FitSettings()) -> Prediction:
+    """Simulate a whole recording that starts at rest, in one piece under its command and
+    with no pull from the readings (what an unseen episode tests), against the readings; the
+    loop delay is the records' ``sensor_delay_samples`` (where an identified file puts it)."""
+    one = dataclasses.replace(settings, segment_s=recording.duration_s + recording.period_s,
+                              nudge_gain=0.0)
+    prob = _problem([recording], records, one, records.effects.sensor_delay_samples)
+    prob.rate[0] = 0.0  # at rest: the velocity is 0, not the smoothed derivative
+    prob.scored[:] = True
+    prob.scored[0] = False
+    sim, done = prob.simulate(records)
+    err = prob.errors(records)
+    keep = prob.scored & ~np.isnan(err).any(axis=1)
+    if not keep.any():
+        raise IdentificationError(f'{recording.name}: the model cannot simulate it (it leaves '
+                                  'the stroke at once)')
+    return Prediction(sim, prob.outputs, _nrmse(err, prob.outputs, keep), 1,
+                      bool(done[0] == len(recording)))
+
+
+def fit_traces(recordings: Sequence[Recording], result: Identification,
+               settings: FitSettings = FitSettings()) -> Prediction:
+    """What the fit compared, with the identified model: every recording end to end, its
+    segments simulated as in the fit (NaN where not scored)."""
+    prob = _problem(recordings, result.records, settings, result.delay_samples)
+    sim, _done = prob.simulate(result.records)
+    err = prob.errors(result.records)
+    sim[np.isnan(err)] = np.nan
+    return Prediction(sim, prob.outputs, _nrmse(err, prob.outputs, prob.scored),
+                      int(np.argmax(prob.scored)), True)

@@ -1,0 +1,57 @@
+"""The identified model as a ``ros__parameters`` file that every command takes with --params.
+
+Table 1's values (bulk modulus, flow gain, damping...) go to every node (``/**``): the
+simulator, and the observer's and the controller's model, so that ``./ehs design --params``
+and the Kalman observer use the identified plant. The rig effects and the simulation settings
+go to the simulator only (``/**/plant_sim``), with the identified structure's profile. The
+user's own file, if the fit started from one, comes first, so every value it set is kept
+unless identified. No rclpy.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from ehs_common.parameter_files import Sections, dump_sections
+from ehs_identification.fit import Identification
+from ehs_identification.free_parameters import record_kind
+from ehs_plant_sim.plant_file import PlantRecords
+
+ALL_NODES, SIMULATOR = '/**', '/**/plant_sim'
+
+
+def identified_sections(result: Identification, structure: str, base: Sections,
+                        records: PlantRecords) -> Sections:
+    """``base`` followed by the profile and the identified values.
+
+    The loop delay found (a realtime link applies a command a period late) is written as the
+    simulator's ``sensor_delay_samples``: in a loop a delay of whole samples acts the same
+    wherever it sits, so the twin's loop then has the rig's.
+    """
+    everyone: dict[str, object] = {}
+    simulator: dict[str, object] = {'plant_profile': structure}
+    for e in result.estimates:
+        target = everyone if record_kind(e.name, records) == 'plant' else simulator
+        target[e.name] = float(e.value)
+    if result.delay_samples != records.effects.sensor_delay_samples:
+        simulator['sensor_delay_samples'] = int(result.delay_samples)
+    return [*base, (SIMULATOR, simulator), (ALL_NODES, everyone)]
+
+
+def write_parameter_file(path: str | Path, sections: Sections, result: Identification,
+                         bags: Sequence[str]) -> Path:
+    """Write the file with a header: where it came from, each value's 95 % interval."""
+    lines = [f'# Identified by ./ehs identify on {time.strftime("%Y-%m-%d %H:%M")} from '
+             f'{", ".join(bags)}',
+             '# fit NRMSE: ' + ', '.join(f'{k} {100 * v:.1f} %'
+                                         for k, v in result.nrmse.items()),
+             '# 95 % intervals (batch means over '
+             f'{result.blocks} blocks):']
+    lines += [f'#   {e.name}: {e.value:.6g} [{e.low:.6g}, {e.high:.6g}] (start {e.start:.6g})'
+              for e in result.estimates]
+    lines += [f'# note: {n}' for n in result.notes]
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text('\n'.join(lines) + '\n' + dump_sections(sections))
+    return out

@@ -9,11 +9,14 @@ unless identified. No rclpy.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from ehs_common.parameter_files import Sections, dump_sections
+from ehs_common import topics
+from ehs_common.parameter_files import Sections, dump_sections, values_for
+from ehs_common.parameters import PlantParameters
 from ehs_identification.fit import Identification
 from ehs_identification.free_parameters import record_kind
 from ehs_plant_sim.plant_file import PlantRecords
@@ -54,4 +57,15 @@ def write_parameter_file(path: str | Path, sections: Sections, result: Identific
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text('\n'.join(lines) + '\n' + dump_sections(sections))
+    return out
+
+
+def model_sections(sections: Sections) -> Sections:
+    """The identified model for the observer and the controller only: what a rig's own graph
+    takes (its plant is the rig, real or a stand-in, and keeps its own values)."""
+    fields = {f.name for f in dataclasses.fields(PlantParameters)}
+    out: Sections = []
+    for node in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
+        values = {k: v for k, v in values_for(sections, node).items() if k in fields}
+        out.append((f'/**/{node}', values))
     return out

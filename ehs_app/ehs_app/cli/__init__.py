@@ -13,6 +13,7 @@ import signal
 import sys
 
 from ehs_app.cli import (
+    commission,
     episode,
     excite,
     identify,
@@ -33,7 +34,7 @@ from ehs_identification.errors import IdentificationError
 __all__ = ['Interrupted', 'build_parser', 'main']
 
 COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report,
-            excite, identify)
+            excite, identify, commission)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,6 +8,8 @@
   <license>Apache-2.0</license>
 
   <exec_depend>ehs_common</exec_depend>
+  <exec_depend>ehs_controller</exec_depend>
+  <exec_depend>ehs_rig</exec_depend>
   <exec_depend>ehs_plant_sim</exec_depend>
   <exec_depend>ehs_episodes</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

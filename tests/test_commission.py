@@ -32,7 +32,7 @@ def test_commissioning_a_stand_in_rig(ros, tmp_path: Path) -> None:
     graph = GraphOptions(plant='rig', device_params_file=str(hidden))
     pso = PsoSettings(particles=4, iterations=4, seed=1)
     settings = CommissionSettings(graph=graph, excitation_s=4.0, free=tuple(HIDDEN),
-                                  episode=EpisodeSpec(mode='measured',
+                                  episode=EpisodeSpec(mode='measured', duration_s=1.5,
                                                       derivative_cutoff_hz=50.0), pso=pso)
     out = tmp_path / 'run'
     lines: list[str] = []
@@ -60,12 +60,14 @@ def test_commissioning_a_stand_in_rig(ros, tmp_path: Path) -> None:
     report = (out / 'commission.md').read_text()
     assert '| tuned |' in report and 'identified.png' in report
     assert (out / 'identified.png').stat().st_size > 10_000
-    # Resumable: a lost stage (and only it) runs again, from the stored settings.
+    # Resumable: a lost stage (and only it) runs again, from the stored settings; the tuning
+    # session, found whole, resumes to the same result.
     saved = json.loads((out / STATE_FILE).read_text())
-    del saved['done']['confirm']
+    del saved['done']['tune']
     (out / STATE_FILE).write_text(json.dumps(saved))
     lines.clear()
     again = commission(out, None, say=lines.append)
-    assert [m for m in lines if m.endswith('...')] == ['[4/4] confirm ...']
-    assert again['done']['tune'] == done['tune']
-    assert again['done']['confirm']['tuned']['rig'] == tuned['rig']  # lockstep: the same run
+    assert [m for m in lines if m.endswith('...')] == ['[3/4] tune ...']
+    assert {k: v for k, v in again['done']['tune'].items() if k != 'wall_s'} == \
+        {k: v for k, v in done['tune'].items() if k != 'wall_s'}
+    assert again['done']['confirm'] == done['confirm']

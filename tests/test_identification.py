@@ -15,7 +15,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_bag import write_twin_bag
-from ehs_identification import recordings
+from ehs_identification import recordings, stand_in
 from ehs_identification.errors import MissingData, NotIdentifiable
 from ehs_identification.excitation import (
     UnsafeExcitation,
@@ -41,18 +41,7 @@ FAST = FitSettings(delay_samples=0, scout_starts=0, blocks=3)
 
 
 def hidden_rig(seed: int) -> dict[str, float]:
-    """The issue's rig nobody tuned for: +/-30 % on bulk modulus, flow gain, valve leakage
-    and friction (Coulomb and breakaway by one factor), the spool at 60-150 Hz."""
-    rng = np.random.default_rng(seed)
-    friction = rng.uniform(0.7, 1.3)
-    e = RIG.effects
-    return {'bulk_modulus_pa': RIG.plant.bulk_modulus_pa * rng.uniform(0.7, 1.3),
-            'valve_flow_gain_m3_per_s_v': RIG.plant.valve_flow_gain_m3_per_s_v
-            * rng.uniform(0.7, 1.3),
-            'valve_leakage_m3_per_s_pa': e.valve_leakage_m3_per_s_pa * rng.uniform(0.7, 1.3),
-            'coulomb_friction_n': e.coulomb_friction_n * friction,
-            'static_friction_n': e.static_friction_n * friction,
-            'spool_natural_frequency_hz': rng.uniform(60.0, 150.0)}
+    return stand_in.draw(seed, NOMINAL)
 
 
 def records_with(values: dict[str, float]) -> GraphRecords:
@@ -114,7 +103,7 @@ def test_a_hidden_rig_with_noise(tmp_path: Path) -> None:
     with force NRMSE <= 5 %; the file it writes is what every command reads."""
     hidden = hidden_rig(0)
     truth = records_with(hidden)
-    rec = excite(truth, 10.0)
+    rec = excite(truth, 6.0)
     res = identify([rec], NOMINAL, list(hidden))  # all six the hidden rig perturbs
     for e in res.estimates:
         assert abs(e.value / hidden[e.name] - 1.0) < 0.03, e

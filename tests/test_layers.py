@@ -25,22 +25,26 @@ LAYERS: dict[str, int] = {
     'ehs_plant_sim': 3,    # the simulated plant (a rig node with a simulator for a driver)
     'ehs_episodes': 4,     # graph bring-up, episode runner, recorder, bags, the twin
     'ehs_pso_tuner': 5,    # optimisers, sessions, evaluators
+    'ehs_identification': 5,  # fitting the plant to recordings, excitations, stand-in rigs
     'ehs_app': 6,          # the CLI and the workflows: report, reproduce, replay, drills
 }
 
 # The pure cores: no rclpy, directly or through the ehs modules they import.
 ROS_FREE = [
     'ehs_common.parameters', 'ehs_common.topics', 'ehs_common.model', 'ehs_common.outcomes',
-    'ehs_common.metrics', 'ehs_common.scheduling',
+    'ehs_common.metrics', 'ehs_common.scheduling', 'ehs_common.parameter_files',
     'ehs_controller.backstepping', 'ehs_controller.reference', 'ehs_controller.options',
     'ehs_controller.command_step', 'ehs_observer.state_step',
     'ehs_observer.kalman', 'ehs_observer.measured', 'ehs_observer.differentiator',
     'ehs_observer.sources', 'ehs_observer.options',
     'ehs_rig.safety', 'ehs_rig.rig_protocol', 'ehs_rig.rig_driver', 'ehs_rig.options',
     'ehs_plant_sim.dynamics', 'ehs_plant_sim.simulator', 'ehs_plant_sim.options',
-    'ehs_plant_sim.rig_effects', 'ehs_episodes.graph_options',
+    'ehs_plant_sim.rig_effects', 'ehs_plant_sim.plant_file', 'ehs_episodes.graph_options',
     'ehs_episodes.episode', 'ehs_episodes.twin', 'ehs_episodes.node_parameters',
     'ehs_pso_tuner.pso', 'ehs_pso_tuner.session',
+    'ehs_identification.errors', 'ehs_identification.free_parameters',
+    'ehs_identification.recordings', 'ehs_identification.fit', 'ehs_identification.excitation',
+    'ehs_identification.parameter_out', 'ehs_identification.stand_in',
 ]
 
 

@@ -23,7 +23,7 @@ class ParameterFileError(ParameterError):
 Sections = list[tuple[str, dict[str, Any]]]  # (node pattern, flattened ros__parameters)
 
 
-def _flatten(values: dict, prefix: str = '') -> dict[str, Any]:
+def _flatten(values: dict[str, Any], prefix: str = '') -> dict[str, Any]:
     # rcl reads nested mappings as dotted names: {safety: {force_limit_n: 1}} is
     # safety.force_limit_n.
     out: dict[str, Any] = {}

@@ -183,4 +183,4 @@ def _prbs_bits(bits: int) -> np.ndarray:
     """One period (2^bits - 1) of a maximum-length sequence as +/-1."""
     from scipy.signal import max_len_seq
     seq, _ = max_len_seq(bits)
-    return 2.0 * seq.astype(float) - 1.0
+    return np.asarray(2.0 * seq.astype(float) - 1.0)

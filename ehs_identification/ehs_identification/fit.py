@@ -14,10 +14,11 @@ Residuals are weighted per channel, first by the noise level read off the data (
 less their smoothing), then by each channel's residual RMS (the maximum-likelihood weights
 for Gaussian errors of unknown level), and scipy's ``least_squares`` (trust-region
 reflective) fits theta = ln(value / start). The 95 % intervals come from batch means: the fit
-repeated on disjoint blocks of segments, the spread of the block estimates over sqrt(blocks)
-with Student's t. The Jacobian's curvature (s^2 (J^T J)^-1) is not used for them: the cost of
-a chattering, frictional plant is rugged at small scales, and its curvature promised
-intervals 10-50 times narrower than the spread over noise seeds measured on the same rig.
+repeated (one pass, the same weights) on disjoint blocks of segments, the spread of the block
+estimates over sqrt(blocks) with Student's t. The Jacobian's curvature (s^2 (J^T J)^-1) is
+not used for them: the cost of a chattering, frictional plant is rugged at small scales, and
+its curvature promised intervals 10-50 times narrower than the spread over noise seeds
+measured on the same rig.
 No rclpy.
 """
 from __future__ import annotations
@@ -68,7 +69,6 @@ class FitSettings:
     max_relative_std: float = 0.25  # a parameter known worse than this (1 sigma) is refused
     blocks: int = 4              # disjoint blocks of segments the intervals come from
     scout_starts: int = 3        # spread starts tried before the fit (0: from the start only)
-    whiten: bool = True          # second pass on AR(1)-whitened errors (a noise model)
     scout_factor: float = 1.5    # ... within this factor of the start values
     max_evaluations: int = 200   # simulations in a fit's first pass, half in its second
     ftol: float = 1e-5           # stop when a step lowers the cost by less than this share
@@ -202,7 +202,7 @@ class _Problem:
             if d < n:
                 err[a + d:a + n] = np.nan
         err[~self.scored] = np.nan
-        return err
+        return np.asarray(err)
 
 
 def _delayed(volts: np.ndarray, delay: int) -> np.ndarray:
@@ -258,33 +258,11 @@ def _nrmse(err: np.ndarray, outputs: np.ndarray, keep: np.ndarray) -> dict[str, 
     return out
 
 
-def _whitened(err: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """e[k] - rho e[k-1] per channel (the sample before a segment's first scored one counts
-    as 0): the prediction errors of an AR(1) noise model."""
-    if not np.any(rho):
-        return err
-    prev = np.vstack([np.zeros((1, err.shape[1])), err[:-1]])
-    return err - rho * np.nan_to_num(prev, nan=0.0)
-
-
-def _weighted(err: np.ndarray, mask: np.ndarray, weights: np.ndarray,
-              rho: np.ndarray | None = None) -> np.ndarray:
-    """The scored errors (whitened with ``rho``) times their channel's weight, a failed
-    simulation's samples at a large constant, as one vector."""
-    e = (_whitened(err, rho) if rho is not None else err)[mask] * weights
+def _weighted(err: np.ndarray, mask: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The scored errors times their channel's weight, a failed simulation's samples at a
+    large constant, as one vector."""
+    e = err[mask] * weights
     return np.where(np.isnan(e), _FAILED_RESIDUAL, e).ravel()
-
-
-def _lag1(err: np.ndarray) -> np.ndarray:
-    """Lag-1 autocorrelation of each channel's errors over consecutive scored samples."""
-    a, b = err[1:], err[:-1]
-    both = ~(np.isnan(a) | np.isnan(b))
-    out = np.zeros(err.shape[1])
-    for j in range(err.shape[1]):
-        x, y = a[both[:, j], j], b[both[:, j], j]
-        out[j] = float(np.dot(x - x.mean(), y - y.mean()) / max(np.dot(y - y.mean(),
-                                                                      y - y.mean()), 1e-300))
-    return np.clip(out, 0.0, 0.95)
 
 
 def identify(recordings: Sequence[Recording], records: PlantRecords, free: Sequence[str],
@@ -314,45 +292,34 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
             return np.full_like(part.outputs, np.nan)
         return part.errors(recs)
 
-    def fit(part: _Problem, theta: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:
-        """Two passes of least squares on ``part``: (theta, the last Jacobian)."""
+    def fit(part: _Problem, theta: np.ndarray, label: str,
+            weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Least squares on ``part``: (theta, the last Jacobian, the last weights). Without
+        ``weights``, two passes: the noise weights, then 1 / each channel's residual RMS (the
+        maximum-likelihood weights for Gaussian errors of unknown level); with, one pass."""
         keep = part.scored
-
-        def errors_at(th: np.ndarray) -> np.ndarray:
-            return errors_at_records(part, th)
-
-        # First the noise weights, then 1 / each channel's residual RMS (the maximum-
-        # likelihood weights for Gaussian errors of unknown level).
-        weights = noise_weights(part)
+        passes = (1, 2) if weights is None else (2,)
+        w = noise_weights(part) if weights is None else weights
         jac = np.zeros((0, len(names)))
-        rho = np.zeros(3)
-        for npass in (1, 2):
+        for npass in passes:
             result = least_squares(
-                lambda th, w=weights, r=rho: _weighted(errors_at(th), keep, w, r), theta,
+                lambda th, ww=w: _weighted(errors_at_records(part, th), keep, ww), theta,
                 bounds=(-bound, bound), method='trf', x_scale='jac', diff_step=1e-4,
                 ftol=settings.ftol, max_nfev=settings.max_evaluations // npass)
             theta, jac = result.x, result.jac
-            err = errors_at(theta)
-            rms = np.sqrt(np.nanmean(err[keep] ** 2, axis=0))
-            if settings.whiten:
-                # Band-limited sensor noise and a loop that feeds it back to the valve make
-                # the errors correlated with the command the model is driven by: simulation
-                # error alone is then biased (most in the spool's frequency, +1-2 %); the
-                # errors of an AR(1) noise model are not.
-                err[~keep] = np.nan
-                rho = _lag1(err)
-                rms = np.sqrt(np.nanmean(_whitened(err, rho)[keep] ** 2, axis=0))
-            weights = 1.0 / np.maximum(rms, 1e-300)
-            say(f'{label} pass {npass} of 2: {evaluations} simulations, residual RMS force '
-                f'{rms[0]:.3g} N, P1 {rms[1]:.4g} Pa, P2 {rms[2]:.4g} Pa')
-        return theta, jac
+            rms = np.sqrt(np.nanmean(errors_at_records(part, theta)[keep] ** 2, axis=0))
+            w = 1.0 / np.maximum(rms, 1e-300)
+            say(f'{label} {evaluations} simulations, residual RMS force {rms[0]:.3g} N, '
+                f'P1 {rms[1]:.4g} Pa, P2 {rms[2]:.4g} Pa')
+        return theta, jac, w
 
     def noise_weights(part: _Problem) -> np.ndarray:
         """1 / each channel's noise level, read off the data (what the smoothing of the start
         states removes), so that force [N] and pressures [Pa] count alike."""
         keep = part.scored
         noise = np.std(part.outputs[keep] - part.smooth[keep], axis=0)
-        return 1.0 / np.maximum(noise, 1e-9 * np.std(part.outputs[keep], axis=0) + 1e-300)
+        return np.asarray(1.0 / np.maximum(noise, 1e-9 * np.std(part.outputs[keep], axis=0)
+                                           + 1e-300))
 
     def short_fit(part: _Problem, th0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
         """A few coarse steps from ``th0``: (theta, cost)."""
@@ -390,7 +357,7 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
         f'({len(prob.starts)} segments of {settings.segment_s:g} s), loop delay {delay} '
         'samples')
     first = scout(prob) if settings.scout_starts else np.zeros(len(names))
-    theta, jac = fit(prob, first, 'fit:')
+    theta, jac, weights = fit(prob, first, 'fit:')
     final = apply_theta(records, names, start, theta)
     err_all = prob.errors(final)
     col = np.linalg.norm(jac, axis=0)
@@ -407,8 +374,8 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     if len(groups) < 2:
         raise MissingData('the recordings make one segment: record longer than '
                           f'{2 * settings.segment_s:g} s (or shorten segment_s) for intervals')
-    blocks = [fit(prob.subset(g), first, f'interval block {i + 1} of {len(groups)}:')[0]
-              for i, g in enumerate(groups)]
+    blocks = [fit(prob.subset(g), first, f'interval block {i + 1} of {len(groups)}:',
+                  weights)[0] for i, g in enumerate(groups)]
     spread = np.std(np.array(blocks), axis=0, ddof=1) / math.sqrt(len(groups))
     quantile = float(student_t.ppf(0.975, len(groups) - 1))
     estimates = []

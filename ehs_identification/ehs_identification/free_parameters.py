@@ -15,8 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from ehs_common.parameters import ParameterError, replace_validated
+from ehs_common.parameters import (
+    ParameterError,
+    PlantParameters,
+    SimulationSettings,
+    replace_validated,
+)
 from ehs_plant_sim.plant_file import PlantRecords
+from ehs_plant_sim.rig_effects import RigEffects
 
 # The records' fields that set the sampling, the integrator or the noise, and the geometry
 # a rig's drawings give (areas, volumes, stroke): fixed, never fitted.
@@ -37,8 +43,8 @@ class UnknownParameter(ParameterError):
 
 
 def _record_of(name: str, records: PlantRecords) -> int:
-    for i, rec in enumerate(records):
-        if name in {f.name for f in dataclasses.fields(rec)}:
+    for i, kind in enumerate((PlantParameters, SimulationSettings, RigEffects)):
+        if name in {f.name for f in dataclasses.fields(kind)}:
             return i
     return -1
 
@@ -81,8 +87,10 @@ def with_values(records: PlantRecords, values: dict[str, float]) -> PlantRecords
     changes: list[dict[str, Any]] = [{}, {}, {}]
     for name, v in values.items():
         changes[_record_of(name, records)][name] = float(v)
-    return PlantRecords(*(replace_validated(rec, **ch) if ch else rec
-                          for rec, ch in zip(records, changes, strict=True)))
+    p, s, e = changes
+    return PlantRecords(replace_validated(records.plant, **p) if p else records.plant,
+                        replace_validated(records.simulation, **s) if s else records.simulation,
+                        replace_validated(records.effects, **e) if e else records.effects)
 
 
 # (a, b): a must not fall below b (a record's cross-check: the breakaway friction is at least

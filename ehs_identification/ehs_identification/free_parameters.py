@@ -32,9 +32,11 @@ _FIXED = frozenset({
     'area_head_m2', 'area_rod_m2', 'operating_force_n', 'adc_bits', 'sensor_delay_samples',
     'friction_smoothing_m_per_s', 'polytropic_index', 'initial_rod_pressure_pa'})
 # What `./ehs identify` frees unless told: the values a rig's catalogue gives least well and
-# the hidden rig perturbs (bulk modulus, flow gain, leakage, friction, spool).
+# the stand-in rigs perturb (bulk modulus, flow gain, valve leakage, friction, spool). Both
+# friction levels: with the breakaway level fixed, a stand-in whose friction is 30 % off came
+# out with its Coulomb level 31 % off (the fit put the breakaway's error there).
 DEFAULT_FREE = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'valve_leakage_m3_per_s_pa',
-                'coulomb_friction_n', 'spool_natural_frequency_hz')
+                'coulomb_friction_n', 'static_friction_n', 'spool_natural_frequency_hz')
 PAPER_FREE = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'viscous_damping_n_s_per_m')
 
 

@@ -11,6 +11,7 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
+from ehs_pso_tuner.screening import Screen
 from ehs_pso_tuner.session import Candidate, Outcome, OutcomeKind, TuningSettings, fitness_of
 
 MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets the penalty
@@ -120,6 +121,7 @@ class GraphEvaluator:
 
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
+        self.screen = Screen(settings) if settings.backend.screen_params else None
         self.workers = [_Worker(settings, f'/tune{i}') for i in range(settings.backend.workers)]
         for w in self.workers:
             w.start()
@@ -128,7 +130,19 @@ class GraphEvaluator:
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:
-        """Dispatch the candidates to free instances; ``done`` is called as each finishes."""
+        """Dispatch the candidates to free instances; ``done`` is called as each finishes.
+        With a screen, a candidate the identified twin predicts to trip never reaches them."""
+        if self.screen is not None:
+            sent = []
+            for c in candidates:
+                t0 = time.perf_counter()
+                why = self.screen.reason(Gains(*c.gains))
+                if why:
+                    done(c, Outcome(self.settings.penalty, f'penalty: screened: {why}', '',
+                                    time.perf_counter() - t0, OutcomeKind.SCREENED))
+                else:
+                    sent.append(c)
+            candidates = sent
         if self._pool is None:
             for c in candidates:
                 done(c, self.workers[0].run(c, session))

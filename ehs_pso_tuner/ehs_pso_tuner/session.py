@@ -69,6 +69,9 @@ class BackendOptions:
     graph: GraphOptions = field(default_factory=GraphOptions)
     workers: int = 1
     twin_bags: bool = False
+    # graph: screen each candidate on the twin of this identified model first; one predicted
+    # to trip or chatter is not sent to the rig ('' : no screening)
+    screen_params: str = ''
 
     def __post_init__(self) -> None:
         if self.kind not in BACKENDS:
@@ -78,6 +81,8 @@ class BackendOptions:
             raise ParameterError('the twin is the lockstep simulator: no bridge, no realtime')
         if self.workers < 1:
             raise ParameterError('workers must be >= 1')
+        if self.screen_params and self.kind != 'graph':
+            raise ParameterError('screening is for sessions on a rig (the graph backend)')
 
     @property
     def keeps_bags(self) -> bool:
@@ -88,7 +93,8 @@ class BackendOptions:
         """One phrase for progress lines."""
         if self.kind == 'twin':
             return 'twin'
-        return f'graph, {self.graph.describe()}, {self.workers} worker(s)'
+        screen = f', screened on {self.screen_params}' if self.screen_params else ''
+        return f'graph, {self.graph.describe()}, {self.workers} worker(s){screen}'
 
 
 @dataclass(frozen=True)
@@ -172,6 +178,7 @@ class OutcomeKind(str, Enum):
     SCORED = 'scored'              # the fitness of its episode
     PENALTY = 'penalty'            # the gains failed the episode (or a limit): the penalty
     GRAPH_FAILED = 'graph_failed'  # no episode ran on any graph instance: penalty, no bag
+    SCREENED = 'screened'          # the identified twin predicted a trip: not run, penalty
 
 
 @dataclass(frozen=True)

@@ -108,7 +108,9 @@ def check_session(session: Path, log: Callable[[str], None] = print) -> SessionC
         where = f'line {number} (evaluation {e.evaluation}, {e.bag or "no bag"})'
         if not e.bag:
             out.without_bag += 1
-            if keeps_bags and e.kind != OutcomeKind.GRAPH_FAILED.value:
+            # No episode ran for these: no graph instance could, or the screen held it back.
+            if keeps_bags and e.kind not in (OutcomeKind.GRAPH_FAILED.value,
+                                             OutcomeKind.SCREENED.value):
                 problem(f'{where}: no bag, but this session keeps one for every episode '
                         f'that ran (logged as {e.kind or "?"}, fitness {e.fitness!r})')
             continue

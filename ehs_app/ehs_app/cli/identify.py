@@ -21,8 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i.add_argument('--out', required=True, help='the ros__parameters YAML to write')
     i.add_argument('--free', default='',
                    help='comma-separated parameters to fit (default: bulk modulus, flow gain, '
-                   'valve leakage, Coulomb friction, spool frequency for --plant rig; bulk '
-                   'modulus, flow gain, damping for --plant paper)')
+                   'valve leakage, Coulomb and breakaway friction, spool frequency for --plant '
+                   'rig; bulk modulus, flow gain, damping for --plant paper)')
     i.add_argument('--plant', choices=PROFILES, default='rig',
                    help='the model structure to fit (default %(default)s)')
     i.add_argument('--params', dest='params_file', default='',

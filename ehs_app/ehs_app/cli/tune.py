@@ -38,6 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_graph_options(t)
     t.add_argument('--twin', action='store_true', help='episodes in-process, no DDS')
     t.add_argument('--twin-bags', action='store_true', help='with --twin: record bags too')
+    t.add_argument('--screen', default='', metavar='PARAMS',
+                   help='on a rig: run each candidate first on the twin of this identified '
+                   'model (./ehs identify --out); one predicted to trip a safety limit or to '
+                   'chatter is not sent to the rig, and the log says so')
     t.add_argument('--session', help='new session directory (default bags/session-...)')
     t.add_argument('--resume', metavar='SESSION', help='continue this session')
     t.set_defaults(func=cmd_tune)
@@ -70,7 +74,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
                         seed=a.pso_seed, lower=lo, upper=hi,
                         max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
         backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=graph_options(a),
-                               workers=a.workers, twin_bags=a.twin_bags))
+                               workers=a.workers, twin_bags=a.twin_bags,
+                               screen_params=str(Path(a.screen).resolve()) if a.screen else ''))
     if settings.backend.kind == 'graph':
         from ehs_episodes.graph import init_ros
         from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
@@ -110,6 +115,11 @@ def cmd_tune(a: argparse.Namespace) -> int:
     print(f'best fitness   {r.best_fitness:.4f} ({settings.fitness}, pbest {settings.pso.pbest})')
     print(f'evaluations    {r.evaluations} ({r.new_evaluations} in this run, {r.penalties} '
           f'penalised), {r.iterations} iterations')
+    if settings.backend.screen_params:
+        from ehs_pso_tuner.session import OutcomeKind, read_log
+        held = sum(e.kind == OutcomeKind.SCREENED.value for e in read_log(session))
+        print(f'screened       {held} candidates held back (the identified twin predicted a '
+              'trip or chatter)')
     print(f'wall time      {r.wall_s:.1f} s')
     print(f'session        {session}  (episodes/, log/, evaluations.jsonl, summary.json)')
     return 0 if math.isfinite(r.best_fitness) and r.penalties < r.evaluations else 1

@@ -32,6 +32,10 @@ from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
 
 TUNING = EpisodeSpec(mode='measured', derivative_cutoff_hz=50.0)
+SHORT = {'bulk_modulus_pa': 'beta', 'valve_flow_gain_m3_per_s_v': 'Kv',
+         'valve_leakage_m3_per_s_pa': 'leak', 'coulomb_friction_n': 'Fc',
+         'static_friction_n': 'Fs', 'spool_natural_frequency_hz': 'f_spool',
+         'viscous_damping_n_s_per_m': 'c'}
 UNSEEN = ('step:1500', 'square:200:1800:1')
 
 
@@ -82,9 +86,9 @@ def main() -> None:
                          tmp / f'twin{seed}{structure}')
             itae = run_twin(dataclasses.replace(TUNING, gains=gains), truth).metrics().itae_n_s2
             values = '; '.join(
-                f'{e.name.split("_")[0]} {e.value / hidden[e.name] - 1:+.1%}'
+                f'{SHORT.get(e.name, e.name)} {e.value / hidden[e.name] - 1:+.1%}'
                 f'{"" if e.contains(hidden[e.name]) else " (outside its interval)"}'
-                if e.name in hidden else f'{e.name.split("_")[0]} {e.value:.4g}'
+                if e.name in hidden else f'{SHORT.get(e.name, e.name)} {e.value:.4g}'
                 for e in res.estimates)
             rows.append((seed, structure, values, f'{pred[0]:.1%}', f'{pred[1]:.1%}',
                          f'{itae / itae_direct:.3f}', f'{wall:.1f}'))

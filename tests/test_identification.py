@@ -99,9 +99,9 @@ def test_a_hidden_rig_with_noise(tmp_path: Path) -> None:
     """The issue's criteria on the twin, from a 6 s excitation (10 s in the bench, for time):
     each freed value within 3 % of the hidden one, and its 95 % interval holding it for at
     least five of the six (the issue asks for all six: the bench's 10 s excitations held all
-    18 over three seeds, but on 6 s one interval in six or seven misses, and all six at once
-    would fail about one seed in two); unseen step and square episodes predicted with force
-    NRMSE <= 5 %; the file it writes is what every command reads."""
+    18 over three seeds; this 6 s one is not measured over seeds, so one miss is allowed);
+    unseen step and square episodes predicted with force NRMSE <= 5 %; the file it writes is
+    what every command reads."""
     hidden = hidden_rig(0)
     truth = records_with(hidden)
     rec = excite(truth, 6.0)

@@ -165,7 +165,10 @@ def _identify(out: Path, s: CommissionSettings, done: dict[str, Any],
                       f'excitation: the identified {s.structure} model against the readings')
     for e in res.estimates:
         say(f'  {e.name}: {e.value:.5g} [{e.low:.5g}, {e.high:.5g}] (start {e.start:.5g})')
+    for note in res.notes:
+        say(f'  note: {note}')
     return {'params': str(path), 'figure': str(figure), 'nrmse': res.nrmse,
+            'notes': list(res.notes),
             'delay_samples': res.delay_samples, 'fit_wall_s': round(res.wall_s, 2),
             'estimates': [dataclasses.asdict(e) for e in res.estimates]}
 

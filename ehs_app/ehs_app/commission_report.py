@@ -30,7 +30,9 @@ def write_report(out: Path, s: CommissionSettings, done: dict[str, Any]) -> Path
     lines += [f'| `{e["name"]}` | {e["start"]:.5g} | {e["value"]:.5g} | '
               f'[{e["low"]:.5g}, {e["high"]:.5g}] |' for e in ident['estimates']]
     lines += ['', 'Fit NRMSE: ' + ', '.join(f'{k} {100 * v:.1f} %'
-                                             for k, v in ident['nrmse'].items()), '',
+                                             for k, v in ident['nrmse'].items()), '']
+    lines += [f'- note: {n}' for n in ident.get('notes', [])]
+    lines += ['',
               f'![fit]({Path(ident["figure"]).name})', '',
               '## Tuning and confirmation', '',
               f'PSO {s.pso.particles} x {s.pso.iterations} in the twin of the identified '

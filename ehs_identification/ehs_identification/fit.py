@@ -392,16 +392,24 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
             + f': limit {100 * settings.max_relative_std:.0f} %; free fewer or excite longer '
             'or wider', [e.name for e in vague])
     notes = tuple(n for r in recordings for n in r.notes)
-    hit = [n for n, t in zip(names, theta, strict=True) if abs(abs(t) - bound) < 1e-6]
+    hit = [n for n, t in zip(names, theta, strict=True) if abs(abs(t) - bound) < 1e-3]
     if hit:
-        notes += (f'at the fit bound (x{settings.bound_factor:g} of the start): '
-                  f'{", ".join(hit)}',)
+        notes += (f'at the fit bound (x{settings.bound_factor:g} of the start; its interval '
+                  f'means nothing): {", ".join(hit)}',)
+    nrmse = _nrmse(err_all, prob.outputs, prob.scored)
+    keep = prob.scored
+    floor = float(np.std(prob.outputs[keep, 0] - prob.smooth[keep, 0])
+                  / np.std(prob.outputs[keep, 0]))
+    if nrmse['force'] > 3.0 * floor:
+        notes += (f'the model does not explain the readings: force NRMSE '
+                  f'{100 * nrmse["force"]:.0f} % against a noise floor of {100 * floor:.0f} % '
+                  '(a structure that lacks an effect, or a recorded command that is not what '
+                  'the valve got, as over a realtime link that misses deadlines)',)
     # The identified model carries the loop delay as the simulator's sensor delay (a delay
     # of whole samples acts the same anywhere in the loop): predict() and the twin use it.
     final = final._replace(effects=dataclasses.replace(final.effects,
                                                        sensor_delay_samples=delay))
-    return Identification(tuple(estimates), final,
-                          _nrmse(err_all, prob.outputs, prob.scored), len(groups), delay,
+    return Identification(tuple(estimates), final, nrmse, len(groups), delay,
                           evaluations,
                           time.perf_counter() - t0, int(prob.scored.sum()), notes)
 

@@ -2,17 +2,20 @@
 
 A stand-in rig (ehs_identification.stand_in, seed 0) as the simulator's own plant in a
 lockstep graph; its twin identified from a 10 s excitation; then the same tuning session on
-the rig's graph twice, without and with ``--screen``: the rig episodes that ended on a safety
-limit, the stroke or a safe hold, the candidates held back, and the best fitness.
+the rig's graph twice, without and with ``--screen``, its observer and controller holding the
+identified model (as ./ehs commission sets them): the rig episodes that failed (a safety
+limit, the stroke, a safe hold, the force limit), the candidates held back, the best fitness.
 Run: ./ehs bench screening [--particles 5] [--iterations 10] [--mode kalman] [--seed 0]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
 
+from ehs_common.parameter_files import dump_sections
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import init_ros
 from ehs_episodes.graph_options import GraphOptions
@@ -22,7 +25,11 @@ from ehs_identification import recordings, stand_in
 from ehs_identification.excitation import excitation_spec
 from ehs_identification.fit import identify
 from ehs_identification.free_parameters import DEFAULT_FREE
-from ehs_identification.parameter_out import identified_sections, write_parameter_file
+from ehs_identification.parameter_out import (
+    identified_sections,
+    model_sections,
+    write_parameter_file,
+)
 from ehs_plant_sim.plant_file import plant_records
 from ehs_pso_tuner.evaluators import GraphEvaluator
 from ehs_pso_tuner.pso import PsoSettings
@@ -44,8 +51,11 @@ def main() -> None:
     rec = recordings.from_episode(run_twin(spec, GraphRecords.for_graph(rig)), spec.period_s,
                                   'excite')
     res = identify([rec], start, DEFAULT_FREE)
-    model = write_parameter_file(tmp / 'identified.yaml', identified_sections(
-        res, 'rig', [], start), res, ['excite'])
+    sections = identified_sections(res, 'rig', [], start)
+    model = write_parameter_file(tmp / 'identified.yaml', sections, res, ['excite'])
+    nodes = tmp / 'nodes.yaml'
+    nodes.write_text(dump_sections(model_sections(sections)))
+    rig = dataclasses.replace(rig, params_file=str(nodes))
     init_ros()
     pso = PsoSettings(particles=a.particles, iterations=a.iterations, seed=a.seed)
     episode = EpisodeSpec(mode=a.mode)
@@ -57,9 +67,10 @@ def main() -> None:
         log = read_log(session)
         held = sum(e.kind == OutcomeKind.SCREENED.value for e in log)
         trips = sum(e.kind == OutcomeKind.PENALTY.value for e in log)
+        k = ', '.join(f'{v:.4g}' for v in r.best_gains)
         print(f'{"with" if screen else "without"} screening: {trips} rig episodes failed '
-              f'(safety, stroke or safe hold) of {len(log) - held} run on the rig, {held} '
-              f'held back; best fitness {r.best_fitness:.4g} at {r.best_gains}; '
+              f'(safety, stroke, safe hold or force limit) of {len(log) - held} run on the '
+              f'rig, {held} held back; best fitness {r.best_fitness:.4g} at {k}; '
               f'{time.perf_counter() - t0:.0f} s', flush=True)
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 COMMANDS = ('episode', 'tune', 'score', 'report', 'replay', 'reestimate', 'reproduce', 'design',
-            'run', 'params')
+            'run', 'params', 'excite', 'identify', 'commission')
 
 
 def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
@@ -16,10 +16,16 @@ def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize('command', COMMANDS)
-def test_every_command_has_help(command: str) -> None:
-    out = ehs(command, '--help')
-    assert out.returncode == 0 and 'usage:' in out.stdout
+def test_every_command_has_help(capsys: pytest.CaptureFixture[str]) -> None:
+    from ehs_app.cli import build_parser
+    # In-process (each new interpreter costs ~3 s here, for the same parser); the top level
+    # once through a new process, as a user starts it.
+    for command in COMMANDS:
+        with pytest.raises(SystemExit) as done:
+            build_parser().parse_args([command, '--help'])
+        assert done.value.code == 0 and 'usage:' in capsys.readouterr().out, command
+    out = ehs('--help')
+    assert out.returncode == 0 and all(c in out.stdout for c in COMMANDS)
 
 
 def test_twin_episode_prints_its_metrics(tmp_path: Path) -> None:
@@ -30,6 +36,28 @@ def test_twin_episode_prints_its_metrics(tmp_path: Path) -> None:
     assert (tmp_path / 'bag' / 'episode.png').exists()
     score = ehs('score', str(tmp_path / 'bag'))
     assert score.returncode == 0 and 'ITAE' in score.stdout
+
+
+def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
+    bag, out = tmp_path / 'excite', tmp_path / 'rig.yaml'
+    run = ehs('excite', '--twin', '--plant', 'rig', '--duration', '2.5', '--bag', str(bag))
+    assert run.returncode == 0, run.stderr
+    assert 'rehearsed in the twin' in run.stderr
+    fit = ehs('identify', str(bag), '--out', str(out), '--free', 'valve_flow_gain_m3_per_s_v',
+              '--segment', '0.5', '--delay', '0', '--predict', str(bag))
+    assert fit.returncode == 0, fit.stderr
+    assert 'valve_flow_gain_m3_per_s_v' in fit.stdout and 'predicted excite' in fit.stdout
+    assert out.exists() and out.with_suffix('.png').exists()
+    design = ehs('design', '--params', str(out))
+    assert design.returncode == 0 and str(out) in design.stdout
+    for args, words in ((('--free', 'stroke_m'), "'stroke_m' is not a plant value"),
+                        (('--free', 'relief_pressure_pa', '--delay', '0'),
+                         'cannot determine relief_pressure_pa')):
+        bad = ehs('identify', str(bag), '--out', str(tmp_path / 'x.yaml'), *args)
+        assert bad.returncode in (1, 2) and words in bad.stderr, bad.stderr
+        assert 'Traceback' not in bad.stderr
+    unsafe = ehs('excite', '--twin', '--reference', 'multisine:1000:600:0.5:40:12')
+    assert unsafe.returncode == 2 and 'force rate' in unsafe.stderr
 
 
 @pytest.mark.parametrize('args, words, code', [

@@ -1,12 +1,14 @@
 """Screening a rig session's candidates on the identified twin before they reach the rig.
 
-A candidate whose episode, run first on the twin of the identified model, ends on a safety
+A candidate whose episode, run first on the twin (the identified plant, the rig's own observer
+and controller settings), ends on a safety
 limit, the stroke or the controller's safe hold, comes near the force limit, or keeps the
 valve on its limits (chatter) is not sent to the rig: it gets the penalty, with the reason and
 the kind ``screened`` in the session log. No rclpy.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,6 +16,7 @@ import numpy as np
 from ehs_controller.backstepping import Gains
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
+from ehs_plant_sim.options import CLOCK_MODES
 from ehs_pso_tuner.session import TuningSettings
 
 
@@ -26,13 +29,16 @@ class ScreenLimits:
 
 
 class Screen:
-    """The twin of the identified model (``settings.backend.screen_params``), episode by
-    episode."""
+    """The twin of the rig session: the identified plant (``settings.backend.screen_params``)
+    under the observer and the controller the rig's own nodes hold (its graph's file)."""
 
     def __init__(self, settings: TuningSettings, limits: ScreenLimits = ScreenLimits()) -> None:
         self.settings = settings
         self.limits = limits
-        self.records = GraphRecords.from_file(settings.backend.screen_params)
+        graph = settings.backend.graph
+        self.records = GraphRecords.for_graph(dataclasses.replace(
+            graph, rig='sim', device='', key_file='', clock_mode=CLOCK_MODES[0],
+            device_params_file=settings.backend.screen_params))
 
     def reason(self, gains: Gains) -> str:
         """Why the twin predicts that ``gains`` would trip or chatter on the rig ('' if not)."""

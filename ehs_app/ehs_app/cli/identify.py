@@ -75,7 +75,7 @@ def cmd_identify(a: argparse.Namespace) -> int:
     print(f'  {"parameter":32s} {"start":>12s} {"identified":>12s}   95 % interval')
     for e in result.estimates:
         print(f'  {e.name:32s} {e.start:12.5g} {e.value:12.5g}   [{e.low:.5g}, {e.high:.5g}] '
-              f'(+/-{196 * e.relative_std:.1f} %)')
+              f'(+/-{50 * (e.high - e.low) / e.value:.1f} %)')
     print('  fit NRMSE: ' + ', '.join(f'{k} {100 * v:.2f} %' for k, v in result.nrmse.items())
           + f' over {result.samples} samples')
     for note in result.notes:

@@ -9,6 +9,7 @@
 
   <exec_depend>ehs_common</exec_depend>
   <exec_depend>ehs_controller</exec_depend>
+  <exec_depend>ehs_plant_sim</exec_depend>
   <exec_depend>ehs_episodes</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>

@@ -176,8 +176,12 @@ def test_a_killed_recorder_loses_at_most_50_ms_of_samples(ros, tmp_path: Path,
     import numpy as np
 
     from ehs_app.fault_drills import kill_recorder_at
+    # Measured states: the kill stalls the loop for tens of ms (bench/kill_stall.py), and the
+    # Kalman observer, whose prediction assumes each command held one period, can call that
+    # a divergence and end the episode (seen once in a full run); what is counted here is
+    # what the bag keeps, not how the loop rides out the stall.
     spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, period_s=2e-3,
-                       mode='kalman')
+                       mode='measured', derivative_cutoff_hz=50.0)
     procs, runner = start_realtime_graph('/reckill', spec, params_file=rig_params,
                                          rt_priority=RT_PRIORITY)
     try:

@@ -122,10 +122,6 @@ class Identification:
     samples: int                    # scored samples per channel
     notes: tuple[str, ...] = field(default=())
 
-    def value(self, name: str) -> float:
-        """The fitted value of ``name``."""
-        return next(e.value for e in self.estimates if e.name == name)
-
 
 @njit(cache=True, parallel=True)
 def _simulate_segments(x0s: np.ndarray, volts: np.ndarray, readings: np.ndarray,
@@ -147,7 +143,6 @@ def _simulate_segments(x0s: np.ndarray, volts: np.ndarray, readings: np.ndarray,
 class _Problem:
     """The recordings cut into segments, with everything the residual function needs."""
 
-    records: PlantRecords
     outputs: np.ndarray      # (N, 3) measured readings, recordings end to end
     volts: np.ndarray        # (N,)
     starts: np.ndarray       # first sample of each segment
@@ -187,6 +182,12 @@ class _Problem:
                      f, p1, p2)
         return x0
 
+    def noise_level(self) -> np.ndarray:
+        """Each channel's noise level over the scored samples, read off the data: what the
+        smoothing of the start states removes [N, Pa, Pa]."""
+        keep = self.scored
+        return np.asarray(np.std(self.outputs[keep] - self.smooth[keep], axis=0))
+
     def subset(self, segments: np.ndarray) -> _Problem:
         """The same problem on some of its segments only (the others are not simulated)."""
         return dataclasses.replace(self, starts=self.starts[segments],
@@ -194,9 +195,12 @@ class _Problem:
                                    scored=self.scored & np.isin(self.segment_of, segments))
 
     def errors(self, records: PlantRecords) -> np.ndarray:
-        """(N, 3) simulated minus measured readings, NaN where not scored, a large constant
-        where a segment's simulation failed."""
-        sim, done = self.simulate(records)
+        """(N, 3) simulated minus measured readings, NaN where not scored or where a
+        segment's simulation failed."""
+        return self.errors_of(*self.simulate(records))
+
+    def errors_of(self, sim: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """:meth:`errors` of a simulation already run (:meth:`simulate`'s two results)."""
         err = sim - self.outputs
         for a, n, d in zip(self.starts, self.lengths, done, strict=True):
             if d < n:
@@ -212,8 +216,8 @@ def _delayed(volts: np.ndarray, delay: int) -> np.ndarray:
     return np.concatenate([np.zeros(delay), volts[:-delay]])
 
 
-def _problem(recordings: Sequence[Recording], records: PlantRecords,
-             settings: FitSettings, delay: int = 0) -> _Problem:
+def _problem(recordings: Sequence[Recording], settings: FitSettings,
+             delay: int = 0) -> _Problem:
     periods = {r.period_s for r in recordings}
     if len(periods) != 1:
         raise MissingData(f'the recordings have different sample periods {sorted(periods)} s: '
@@ -242,7 +246,7 @@ def _problem(recordings: Sequence[Recording], records: PlantRecords,
     segment_of = np.zeros(offset, dtype=int)
     for i, (a, length) in enumerate(zip(starts, lengths, strict=True)):
         segment_of[a:a + length] = i
-    return _Problem(records, np.vstack(outs), np.concatenate(volts), np.array(starts),
+    return _Problem(np.vstack(outs), np.concatenate(volts), np.array(starts),
                     np.array(lengths), np.vstack(smooth), np.concatenate(rate),
                     np.concatenate(scored), period, warm, settings.nudge_gain, segment_of,
                     settings.max_substep_s)
@@ -314,12 +318,9 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
         return theta, jac, w
 
     def noise_weights(part: _Problem) -> np.ndarray:
-        """1 / each channel's noise level, read off the data (what the smoothing of the start
-        states removes), so that force [N] and pressures [Pa] count alike."""
-        keep = part.scored
-        noise = np.std(part.outputs[keep] - part.smooth[keep], axis=0)
-        return np.asarray(1.0 / np.maximum(noise, 1e-9 * np.std(part.outputs[keep], axis=0)
-                                           + 1e-300))
+        """1 / each channel's noise level, so that force [N] and pressures [Pa] count alike."""
+        spread = np.std(part.outputs[part.scored], axis=0)
+        return np.asarray(1.0 / np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))
 
     def short_fit(part: _Problem, th0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
         """A few coarse steps from ``th0``: (theta, cost)."""
@@ -348,11 +349,11 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     if delay < 0:  # the delay whose short fit from the start ends lowest
         costs = []
         for d in range(MAX_DELAY_SAMPLES + 1):
-            part = _problem(recordings, records, settings, d)
+            part = _problem(recordings, settings, d)
             costs.append(short_fit(part, np.zeros(len(names)), noise_weights(part))[1])
             say(f'loop delay {d} samples: cost {2 * costs[-1]:.4g} ({evaluations} simulations)')
         delay = int(np.argmin(costs))
-    prob = _problem(recordings, records, settings, delay)
+    prob = _problem(recordings, settings, delay)
     say(f'fitting {len(names)} parameters to {int(prob.scored.sum())} samples x 3 channels '
         f'({len(prob.starts)} segments of {settings.segment_s:g} s), loop delay {delay} '
         'samples')
@@ -397,9 +398,7 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
         notes += (f'at the fit bound (x{settings.bound_factor:g} of the start; its interval '
                   f'means nothing): {", ".join(hit)}',)
     nrmse = _nrmse(err_all, prob.outputs, prob.scored)
-    keep = prob.scored
-    floor = float(np.std(prob.outputs[keep, 0] - prob.smooth[keep, 0])
-                  / np.std(prob.outputs[keep, 0]))
+    floor = float(prob.noise_level()[0] / np.std(prob.outputs[prob.scored, 0]))
     if nrmse['force'] > 3.0 * floor:
         notes += (f'the model does not explain the readings: force NRMSE '
                   f'{100 * nrmse["force"]:.0f} % against a noise floor of {100 * floor:.0f} % '
@@ -421,7 +420,6 @@ class Prediction:
     simulated: np.ndarray   # (N, 3) force [N], P1 [Pa], P2 [Pa]
     measured: np.ndarray
     nrmse: dict[str, float]
-    scored_from: int        # first scored sample (after the warm-up)
     completed: bool         # the simulation ran to the end (else it left the stroke)
 
 
@@ -432,17 +430,17 @@ def predict(recording: Recording, records: PlantRecords,
     loop delay is the records' ``sensor_delay_samples`` (where an identified file puts it)."""
     one = dataclasses.replace(settings, segment_s=recording.duration_s + recording.period_s,
                               nudge_gain=0.0)
-    prob = _problem([recording], records, one, records.effects.sensor_delay_samples)
+    prob = _problem([recording], one, records.effects.sensor_delay_samples)
     prob.rate[0] = 0.0  # at rest: the velocity is 0, not the smoothed derivative
     prob.scored[:] = True
     prob.scored[0] = False
     sim, done = prob.simulate(records)
-    err = prob.errors(records)
+    err = prob.errors_of(sim, done)
     keep = prob.scored & ~np.isnan(err).any(axis=1)
     if not keep.any():
         raise IdentificationError(f'{recording.name}: the model cannot simulate it (it leaves '
                                   'the stroke at once)')
-    return Prediction(sim, prob.outputs, _nrmse(err, prob.outputs, keep), 1,
+    return Prediction(sim, prob.outputs, _nrmse(err, prob.outputs, keep),
                       bool(done[0] == len(recording)))
 
 
@@ -450,9 +448,8 @@ def fit_traces(recordings: Sequence[Recording], result: Identification,
                settings: FitSettings = FitSettings()) -> Prediction:
     """What the fit compared, with the identified model: every recording end to end, its
     segments simulated as in the fit (NaN where not scored)."""
-    prob = _problem(recordings, result.records, settings, result.delay_samples)
-    sim, _done = prob.simulate(result.records)
-    err = prob.errors(result.records)
+    prob = _problem(recordings, settings, result.delay_samples)
+    sim, done = prob.simulate(result.records)
+    err = prob.errors_of(sim, done)
     sim[np.isnan(err)] = np.nan
-    return Prediction(sim, prob.outputs, _nrmse(err, prob.outputs, prob.scored),
-                      int(np.argmax(prob.scored)), True)
+    return Prediction(sim, prob.outputs, _nrmse(err, prob.outputs, prob.scored), True)

@@ -21,6 +21,7 @@ from ehs_controller.reference import EXCITATIONS, ReferenceSignal
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_checks import TwinMargins, twin_hazards
 from ehs_rig.safety import SafetyLimits
 
 # The default excitation: 8 lines from 0.5 to 10 Hz, +/-300 N around the paper's 1000 N step,
@@ -89,24 +90,8 @@ def rehearse(spec: EpisodeSpec, records: GraphRecords,
     """Run the excitation in the twin on the nodes' model; raises :class:`UnsafeExcitation`
     if it faults there, comes near a limit, or chatters on the valve's limits."""
     data = run_twin(spec, records)
-    lim = records.safety
-    problems = []
-    if not data.end.ok:
-        problems.append(f'it ended early in the twin ({data.end.name}: {"; ".join(data.notes)})')
-    if len(data):
-        f = float(np.max(np.abs(data.force_n)))
-        if f > margins.force * lim.force_limit_n:
-            problems.append(f'the twin reached {f:.0f} N, above {100 * margins.force:.0f} % of '
-                            f'safety.force_limit_n')
-        for name, x, hi in (('P1', data.p1_pa, lim.p1_max_pa), ('P2', data.p2_pa, lim.p2_max_pa)):
-            if float(np.max(x)) > margins.pressure * hi:
-                problems.append(f'the twin reached {name} {float(np.max(x)):.4g} Pa, above '
-                                f'{100 * margins.pressure:.0f} % of its limit')
-        vlim = records.simulation.voltage_limit_v
-        share = float(np.mean(np.abs(data.voltage_v) >= 0.999 * vlim))
-        if share > margins.saturated:
-            problems.append(f'the command sat on the valve limit in {100 * share:.0f} % of the '
-                            'samples (chatter): lower the gains')
+    problems = twin_hazards(data, records, TwinMargins(margins.force, margins.saturated,
+                                                       margins.pressure))
     if problems:
         raise UnsafeExcitation(f'excitation {spec.reference}: ' + '; '.join(problems))
     return data

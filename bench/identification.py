@@ -24,7 +24,7 @@ from ehs_identification import recordings, stand_in
 from ehs_identification.errors import NotIdentifiable
 from ehs_identification.excitation import excitation_spec
 from ehs_identification.fit import identify, predict
-from ehs_identification.free_parameters import DEFAULT_FREE, PAPER_FREE
+from ehs_identification.free_parameters import default_free
 from ehs_identification.parameter_out import identified_sections, write_parameter_file
 from ehs_plant_sim.plant_file import plant_records
 from ehs_pso_tuner.evaluators import TwinEvaluator
@@ -69,7 +69,8 @@ def main() -> None:
         direct = tune(rig, pso, tmp / f'direct{seed}')
         itae_direct = run_twin(dataclasses.replace(TUNING, gains=direct),
                                truth).metrics().itae_n_s2
-        for structure, free in (('rig', DEFAULT_FREE), ('paper', PAPER_FREE)):
+        for structure in ('rig', 'paper'):
+            free = default_free(structure)
             start = plant_records([], '', structure)
             t0 = time.perf_counter()
             try:

@@ -45,7 +45,7 @@ ROS_FREE = [
     'ehs_pso_tuner.pso', 'ehs_pso_tuner.session', 'ehs_pso_tuner.screening',
     'ehs_identification.errors', 'ehs_identification.free_parameters',
     'ehs_identification.recordings', 'ehs_identification.fit', 'ehs_identification.excitation',
-    'ehs_identification.parameter_out', 'ehs_identification.stand_in',
+    'ehs_identification.parameter_out', 'ehs_identification.stand_in', 'ehs_identification.run',
 ]
 
 

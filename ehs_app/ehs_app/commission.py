@@ -24,7 +24,7 @@ from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_identification.excitation import check_reference, excitation_spec, rehearse
-from ehs_identification.free_parameters import DEFAULT_FREE, PAPER_FREE
+from ehs_identification.free_parameters import default_free
 from ehs_pso_tuner.pso import PsoSettings
 
 STATE_FILE = 'commission.json'
@@ -49,7 +49,7 @@ class CommissionSettings:
 
     def free_names(self) -> tuple[str, ...]:
         """The parameters to fit."""
-        return self.free or (DEFAULT_FREE if self.structure == 'rig' else PAPER_FREE)
+        return self.free or default_free(self.structure)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able, for commission.json."""
@@ -148,28 +148,17 @@ def _excite(out: Path, s: CommissionSettings, _done: dict[str, Any], say: Say) -
 
 def _identify(out: Path, s: CommissionSettings, done: dict[str, Any],
               say: Say) -> dict[str, Any]:
-    from ehs_common.parameter_files import read_parameter_file
-    from ehs_identification import recordings
-    from ehs_identification.fit import fit_traces, identify
-    from ehs_identification.parameter_out import identified_sections, write_parameter_file
-    from ehs_identification.plots import plot_fit
-    from ehs_plant_sim.plant_file import plant_records
-    base = read_parameter_file(s.graph.params_file) if s.graph.params_file else []
-    start = plant_records(base, '', s.structure)
-    rec = recordings.load(done['excite']['bag'])
-    res = identify([rec], start, s.free_names(), progress=lambda m: say('  ' + m))
-    path = write_parameter_file(out / 'identified.yaml',
-                                identified_sections(res, s.structure, base, start), res,
-                                [done['excite']['bag']])
-    figure = plot_fit(fit_traces([rec], res), rec.period_s, out / 'identified.png',
-                      f'excitation: the identified {s.structure} model against the readings')
+    from ehs_identification.run import identify_bags
+    run = identify_bags([done['excite']['bag']], out / 'identified.yaml', s.structure,
+                        s.graph.params_file, s.free_names(), progress=lambda m: say('  ' + m))
+    res = run.result
     for e in res.estimates:
         say(f'  {e.name}: {e.value:.5g} [{e.low:.5g}, {e.high:.5g}] (start {e.start:.5g})')
     for note in res.notes:
         say(f'  note: {note}')
-    return {'params': str(path), 'figure': str(figure), 'nrmse': res.nrmse,
-            'notes': list(res.notes),
-            'delay_samples': res.delay_samples, 'fit_wall_s': round(res.wall_s, 2),
+    return {'params': str(run.params), 'figure': str(run.figure), 'nrmse': res.nrmse,
+            'notes': list(res.notes), 'delay_samples': res.delay_samples,
+            'fit_wall_s': round(res.wall_s, 2),
             'estimates': [dataclasses.asdict(e) for e in res.estimates]}
 
 

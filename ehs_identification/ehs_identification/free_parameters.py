@@ -40,6 +40,11 @@ DEFAULT_FREE = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'valve_leakage_
 PAPER_FREE = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'viscous_damping_n_s_per_m')
 
 
+def default_free(structure: str) -> tuple[str, ...]:
+    """What is fitted unless told, for the ``rig`` or the ``paper`` model structure."""
+    return DEFAULT_FREE if structure == 'rig' else PAPER_FREE
+
+
 class UnknownParameter(ParameterError):
     """A name that is not a free-able plant value; the message lists what is."""
 

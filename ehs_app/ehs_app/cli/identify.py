@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from ehs_plant_sim.rig_effects import PROFILES
 
@@ -46,32 +45,22 @@ def cmd_identify(a: argparse.Namespace) -> int:
     """Load, fit, print, draw, write."""
     import dataclasses
 
-    from ehs_common.parameter_files import read_parameter_file
     from ehs_identification import recordings as rec
-    from ehs_identification.fit import FitSettings, fit_traces, identify, predict
-    from ehs_identification.free_parameters import DEFAULT_FREE, PAPER_FREE
-    from ehs_identification.parameter_out import identified_sections, write_parameter_file
-    from ehs_identification.plots import plot_fit
-    from ehs_plant_sim.plant_file import plant_records
+    from ehs_identification.fit import FitSettings, predict
+    from ehs_identification.run import identify_bags
 
-    base = read_parameter_file(a.params_file) if a.params_file else []
-    records = plant_records(base, '', a.plant)
-    free = [n.strip() for n in a.free.split(',') if n.strip()] or \
-        list(DEFAULT_FREE if a.plant == 'rig' else PAPER_FREE)
     settings = FitSettings(delay_samples=a.delay)
     if a.segment is not None:
         settings = dataclasses.replace(settings, segment_s=a.segment)
     if a.max_std is not None:
         settings = dataclasses.replace(settings, max_relative_std=a.max_std)
-    recs = [rec.load(b) for b in a.bags]
-    for r in recs:
-        print(f'{r.name}: {len(r)} samples ({r.duration_s:g} s at {r.period_s * 1e3:g} ms)',
-              file=sys.stderr)
-    result = identify(recs, records, free, settings,
-                      progress=lambda m: print(m, file=sys.stderr, flush=True))
-    print(f'identified {len(free)} parameters of the {a.plant} model from {len(recs)} '
-          f'recording(s) in {result.wall_s:.1f} s ({result.evaluations} simulations); loop '
-          f'delay {result.delay_samples} samples')
+    free = [n.strip() for n in a.free.split(',') if n.strip()]
+    run = identify_bags(a.bags, a.out, a.plant, a.params_file, free, settings, a.figure,
+                        progress=lambda m: print(m, file=sys.stderr, flush=True))
+    result = run.result
+    print(f'identified {len(result.estimates)} parameters of the {a.plant} model from '
+          f'{len(run.recordings)} recording(s) in {result.wall_s:.1f} s '
+          f'({result.evaluations} simulations); loop delay {result.delay_samples} samples')
     print(f'  {"parameter":32s} {"start":>12s} {"identified":>12s}   95 % interval')
     for e in result.estimates:
         print(f'  {e.name:32s} {e.start:12.5g} {e.value:12.5g}   [{e.low:.5g}, {e.high:.5g}] '
@@ -80,13 +69,8 @@ def cmd_identify(a: argparse.Namespace) -> int:
           + f' over {result.samples} samples')
     for note in result.notes:
         print(f'  note: {note}')
-    out = write_parameter_file(a.out, identified_sections(result, a.plant, base, records),
-                               result, [str(b) for b in a.bags])
-    print(f'parameters: {out}  (use: --params {out})')
-    figure = Path(a.figure) if a.figure else out.with_suffix('.png')
-    plot_fit(fit_traces(recs, result, settings), recs[0].period_s, figure,
-             f'{recs[0].name}: the identified {a.plant} model against the readings')
-    print(f'figure: {figure}')
+    print(f'parameters: {run.params}  (use: --params {run.params})')
+    print(f'figure: {run.figure}')
     for b in a.predict:
         r = rec.load(b)
         p = predict(r, result.records)

@@ -41,7 +41,7 @@ from ehs_episodes.bag_io import read_episode
 from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import BRIDGE_PORT, GraphOptions
-from ehs_episodes.node_parameters import dump_sections, load_checked, values_for
+from ehs_episodes.node_parameters import dump_sections, load_checked, simulated_plant_values
 from ehs_plant_sim.rig_effects import profile_parameters
 
 NODES = {  # node name -> (package, executable)
@@ -175,10 +175,8 @@ class GraphProcesses:
         else:
             plant['clock_mode'] = self.options.clock_mode
             plant.update(profile_parameters(self.options.plant))
-            if self.options.device_params_file:  # the stand-in rig's own plant, on top
-                plant.update(values_for(load_checked(self.options.device_params_file,
-                                                     self.namespace), topics.PLANT_NODE,
-                                        self.namespace))
+            # the stand-in rig's own plant, on top
+            plant.update(simulated_plant_values(self.options, self.namespace))
         if self.realtime:
             # The valve holds the latest command: the observer uses that one, never waits.
             values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
@@ -242,8 +240,7 @@ class GraphProcesses:
         key.write_bytes(os.urandom(24).hex().encode())
         key.chmod(0o600)
         bridge_port, device_port = self.options.bridge_port or free_udp_port(), free_udp_port()
-        if self.options.device_params_file:  # refused by name before the device starts
-            load_checked(self.options.device_params_file, self.namespace)
+        simulated_plant_values(self.options, self.namespace)  # refused before the device starts
         self._spawn('sim_device', [
             executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
             '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',

@@ -53,7 +53,7 @@ NODE_RECORDS: dict[str, tuple[tuple[type, str], ...]] = {
 ROS_BUILTIN = frozenset({'use_sim_time', 'start_type_description_service'})
 __all__ = ['ROS_BUILTIN', 'GraphRecords', 'ParameterFileError', 'Sections', 'applies',
            'check_sections', 'declared', 'dump_sections', 'load_checked', 'read_parameter_file',
-           'record_for', 'values_for']
+           'record_for', 'simulated_plant_values', 'values_for']
 
 
 def declared(node: str) -> dict[str, Any]:
@@ -154,7 +154,15 @@ class GraphRecords:
         simulated plant's own file, if any, on top for the plant only)."""
         sections = load_checked(options.params_file, namespace) if options.params_file else []
         if options.device_params_file:
-            own = values_for(load_checked(options.device_params_file, namespace),
-                             topics.PLANT_NODE, namespace)
-            sections = [*sections, (f'/**/{topics.PLANT_NODE}', own)]
+            sections = [*sections, (f'/**/{topics.PLANT_NODE}',
+                                    simulated_plant_values(options, namespace))]
         return cls.from_sections(sections, namespace, options.plant)
+
+
+def simulated_plant_values(options: GraphOptions, namespace: str = '') -> dict[str, Any]:
+    """What the simulated plant takes from its own file (``device_params_file``), checked
+    (a key no node declares is refused by name); empty without one."""
+    if not options.device_params_file:
+        return {}
+    return values_for(load_checked(options.device_params_file, namespace), topics.PLANT_NODE,
+                      namespace)

@@ -202,10 +202,11 @@ def _confirm(out: Path, s: CommissionSettings, done: dict[str, Any],
     from ehs_episodes.twin import run_twin
     best = Gains(*done['tune']['best_gains'])
     rig_graph = _rig_graph(out, s, done['identify']['params'])
+    model = GraphRecords.for_graph(_twin_graph(s, done['identify']['params']))
     rows = {}
     for name, gains in (('tuned', best), ('default', s.episode.gains)):
         spec = dataclasses.replace(s.episode, gains=gains)
-        twin = run_twin(spec, GraphRecords.for_graph(_twin_graph(s, done['identify']['params'])))
+        twin = run_twin(spec, model)
         mt = twin.metrics()
         row: dict[str, Any] = {'gains': [gains.k1, gains.k2, gains.k3],
                                'bag': str(out / f'confirm-{name}'), 'twin': mt.as_dict()}

@@ -11,6 +11,7 @@ import pytest
 
 from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
+from ehs_controller.reference import ReferenceSignal
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
@@ -95,6 +96,59 @@ def test_without_noise_the_fit_recovers_the_hidden_values_exactly() -> None:
     assert res.nrmse['force'] < 0.01
 
 
+def test_over_a_realtime_link_the_fit_uses_what_the_valve_held_on_the_rigs_grid() -> None:
+    """A realtime link's two faults, put into a twin episode: commands that reached the valve
+    a period late (the recorded command is not what it held) and readings the link dropped
+    (the rig's counter jumps). From the rig's report of the drive, on its own grid, the fit
+    recovers the hidden values as from a clean episode; from the recorded command it does
+    not."""
+    hidden = {k: v for k, v in hidden_rig(7).items()
+              if k in ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v',
+                       'spool_natural_frequency_hz')}
+    plant = records_with(hidden)
+    spec = dataclasses.replace(excitation_spec(duration_s=4.0, seed=3), noise=False)
+    data = run_twin(spec, plant)
+    rng = np.random.default_rng(0)
+    # Stalls of the loop: from 2 % of the samples on, 2-8 periods in which no new command
+    # reaches the valve, which holds the one before (what the rig reports it held); and
+    # readings the link dropped, never answered, so the valve holds on over them too. The
+    # episode is then replayed on the rig with that drive.
+    held = data.voltage_v.copy()
+    dropped = np.zeros(len(data), dtype=bool)
+    dropped[rng.choice(np.arange(100, len(data) - 1), 40, replace=False)] = True
+    late = np.zeros(len(data), dtype=bool)
+    stall = 0
+    for k in range(1, len(data)):
+        stall = stall - 1 if stall > 0 else (int(rng.integers(2, 9)) if rng.random() < 0.02
+                                             else 0)
+        if stall or dropped[k]:
+            held[k], late[k] = held[k - 1], True
+    sim = PlantSimulator(plant.plant, spec.simulation(plant.simulation), plant.effects)
+    sim.reset(ReferenceSignal.parse(spec.reference).initial_force_n)  # as the twin starts
+    readings = []
+    for v in held:
+        m = sim.measure()
+        readings.append((m.force_n, m.p1_pa, m.p2_pa))
+        sim.advance(float(v))
+    r = np.array(readings)
+    first = int(np.argmax(late))  # the replay is the twin until the first late command
+    assert np.array_equal(r[:first + 2, 0], data.force_n[:first + 2])
+    assert np.abs(r[:, 0] - data.force_n).max() > 10.0
+    rig = dataclasses.replace(data, force_n=r[:, 0], p1_pa=r[:, 1], p2_pa=r[:, 2],
+                              applied_v=np.r_[0.0, held[:-1]])
+    link = dataclasses.replace(rig, **{c: getattr(rig, c)[~dropped] for c in rig.COLUMNS})
+    rec = recordings.from_episode(link, spec.period_s, 'link')
+    assert rec.source is recordings.CommandSource.APPLIED and len(rec) == len(rig) - 1
+    assert np.isnan(rec.force_n).sum() == 40 and any('dropped 40' in n for n in rec.notes)
+    res = identify([rec], NOMINAL, list(hidden), FAST)
+    for e in res.estimates:
+        assert e.value == pytest.approx(hidden[e.name], rel=2e-3), e
+    commanded = recordings.from_episode(dataclasses.replace(
+        rig, applied_v=np.full(len(rig), np.nan)), spec.period_s, 'commanded')
+    worse = identify([commanded], NOMINAL, list(hidden), FAST)
+    assert max(abs(e.value / hidden[e.name] - 1.0) for e in worse.estimates) > 0.01
+
+
 def test_a_hidden_rig_with_noise(tmp_path: Path) -> None:
     """The issue's criteria on the twin, from a 6 s excitation (10 s in the bench, for time):
     each freed value within 3 % of the hidden one, and its 95 % interval holding it for at
@@ -123,6 +177,66 @@ def test_a_hidden_rig_with_noise(tmp_path: Path) -> None:
     assert got.observer_plant == res.records.plant == got.controller_plant
 
 
+def _old_bag(path: Path, data, spec: EpisodeSpec) -> None:
+    """A bag as recorded before Measurement had valve_applied_v, written by rosbags' own
+    MCAP writer (not the project's) with that older definition."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from ehs_episodes.bag_io import typestore
+    msg_dir = Path(__file__).resolve().parents[1] / 'ehs_interfaces' / 'msg'
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    old = (msg_dir / 'Measurement.msg').read_text().split('float64 valve_applied_v')[0]
+    types = get_types_from_msg(old, 'ehs_interfaces/msg/Measurement')
+    for name in ('Reference', 'ValveCommand'):
+        types.update(get_types_from_msg((msg_dir / f'{name}.msg').read_text(),
+                                        f'ehs_interfaces/msg/{name}'))
+    ts.register(types)
+    now = [f for f, _t in typestore().fielddefs['ehs_interfaces/msg/Measurement'][1]]
+    assert 'valve_applied_v' in now and 'valve_applied_v' not in old
+    t = ts.types
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {name: w.add_connection(f'/ehs/{topic}', f'ehs_interfaces/msg/{name}',
+                                        typestore=ts)
+                 for name, topic in (('Measurement', 'measurement'), ('Reference', 'reference'),
+                                     ('ValveCommand', 'valve_command'))}
+        for k in range(len(data)):
+            ns = round(k * spec.period_s * 1e9)
+            h = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+                sec=ns // 10**9, nanosec=ns % 10**9), frame_id='')
+            msgs = {'Measurement': t['ehs_interfaces/msg/Measurement'](
+                        header=h, sample=k, force_n=data.force_n[k], p1_pa=data.p1_pa[k],
+                        p2_pa=data.p2_pa[k]),
+                    'Reference': t['ehs_interfaces/msg/Reference'](
+                        header=h, sample=k, force_n=data.reference_n[k], force_rate_n_per_s=0.0,
+                        force_accel_n_per_s2=0.0, force_jerk_n_per_s3=0.0),
+                    'ValveCommand': t['ehs_interfaces/msg/ValveCommand'](
+                        header=h, sample=k, voltage_v=data.voltage_v[k], u_v=0.0,
+                        saturated=False, safe_hold=False)}
+            for name, msg in msgs.items():
+                w.write(conns[name], ns, ts.serialize_cdr(msg, f'ehs_interfaces/msg/{name}'))
+
+
+def test_a_bag_older_than_the_applied_voltage_is_fitted_to_its_command(tmp_path: Path) -> None:
+    spec = excitation_spec(duration_s=10.0)  # rosbags writes 1 MiB chunks: a few of them
+    data = run_twin(spec, RIG)
+    _old_bag(tmp_path / 'old', data, spec)
+    rec = recordings.load(tmp_path / 'old')
+    assert rec.source is recordings.CommandSource.COMMANDED and len(rec) == spec.samples
+    assert any('did not report the voltage it applied' in n for n in rec.notes)
+    np.testing.assert_array_equal(rec.force_n, data.force_n)
+    # Cut short, it is streamed with the bag's own (older) definition too.
+    cut = tmp_path / 'cut'
+    shutil.copytree(tmp_path / 'old', cut)
+    (cut / 'metadata.yaml').unlink()
+    mcap = next(cut.glob('*.mcap'))
+    mcap.write_bytes(mcap.read_bytes()[: int(mcap.stat().st_size * 0.7)])
+    part = recordings.load(cut)
+    assert part.source is recordings.CommandSource.COMMANDED
+    assert 0.2 * spec.samples < len(part) < spec.samples
+    np.testing.assert_array_equal(part.force_n, data.force_n[:len(part)])
+
+
 def test_a_parameter_the_data_cannot_reach_is_refused_by_name() -> None:
     rec = excite(RIG, 2.5)
     # The pressures stay far below the relief's 7.7 MPa: nothing depends on where it cracks.
@@ -142,7 +256,10 @@ def test_bags_without_a_command_or_cut_short(tmp_path: Path) -> None:
     data = run_twin(spec, RIG)
     full = tmp_path / 'full'
     write_twin_bag(data, full, spec)
-    assert len(recordings.load(full)) == spec.samples
+    rec = recordings.load(full)
+    # The twin's bag has the plant's own report of the drive: the last sample's is unknown.
+    assert rec.source is recordings.CommandSource.APPLIED and len(rec) == spec.samples - 1
+    np.testing.assert_array_equal(rec.voltage_v, data.voltage_v[:-1])
     cut = tmp_path / 'cut'
     shutil.copytree(full, cut)
     (cut / 'metadata.yaml').unlink()
@@ -152,7 +269,8 @@ def test_bags_without_a_command_or_cut_short(tmp_path: Path) -> None:
     assert 0.5 * spec.samples < len(part) < spec.samples
     assert any('cut short' in n for n in part.notes)
     assert part.period_s == spec.period_s  # from the MCAP's own metadata record
-    blind = dataclasses.replace(data, voltage_v=np.full(len(data), np.nan))
+    blind = dataclasses.replace(data, voltage_v=np.full(len(data), np.nan),
+                                applied_v=np.full(len(data), np.nan))
     with pytest.raises(MissingData, match='/ehs/valve_command'):
         recordings.from_episode(blind, spec.period_s, 'blind')
     with pytest.raises(MissingData, match='not a rosbag2'):

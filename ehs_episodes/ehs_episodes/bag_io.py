@@ -235,7 +235,8 @@ def episode_options(path: str | os.PathLike) -> dict | None:
 
 # Fields read per topic, into EpisodeData columns.
 _COLUMNS = {
-    topics.MEASUREMENT: (('force_n', 'force_n'), ('p1_pa', 'p1_pa'), ('p2_pa', 'p2_pa')),
+    topics.MEASUREMENT: (('force_n', 'force_n'), ('p1_pa', 'p1_pa'), ('p2_pa', 'p2_pa'),
+                         ('applied_v', 'valve_applied_v'), ('rig_sample', 'rig_sample')),
     topics.STATE: (('x1_n', 'x1_force_n'), ('x2_n_per_s', 'x2_force_rate_n_per_s'),
                    ('x3_n', 'x3_net_force_n')),
     topics.REFERENCE: (('reference_n', 'force_n'),),
@@ -260,11 +261,13 @@ class ReadNotes(list[str]):
     cut_short = False
 
 
-def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
+def stream_records(path: Path, notes: list[str],  # noqa: ANN201 (generator)
+                   schemas_out: dict[str, str] | None = None):
     """(topic, msgtype, log time [ns], CDR bytes) of every message, in file order.
 
     For a bag cut short (no summary, a torn last chunk): mcap's stream reader walks the
     records, every message before the tear comes out, and a note says the bag was cut short.
+    ``schemas_out`` receives each type's definition as the bag holds it (msgtype -> text).
     """
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
@@ -278,6 +281,8 @@ def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
             for rec in StreamReader(f, skip_magic=False).records:
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec.name
+                    if schemas_out is not None and rec.encoding == 'ros2msg':
+                        schemas_out[rec.name] = rec.data.decode()
                 elif isinstance(rec, Channel):
                     channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
                 elif isinstance(rec, Message) and rec.channel_id in channels:
@@ -292,8 +297,18 @@ def stream_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
 
 def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
     """(graph topic, message) of a bag cut short, through :func:`stream_records`."""
-    ts = typestore()
-    for topic, msgtype, _t, data in stream_records(path, notes):
+    # The bag's own definitions, as rosbags' AnyReader uses them for complete bags: a bag
+    # recorded before a message gained a field reads as it was written.
+    defs: dict[str, str] = {}
+    ts, known = typestore(), 0
+    for topic, msgtype, _t, data in stream_records(path, notes, defs):
+        if len(defs) != known:
+            known = len(defs)
+            own: dict = {}
+            for name, text in defs.items():
+                own.update(get_types_from_msg(text, name))
+            ts = get_typestore(Stores.EMPTY)
+            ts.register({k: v for k, v in typestore().fielddefs.items() if k not in own} | own)
         if topic in wanted:
             yield wanted[topic], ts.deserialize_cdr(data, msgtype)
 
@@ -330,7 +345,8 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
             k = int(msg.sample)
             if k in rows[name]:
                 continue  # a retransmitted sample
-            rows[name][k] = tuple(getattr(msg, f) for _c, f in _COLUMNS[name])
+            # (a field the bag's definition lacks, e.g. in an older bag, stays NaN)
+            rows[name][k] = tuple(getattr(msg, f, np.nan) for _c, f in _COLUMNS[name])
             if name == topics.MEASUREMENT:
                 stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 

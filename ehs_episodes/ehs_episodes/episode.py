@@ -93,12 +93,17 @@ class EpisodeData:
     true_force_n: np.ndarray     # noise-free (NaN where no ground truth was recorded)
     true_x2_n_per_s: np.ndarray
     true_x3_n: np.ndarray
+    # The voltage the valve was driven with over the period that ended at sample k, as the
+    # rig reported it [V] (NaN: not reported, e.g. a bag older than the field).
+    applied_v: np.ndarray
+    rig_sample: np.ndarray       # the rig's own sample counter (NaN: not reported)
     notes: list[str] = field(default_factory=list)
     end: EpisodeEnd = EpisodeEnd.COMPLETED  # why it ended (a failed one ends early)
     cut_short: bool = False  # read from a bag whose writer died: what it held before
 
     COLUMNS = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
-               'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n')
+               'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n', 'applied_v',
+               'rig_sample')
 
     @classmethod
     def empty(cls, n: int) -> EpisodeData:

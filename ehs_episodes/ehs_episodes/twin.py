@@ -75,7 +75,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
             break
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, step.reference.force_n,
-                     out.voltage_v, true_x1, true_x2, true_x3))
+                     out.voltage_v, true_x1, true_x2, true_x3, plant.applied_v, k))
         if step.safe_hold:  # the rig ends the episode on the controller's safe hold
             why = {StateOutcome.DIVERGED: f'the Kalman observer diverged (innovation '
                                           f'{st.innovation_n:.1f} N)',

@@ -31,7 +31,8 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
                 topics.CLOCK: t['rosgraph_msgs/msg/Clock'](clock=h.stamp),
                 topics.MEASUREMENT: t['ehs_interfaces/msg/Measurement'](
                     header=h, sample=k, force_n=data.force_n[k], p1_pa=data.p1_pa[k],
-                    p2_pa=data.p2_pa[k]),
+                    p2_pa=data.p2_pa[k], valve_applied_v=data.applied_v[k],
+                    rig_sample=k),
                 topics.STATE: t['ehs_interfaces/msg/State'](
                     header=h, sample=k, x1_force_n=data.x1_n[k],
                     x2_force_rate_n_per_s=data.x2_n_per_s[k], x3_net_force_n=data.x3_n[k],

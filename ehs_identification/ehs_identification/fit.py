@@ -70,6 +70,10 @@ class FitSettings:
     blocks: int = 4              # disjoint blocks of segments the intervals come from
     scout_starts: int = 3        # spread starts tried before the fit (0: from the start only)
     scout_factor: float = 1.5    # ... within this factor of the start values
+    # Segments (spread evenly over the recordings) the loop-delay search and the scouting
+    # fit on; 0: all. They only choose a delay and a start, which 4 of 10 segments choose as
+    # well as all of them (bench/identification.py), at 40 % of the simulations' cost.
+    scout_segments: int = 4
     max_evaluations: int = 200   # simulations in a fit's first pass, half in its second
     ftol: float = 1e-5           # stop when a step lowers the cost by less than this share
     # The fit's RK4 step [s]; 0: the structure's own (the simulator's: the model the twin
@@ -155,6 +159,7 @@ class _Problem:
     nudge_gain: float
     segment_of: np.ndarray   # (N,) the segment each sample belongs to
     max_substep_s: float
+    measured: np.ndarray     # (N,) bool: a reading came (else bridged over a dropped one)
 
     def simulate(self, records: PlantRecords) -> tuple[np.ndarray, np.ndarray]:
         """The readings the model gives for every segment, and the samples each completed."""
@@ -226,22 +231,27 @@ def _problem(recordings: Sequence[Recording], settings: FitSettings,
     seg = max(2, round(settings.segment_s / period))
     warm = max(1, round(settings.warmup_s / period))
     win = max(5, round(settings.smoothing_s / period) | 1)  # odd
-    outs, volts, smooth, rate, starts, lengths, scored = [], [], [], [], [], [], []
+    outs, volts, smooth, rate, starts, lengths, scored, measured = ([] for _ in range(8))
     offset = 0
     for r in recordings:
         n = len(r)
         y = r.outputs()
+        present = np.isfinite(y).all(axis=1)
+        if not present.all():  # readings the link dropped: bridged for the start states and
+            k = np.arange(n)   # the warm-up's pull, never scored
+            y = np.column_stack([np.interp(k, k[present], y[present, j]) for j in range(3)])
         outs.append(y)
         volts.append(_delayed(r.voltage_v, delay))
         smooth.append(savgol_filter(y, win, 2, axis=0, mode='interp'))
-        rate.append(savgol_filter(r.force_n, win, 2, deriv=1, delta=period, mode='interp'))
+        rate.append(savgol_filter(y[:, 0], win, 2, deriv=1, delta=period, mode='interp'))
         mask = np.zeros(n, dtype=bool)
         for a in range(0, n - warm - 1, seg):
             length = min(seg, n - a)
             starts.append(offset + a)
             lengths.append(length)
             mask[a + warm:a + length] = True
-        scored.append(mask)
+        scored.append(mask & present)
+        measured.append(present)
         offset += n
     segment_of = np.zeros(offset, dtype=int)
     for i, (a, length) in enumerate(zip(starts, lengths, strict=True)):
@@ -249,7 +259,7 @@ def _problem(recordings: Sequence[Recording], settings: FitSettings,
     return _Problem(np.vstack(outs), np.concatenate(volts), np.array(starts),
                     np.array(lengths), np.vstack(smooth), np.concatenate(rate),
                     np.concatenate(scored), period, warm, settings.nudge_gain, segment_of,
-                    settings.max_substep_s)
+                    settings.max_substep_s, np.concatenate(measured))
 
 
 def _nrmse(err: np.ndarray, outputs: np.ndarray, keep: np.ndarray) -> dict[str, float]:
@@ -345,11 +355,18 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
                 f'({evaluations} simulations)')
         return best
 
+    def scouting_part(part: _Problem) -> _Problem:
+        """The segments the choices are made on (:attr:`FitSettings.scout_segments`)."""
+        n, k = len(part.starts), settings.scout_segments
+        if not 0 < k < n:
+            return part
+        return part.subset(np.unique(np.linspace(0, n - 1, k).round().astype(int)))
+
     delay = settings.delay_samples
     if delay < 0:  # the delay whose short fit from the start ends lowest
         costs = []
         for d in range(MAX_DELAY_SAMPLES + 1):
-            part = _problem(recordings, settings, d)
+            part = scouting_part(_problem(recordings, settings, d))
             costs.append(short_fit(part, np.zeros(len(names)), noise_weights(part))[1])
             say(f'loop delay {d} samples: cost {2 * costs[-1]:.4g} ({evaluations} simulations)')
         delay = int(np.argmin(costs))
@@ -357,7 +374,7 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     say(f'fitting {len(names)} parameters to {int(prob.scored.sum())} samples x 3 channels '
         f'({len(prob.starts)} segments of {settings.segment_s:g} s), loop delay {delay} '
         'samples')
-    first = scout(prob) if settings.scout_starts else np.zeros(len(names))
+    first = scout(scouting_part(prob)) if settings.scout_starts else np.zeros(len(names))
     theta, jac, weights = fit(prob, first, 'fit:')
     final = apply_theta(records, names, start, theta)
     err_all = prob.errors(final)
@@ -432,7 +449,7 @@ def predict(recording: Recording, records: PlantRecords,
                               nudge_gain=0.0)
     prob = _problem([recording], one, records.effects.sensor_delay_samples)
     prob.rate[0] = 0.0  # at rest: the velocity is 0, not the smoothed derivative
-    prob.scored[:] = True
+    prob.scored[:] = prob.measured
     prob.scored[0] = False
     sim, done = prob.simulate(records)
     err = prob.errors_of(sim, done)

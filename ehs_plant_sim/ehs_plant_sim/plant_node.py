@@ -130,7 +130,8 @@ class PlantNode(RigNode):
              g.x3_net_force_n, g.valve_voltage_v) = sim.truth()
             g.sample = k
             self._truth_pending = True
-        self._publish_measurement(k, t_ns, s.force_n, s.p1_pa, s.p2_pa, defer=realtime)
+        self._publish_measurement(k, t_ns, s.force_n, s.p1_pa, s.p2_pa, sim.applied_v, k,
+                                  defer=realtime)
         self._pending_since = self._last_sent = now
         if self._realtime:
             self.latency.sent(k, now)

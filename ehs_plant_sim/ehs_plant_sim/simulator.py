@@ -159,6 +159,7 @@ class PlantSimulator:
         s = self.settings
         self.x = rest_state(self.params, s, initial_force_n)
         self.sample = 0
+        self.applied_v = 0.0  # the valve's drive over the period that ended now [V]
         self._noise = SensorNoise(s.seed if seed is None else seed, s.force_noise_std_n,
                                   s.pressure_noise_std_pa, s.noise, self._noise_pole)
         self._chain.reset()
@@ -196,8 +197,9 @@ class PlantSimulator:
 
         Raises :class:`PlantFault` if the piston leaves its stroke or a state stops being finite.
         """
-        ok = rk4_advance(self.x, self.saturate(voltage_v), self._coeffs, self._lag,
-                         self._orifice, self._dt, self._steps, self._stroke, self._fx)
+        self.applied_v = v = self.saturate(voltage_v)
+        ok = rk4_advance(self.x, v, self._coeffs, self._lag, self._orifice, self._dt,
+                         self._steps, self._stroke, self._fx)
         self.sample += 1
         if not ok:
             raise PlantFault(f'piston left its stroke or state diverged at t = {self.time_s:.4f} s '

@@ -136,7 +136,7 @@ class BridgeNode(RigNode):
         self._pending = (k, s.device_sample)
         self.latency.sent(k, now)
         self._publish_measurement(k, self.get_clock().now().nanoseconds, s.force_n, s.p1_pa,
-                                  s.p2_pa, defer=True)
+                                  s.p2_pa, s.valve_v, s.device_sample, defer=True)
         if self._episode_samples >= self._samples:
             self._finish(EpisodeStatus.COMPLETED, '')
 

@@ -122,8 +122,15 @@ class RigNode(Node):
         return values
 
     def _publish_measurement(self, k: int, t_ns: int, force_n: float, p1_pa: float,
-                             p2_pa: float, defer: bool = False) -> None:
+                             p2_pa: float, applied_v: float, rig_sample: int,
+                             defer: bool = False) -> None:
         """Publish sample k; with ``defer`` the clock waits for :meth:`_flush_deferred`.
+
+        ``applied_v`` is the voltage the valve was driven with over the period that ended at
+        this reading, as the rig itself knows it [V]: over a realtime link it differs from the
+        recorded command whenever a command came late or was replaced, and identification
+        needs the voltage the plant really got. ``rig_sample`` is the rig's own counter: where
+        it jumps, the link dropped readings, and identification keeps the time grid.
 
         Realtime rigs defer everything but the measurement until the command has come back:
         each publish holds the GIL for tens of microseconds, on the loop's critical path.
@@ -131,6 +138,7 @@ class RigNode(Node):
         m = self._msg
         set_stamp(m.header, t_ns)
         m.sample, m.force_n, m.p1_pa, m.p2_pa = k, force_n, p1_pa, p2_pa
+        m.valve_applied_v, m.rig_sample = applied_v, rig_sample
         self._pub_meas.publish(m)
         self._diag.stamp_ns = t_ns
         self.counts['samples_published'] += 1

@@ -67,6 +67,11 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     (('episode', '--twin', '--gains', '1,-2,3'), 'k2 must be > 0', 2),
     (('episode', '--twin', '--reference', 'pulse:3'), 'reference kind', 2),
     (('tune', '--twin', '--particles', '0'), 'particles and iterations', 2),
+    (('tune', '--robust', 'mean'), 'robust sessions run in the twin', 2),
+    (('tune', '--twin', '--robust', 'cvar:2'), 'cvar level must be in (0, 1]', 2),
+    (('tune', '--twin', '--robust', 'mean', '--plant-draws', '4', '--vary', 'bulk_modulus_pa'),
+     '--vary takes NAME=FRACTION', 2),
+    (('tune', '--twin', '--optimizer', 'de', '--particles', '4'), 'particles >= 5', 2),
     (('run', 'no_such_package', 'x'), 'error', 2),
 ])
 def test_bad_input_is_an_error_message(args: tuple, words: str, code: int) -> None:

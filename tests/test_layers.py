@@ -43,6 +43,7 @@ ROS_FREE = [
     'ehs_episodes.episode', 'ehs_episodes.twin', 'ehs_episodes.node_parameters',
     'ehs_episodes.twin_checks',
     'ehs_pso_tuner.pso', 'ehs_pso_tuner.session', 'ehs_pso_tuner.screening',
+    'ehs_pso_tuner.optimizers', 'ehs_pso_tuner.robust',
     'ehs_identification.errors', 'ehs_identification.free_parameters',
     'ehs_identification.recordings', 'ehs_identification.fit', 'ehs_identification.excitation',
     'ehs_identification.parameter_out', 'ehs_identification.stand_in', 'ehs_identification.run',

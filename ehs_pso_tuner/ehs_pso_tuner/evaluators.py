@@ -1,6 +1,7 @@
 """Where a session's episodes run: in the twin, or on one or more graph instances."""
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import time
 from collections.abc import Callable
@@ -8,40 +9,73 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_pso_tuner.screening import Screen
-from ehs_pso_tuner.session import Candidate, Outcome, OutcomeKind, TuningSettings, fitness_of
+from ehs_pso_tuner.session import (
+    Candidate,
+    Outcome,
+    OutcomeKind,
+    ScenarioScore,
+    Scored,
+    TuningSettings,
+    fitness_of,
+)
 
 MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets the penalty
 
 
 class TwinEvaluator:
-    """Episodes in-process (same core code, no DDS); bags only if asked for."""
+    """Episodes in-process (same core code, no DDS); bags only if asked for. A robust session
+    runs each candidate over its scenarios (:mod:`ehs_pso_tuner.robust`)."""
 
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
         # What the graph's nodes would hold:
         self.records = GraphRecords.for_graph(settings.backend.graph)
+        robust = settings.robust
+        self.scenarios = [(sc, sc.records(self.records)) for sc in robust.scenarios(
+            self.records, settings.episode.seed, settings.episode.reference)] \
+            if robust.active else []
+
+    def _episode(self, spec: EpisodeSpec, records: GraphRecords, session: Path,
+                 bag_name: str) -> tuple[Scored, str]:
+        data = run_twin(spec, records)
+        bag = ''
+        if self.settings.backend.twin_bags:
+            from ehs_episodes.bag_io import read_episode
+            from ehs_episodes.twin_bag import write_twin_bag
+            path = session / bag_name
+            shutil.rmtree(path, ignore_errors=True)
+            write_twin_bag(data, path, spec)
+            data, bag = read_episode(path), bag_name
+        return fitness_of(data, self.settings), bag
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:
-        """Run each candidate in turn."""
+        """Run each candidate in turn (over every scenario, in a robust session)."""
         for c in candidates:
             t0 = time.perf_counter()
             spec = self.settings.spec(Gains(*c.gains))
-            data = run_twin(spec, self.records)
-            bag = ''
-            if self.settings.backend.twin_bags:
-                from ehs_episodes.bag_io import read_episode
-                from ehs_episodes.twin_bag import write_twin_bag
-                path = session / c.bag_name
-                shutil.rmtree(path, ignore_errors=True)
-                write_twin_bag(data, path, spec)
-                data, bag = read_episode(path), c.bag_name
-            f, status, kind = fitness_of(data, self.settings)
-            done(c, Outcome(f, status, bag, time.perf_counter() - t0, kind))
+            if not self.scenarios:
+                (f, status, kind), bag = self._episode(spec, self.records, session, c.bag_name)
+                done(c, Outcome(f, status, bag, time.perf_counter() - t0, kind))
+                continue
+            scores = []
+            for sc, records in self.scenarios:
+                (f, status, _kind), bag = self._episode(
+                    dataclasses.replace(spec, seed=sc.seed, reference=sc.reference), records,
+                    session, f'{c.bag_name}_s{sc.index}')
+                scores.append(ScenarioScore(sc.index, f, status, bag))
+            failed = [s for s in scores if s.status != 'ok']
+            status = 'ok' if not failed else (f'penalty: {len(failed)} of {len(scores)} '
+                                              f'scenarios, first {failed[0].status}')
+            done(c, Outcome(self.settings.robust.aggregate([s.fitness for s in scores]), status,
+                            '', time.perf_counter() - t0,
+                            OutcomeKind.PENALTY if failed else OutcomeKind.SCORED,
+                            tuple(scores)))
 
     def close(self) -> None:
         """Nothing to stop."""

@@ -125,6 +125,14 @@ class ParticleSwarm:
                 return True
         return False
 
+    @property
+    def iteration(self) -> int:
+        """Iterations told so far."""
+        return self.swarm.iteration
+
+    def close(self) -> None:
+        """Nothing held (the optimisers' interface, :mod:`ehs_pso_tuner.optimizers`)."""
+
     def ask(self) -> np.ndarray:
         """Positions to evaluate in this iteration (a copy, particles x dimensions)."""
         return self.swarm.x.copy()

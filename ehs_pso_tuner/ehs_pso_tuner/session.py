@@ -45,7 +45,9 @@ from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
-from ehs_pso_tuner.pso import ParticleSwarm, PsoSettings
+from ehs_pso_tuner.optimizers import OPTIMIZERS, AskTell, make_optimizer
+from ehs_pso_tuner.pso import PsoSettings
+from ehs_pso_tuner.robust import RobustSettings
 
 SETTINGS_FILE = 'settings.json'
 LOG_FILE = 'evaluations.jsonl'
@@ -100,7 +102,9 @@ class BackendOptions:
 @dataclass(frozen=True)
 class TuningSettings:
     """Everything a session runs with: the episode every candidate runs (with its own gains),
-    the fitness, the optimiser and the backend."""
+    the fitness, the optimiser and the backend. ``pso`` holds every optimiser's budget
+    (``particles`` candidates per iteration, ``iterations``), bounds and seed; its swarm
+    coefficients are the PSO's alone."""
 
     episode: EpisodeSpec = field(default_factory=EpisodeSpec)
     fitness: str = FITNESS_KINDS[0]
@@ -108,8 +112,19 @@ class TuningSettings:
     force_limit_n: float = 3600.0  # 90 % of the force at the end of the stroke
     pso: PsoSettings = field(default_factory=PsoSettings)
     backend: BackendOptions = field(default_factory=BackendOptions)
+    optimizer: str = OPTIMIZERS[0]  # pso | cma | de (ehs_pso_tuner.optimizers)
+    # each candidate over scenarios (plant draws, noise seeds, references), one robust fitness
+    robust: RobustSettings = field(default_factory=RobustSettings)
 
     def __post_init__(self) -> None:
+        if self.robust.active and self.backend.kind != 'twin':
+            raise ParameterError('robust sessions run in the twin (--twin): tune robustly in '
+                                 'the twin of the identified model, then confirm on the rig')
+        if self.optimizer not in OPTIMIZERS:
+            raise ParameterError(f'optimizer must be one of {", ".join(OPTIMIZERS)}, got '
+                                 f'{self.optimizer!r}')
+        if self.optimizer == 'de' and self.pso.particles < 5:
+            raise ParameterError('differential evolution needs --particles >= 5 (scipy)')
         if self.fitness not in FITNESS_KINDS:
             raise ParameterError(f'fitness must be one of {", ".join(FITNESS_KINDS)}')
         if not (math.isfinite(self.penalty) and self.penalty > 0):
@@ -125,7 +140,8 @@ class TuningSettings:
         del episode['gains']  # each evaluation has its own
         return {'episode': episode, 'fitness': self.fitness, 'penalty': self.penalty,
                 'force_limit_n': self.force_limit_n, 'pso': self.pso.as_dict(),
-                'backend': asdict(self.backend)}
+                'backend': asdict(self.backend), 'optimizer': self.optimizer,
+                'robust': self.robust.to_json()}
 
     @classmethod
     def from_json(cls, d: dict) -> TuningSettings:
@@ -137,8 +153,10 @@ class TuningSettings:
         pso['lower'], pso['upper'] = tuple(pso['lower']), tuple(pso['upper'])
         backend = dict(d.pop('backend'))
         backend['graph'] = GraphOptions(**backend['graph'])
+        robust = RobustSettings.from_json(d.pop('robust')) if 'robust' in d else \
+            RobustSettings()
         return cls(episode=EpisodeSpec(**d.pop('episode')), pso=PsoSettings(**pso),
-                   backend=BackendOptions(**backend), **d)
+                   backend=BackendOptions(**backend), robust=robust, **d)
 
     @property
     def realtime(self) -> bool:
@@ -182,14 +200,25 @@ class OutcomeKind(str, Enum):
 
 
 @dataclass(frozen=True)
+class ScenarioScore:
+    """One scenario's episode of a robust evaluation (logged with it)."""
+
+    scenario: int
+    fitness: float
+    status: str
+    bag: str = ''
+
+
+@dataclass(frozen=True)
 class Outcome:
-    """What evaluating a candidate gave."""
+    """What evaluating a candidate gave (a robust one: the rule's fitness of its scenarios)."""
 
     fitness: float
     status: str = 'ok'
     bag: str = ''
     wall_s: float = 0.0
     kind: OutcomeKind = OutcomeKind.SCORED
+    scenarios: tuple[ScenarioScore, ...] = ()
 
 
 class Evaluator(Protocol):
@@ -242,6 +271,7 @@ class LogEntry:
     best_gains: list[float]
     ended_unix_s: float
     kind: str = ''  # OutcomeKind value ('' in logs written before it existed)
+    scenarios: list[dict] = field(default_factory=list)  # ScenarioScore fields (robust only)
 
 
 def read_log(session: Path) -> list[LogEntry]:
@@ -289,7 +319,8 @@ class SessionLog:
         if o.fitness < self.best[0]:
             self.best = (o.fitness, list(c.gains))
         e = LogEntry(c.index, c.iteration, c.particle, list(c.gains), o.fitness, o.status, o.bag,
-                     o.wall_s, self.best[0], self.best[1], time.time(), o.kind.value)
+                     o.wall_s, self.best[0], self.best[1], time.time(), o.kind.value,
+                     [asdict(s) for s in o.scenarios])
         line = (json.dumps(asdict(e)) + '\n').encode()
         if os.write(self._fd, line) != len(line):  # a regular file takes it whole, or fails
             raise SessionError(f'short write to {LOG_FILE} (disk full?)')
@@ -338,23 +369,24 @@ def _check_settings(session: Path, settings: TuningSettings, resume: bool) -> Tu
     return settings
 
 
-def _replay(pso: ParticleSwarm, entries: list[LogEntry]) -> dict[tuple[int, int], LogEntry]:
-    """Tell the swarm every complete logged iteration; return the entries of a partial one."""
+def _replay(opt: AskTell, entries: list[LogEntry]) -> dict[tuple[int, int], LogEntry]:
+    """Tell the optimiser every complete logged iteration; return the entries of a partial
+    one. Each logged candidate must be exactly the one the optimiser asks for again."""
     by_key = {(e.iteration, e.particle): e for e in entries}
-    n = pso.settings.particles
-    while not pso.done:
-        it = pso.swarm.iteration
+    n = opt.settings.particles
+    while not opt.done:
+        it = opt.iteration
         got = [g for p in range(n) if (g := by_key.get((it, p))) is not None]
         if len(got) < n:
             break
-        x = pso.ask()
+        x = opt.ask()
         for p, e in enumerate(got):
             if not np.allclose(x[p], e.gains, rtol=0, atol=0):
-                raise SessionError(f'the log does not match the swarm at iteration {it}, particle '
-                                   f'{p}: logged {e.gains}, asked {list(x[p])} (settings or code '
-                                   'changed since the session started?)')
-        pso.tell([e.fitness for e in got])
-    it = pso.swarm.iteration
+                raise SessionError(f'the log does not match the optimiser at iteration {it}, '
+                                   f'candidate {p}: logged {e.gains}, asked {list(x[p])} '
+                                   '(settings or code changed since the session started?)')
+        opt.tell([e.fitness for e in got])
+    it = opt.iteration
     return {k: e for k, e in by_key.items() if k[0] == it}
 
 
@@ -365,8 +397,12 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
     t0 = time.monotonic()
     settings = _check_settings(session, settings, resume)
     entries = read_log(session)
-    pso = ParticleSwarm(settings.pso)
-    partial = _replay(pso, entries)
+    pso = make_optimizer(settings.optimizer, settings.pso)
+    try:
+        partial = _replay(pso, entries)
+    except BaseException:
+        pso.close()
+        raise
     logged = {(e.iteration, e.particle) for e in entries}
     # Bags of episodes that never made it into the log (killed mid-episode) are stale.
     episodes = session / 'episodes'
@@ -381,7 +417,7 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
     try:
         n = settings.pso.particles
         while not pso.done:
-            it = pso.swarm.iteration
+            it = pso.iteration
             x = pso.ask()
             results: dict[int, float] = {p: e.fitness for (i, p), e in partial.items() if i == it}
             todo = [Candidate(len(log.entries) + k, it, p, _gains(x[p]))
@@ -399,19 +435,21 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
             pso.tell([results[p] for p in range(n)])
             partial = {}
             if progress is not None:
-                progress(pso.swarm.iteration, settings.pso.iterations, pso.best[1], new,
+                progress(pso.iteration, settings.pso.iterations, pso.best[1], new,
                          time.monotonic() - t0)
     finally:
+        pso.close()
         log.close()
         if evaluator is not None:
             evaluator.close()
         write_session_bag(session, settings)
     best_x, best_f = pso.best
     result = SessionResult(_gains(best_x), best_f, len(log.entries), new,
-                           pso.swarm.iteration, time.monotonic() - t0,
+                           pso.iteration, time.monotonic() - t0,
                            sum(1 for e in log.entries if e.status != 'ok'))
     (session / 'summary.json').write_text(json.dumps({
-        **asdict(result), 'pbest': settings.pso.pbest, 'fitness': settings.fitness,
+        **asdict(result), 'optimizer': settings.optimizer, 'pbest': settings.pso.pbest,
+        'fitness': settings.fitness,
         'backend': settings.backend.kind, 'deployment': settings.backend.graph.deployment,
         'workers': settings.backend.workers}, indent=2))
     return result

@@ -3,12 +3,14 @@
 Each line of evaluations.jsonl must be whole and in sequence; an evaluation that ran an
 episode in a session that keeps bags must have its bag; the bag's recorded episode options
 (gains, reference, mode, noise seed, length) must be the logged ones and the session's; the
-fitness re-scored from the bag must be the logged one; and the session bag (log/) must hold
-the same evaluations as evaluations.jsonl. Every disagreement is reported with its line. No
+fitness re-scored from the bag must be the logged one (in a robust session: each scenario's,
+and the rule's fitness of them the logged one); and the session bag (log/) must hold the
+same evaluations as evaluations.jsonl. Every disagreement is reported with its line. No
 rclpy.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -20,11 +22,14 @@ import numpy as np
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.bag_io import BagError, episode_options, read_episode, typestore
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_pso_tuner.robust import Scenario
 from ehs_pso_tuner.session import (
     EVALUATION_TOPIC,
     SETTINGS_FILE,
     LogEntry,
     OutcomeKind,
+    ScenarioScore,
     SessionError,
     TuningSettings,
     fitness_of,
@@ -87,6 +92,45 @@ def _log_bag_problems(session: Path, entries: list[LogEntry]) -> list[str]:
     return out
 
 
+def _check_scenarios(session: Path, settings: TuningSettings, scenarios: list[Scenario],
+                     e: LogEntry, where: str, out: SessionCheck,
+                     problem: Callable[[str], None], log: Callable[[str], None]) -> None:
+    """A robust evaluation: every scenario logged (the session's set), each one's bag
+    re-scored where the session keeps bags, and the rule's fitness of the logged scores."""
+    logged = [ScenarioScore(**d) for d in e.scenarios]
+    if [s.scenario for s in logged] != [sc.index for sc in scenarios]:
+        problem(f'{where}: logs scenarios {[s.scenario for s in logged]}, the session runs '
+                f'{[sc.index for sc in scenarios]}')
+        return
+    f = settings.robust.aggregate([s.fitness for s in logged])
+    if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):
+        problem(f'{where}: logged fitness {e.fitness!r}, its scenarios give {f!r} '
+                f'({settings.robust.rule})')
+    for s, sc in zip(logged, scenarios, strict=True):
+        here = f'{where}, scenario {s.scenario} ({s.bag or "no bag"})'
+        if not s.bag:
+            out.without_bag += 1
+            if settings.backend.keeps_bags:
+                problem(f'{here}: no bag, but this session keeps one for every episode')
+            continue
+        try:
+            data = read_episode(session / s.bag)
+            options = episode_options(session / s.bag)
+        except BagError as exc:
+            problem(f'{here}: {exc}')
+            continue
+        if data.cut_short:
+            log(f'  {here}: ' + '; '.join(data.notes))
+        scenario_settings = dataclasses.replace(settings, episode=dataclasses.replace(
+            settings.episode, seed=sc.seed, reference=sc.reference))
+        for text in _options_problems(e, options, scenario_settings):
+            problem(f'{here}: {text}')
+        got = fitness_of(data, settings).fitness
+        out.rescored += 1
+        if not math.isclose(got, s.fitness, rel_tol=1e-12, abs_tol=1e-12):
+            problem(f'{here}: logged fitness {s.fitness!r}, the bag gives {got!r}')
+
+
 def check_session(session: Path, log: Callable[[str], None] = print) -> SessionCheck:
     """Check a session (see the module docstring); ``log`` gets a line per problem."""
     t0 = time.perf_counter()
@@ -104,8 +148,15 @@ def check_session(session: Path, log: Callable[[str], None] = print) -> SessionC
         return out
     out.evaluations = len(entries)
     keeps_bags = settings.backend.keeps_bags
+    scenarios = settings.robust.scenarios(
+        GraphRecords.for_graph(settings.backend.graph), settings.episode.seed,
+        settings.episode.reference) if settings.robust.active else []
     for number, e in enumerate(entries, 1):
         where = f'line {number} (evaluation {e.evaluation}, {e.bag or "no bag"})'
+        if scenarios:
+            _check_scenarios(session, settings, scenarios, e, f'line {number} (evaluation '
+                             f'{e.evaluation})', out, problem, log)
+            continue
         if not e.bag:
             out.without_bag += 1
             # No episode ran for these: no graph instance could, or the screen held it back.

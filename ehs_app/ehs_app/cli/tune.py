@@ -17,13 +17,32 @@ from ehs_app.cli.common import (
     graph_options,
     progress_printer,
 )
+from ehs_pso_tuner.optimizers import OPTIMIZERS
+from ehs_pso_tuner.robust import RobustSettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the command's arguments."""
-    t = sub.add_parser('tune', help='a PSO tuning session (graph by default, --twin in-process)')
+    t = sub.add_parser('tune', help='a tuning session (graph by default, --twin in-process)')
     add_episode_options(t)
-    t.add_argument('--particles', type=int, default=5)
+    t.add_argument('--optimizer', choices=OPTIMIZERS, default=OPTIMIZERS[0],
+                   help="pso: the paper's swarm; cma: CMA-ES (cma); de: differential evolution "
+                   '(scipy); all take --particles per iteration and --iterations')
+    t.add_argument('--particles', type=int, default=5, help='candidates per iteration')
+    t.add_argument('--robust', default='', metavar='RULE',
+                   help='score each candidate over scenarios: mean | worst | cvar:ALPHA (the '
+                   'mean of the worst ALPHA share); twin sessions only')
+    t.add_argument('--plant-draws', type=int, default=0, metavar='N',
+                   help='robust: N simulated plants drawn (Latin hypercube) within --vary')
+    t.add_argument('--vary', default='', metavar='NAME=FRACTION,...',
+                   help='robust: plant values and their relative +/- ranges, e.g. '
+                   'bulk_modulus_pa=0.3,valve_flow_gain_m3_per_s_v=0.2')
+    t.add_argument('--noise-seeds', default='', metavar='S,...',
+                   help="robust: noise seeds (default: the episode's --seed)")
+    t.add_argument('--references', default='', metavar='REF,...',
+                   help="robust: references, e.g. step:1000,square:200:1800:1 (default: the "
+                   "episode's)")
+    t.add_argument('--draw-seed', type=int, default=0, help='robust: seed of the plant draws')
     t.add_argument('--iterations', type=int, default=250)
     t.add_argument('--pbest', choices=('personal', 'iteration'), default='personal',
                    help="personal: standard PSO; iteration: the paper's best of the iteration")
@@ -45,6 +64,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     t.add_argument('--session', help='new session directory (default bags/session-...)')
     t.add_argument('--resume', metavar='SESSION', help='continue this session')
     t.set_defaults(func=cmd_tune)
+
+
+def _robust(a: argparse.Namespace) -> RobustSettings:
+    """The robust settings from the flags (ParameterError with the reason)."""
+    from ehs_common.parameters import ParameterError
+    vary = []
+    for item in filter(None, a.vary.split(',')):
+        name, eq, fraction = item.partition('=')
+        try:
+            vary.append((name.strip(), float(fraction)))
+        except ValueError:
+            eq = ''
+        if not eq:
+            raise ParameterError(f'--vary takes NAME=FRACTION,..., got {item!r}')
+    try:
+        seeds = tuple(int(s) for s in filter(None, a.noise_seeds.split(',')))
+    except ValueError:
+        raise ParameterError(f'--noise-seeds takes integers, got {a.noise_seeds!r}') from None
+    return RobustSettings(rule=a.robust, plant_draws=a.plant_draws, vary=tuple(vary),
+                          seeds=seeds, references=tuple(filter(None, a.references.split(','))),
+                          draw_seed=a.draw_seed)
 
 
 def cmd_tune(a: argparse.Namespace) -> int:
@@ -69,7 +109,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
     lo = tuple(float(v) for v in a.lower.split(','))
     hi = tuple(float(v) for v in a.upper.split(','))
     settings = TuningSettings(
-        episode=episode_spec(a), fitness=a.fitness,
+        episode=episode_spec(a), fitness=a.fitness, optimizer=a.optimizer,
+        robust=_robust(a),
         pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
                         seed=a.pso_seed, lower=lo, upper=hi,
                         max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),

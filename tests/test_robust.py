@@ -1,0 +1,141 @@
+"""Robust sessions: the rules, the scenario set, and a twin session over scenarios whose every
+scenario is logged, re-scored from its bag by ``./ehs score``, and resumed exactly. No ROS."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_common.parameters import ParameterError
+from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.graph_options import GraphOptions
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.twin import run_twin
+from ehs_pso_tuner.evaluators import TwinEvaluator
+from ehs_pso_tuner.pso import PsoSettings
+from ehs_pso_tuner.robust import RobustSettings
+from ehs_pso_tuner.session import BackendOptions, TuningSettings, fitness_of, read_log, run_session
+from ehs_pso_tuner.session_check import check_session
+
+VARY = (('bulk_modulus_pa', 0.3), ('valve_flow_gain_m3_per_s_v', 0.2))
+
+
+@pytest.mark.parametrize('rule, expect', [('mean', 5.5), ('worst', 10.0), ('cvar:0.2', 9.5),
+                                          ('cvar:0.25', 9.0), ('cvar:1', 5.5)])
+def test_the_rules(rule: str, expect: float) -> None:
+    # cvar:0.25 of ten scores: the worst ceil(2.5) = 3 of them, (10 + 9 + 8) / 3
+    scores = [3.0, 10.0, 1.0, 7.0, 2.0, 9.0, 4.0, 8.0, 6.0, 5.0]
+    assert RobustSettings(rule=rule).aggregate(scores) == pytest.approx(expect)
+
+
+@pytest.mark.parametrize('bad, why', [
+    ({'rule': 'median'}, 'mean, worst or cvar:ALPHA'), ({'rule': 'cvar'}, 'cvar:ALPHA'),
+    ({'rule': 'cvar:0'}, 'in \\(0, 1\\]'), ({'rule': 'cvar:1.5'}, 'in \\(0, 1\\]'),
+    ({'rule': 'worst:0.2'}, 'mean, worst or cvar'), ({'seeds': (1, 2)}, 'need a rule'),
+    ({'rule': 'mean', 'plant_draws': 3}, 'need ranges'),
+    ({'rule': 'mean', 'plant_draws': 3, 'vary': (('bulk_modulus_pa', 1.5),)}, 'in \\(0, 1\\)'),
+])
+def test_bad_robust_settings_are_refused_with_the_reason(bad: dict, why: str) -> None:
+    with pytest.raises(ParameterError, match=why):
+        RobustSettings(**bad)
+
+
+def test_robust_sessions_run_in_the_twin_only() -> None:
+    with pytest.raises(ParameterError, match='run in the twin'):
+        TuningSettings(robust=RobustSettings(rule='mean'))  # the graph backend
+
+
+def test_the_scenario_set_moves_only_the_simulated_plant() -> None:
+    nominal = GraphRecords.for_graph(GraphOptions(plant='rig'))
+    robust = RobustSettings(rule='mean', plant_draws=4, vary=VARY, seeds=(0, 5),
+                            references=('step:1000', 'square:200:1800:1'))
+    scenarios = robust.scenarios(nominal, 0, 'step:1500')
+    assert len(scenarios) == 4 * 2 * 2 and [s.index for s in scenarios] == list(range(16))
+    assert {(s.seed, s.reference) for s in scenarios} == {
+        (a, b) for a in (0, 5) for b in ('step:1000', 'square:200:1800:1')}
+    draws = {s.plant_values for s in scenarios}
+    assert len(draws) == 4
+    for values in draws:
+        for (name, fraction), (got_name, value) in zip(VARY, values, strict=True):
+            assert got_name == name
+            assert abs(value / getattr(nominal.plant, name) - 1.0) <= fraction
+    moved = scenarios[0].records(nominal)
+    assert moved.plant.bulk_modulus_pa == dict(scenarios[0].plant_values)['bulk_modulus_pa']
+    # The observer and the controller keep the model the gains are tuned on.
+    assert moved.observer_plant == nominal.observer_plant
+    assert moved.controller_plant == nominal.controller_plant
+    assert robust.scenarios(nominal, 0, 'step:1500') == scenarios  # fixed by the settings
+    nominal_only = RobustSettings(rule='worst').scenarios(nominal, 7, 'step:1500')
+    assert [(s.seed, s.reference, s.plant_values) for s in nominal_only] == [
+        (7, 'step:1500', ())]
+
+
+ROBUST = TuningSettings(
+    episode=EpisodeSpec(duration_s=0.3, mode='measured', derivative_cutoff_hz=50.0),
+    pso=PsoSettings(particles=3, iterations=2, seed=4),
+    backend=BackendOptions(kind='twin', twin_bags=True, graph=GraphOptions(plant='rig')),
+    robust=RobustSettings(rule='cvar:0.5', plant_draws=2, vary=VARY, seeds=(1, 2)))
+
+
+def test_a_robust_session_logs_every_scenario_and_score_rechecks_them(tmp_path: Path) -> None:
+    session = tmp_path / 's'
+    settings = dataclasses.replace(ROBUST, pso=dataclasses.replace(ROBUST.pso, iterations=1))
+    r = run_session(session, settings, TwinEvaluator)
+    entries = read_log(session)
+    assert len(entries) == 3 and r.evaluations == 3
+    nominal = GraphRecords.for_graph(ROBUST.backend.graph)
+    scenarios = ROBUST.robust.scenarios(nominal, ROBUST.episode.seed, ROBUST.episode.reference)
+    e = entries[0]
+    assert [s['scenario'] for s in e.scenarios] == [0, 1, 2, 3]
+    # Each scenario's score is its own episode's (run here again, independently of the
+    # evaluator), and the fitness the rule's: the worst half's mean.
+    for logged, sc in zip(e.scenarios, scenarios, strict=True):
+        spec = dataclasses.replace(ROBUST.spec(Gains(*e.gains)), seed=sc.seed)
+        assert logged['fitness'] == fitness_of(run_twin(spec, sc.records(nominal)),
+                                               ROBUST).fitness
+    worst_half = sorted((s['fitness'] for s in e.scenarios), reverse=True)[:2]
+    assert e.fitness == pytest.approx(float(np.mean(worst_half)), rel=1e-15)
+    assert len({s['fitness'] for s in e.scenarios}) == 4  # the scenarios do differ
+    check = check_session(session, log=lambda _m: None)
+    assert check.problems == [] and check.rescored == 3 * 4
+    # A scenario's score changed in the log is found, with its line and scenario.
+    log = session / 'evaluations.jsonl'
+    lines = log.read_text().splitlines()
+    first = json.loads(lines[0])
+    first['scenarios'][2]['fitness'] *= 1.5
+    log.write_text('\n'.join([json.dumps(first), *lines[1:]]) + '\n')
+    problems = check_session(session, log=lambda _m: None).problems
+    assert any(p.startswith('line 1 (evaluation 0), scenario 2') and 'the bag gives' in p
+               for p in problems), problems
+    assert any(p.startswith('line 1 (evaluation 0): logged fitness') for p in problems)
+
+
+def test_a_robust_session_resumes_exactly(tmp_path: Path) -> None:
+    settings = dataclasses.replace(ROBUST, backend=dataclasses.replace(ROBUST.backend,
+                                                                       twin_bags=False))
+    whole = run_session(tmp_path / 'whole', settings, TwinEvaluator)
+
+    class Stopping(TwinEvaluator):
+        left = 4
+
+        def evaluate(self, candidates, session, done) -> None:
+            def counted(c, o) -> None:
+                if Stopping.left == 0:
+                    raise KeyboardInterrupt
+                Stopping.left -= 1
+                done(c, o)
+            super().evaluate(candidates, session, counted)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_session(tmp_path / 'stopped', settings, Stopping)
+    again = run_session(tmp_path / 'stopped', settings, TwinEvaluator, resume=True)
+    assert again.new_evaluations == 2
+    assert (again.best_gains, again.best_fitness) == (whole.best_gains, whole.best_fitness)
+    assert [(e.gains, e.fitness, e.scenarios) for e in read_log(tmp_path / 'stopped')] == \
+        [(e.gains, e.fitness, e.scenarios) for e in read_log(tmp_path / 'whole')]
+    assert math.isfinite(again.best_fitness)

@@ -74,6 +74,9 @@ class BackendOptions:
     # graph: screen each candidate on the twin of this identified model first; one predicted
     # to trip or chatter is not sent to the rig ('' : no screening)
     screen_params: str = ''
+    # twin: the address of a running Dask scheduler (tcp://HOST:PORT) to spread the episodes
+    # over; with workers > 1 and no address, a local cluster of that many processes
+    cluster: str = ''
 
     def __post_init__(self) -> None:
         if self.kind not in BACKENDS:
@@ -85,6 +88,14 @@ class BackendOptions:
             raise ParameterError('workers must be >= 1')
         if self.screen_params and self.kind != 'graph':
             raise ParameterError('screening is for sessions on a rig (the graph backend)')
+        if self.cluster and self.kind != 'twin':
+            raise ParameterError('--cluster spreads twin episodes (--twin); graph sessions use '
+                                 '--workers graph instances on this machine')
+
+    @property
+    def distributed(self) -> bool:
+        """Twin episodes through Dask (a local cluster or a running one)."""
+        return self.kind == 'twin' and (self.workers > 1 or bool(self.cluster))
 
     @property
     def keeps_bags(self) -> bool:
@@ -94,7 +105,9 @@ class BackendOptions:
     def describe(self) -> str:
         """One phrase for progress lines."""
         if self.kind == 'twin':
-            return 'twin'
+            where = (f', Dask cluster {self.cluster}' if self.cluster else
+                     f', {self.workers} local Dask workers' if self.workers > 1 else '')
+            return 'twin' + where
         screen = f', screened on {self.screen_params}' if self.screen_params else ''
         return f'graph, {self.graph.describe()}, {self.workers} worker(s){screen}'
 

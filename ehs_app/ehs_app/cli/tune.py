@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from ehs_app.cli.common import (
@@ -53,7 +54,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help='velocity clamp as a fraction of each range (0 = off)')
     t.add_argument('--stall', type=int, default=0, help='stop after N iterations without gain')
     t.add_argument('--fitness', choices=('itae', 'iae', 'ise', 'itse'), default='itae')
-    t.add_argument('--workers', type=int, default=1, help='graph instances in parallel')
+    t.add_argument('--workers', type=int, default=1,
+                   help='graph instances in parallel; with --twin, local Dask worker processes')
+    t.add_argument('--cluster', default='', metavar='ADDRESS',
+                   help='with --twin: a running Dask scheduler (tcp://HOST:8786) whose workers '
+                   'run the episodes (docs/scaling.md)')
     add_graph_options(t)
     t.add_argument('--twin', action='store_true', help='episodes in-process, no DDS')
     t.add_argument('--twin-bags', action='store_true', help='with --twin: record bags too')
@@ -93,6 +98,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
     from ehs_pso_tuner.session import (
         SETTINGS_FILE,
         BackendOptions,
+        Evaluator,
         SessionError,
         TuningSettings,
         run_session,
@@ -115,13 +121,17 @@ def cmd_tune(a: argparse.Namespace) -> int:
                         seed=a.pso_seed, lower=lo, upper=hi,
                         max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
         backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=graph_options(a),
-                               workers=a.workers, twin_bags=a.twin_bags,
+                               workers=a.workers, twin_bags=a.twin_bags, cluster=a.cluster,
                                screen_params=str(Path(a.screen).resolve()) if a.screen else ''))
+    factory: Callable[[TuningSettings], Evaluator]
     if settings.backend.kind == 'graph':
         from ehs_episodes.graph import init_ros
-        from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
+        from ehs_pso_tuner.evaluators import GraphEvaluator
         init_ros()
-        factory: type[GraphEvaluator | TwinEvaluator] = GraphEvaluator
+        factory = GraphEvaluator
+    elif settings.backend.distributed:
+        from ehs_pso_tuner.distributed import DaskEvaluator
+        factory = DaskEvaluator
     else:
         from ehs_pso_tuner.evaluators import TwinEvaluator
         factory = TwinEvaluator

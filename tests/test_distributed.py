@@ -1,0 +1,70 @@
+"""A twin session over a local Dask cluster of two worker processes: the result of the serial
+session, and still so when a worker is killed in the middle of a task. No ROS graph."""
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from ehs_episodes.episode import EpisodeSpec
+from ehs_pso_tuner.distributed import DaskEvaluator
+from ehs_pso_tuner.evaluators import TwinEvaluator
+from ehs_pso_tuner.pso import PsoSettings
+from ehs_pso_tuner.robust import RobustSettings
+from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+
+SERIAL = TuningSettings(episode=EpisodeSpec(duration_s=1.0, mode='kalman'),
+                        pso=PsoSettings(particles=5, iterations=3, seed=6),
+                        backend=BackendOptions(kind='twin'),
+                        robust=RobustSettings(rule='mean', seeds=(0, 1)))
+CLUSTER = TuningSettings(episode=SERIAL.episode, pso=SERIAL.pso, robust=SERIAL.robust,
+                         backend=BackendOptions(kind='twin', workers=2))
+
+
+def by_candidate(session: Path) -> dict[tuple[int, int], tuple[list[float], float, list]]:
+    return {(e.iteration, e.particle): (e.gains, e.fitness, e.scenarios)
+            for e in read_log(session)}
+
+
+@pytest.fixture(scope='module')
+def serial(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp('serial') / 'session'
+    run_session(path, SERIAL, TwinEvaluator)
+    return path
+
+
+class KillingOne(DaskEvaluator):
+    """Kills (SIGKILL) a worker that is running a task, once, after the first result of the
+    second iteration: its task must be retried elsewhere."""
+
+    killed: list[tuple[int, list[str]]] = []
+
+    def evaluate(self, candidates, session, done) -> None:
+        def watch(c, o) -> None:
+            done(c, o)
+            if c.iteration == 1 and not KillingOne.killed:
+                busy = {w: list(keys) for w, keys in self.client.processing().items() if keys}
+                if busy:
+                    victim = next(iter(busy))
+                    pid = self.worker_pids()[victim]
+                    os.kill(pid, signal.SIGKILL)
+                    KillingOne.killed.append((pid, busy[victim]))
+        super().evaluate(candidates, session, watch)
+
+
+def test_two_local_workers_give_the_serial_result_even_when_one_is_killed(
+        serial: Path, tmp_path: Path) -> None:
+    whole = run_session(tmp_path / 'cluster', CLUSTER, DaskEvaluator)
+    reference = run_session(serial, SERIAL, TwinEvaluator, resume=True)  # already complete
+    assert by_candidate(tmp_path / 'cluster') == by_candidate(serial)
+    assert (whole.best_gains, whole.best_fitness) == (reference.best_gains,
+                                                      reference.best_fitness)
+    killed = run_session(tmp_path / 'killed', CLUSTER, KillingOne)
+    assert KillingOne.killed, 'no worker was busy when the test meant to kill one'
+    pid, keys = KillingOne.killed[0]
+    assert keys  # it was in the middle of a task
+    assert by_candidate(tmp_path / 'killed') == by_candidate(serial)
+    assert (killed.best_gains, killed.best_fitness) == (reference.best_gains,
+                                                        reference.best_fitness)

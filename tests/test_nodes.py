@@ -55,8 +55,33 @@ def test_runtime_parameter_changes_are_validated(context) -> None:
         assert not bad.successful and 'reference kind' in bad.reason
         ro = node.set_parameters([Parameter('piston_mass_kg', value=6.0)])[0]
         assert not ro.successful  # physical parameters are read-only at runtime
+        # Integers, as `ros2 param set /controller k1 3000` sends them, are taken as doubles;
+        # a bad integer is refused for its value (range, sign), not for its type.
+        assert node.set_parameters([Parameter('k1', value=2500)])[0].successful
+        assert node.step.law.gains.k1 == 2500.0 and type(node.step.law.gains.k1) is float
+        assert node.get_parameter('k1').type_ == Parameter.Type.DOUBLE
+        neg = node.set_parameters([Parameter('k1', value=-5)])[0]
+        assert not neg.successful and 'DOUBLE' not in neg.reason, neg.reason
+        assert 'k1' in neg.reason and ('range' in neg.reason or '> 0' in neg.reason)
+        assert not node.set_parameters([Parameter('k1', value='3000')])[0].successful
     finally:
         node.destroy_node()
+
+
+def test_integer_overrides_of_double_parameters_are_taken_at_start(context) -> None:
+    """`-p k1:=3000` and `piston_mass_kg: 5` in a YAML file reach the node as integers."""
+    node = ControllerNode(context=context, namespace='/ints', parameter_overrides=[
+        Parameter('k1', value=3000), Parameter('piston_mass_kg', value=5)])
+    try:
+        assert node.step.law.gains.k1 == 3000.0
+        assert node.get_parameter('piston_mass_kg').value == 5.0
+        assert node.get_parameter('piston_mass_kg').type_ == Parameter.Type.DOUBLE
+    finally:
+        node.destroy_node()
+    with pytest.raises(ParameterError, match='k1') as info:
+        ControllerNode(context=context, namespace='/ints2',
+                       parameter_overrides=[Parameter('k1', value=-5)])
+    assert 'DOUBLE' not in str(info.value)
 
 
 def _observer_and_controller(context, ns: str, observer_overrides: list | None = None):

@@ -11,6 +11,7 @@ import dataclasses
 import gc
 import math
 import os
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -55,6 +56,27 @@ def _descriptor(name: str, f: dataclasses.Field, value: Any) -> ParameterDescrip
     return d
 
 
+# The double parameters of each node's records. One pre-set callback per node converts them:
+# rclpy concatenates what every pre-set callback returns, so one per record would pass each
+# parameter on once per record.
+_DOUBLES: weakref.WeakKeyDictionary[Node, set[str]] = weakref.WeakKeyDictionary()
+
+
+def _convert_integers(node: Node, names: set[str]) -> None:
+    """Make integer values of ``names`` arrive at ``node``'s checks as doubles."""
+    from rclpy.parameter import Parameter
+    doubles = _DOUBLES.get(node)
+    if doubles is None:
+        doubles = _DOUBLES[node] = set()
+
+        def as_declared(params: list[Parameter]) -> list[Parameter]:
+            return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                    if p.name in doubles and p.type_ == Parameter.Type.INTEGER else p
+                    for p in params]
+        node.add_pre_set_parameters_callback(as_declared)
+    doubles.update(names)
+
+
 class RecordParameters:
     """ROS parameters mirroring one frozen dataclass record, validated as a whole."""
 
@@ -65,13 +87,27 @@ class RecordParameters:
         self._check = check
         self._prefix = prefix
         self._names = {prefix + f.name: f.name for f in dataclasses.fields(record)}
+        # Double parameters take integers too (`k1:=3000`, `piston_mass_kg: 5` in a YAML file,
+        # `param set ... 3000` all send INTEGER): converted before rclpy's type check, so that
+        # a refusal gives the range or the sign, never "expected DOUBLE got INTEGER".
+        self._doubles = {prefix + f.name for f in dataclasses.fields(record)
+                         if type(getattr(record, f.name)) is float}
         self.on_change = on_change
         values = {}
+        # rclpy keeps the --ros-args / YAML overrides privately and applies them inside
+        # declare_parameter; an integer one for a double is converted here and declared
+        # in its place (no public accessor exists).
+        overrides: dict[str, Any] = getattr(node, '_parameter_overrides', {})
         for f in dataclasses.fields(record):
             name = prefix + f.name
             default = getattr(record, f.name)
+            given = overrides.get(name)
+            convert = name in self._doubles and given is not None and \
+                type(given.value) is int
             try:
-                p = node.declare_parameter(name, default, _descriptor(name, f, default))
+                p = node.declare_parameter(name, float(given.value) if convert else default,
+                                           _descriptor(name, f, default),
+                                           ignore_override=convert)
             except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
                 raise ParameterError(f'{node.get_name()}: refused start-up parameter {name}: '
                                      f'{exc}') from None
@@ -83,6 +119,7 @@ class RecordParameters:
                                  + '; '.join(reasons))
         self.value = candidate
         self._pending: Any = None
+        _convert_integers(node, self._doubles)
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
 

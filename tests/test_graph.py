@@ -80,6 +80,9 @@ def test_bag_reads_back_with_mcap(separate, tmp_path: Path) -> None:
     files = list(bag.glob('*.mcap'))
     assert len(files) == 1
     forces, encodings = {}, set()
+    # Log times on the wall clock (viewers show the real date), headers in simulated time.
+    offset = int(meta['custom_data']['ehs.log_time_offset_ns'])
+    assert abs(meta['starting_time']['nanoseconds_since_epoch'] - time.time_ns()) < 3600e9
     with files[0].open('rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for schema, _channel, message, decoded in reader.iter_decoded_messages(
@@ -87,7 +90,7 @@ def test_bag_reads_back_with_mcap(separate, tmp_path: Path) -> None:
             encodings.add(schema.encoding)
             forces.setdefault(decoded.sample, decoded.force_n)
             assert message.log_time == decoded.header.stamp.sec * 10**9 + \
-                decoded.header.stamp.nanosec  # stamped in simulated time
+                decoded.header.stamp.nanosec + offset
     assert encodings == {'ros2msg'}
     got = np.array([forces[k] for k in range(res.samples)])
     np.testing.assert_array_equal(got, res.data.force_n)

@@ -54,6 +54,10 @@ def test_twin_session_log_and_bag(twin_reference: Path) -> None:
     assert [(m.iteration, m.particle, m.fitness) for m in msgs] == \
         [(e.iteration, e.particle, e.fitness) for e in entries]
     assert msgs[0].pbest_mode == 'personal' and msgs[0].fitness_kind == 'itae'
+    # A finished session's log has its final name, inside and out.
+    assert [p.name for p in (twin_reference / 'log').glob('*.mcap')] == ['log.mcap']
+    assert 'log.mcap' in (twin_reference / 'log' / 'metadata.yaml').read_text()
+    assert not (twin_reference / '.log-writing').exists()
 
 
 def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: Path,

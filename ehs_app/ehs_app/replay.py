@@ -76,6 +76,9 @@ def _load(path: Path, topics: list[str] | None, start_s: float,
     return rows, types
 
 
+REPLAY_DEPTH = 100_000  # messages a publisher holds for a reader that lags (no loss up to it)
+
+
 class _Publishers:
     """One publisher per topic on ``node``, created on first use with the bag's type."""
 
@@ -85,8 +88,10 @@ class _Publishers:
 
     def add(self, topic: str, msgtype: str) -> None:
         if topic not in self.by_topic:
+            # A reliable writer with KEEP_LAST overwrites what a slow reader has not yet
+            # acknowledged once its history is full: deep enough for a session's episodes.
             self.by_topic[topic] = self.node.create_publisher(message_class(msgtype),
-                                                              topic.lstrip('/'), 1000)
+                                                              topic.lstrip('/'), REPLAY_DEPTH)
 
     def wait_matched(self, topics: list[str], timeout_s: float) -> bool:
         """Wait (spinning nothing) until each of ``topics`` has a matched subscriber."""

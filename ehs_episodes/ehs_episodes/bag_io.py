@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -92,6 +93,7 @@ TOPIC_QOS = {name: _LOOP_QOS for name in topics.TOPIC_TYPES} | {
 # 98 ms in bench/recorder_kill.py, the recorder's backlog on top of the chunk); the file is
 # unbuffered, so each finished chunk is in the OS at once.
 CHUNK_BYTES = 4 * 1024
+_DAY_NS = 86_400 * 10**9
 
 
 @dataclass(frozen=True)
@@ -170,16 +172,32 @@ class EpisodeBagWriter:
             self._meta.append((name, msgtype, qos, ts.hash_rihs01(msgtype)))
         self.counts = dict.fromkeys(topics.TOPIC_TYPES, 0)
         self._t_min, self._t_max = 2**63 - 1, 0
+        self.log_time_offset_ns: int | None = None  # set by the first simulated-time stamp
+        self._opened_ns = time.time_ns()
 
     def write(self, topic: str, data: bytes | memoryview, stamp_ns: int | None = None) -> None:
-        """Write one serialized message of a graph topic, stamped from its header by default."""
+        """Write one serialized message of a graph topic, stamped from its header by default.
+
+        Log times are on the wall clock: a lockstep episode's stamps are simulated time from
+        0, which viewers would show as 1970, so a stamp more than a day from the wall clock is
+        moved by one offset (the wall clock at the first such message minus its stamp),
+        recorded as ``ehs.log_time_offset_ns``; stamps already on the wall clock (a realtime
+        rig's) stay. Header stamps keep the graph's time.
+        """
         t = cdr_stamp_ns(data) if stamp_ns is None else stamp_ns
+        if abs(self._opened_ns - t) > _DAY_NS:
+            if self.log_time_offset_ns is None:
+                self.log_time_offset_ns = time.time_ns() - t
+            t += self.log_time_offset_ns
         self._mcap.add_message(self.connections[topic], t, bytes(data), t)
         self.counts[topic] += 1
         self._t_min, self._t_max = min(self._t_min, t), max(self._t_max, t)
 
     def close(self) -> None:
         """Finish the MCAP file (summary, index) and write metadata.yaml."""
+        self.custom_data['ehs.log_time_offset_ns'] = str(self.log_time_offset_ns or 0)
+        self._mcap.add_metadata('ehs.time', {
+            'log_time_offset_ns': self.custom_data['ehs.log_time_offset_ns']})
         self._mcap.finish()
         self._file.close()
         total = sum(self.counts.values())

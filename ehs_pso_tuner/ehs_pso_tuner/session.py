@@ -481,8 +481,12 @@ def write_session_bag(session: Path, settings: TuningSettings) -> Path:
 
     entries = read_log(session)
     out = session / 'log'
-    tmp = session / 'log.tmp'
-    shutil.rmtree(tmp, ignore_errors=True)
+    # Written aside, then moved in whole; rosbags names the .mcap after its directory, so
+    # the directory aside is called log too (its file stays log.mcap once moved).
+    aside = session / '.log-writing'
+    shutil.rmtree(aside, ignore_errors=True)
+    aside.mkdir()
+    tmp = aside / 'log'
     ts = typestore()
     t = ts.types
     writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -509,4 +513,5 @@ def write_session_bag(session: Path, settings: TuningSettings) -> Path:
         writer.close()
     shutil.rmtree(out, ignore_errors=True)
     tmp.rename(out)
+    aside.rmdir()
     return out

@@ -13,6 +13,7 @@ import signal
 import sys
 
 from ehs_app.cli import (
+    bag,
     commission,
     episode,
     excite,
@@ -34,7 +35,7 @@ from ehs_identification.errors import IdentificationError
 __all__ = ['Interrupted', 'build_parser', 'main']
 
 COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report,
-            excite, identify, commission)
+            excite, identify, commission, bag)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,6 +23,7 @@ from ehs_app.cli import (
     replay,
     report,
     reproduce,
+    ros,
     run,
     score,
     study,
@@ -35,7 +36,7 @@ from ehs_identification.errors import IdentificationError
 __all__ = ['Interrupted', 'build_parser', 'main']
 
 COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report,
-            excite, identify, commission, bag)
+            excite, identify, commission, bag, ros)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,66 @@
+"""The ros2 CLI's verbs against a real node spun in this process: node and topic lists,
+echo, hz, and parameters read, set (an integer taken as a double; a refusal with the node's
+reason), dumped as a file; and the commands' ros2 shapes."""
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from ehs_app import ros_tools
+from ehs_app.cli import main
+from ehs_common.ros_shell import SpinThread
+from ehs_controller.controller_node import ControllerNode
+
+
+@pytest.fixture
+def controller(ros):
+    node = ControllerNode(namespace='/tools')
+    spinner = SpinThread(node)
+    yield node
+    spinner.stop()
+    node.destroy_node()
+
+
+def test_lists_echo_and_rate(controller: ControllerNode) -> None:
+    assert '/tools/controller' in ros_tools.node_list()
+    topics = dict(ros_tools.topic_list())
+    assert topics['/tools/ehs/valve_command'] == 'ehs_interfaces/msg/ValveCommand'
+    got: list = []
+    # The node's diagnostics: once a second.
+    assert ros_tools.topic_echo('/tools/diagnostics', 1, got.append, timeout_s=10.0) == 1
+    text = ros_tools.message_to_yaml(got[0])
+    assert yaml.safe_load(text)['status'][0]['name'].endswith('controller')
+    hz, n = ros_tools.topic_hz('/tools/diagnostics', window=2, timeout_s=10.0)
+    assert n >= 3 and 0.5 < hz < 2.0
+    with pytest.raises(ros_tools.ToolError, match='is not published'):
+        ros_tools.topic_echo('/tools/nothing', 1, got.append, timeout_s=0.5)
+
+
+def test_parameters_get_set_dump(controller: ControllerNode,
+                                 capsys: pytest.CaptureFixture[str]) -> None:
+    assert 'k1' in ros_tools.param_list('/tools/controller')
+    assert ros_tools.param_get('/tools/controller', ['k1']) == {'k1': 2000.0}
+    # `ros2 param set /tools/controller k1 3000` sends an integer: taken as 3000.0.
+    assert main(['param', 'set', '/tools/controller', 'k1', '3000']) == 0
+    assert 'Set parameter successful' in capsys.readouterr().out
+    assert controller.step.law.gains.k1 == 3000.0
+    assert main(['param', 'set', '/tools/controller', 'k1', '-5']) == 1
+    err = capsys.readouterr().err
+    assert 'refused k1' in err and 'out of range' in err and 'DOUBLE' not in err
+    assert controller.step.law.gains.k1 == 3000.0
+    dumped = yaml.safe_load(ros_tools.param_dump('/tools/controller'))
+    assert dumped['/tools/controller']['ros__parameters']['k1'] == 3000.0
+    assert main(['param', 'get', '/tools/controller', 'k2']) == 0
+    assert capsys.readouterr().out.strip() == 'float value is: 500.0'
+    with pytest.raises(ros_tools.ToolError, match='has no parameter k9'):
+        ros_tools.param_get('/tools/controller', ['k9'])
+    with pytest.raises(ros_tools.ToolError, match='is not running'):
+        ros_tools.param_list('/tools/nobody', timeout_s=0.5)
+
+
+@pytest.mark.parametrize('text, value', [('3000', 3000), ('3000.0', 3000.0), ('true', True),
+                                         ('step:1000', 'step:1000'), ('[1, 2]', [1, 2]),
+                                         ('a: b', 'a: b')])
+def test_values_parse_as_ros2_param_set_reads_them(text: str, value: object) -> None:
+    got = ros_tools.parse_value(text)
+    assert got == value and type(got) is type(value)

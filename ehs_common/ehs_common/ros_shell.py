@@ -101,11 +101,10 @@ class RecordParameters:
         for f in dataclasses.fields(record):
             name = prefix + f.name
             default = getattr(record, f.name)
-            given = overrides.get(name)
-            convert = name in self._doubles and given is not None and \
-                type(given.value) is int
+            given = getattr(overrides.get(name), 'value', None)
+            convert = name in self._doubles and type(given) is int
             try:
-                p = node.declare_parameter(name, float(given.value) if convert else default,
+                p = node.declare_parameter(name, float(given) if convert else default,
                                            _descriptor(name, f, default),
                                            ignore_override=convert)
             except (InvalidParameterValueException, InvalidParameterTypeException) as exc:

@@ -101,7 +101,7 @@ class RecordParameters:
         for f in dataclasses.fields(record):
             name = prefix + f.name
             default = getattr(record, f.name)
-            given = getattr(overrides.get(name), 'value', None)
+            given: Any = getattr(overrides.get(name), 'value', None)
             convert = name in self._doubles and type(given) is int
             try:
                 p = node.declare_parameter(name, float(given) if convert else default,

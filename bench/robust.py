@@ -1,11 +1,12 @@
 """What a robust objective buys: nominal against robust tuning, both judged on unseen plants.
 
-On the rig plant (twin, mode measured), one PSO session tunes on the nominal plant and one
+On the rig plant (twin, ``--mode``, measured by default), one PSO session tunes on the nominal plant and one
 over scenarios (``--draws`` plant draws within +/- ``--spread`` on bulk modulus, flow gain,
 valve leakage and Coulomb friction, CVaR 0.25 by default), at the same number of iterations.
 Both best gains then run on ``--test`` fresh draws (another draw seed) and on the nominal
 plant: median and worst ITAE of each, and the wall time of each session.
 Run: ./ehs bench robust [--iterations 30] [--draws 8] [--test 32] [--rule cvar:0.25]
+[--mode measured|kalman]
 """
 from __future__ import annotations
 
@@ -38,10 +39,11 @@ def main() -> None:
     ap.add_argument('--test', type=int, default=32)
     ap.add_argument('--spread', type=float, default=0.3)
     ap.add_argument('--rule', default='cvar:0.25')
+    ap.add_argument('--mode', default='measured', choices=('measured', 'kalman'))
     a = ap.parse_args()
     graph = GraphOptions(plant='rig')
     vary = tuple((n, a.spread) for n in VARIED)
-    base = TuningSettings(episode=EpisodeSpec(mode='measured', derivative_cutoff_hz=50.0),
+    base = TuningSettings(episode=EpisodeSpec(mode=a.mode, derivative_cutoff_hz=50.0),
                           pso=PsoSettings(particles=5, iterations=a.iterations, seed=0),
                           backend=BackendOptions(kind='twin', graph=graph))
     robust = dataclasses.replace(base, robust=RobustSettings(

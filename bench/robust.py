@@ -1,10 +1,10 @@
 """What a robust objective buys: nominal against robust tuning, both judged on unseen plants.
 
-On the rig plant (twin, ``--mode``, measured by default), one PSO session tunes on the nominal plant and one
-over scenarios (``--draws`` plant draws within +/- ``--spread`` on bulk modulus, flow gain,
-valve leakage and Coulomb friction, CVaR 0.25 by default), at the same number of iterations.
-Both best gains then run on ``--test`` fresh draws (another draw seed) and on the nominal
-plant: median and worst ITAE of each, and the wall time of each session.
+On the rig plant (twin, ``--mode``, measured by default), one PSO session tunes on the
+nominal plant and one over scenarios (``--draws`` plant draws within +/- ``--spread`` on
+bulk modulus, flow gain, valve leakage and Coulomb friction, CVaR 0.25 by default), at the
+same number of iterations. Both best gains then run on ``--test`` fresh draws (another draw
+seed) and on the nominal plant: median and worst ITAE of each, and the wall time of each.
 Run: ./ehs bench robust [--iterations 30] [--draws 8] [--test 32] [--rule cvar:0.25]
 [--mode measured|kalman]
 """

@@ -99,13 +99,17 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
                     last = 'its reset service never answered (asked again and again)'
             ex.spin_once(timeout_sec=0.05)
         # Play in a thread and take the answers meanwhile, so no history queue overflows.
-        playing = threading.Thread(target=player.play, daemon=True)
+        playing = threading.Thread(target=player.play, daemon=True,
+                                   args=(max(deadline - time.monotonic(), 0.1),))
         playing.start()
         while (playing.is_alive() or len(got) < n) and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.01)
         playing.join(1.0)
         if len(got) < n:
-            raise BagError(f'the observer answered {len(got)} of {n} samples')
+            log.seek(0)
+            tail = log.read().decode(errors='replace').strip()[-300:]
+            raise BagError(f'the observer answered {len(got)} of {n} samples'
+                           + (f'; its output ends: {tail}' if tail else ''))
     finally:
         player.destroy_node()
         node.destroy_node()

@@ -19,7 +19,7 @@ from rclpy.publisher import Publisher
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 
-from ehs_episodes.bag_io import BagError, stream_records, typestore
+from ehs_episodes.bag_io import BagError, cdr_stamp_ns, stream_records, typestore
 from ehs_pso_tuner.session import EVALUATION_TOPIC
 
 
@@ -55,7 +55,7 @@ def _load(path: Path, topics: list[str] | None, start_s: float,
                 raise BagError(f'{path} has none of the topics {topics}')
             t0 = reader.start_time
             rows = [(ts, c.topic, bytes(raw)) for c, ts, raw in reader.messages(conns)
-                    if ts >= t0 + start_s * 1e9]
+                    if ts >= t0 + round(start_s * 1e9)]
             types = {c.topic: c.msgtype for c in conns}
     except BagError:
         raise
@@ -70,13 +70,26 @@ def _load(path: Path, topics: list[str] | None, start_s: float,
             raise BagError(f'cannot read {path}: {exc}') from exc
         t0 = min(r[2] for r in records)
         rows = [(t, topic, bytes(data)) for topic, _ty, t, data in records
-                if t >= t0 + start_s * 1e9]
+                if t >= t0 + round(start_s * 1e9)]
         types = {topic: ty for topic, ty, _t, _d in records}
+    rows = _graph_times(rows)
     rows.sort(key=lambda r: r[0])
     return rows, types
 
 
-REPLAY_DEPTH = 100_000  # messages a publisher holds for a reader that lags (no loss up to it)
+def _graph_times(rows: list) -> list:
+    """Rows at the times the graph stamped them: the writer moved simulated-time stamps onto
+    the wall clock by one offset (``EpisodeBagWriter.write``); played on the wall clock those
+    would put /clock decades ahead of the headers. A row is moved back when its log time is
+    its header stamp plus that offset (the first row more than a day from its stamp gives
+    it); rows the writer left (wall-clock stamps, or foreign bags) stay as they are."""
+    day = 86_400 * 10**9
+    offset = next((t - s for t, _topic, raw in rows
+                   if len(raw) >= 12 and abs(t - (s := cdr_stamp_ns(raw))) > day), 0)
+    if not offset:
+        return rows
+    return [(t - offset if len(raw) >= 12 and t - cdr_stamp_ns(raw) == offset else t,
+             topic, raw) for t, topic, raw in rows]
 
 
 class _Publishers:
@@ -88,10 +101,8 @@ class _Publishers:
 
     def add(self, topic: str, msgtype: str) -> None:
         if topic not in self.by_topic:
-            # A reliable writer with KEEP_LAST overwrites what a slow reader has not yet
-            # acknowledged once its history is full: deep enough for a session's episodes.
             self.by_topic[topic] = self.node.create_publisher(message_class(msgtype),
-                                                              topic.lstrip('/'), REPLAY_DEPTH)
+                                                              topic.lstrip('/'), 1000)
 
     def wait_matched(self, topics: list[str], timeout_s: float) -> bool:
         """Wait (spinning nothing) until each of ``topics`` has a matched subscriber."""
@@ -148,8 +159,15 @@ class BagPlayer(Node):
         self._has_clock = any(t.lstrip('/') == 'clock' for t in types)
         self._clock_pub = None if self._has_clock else self.create_publisher(Clock, 'clock', 10)
 
-    def play(self) -> ReplayStats:
-        """Publish every message at its time; returns the lateness of each publication."""
+    def play(self, wait_s: float = 0.0) -> ReplayStats:
+        """Publish every message at its time; returns the lateness of each publication.
+
+        With ``wait_s`` > 0, first wait up to that long until every topic's publisher has
+        matched a subscriber: a subscriber seen from its own side only may not yet know this
+        publisher, and a volatile reader drops what comes before it does.
+        """
+        if wait_s:
+            self._pubs.wait_matched(list(self.pubs), wait_s)
         return _play_rows(self.rows, self._pubs, self.rate, self._clock_pub)
 
 

@@ -13,11 +13,11 @@ A session is a directory (under ``bags/`` by default):
                          from evaluations.jsonl whenever a run of the session ends
     summary.json, tuning.png
 
-Resume replays the log through a fresh swarm with the same seed: every logged evaluation must
-be exactly the position the swarm asks for again (checked), its fitness is told back, and
-evaluation goes on where the log ends. Episodes run with the same noise seed (common random
-numbers), so the fitness is a function of the gains alone and a resumed, a parallel and a
-serial session give the same result.
+Resume replays the log through a fresh optimiser (the PSO, CMA-ES or DE: ``optimizer``) with
+the same seed: every logged evaluation must be exactly the candidate it asks for again
+(checked), its fitness is told back, and evaluation goes on where the log ends. Episodes
+run with the same noise seed (common random numbers), so the fitness is a function of the
+gains alone and a resumed, a parallel and a serial session give the same result.
 
 Fitness: ITAE (eq 21) by default on the measured force, or IAE, ISE, ITSE. An episode that
 fails (plant fault, piston out of its stroke, a silent node, a timeout), whose force exceeds
@@ -410,11 +410,11 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
     t0 = time.monotonic()
     settings = _check_settings(session, settings, resume)
     entries = read_log(session)
-    pso = make_optimizer(settings.optimizer, settings.pso)
+    opt = make_optimizer(settings.optimizer, settings.pso)
     try:
-        partial = _replay(pso, entries)
+        partial = _replay(opt, entries)
     except BaseException:
-        pso.close()
+        opt.close()
         raise
     logged = {(e.iteration, e.particle) for e in entries}
     # Bags of episodes that never made it into the log (killed mid-episode) are stale.
@@ -425,13 +425,13 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
             if f'episodes/{d.name}' not in keep:
                 shutil.rmtree(d, ignore_errors=True)
     log = SessionLog(session, entries)
-    evaluator = evaluator_factory(settings) if not pso.done else None
+    evaluator = evaluator_factory(settings) if not opt.done else None
     new = 0
     try:
         n = settings.pso.particles
-        while not pso.done:
-            it = pso.iteration
-            x = pso.ask()
+        while not opt.done:
+            it = opt.iteration
+            x = opt.ask()
             results: dict[int, float] = {p: e.fitness for (i, p), e in partial.items() if i == it}
             todo = [Candidate(len(log.entries) + k, it, p, _gains(x[p]))
                     for k, p in enumerate(p for p in range(n) if (it, p) not in logged)]
@@ -445,20 +445,20 @@ def run_session(session: Path, settings: TuningSettings, evaluator_factory: Call
             if todo:
                 assert evaluator is not None  # made unless the swarm was done
                 evaluator.evaluate(todo, session, done)
-            pso.tell([results[p] for p in range(n)])
+            opt.tell([results[p] for p in range(n)])
             partial = {}
             if progress is not None:
-                progress(pso.iteration, settings.pso.iterations, pso.best[1], new,
+                progress(opt.iteration, settings.pso.iterations, opt.best[1], new,
                          time.monotonic() - t0)
     finally:
-        pso.close()
+        opt.close()
         log.close()
         if evaluator is not None:
             evaluator.close()
         write_session_bag(session, settings)
-    best_x, best_f = pso.best
+    best_x, best_f = opt.best
     result = SessionResult(_gains(best_x), best_f, len(log.entries), new,
-                           pso.iteration, time.monotonic() - t0,
+                           opt.iteration, time.monotonic() - t0,
                            sum(1 for e in log.entries if e.status != 'ok'))
     (session / 'summary.json').write_text(json.dumps({
         **asdict(result), 'optimizer': settings.optimizer, 'pbest': settings.pso.pbest,

@@ -113,22 +113,30 @@ def _check_scenarios(session: Path, settings: TuningSettings, scenarios: list[Sc
             if settings.backend.keeps_bags:
                 problem(f'{here}: no bag, but this session keeps one for every episode')
             continue
-        try:
-            data = read_episode(session / s.bag)
-            options = episode_options(session / s.bag)
-        except BagError as exc:
-            problem(f'{here}: {exc}')
-            continue
-        if data.cut_short:
-            log(f'  {here}: ' + '; '.join(data.notes))
         scenario_settings = dataclasses.replace(settings, episode=dataclasses.replace(
             settings.episode, seed=sc.seed, reference=sc.reference))
-        for text in _options_problems(e, options, scenario_settings):
-            problem(f'{here}: {text}')
-        got = fitness_of(data, settings).fitness
-        out.rescored += 1
-        if not math.isclose(got, s.fitness, rel_tol=1e-12, abs_tol=1e-12):
-            problem(f'{here}: logged fitness {s.fitness!r}, the bag gives {got!r}')
+        _rescore(session, s.bag, e, s.fitness, scenario_settings, here, out, problem, log)
+
+
+def _rescore(session: Path, bag: str, e: LogEntry, logged: float, settings: TuningSettings,
+             where: str, out: SessionCheck, problem: Callable[[str], None],
+             log: Callable[[str], None]) -> None:
+    """One bag: readable, recorded with the options ``settings`` runs, and re-scored to the
+    ``logged`` fitness."""
+    try:
+        data = read_episode(session / bag)
+        options = episode_options(session / bag)
+    except BagError as exc:
+        problem(f'{where}: {exc}')
+        return
+    if data.cut_short:
+        log(f'  {where}: ' + '; '.join(data.notes))
+    for text in _options_problems(e, options, settings):
+        problem(f'{where}: {text}')
+    got = fitness_of(data, settings).fitness
+    out.rescored += 1
+    if not math.isclose(got, logged, rel_tol=1e-12, abs_tol=1e-12):
+        problem(f'{where}: logged fitness {logged!r}, the bag gives {got!r}')
 
 
 def check_session(session: Path, log: Callable[[str], None] = print) -> SessionCheck:
@@ -165,20 +173,7 @@ def check_session(session: Path, log: Callable[[str], None] = print) -> SessionC
                 problem(f'{where}: no bag, but this session keeps one for every episode '
                         f'that ran (logged as {e.kind or "?"}, fitness {e.fitness!r})')
             continue
-        try:
-            data = read_episode(session / e.bag)
-            options = episode_options(session / e.bag)
-        except BagError as exc:
-            problem(f'{where}: {exc}')
-            continue
-        if data.cut_short:
-            log(f'  {where}: ' + '; '.join(data.notes))
-        for text in _options_problems(e, options, settings):
-            problem(f'{where}: {text}')
-        f = fitness_of(data, settings).fitness
-        out.rescored += 1
-        if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):
-            problem(f'{where}: logged fitness {e.fitness!r}, the bag gives {f!r}')
+        _rescore(session, e.bag, e, e.fitness, settings, where, out, problem, log)
     for text in _log_bag_problems(session, entries):
         problem(text)
     out.wall_s = time.perf_counter() - t0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from typing import Any
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,94 +50,74 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pd.set_defaults(func=cmd_param_dump)
 
 
-def _tools():  # noqa: ANN202 (the module, imported when a verb runs: rclpy is slow to load)
-    from ehs_app import ros_tools
-    from ehs_episodes.graph import init_ros
-    init_ros()
-    return ros_tools
+def _verb(body: Callable[[Any, argparse.Namespace], None]) -> Callable[[argparse.Namespace],
+                                                                       int]:
+    """A command: rclpy up, the body run with the tools module, a ToolError one line, exit 1."""
+    def run(a: argparse.Namespace) -> int:
+        from ehs_app import ros_tools
+        from ehs_episodes.graph import init_ros
+        init_ros()
+        try:
+            body(ros_tools, a)
+        except ros_tools.ToolError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 1
+        return 0
+    run.__doc__ = body.__doc__
+    return run
 
 
-def _failed(exc: Exception) -> int:
-    print(f'error: {exc}', file=sys.stderr)
-    return 1
-
-
-def cmd_node_list(a: argparse.Namespace) -> int:
+@_verb
+def cmd_node_list(t: Any, a: argparse.Namespace) -> None:
     """Print each node's name."""
-    for name in _tools().node_list():
+    for name in t.node_list():
         print(name)
-    return 0
 
 
-def cmd_topic_list(a: argparse.Namespace) -> int:
+@_verb
+def cmd_topic_list(t: Any, a: argparse.Namespace) -> None:
     """Print each topic (and its type with -t)."""
-    for name, types in _tools().topic_list():
+    for name, types in t.topic_list():
         print(f'{name} [{types}]' if a.show_types else name)
-    return 0
 
 
-def cmd_topic_echo(a: argparse.Namespace) -> int:
-    """Print messages as YAML-ish text, separated by ``---`` like ros2 topic echo."""
-    t = _tools()
+@_verb
+def cmd_topic_echo(t: Any, a: argparse.Namespace) -> None:
+    """Print messages as YAML, separated by ``---`` like ros2 topic echo."""
     count = 1 if a.once else a.count or 10**12
-    try:
-        t.topic_echo(a.topic, count, lambda m: print(t.message_to_yaml(m) + '---', flush=True),
-                     a.timeout if count < 10**12 else 10**9)
-    except t.ToolError as exc:
-        return _failed(exc)
-    return 0
+    t.topic_echo(a.topic, count, lambda m: print(t.message_to_yaml(m) + '---', flush=True),
+                 a.timeout if count < 10**12 else 10**9)
 
 
-def cmd_topic_hz(a: argparse.Namespace) -> int:
+@_verb
+def cmd_topic_hz(t: Any, a: argparse.Namespace) -> None:
     """Print the measured rate."""
-    t = _tools()
-    try:
-        hz, n = t.topic_hz(a.topic, a.window, a.timeout)
-    except t.ToolError as exc:
-        return _failed(exc)
+    hz, n = t.topic_hz(a.topic, a.window, a.timeout)
     print(f'average rate: {hz:.3f} Hz over {n} messages')
-    return 0
 
 
-def cmd_param_list(a: argparse.Namespace) -> int:
+@_verb
+def cmd_param_list(t: Any, a: argparse.Namespace) -> None:
     """Print the parameter names."""
-    t = _tools()
-    try:
-        names = t.param_list(a.node)
-    except t.ToolError as exc:
-        return _failed(exc)
-    for n in names:
+    for n in t.param_list(a.node):
         print(f'  {n}')
-    return 0
 
 
-def cmd_param_get(a: argparse.Namespace) -> int:
+@_verb
+def cmd_param_get(t: Any, a: argparse.Namespace) -> None:
     """Print one value."""
-    t = _tools()
-    try:
-        value = t.param_get(a.node, [a.name])[a.name]
-    except t.ToolError as exc:
-        return _failed(exc)
+    value = t.param_get(a.node, [a.name])[a.name]
     print(f'{type(value).__name__} value is: {value}')
-    return 0
 
 
-def cmd_param_set(a: argparse.Namespace) -> int:
+@_verb
+def cmd_param_set(t: Any, a: argparse.Namespace) -> None:
     """Set one value; a refusal prints the node's reason and exits 1."""
-    t = _tools()
-    try:
-        t.param_set(a.node, {a.name: t.parse_value(a.value)})
-    except t.ToolError as exc:
-        return _failed(exc)
+    t.param_set(a.node, {a.name: t.parse_value(a.value)})
     print('Set parameter successful')
-    return 0
 
 
-def cmd_param_dump(a: argparse.Namespace) -> int:
+@_verb
+def cmd_param_dump(t: Any, a: argparse.Namespace) -> None:
     """Print the node's parameters as a parameter file."""
-    t = _tools()
-    try:
-        print(t.param_dump(a.node), end='')
-    except t.ToolError as exc:
-        return _failed(exc)
-    return 0
+    print(t.param_dump(a.node), end='')

@@ -15,6 +15,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import run_graph_episode
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.twin import run_twin
 from ehs_identification import recordings, stand_in
 from ehs_identification.fit import predict
 from ehs_plant_sim.plant_file import PlantRecords, plant_records
@@ -49,7 +50,9 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
     pso = PsoSettings(particles=4, iterations=4, seed=1)
     episode = EpisodeSpec(reference='step:1500', mode='measured', duration_s=1.5,
                           period_s=1e-3, derivative_cutoff_hz=50.0)
-    settings = CommissionSettings(graph=graph, excitation_s=10.0, episode=episode, pso=pso)
+    ns = '/commission'  # its own, beside whatever else the suite left in this ROS domain
+    settings = CommissionSettings(graph=graph, excitation_s=10.0, episode=episode, pso=pso,
+                                  namespace=ns)
     out = tmp_path / 'run'
     lines: list[str] = []
     state = commission(out, settings, say=lines.append)
@@ -73,7 +76,7 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
     confirm = done['confirm']
     square = dataclasses.replace(episode, reference='square:200:1800:2')
     rig_graph = dataclasses.replace(graph, params_file=str(out / 'rig_params.yaml'))
-    run_graph_episode(square, tmp_path / 'square', options=rig_graph)
+    run_graph_episode(square, tmp_path / 'square', namespace=ns, options=rig_graph)
     for bag in (confirm['default']['bag'], tmp_path / 'square'):  # the baseline gains
         unseen = recordings.load(bag)
         assert unseen.source is recordings.CommandSource.APPLIED
@@ -82,14 +85,21 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
     tuned = confirm['tuned']
     assert tuned['rig_end'] == 'COMPLETED'
     # Transfer: gains tuned on the identified twin against gains tuned on the hidden rig's
-    # own model (its twin: bit-exact with its lockstep graph), both measured on the rig.
+    # own model (its twin: bit-exact with its lockstep graph), both measured on the hidden
+    # rig in lockstep. (One realtime episode each over the bridge is too noisy a judge: the
+    # same comparison there gave ratios of 0.9-1.26 over runs, the loop's jitter, not the
+    # gains.)
+    hidden_rig = dataclasses.replace(graph, rig='sim', rt_priority=0)
     direct = run_session(tmp_path / 'rig-tuned', TuningSettings(
-        episode=episode, pso=pso, backend=BackendOptions(
-            kind='twin', graph=dataclasses.replace(graph, rig='sim', rt_priority=0))),
+        episode=episode, pso=pso, backend=BackendOptions(kind='twin', graph=hidden_rig)),
         TwinEvaluator)
-    on_rig = run_graph_episode(dataclasses.replace(episode, gains=Gains(*direct.best_gains)),
-                               tmp_path / 'direct', options=rig_graph).data.metrics()
-    assert tuned['rig']['itae_n_s2'] <= 1.10 * on_rig.itae_n_s2, (tuned['rig'], on_rig)
+    truth = GraphRecords.for_graph(dataclasses.replace(
+        hidden_rig, params_file=str(out / 'rig_params.yaml')))  # the rig's nodes, its plant
+
+    def on_hidden_rig(gains: Gains) -> float:
+        return run_twin(dataclasses.replace(episode, gains=gains), truth).metrics().itae_n_s2
+    assert on_hidden_rig(Gains(*done['tune']['best_gains'])) <= \
+        1.10 * on_hidden_rig(Gains(*direct.best_gains))
     report = (out / 'commission.md').read_text()
     assert '| tuned |' in report and 'identified.png' in report
     assert (out / 'identified.png').stat().st_size > 10_000

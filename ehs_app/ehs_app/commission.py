@@ -46,6 +46,7 @@ class CommissionSettings:
     free: tuple[str, ...] = ()           # () : the structure's defaults
     episode: EpisodeSpec = field(default_factory=lambda: EpisodeSpec(mode='kalman'))
     pso: PsoSettings = field(default_factory=lambda: PsoSettings(particles=5, iterations=50))
+    namespace: str = ''                  # the rig's graph runs under it ('' : the root)
 
     def free_names(self) -> tuple[str, ...]:
         """The parameters to fit."""
@@ -66,7 +67,8 @@ class CommissionSettings:
         pso['lower'], pso['upper'] = tuple(pso['lower']), tuple(pso['upper'])
         return cls(graph=GraphOptions(**d['graph']), excitation=d['excitation'],
                    excitation_s=d['excitation_s'], structure=d['structure'],
-                   free=tuple(d['free']), episode=EpisodeSpec(**ep), pso=PsoSettings(**pso))
+                   free=tuple(d['free']), episode=EpisodeSpec(**ep), pso=PsoSettings(**pso),
+                   namespace=d.get('namespace', ''))
 
 
 Say = Callable[[str], None]
@@ -83,7 +85,8 @@ def _save(out: Path, state: dict[str, Any]) -> None:
     tmp.replace(out / STATE_FILE)
 
 
-def _episode_on_rig(spec: EpisodeSpec, bag: Path, graph: GraphOptions) -> EpisodeData:
+def _episode_on_rig(spec: EpisodeSpec, bag: Path, graph: GraphOptions,
+                    namespace: str) -> EpisodeData:
     """One episode on the rig's graph, read back from its bag (raises CommissionError)."""
     from ehs_episodes.graph import GraphError, init_ros, run_graph_episode
     init_ros()
@@ -91,7 +94,7 @@ def _episode_on_rig(spec: EpisodeSpec, bag: Path, graph: GraphOptions) -> Episod
         import shutil
         shutil.rmtree(bag)
     try:
-        res = run_graph_episode(spec, bag, options=graph)
+        res = run_graph_episode(spec, bag, namespace=namespace, options=graph)
     except GraphError as exc:
         raise CommissionError(f'the rig failed {bag.name}: {exc}') from None
     return res.data
@@ -142,7 +145,7 @@ def _excite(out: Path, s: CommissionSettings, _done: dict[str, Any], say: Say) -
     rehearse(spec, nodes)  # on the model the nodes hold: the rig itself is unknown
     say(f'  rehearsed {spec.reference} for {spec.duration_s:g} s in the twin: inside the limits')
     bag = out / 'excite'
-    data = _episode_on_rig(spec, bag, s.graph)
+    data = _episode_on_rig(spec, bag, s.graph, s.namespace)
     return {'bag': str(bag), 'samples': len(data), 'reference': spec.reference}
 
 
@@ -211,7 +214,7 @@ def _confirm(out: Path, s: CommissionSettings, done: dict[str, Any],
         row: dict[str, Any] = {'gains': [gains.k1, gains.k2, gains.k3],
                                'bag': str(out / f'confirm-{name}'), 'twin': mt.as_dict()}
         try:
-            rig = _episode_on_rig(spec, out / f'confirm-{name}', rig_graph)
+            rig = _episode_on_rig(spec, out / f'confirm-{name}', rig_graph, s.namespace)
         except CommissionError as exc:  # a safety trip on the rig is a finding, not a crash
             row.update(rig={}, rig_end='FAILED', reason=str(exc))
             say(f'  {name} gains {gains.k1:g}, {gains.k2:g}, {gains.k3:g}: FAILED on the rig '

@@ -41,6 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument('--particles', type=int, default=5)
     c.add_argument('--iterations', type=int, default=50)
     c.add_argument('--out', help='new run directory (default bags/commission-...)')
+    c.add_argument('--namespace', default='', help="run the rig's graph under this namespace")
     c.add_argument('--resume', metavar='DIR', help='continue this run with its own settings')
     c.set_defaults(func=cmd_commission)
 
@@ -58,7 +59,8 @@ def cmd_commission(a: argparse.Namespace) -> int:
             excitation_s=a.excitation_duration, structure=a.structure,
             free=tuple(n.strip() for n in a.free.split(',') if n.strip()),
             episode=episode_spec(a),
-            pso=PsoSettings(particles=a.particles, iterations=a.iterations))
+            pso=PsoSettings(particles=a.particles, iterations=a.iterations),
+            namespace=a.namespace)
     try:
         state = commission(out, settings)
     except Interrupted as exc:

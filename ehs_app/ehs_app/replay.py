@@ -19,7 +19,13 @@ from rclpy.publisher import Publisher
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 
-from ehs_episodes.bag_io import BagError, cdr_stamp_ns, stream_records, typestore
+from ehs_episodes.bag_io import (
+    SIMULATED_STAMP_NS,
+    BagError,
+    cdr_stamp_ns,
+    stream_records,
+    typestore,
+)
 from ehs_pso_tuner.session import EVALUATION_TOPIC
 
 
@@ -83,13 +89,13 @@ def _graph_times(rows: list) -> list:
     would put /clock decades ahead of the headers. A row is moved back when its log time is
     its header stamp plus that offset (the first row more than a day from its stamp gives
     it); rows the writer left (wall-clock stamps, or foreign bags) stay as they are."""
-    day = 86_400 * 10**9
-    offset = next((t - s for t, _topic, raw in rows
-                   if len(raw) >= 12 and abs(t - (s := cdr_stamp_ns(raw))) > day), 0)
+    stamps = [cdr_stamp_ns(raw) if len(raw) >= 12 else t for t, _topic, raw in rows]
+    offset = next((t - s for (t, _topic, _raw), s in zip(rows, stamps, strict=True)
+                   if abs(t - s) > SIMULATED_STAMP_NS), 0)
     if not offset:
         return rows
-    return [(t - offset if len(raw) >= 12 and t - cdr_stamp_ns(raw) == offset else t,
-             topic, raw) for t, topic, raw in rows]
+    return [(t - offset if t - s == offset else t, topic, raw)
+            for (t, topic, raw), s in zip(rows, stamps, strict=True)]
 
 
 class _Publishers:

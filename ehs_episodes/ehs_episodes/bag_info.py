@@ -1,8 +1,8 @@
 """What ``ros2 bag info`` tells about a bag, for any rosbag2/MCAP directory, cut short or not.
 
-Read with mcap's stream reader (every record, so that a bag whose writer was killed, without
-summary or metadata.yaml, is described up to its last complete chunk and said to be cut
-short). No rclpy.
+Read record by record (``bag_io.mcap_records``: a bag whose writer was killed, without summary
+or metadata.yaml, is described up to its last complete chunk and said to be cut short). No
+rclpy.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-from ehs_episodes.bag_io import BagError, ReadNotes
+from ehs_episodes.bag_io import BagError, ReadNotes, mcap_records
 
 
 @dataclass
@@ -102,7 +102,6 @@ def _qos_words(text: str) -> str:
 def bag_info(path: str | Path) -> BagInfo:
     """Describe the bag at ``path`` (raises BagError if it is not one)."""
     from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
     path = Path(path)
     files = sorted(path.glob('*.mcap'))
     if not files:
@@ -112,23 +111,17 @@ def bag_info(path: str | Path) -> BagInfo:
     start, end = 2**63 - 1, 0
     meta: dict[str, str] = {}
     notes = ReadNotes()
-    with files[0].open('rb') as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel) and rec.id not in channels:  # (the summary
-                    channels[rec.id] = TopicInfo(                          # repeats them)
-                        rec.topic, schemas.get(rec.schema_id, ''), 0,
-                        _qos_words(rec.metadata.get('offered_qos_profiles', '')))
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    channels[rec.channel_id].count += 1
-                    start, end = min(start, rec.log_time), max(end, rec.log_time)
-                elif isinstance(rec, Metadata):
-                    meta.update(rec.metadata)
-        except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
-            notes.append(f'the bag was cut short ({type(exc).__name__})')
-            notes.cut_short = True
+    for rec in mcap_records(path, notes):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec.name
+        elif isinstance(rec, Channel) and rec.id not in channels:  # (the summary repeats them)
+            qos = _qos_words(rec.metadata.get('offered_qos_profiles', ''))
+            channels[rec.id] = TopicInfo(rec.topic, schemas.get(rec.schema_id, ''), 0, qos)
+        elif isinstance(rec, Message) and rec.channel_id in channels:
+            channels[rec.channel_id].count += 1
+            start, end = min(start, rec.log_time), max(end, rec.log_time)
+        elif isinstance(rec, Metadata):
+            meta.update(rec.metadata)
     if not (path / 'metadata.yaml').is_file() and not notes.cut_short:
         notes.append('no metadata.yaml (the writer did not close the bag)')
     episode = json.loads(meta['ehs.episode']) if 'ehs.episode' in meta else None

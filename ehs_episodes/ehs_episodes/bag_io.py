@@ -93,7 +93,8 @@ TOPIC_QOS = {name: _LOOP_QOS for name in topics.TOPIC_TYPES} | {
 # 98 ms in bench/recorder_kill.py, the recorder's backlog on top of the chunk); the file is
 # unbuffered, so each finished chunk is in the OS at once.
 CHUNK_BYTES = 4 * 1024
-_DAY_NS = 86_400 * 10**9
+# A stamp this far from the wall clock is simulated time: its log time is moved (write()).
+SIMULATED_STAMP_NS = 86_400 * 10**9
 
 
 @dataclass(frozen=True)
@@ -185,7 +186,7 @@ class EpisodeBagWriter:
         rig's) stay. Header stamps keep the graph's time.
         """
         t = cdr_stamp_ns(data) if stamp_ns is None else stamp_ns
-        if abs(self._opened_ns - t) > _DAY_NS:
+        if abs(self._opened_ns - t) > SIMULATED_STAMP_NS:
             if self.log_time_offset_ns is None:
                 self.log_time_offset_ns = time.time_ns() - t
             t += self.log_time_offset_ns
@@ -239,15 +240,12 @@ def episode_options(path: str | os.PathLike) -> dict | None:
         text = (info.get('custom_data') or {}).get('ehs.episode')
         return json.loads(text) if text else None
     from mcap.records import Metadata
-    from mcap.stream_reader import StreamReader
-    for f in sorted(path.glob('*.mcap')):
-        with f.open('rb') as stream:
-            try:
-                for rec in StreamReader(stream, skip_magic=False).records:
-                    if isinstance(rec, Metadata) and 'ehs.episode' in rec.metadata:
-                        return json.loads(rec.metadata['ehs.episode'])
-            except Exception:  # noqa: BLE001 (a torn file ends the walk)
-                return None
+    try:
+        for rec in mcap_records(path, []):
+            if isinstance(rec, Metadata) and 'ehs.episode' in rec.metadata:
+                return json.loads(rec.metadata['ehs.episode'])
+    except BagError:  # no .mcap file
+        return None
     return None
 
 
@@ -279,6 +277,25 @@ class ReadNotes(list[str]):
     cut_short = False
 
 
+def mcap_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
+    """Every record of the bag's MCAP file, in file order, through mcap's stream reader: a bag
+    cut short (no summary, a torn last chunk) gives every record before the tear, and a note
+    says it was cut short (``notes.cut_short`` for :class:`ReadNotes`). Raises BagError
+    without an .mcap file."""
+    from mcap.stream_reader import StreamReader
+    files = sorted(Path(path).glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path} holds no .mcap file')
+    with files[0].open('rb') as f:
+        try:
+            yield from StreamReader(f, skip_magic=False).records
+        except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
+            notes.append(f'the bag was cut short ({type(exc).__name__}): read what it holds '
+                         'up to its last complete chunk')
+            if isinstance(notes, ReadNotes):
+                notes.cut_short = True
+
+
 def stream_records(path: Path, notes: list[str],  # noqa: ANN201 (generator)
                    schemas_out: dict[str, str] | None = None):
     """(topic, msgtype, log time [ns], CDR bytes) of every message, in file order.
@@ -288,29 +305,18 @@ def stream_records(path: Path, notes: list[str],  # noqa: ANN201 (generator)
     ``schemas_out`` receives each type's definition as the bag holds it (msgtype -> text).
     """
     from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-    files = sorted(Path(path).glob('*.mcap'))
-    if not files:
-        raise BagError(f'{path} holds no .mcap file')
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
-    with files[0].open('rb') as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                    if schemas_out is not None and rec.encoding == 'ros2msg':
-                        schemas_out[rec.name] = rec.data.decode()
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    topic, msgtype = channels[rec.channel_id]
-                    yield topic, msgtype, rec.log_time, rec.data
-        except Exception as exc:  # noqa: BLE001 (a torn record fails in many ways)
-            notes.append(f'the bag was cut short ({type(exc).__name__}): read what it holds '
-                         'up to its last complete chunk')
-            if isinstance(notes, ReadNotes):
-                notes.cut_short = True
+    for rec in mcap_records(path, notes):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec.name
+            if schemas_out is not None and rec.encoding == 'ros2msg':
+                schemas_out[rec.name] = rec.data.decode()
+        elif isinstance(rec, Channel):
+            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''))
+        elif isinstance(rec, Message) and rec.channel_id in channels:
+            topic, msgtype = channels[rec.channel_id]
+            yield topic, msgtype, rec.log_time, rec.data
 
 
 def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202

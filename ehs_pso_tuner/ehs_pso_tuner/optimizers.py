@@ -71,9 +71,8 @@ class _Bounded:
 
     def __init__(self, settings: PsoSettings) -> None:
         self.settings = s = settings
-        lo, hi = np.asarray(s.lower, float), np.asarray(s.upper, float)
-        self.lo, self.hi = lo + s.positive_floor * (hi - lo), hi
-        self._best_x, self._best_f = np.full(len(lo), math.nan), math.inf
+        self.lo, self.hi = s.walls()
+        self._best_x, self._best_f = np.full(len(self.lo), math.nan), math.inf
         self._iteration = 0
 
     def _from_unit(self, u: np.ndarray) -> np.ndarray:

@@ -74,6 +74,12 @@ class PsoSettings:
         if reasons:
             raise ParameterError('; '.join(reasons))
 
+    def walls(self) -> tuple[np.ndarray, np.ndarray]:
+        """The search box: (lower, upper), the lower walls raised by ``positive_floor`` of the
+        span so that the gains stay strictly positive (PAPER-NOTES 9)."""
+        lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
+        return lo + self.positive_floor * (hi - lo), hi
+
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (lists for the bounds), for logs."""
         d = asdict(self)
@@ -101,12 +107,9 @@ class ParticleSwarm:
     def __init__(self, settings: PsoSettings) -> None:
         self.settings = s = settings
         self.rng = np.random.Generator(np.random.PCG64(s.seed))
-        lo, hi = np.asarray(s.lower, float), np.asarray(s.upper, float)
-        span = hi - lo
-        self.lo = lo + s.positive_floor * span
-        self.hi = hi
-        self.span = span
-        n, d = s.particles, len(lo)
+        self.lo, self.hi = s.walls()
+        self.span = span = np.asarray(s.upper, float) - np.asarray(s.lower, float)
+        n, d = s.particles, len(span)
         x = self.lo + self.rng.random((n, d)) * (self.hi - self.lo)
         v = (2.0 * self.rng.random((n, d)) - 1.0) * s.init_velocity_fraction * span
         self.swarm = Swarm(x=x, v=v, pbest_x=x.copy(), pbest_f=np.full(n, math.inf),

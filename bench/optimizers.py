@@ -4,8 +4,11 @@ For every plant (paper, rig), optimiser (pso, cma, de) and seed, one twin sessio
 candidates per iteration for 250 iterations (Kalman mode, Table 2 bounds, 2 s step episodes:
 the paper's set-up); the best after the first 100 and 300 evaluations is read from its log
 (each optimiser's run to 100 is the prefix of its run to 1250: same seed, same candidates).
-Prints the median and worst over the seeds per budget as the table of docs/tuning.md.
+Prints the median and worst over the seeds per budget as the table of docs/tuning.md. With
+``--robust RULE`` every candidate is scored over ``--draws`` plant draws (+/- ``--spread`` on
+bulk modulus and flow gain) x 2 noise seeds, in the batched twin.
 Run: ./ehs bench optimizers [--seeds 0,1,2,3,4] [--plants paper,rig] [--jobs 2]
+[--robust cvar:0.25 --draws 2 --spread 0.1]
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from ehs_episodes.episode import EpisodeSpec
@@ -22,16 +26,18 @@ from ehs_episodes.graph_options import GraphOptions
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.optimizers import OPTIMIZERS
 from ehs_pso_tuner.pso import PsoSettings
+from ehs_pso_tuner.robust import RobustSettings
 from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
 
 BUDGETS = (100, 300, 1250)
 
 
-def one(plant: str, optimizer: str, seed: int, where: str) -> tuple[str, str, int, list[float],
-                                                                    list[float], float]:
+def one(plant: str, optimizer: str, seed: int, where: str, robust: RobustSettings,
+        threads: int) -> tuple[str, str, int, list[float], list[float], float]:
     """Best fitness after each budget, the best gains, and the wall time of one session."""
+    numba.set_num_threads(threads)
     settings = TuningSettings(
-        episode=EpisodeSpec(mode='kalman'), optimizer=optimizer,
+        episode=EpisodeSpec(mode='kalman'), optimizer=optimizer, robust=robust,
         pso=PsoSettings(particles=5, iterations=max(BUDGETS) // 5, seed=seed),
         backend=BackendOptions(kind='twin', graph=GraphOptions(plant=plant)))
     session = Path(where) / f'{plant}-{optimizer}-{seed}'
@@ -47,14 +53,22 @@ def main() -> None:
     ap.add_argument('--seeds', default='0,1,2,3,4')
     ap.add_argument('--plants', default='paper,rig')
     ap.add_argument('--jobs', type=int, default=2, help='sessions in parallel (processes)')
+    ap.add_argument('--robust', default='', metavar='RULE', help='robust sessions (mean, '
+                    'worst, cvar:ALPHA) over plant draws x 2 noise seeds')
+    ap.add_argument('--draws', type=int, default=2)
+    ap.add_argument('--spread', type=float, default=0.1)
     a = ap.parse_args()
+    robust = RobustSettings(rule=a.robust, plant_draws=a.draws, vary=(
+        ('bulk_modulus_pa', a.spread), ('valve_flow_gain_m3_per_s_v', a.spread)),
+        seeds=(0, 1)) if a.robust else RobustSettings()
+    threads = max(1, numba.config.NUMBA_NUM_THREADS // a.jobs)
     seeds = [int(s) for s in a.seeds.split(',')]
     plants = a.plants.split(',')
     runs = []
     with tempfile.TemporaryDirectory(prefix='ehs-optimizers-') as tmp, \
             ProcessPoolExecutor(a.jobs) as pool:
-        futures = [pool.submit(one, p, o, s, tmp) for p in plants for o in OPTIMIZERS
-                   for s in seeds]
+        futures = [pool.submit(one, p, o, s, tmp, robust, threads) for p in plants
+                   for o in OPTIMIZERS for s in seeds]
         for fut in futures:
             plant, opt, seed, best, gains, wall = fut.result()
             runs.append((plant, opt, seed, best, gains))
@@ -62,7 +76,9 @@ def main() -> None:
                   + ', '.join(f'{b:.3f}' for b in best)
                   + f'  gains ({", ".join(f"{g:.5g}" for g in gains)})  {wall:.0f} s',
                   flush=True)
-    print('\n| plant | optimizer | ' + ' | '.join(f'{b} evals: median (worst)' for b in BUDGETS)
+    print(f'\nrobust: {a.robust}, {a.draws} draws +/- {a.spread:g} x 2 seeds' if a.robust
+          else '\nnominal')
+    print('| plant | optimizer | ' + ' | '.join(f'{b} evals: median (worst)' for b in BUDGETS)
           + ' |')
     print('|---|---|' + '---:|' * len(BUDGETS))
     for plant in plants:

@@ -2,13 +2,17 @@
 
 For each rig (simulator in realtime mode; bridge to a simulated device over UDP), deployment
 and load (none; another process spinning a core), it runs one --periods long episode at a
-1 ms period and prints the latency p50/p99/max and the missed deadlines (no command within
-one period) per 10 000 periods, as the rig measured them and reported on /diagnostics. The
-rig's watchdogs are set to 10 s so that stalls are measured rather than ended; the count of
-periods whose latency passed the default 20-period watchdog is printed too.
-Targets: p99 <= 1 ms, misses <= 10 per 10 000.
+1 ms period and prints, as the rig measured them and reported on /diagnostics, the latency
+p50/p99/max and the missed deadlines (a command later than one period) per 10 000 periods,
+taken from each sample's start: the simulator's tick deadline (so a late wake-up counts), or
+the device's reading (its delivery over the link included). The rig's watchdogs are set to
+10 s so that stalls are measured rather than ended; the periods whose latency passed the
+default 20-period watchdog are counted too, and for the fused deployment the stage that made
+the most periods late is named.
+Targets (fused): SCHED_FIFO p99 <= 0.5 ms and <= 5 misses per 10 000; normal scheduling
+p99 <= 2 ms and no period past the 20-period watchdog.
 Run: ./ehs bench realtime_latency [--periods 10000] [--rigs sim,bridge]
-     [--deployments separate,loop,rig_loop] [--rt-priority 0,20]
+     [--deployments separate,rig_loop,fused] [--rt-priority 0,20]
 """
 from __future__ import annotations
 
@@ -60,7 +64,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--periods', type=int, default=10_000)
     ap.add_argument('--rigs', default='sim,bridge')
-    ap.add_argument('--deployments', default='separate,loop,rig_loop')
+    ap.add_argument('--deployments', default='separate,rig_loop,fused')
     ap.add_argument('--rt-priority', default='0,20',
                     help='SCHED_FIFO priorities to try (0 = normal scheduling)')
     a = ap.parse_args()
@@ -68,7 +72,8 @@ def main() -> None:
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,
                        mode='kalman', reference='sine:1000:300:2')
     print(f'{"rig":6s} {"deployment":10s} {"sched":8s} {"load":6s} {"p50 ms":>7s} '
-          f'{"p99 ms":>7s} {"max ms":>7s} {"miss/10k":>9s} {"> 20 ms":>8s}', flush=True)
+          f'{"p99 ms":>7s} {"max ms":>7s} {"miss/10k":>9s} {"> 20 ms":>8s}  late stage',
+          flush=True)
     with tempfile.TemporaryDirectory(prefix='ehs-bench-rt-') as tmp:
         for rig in a.rigs.split(','):
             for deployment in a.deployments.split(','):
@@ -82,16 +87,21 @@ def main() -> None:
                                   f'{"1 core" if loaded else "none":6s} failed: '
                                   f'{str(exc).splitlines()[0]}', flush=True)
                             continue
+                        late = {k[len('late_by_'):]: int(v) for k, v in r.items()
+                                if k.startswith('late_by_')}
+                        worst = max(late, key=late.__getitem__) if any(late.values()) else ''
                         print(f'{rig:6s} {deployment:10s} {sched:8s} '
                               f'{"1 core" if loaded else "none":6s} '
-                              f'{float(r["latency_p50_ms"]):7.3f} '
-                              f'{float(r["latency_p99_ms"]):7.3f} '
-                              f'{float(r["latency_max_ms"]):7.2f} '
-                              f'{float(r["misses_per_10k"]):9.0f} '
-                              f'{r.get("latency_over_20_periods", "?"):>8s}', flush=True)
-    print('Targets: p99 <= 1 ms, misses <= 10 per 10 000. Latency is measured in the rig '
-          'process from the measurement going out to its command coming in; "> 20 ms" counts '
-          'the periods that would have tripped the default 20-period watchdog.')
+                              f'{float(r["deadline_latency_p50_ms"]):7.3f} '
+                              f'{float(r["deadline_latency_p99_ms"]):7.3f} '
+                              f'{float(r["deadline_latency_max_ms"]):7.2f} '
+                              f'{float(r["deadline_misses_per_10k"]):9.0f} '
+                              f'{r.get("deadline_latency_over_20_periods", "?"):>8s}  '
+                              f'{f"{worst} ({late[worst]})" if worst else "-"}', flush=True)
+    print('Latency from each sample\'s start (the tick\'s deadline; the device\'s reading) to '
+          'its command reaching the valve; "> 20 ms" counts the periods that would have '
+          'tripped the default 20-period watchdog; late stage: fused only, the stage that made '
+          'the most late periods late (and how many).')
 
 
 if __name__ == '__main__':

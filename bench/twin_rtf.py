@@ -1,8 +1,9 @@
 """Twin benchmark: wall time against simulated time for one episode at a 1 ms period.
 
-Prints the real-time factor of whole episodes and what one sample costs in each part of the
-core, all measured in this run, for the paper and the rig plant.
-Run: ./ehs bench twin_rtf [--episodes N] [--duration S] [--plant paper,rig]
+Prints the real-time factor of whole episodes in the per-sample twin and in the batched twin
+(one core, then every core), and what one sample costs in each part of the core, all measured
+in this run, for the paper and the rig plant.
+Run: ./ehs bench twin_rtf [--episodes N] [--batch N] [--duration S] [--plant paper,rig]
 """
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+
+import numba
 
 from ehs_common.model import ReducedModel
 from ehs_common.parameters import PlantParameters, SimulationSettings
@@ -19,6 +22,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 from ehs_observer.measured import MeasuredStates
 from ehs_plant_sim.rig_effects import profile_defaults
 from ehs_plant_sim.simulator import PlantSimulator
@@ -35,6 +39,7 @@ def per_call_us(fn: Callable[[], object], n: int = 20000) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--episodes', type=int, default=20)
+    ap.add_argument('--batch', type=int, default=64, help='episodes in each batched run')
     ap.add_argument('--duration', type=float, default=2.0)
     ap.add_argument('--plant', default='paper,rig',
                     help='plant profiles to time, comma-separated (default both, in one run)')
@@ -42,6 +47,7 @@ def main() -> None:
     gains = Gains(2000.0, 500.0, 100.0)
     spec = EpisodeSpec(gains=gains, duration_s=a.duration, noise=True)
     run_twin(EpisodeSpec(duration_s=0.01))  # numba compile / cache load
+    run_twin_batch([BatchEpisode(EpisodeSpec(duration_s=0.01))])
     p = PlantParameters()
     print(f'twin, {a.episodes} episodes of {a.duration:g} s at 1 ms ({spec.samples} samples), '
           'measured states:')
@@ -57,6 +63,19 @@ def main() -> None:
         print(f'  {plant_name:5s} plant: median wall {med * 1e3:.1f} ms, min '
               f'{min(walls) * 1e3:.1f} ms  ->  {a.duration / med:.0f}x faster than real time '
               '(target >= 100x)')
+        batch = [BatchEpisode(EpisodeSpec(gains=Gains(2000.0 + i, 500.0, 100.0),
+                                          duration_s=a.duration, seed=i), records)
+                 for i in range(a.batch)]
+        for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
+            numba.set_num_threads(threads)
+            t0 = time.perf_counter()
+            run_twin_batch(batch)
+            per = (time.perf_counter() - t0) / a.batch  # wall per episode [s]
+            print(f'        batched, {a.batch} episodes on {threads} thread(s): '
+                  f'{per * 1e3:.2f} ms wall, {per * threads * 1e3:.2f} ms of a core an episode '
+                  f' ->  {a.duration / (per * threads):.0f}x real time a core, '
+                  f'{a.duration / per:.0f}x in all, {med / per:.1f}x the per-sample twin '
+                  '(target: <= 2 ms of a core, >= 1000x)')
     s = SimulationSettings()
     obs = MeasuredStates(p, s.period_s)
     law = BacksteppingController(ReducedModel.from_parameters(p), gains)

@@ -23,6 +23,8 @@ setup(
             'loop_graph = ehs_episodes.composed:loop_main',
             'sim_loop = ehs_episodes.composed:sim_loop_main',
             'bridge_loop = ehs_episodes.composed:bridge_loop_main',
+            'sim_fused = ehs_episodes.composed:sim_fused_main',
+            'bridge_fused = ehs_episodes.composed:bridge_fused_main',
         ],
     },
 )

@@ -16,6 +16,7 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
 from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 
 SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.5, noise=True, seed=7)
 
@@ -42,9 +43,21 @@ def composed(ros):
     yield from _graph('composed', '/comp')
 
 
+def _twin(spec: EpisodeSpec, records=None):
+    """The per-sample twin's episode, checked equal to the last bit to the batched twin's."""
+    from ehs_episodes.episode import EpisodeData
+    from ehs_episodes.node_parameters import GraphRecords
+    twin = run_twin(spec, records)
+    (batch,) = run_twin_batch([BatchEpisode(spec, records or GraphRecords())])
+    for column in EpisodeData.COLUMNS:
+        np.testing.assert_array_equal(getattr(batch, column), getattr(twin, column), column)
+    assert (batch.end, batch.notes) == (twin.end, twin.notes)
+    return twin
+
+
 def _assert_equals_twin(runner: EpisodeRunner, bag: Path, spec: EpisodeSpec = SPEC) -> None:
     res = runner.run_episode(spec, bag)
-    twin = run_twin(spec)
+    twin = _twin(spec)
     assert res.samples == spec.samples == len(twin.force_n) == len(res.data.force_n)
     np.testing.assert_array_less(np.abs(res.data.force_n - twin.force_n), 1e-6)
     np.testing.assert_array_less(np.abs(res.data.true_force_n - twin.true_force_n), 1e-6)
@@ -160,7 +173,7 @@ def test_a_diverging_candidate_ends_the_same_way_in_the_graph_and_the_twin(separ
     ends there as a safe hold (a result of the gains), at the same sample in both."""
     from ehs_common.outcomes import EpisodeEnd
     spec = EpisodeSpec(gains=Gains(8732.4, 47.1, 43.3), duration_s=1.0, mode='kalman')
-    twin = run_twin(spec)
+    twin = _twin(spec)
     assert twin.end is EpisodeEnd.SAFE_HOLD and 0 < len(twin) < spec.samples
     with pytest.raises(GraphError, match=rf'safe hold: the controller held 0 V at sample '
                                          rf'{len(twin) - 1}.*observer diverged') as err:
@@ -214,11 +227,11 @@ def test_a_parameter_file_that_changes_the_physics_gives_the_twin_the_same(ros,
     assert records.safety.force_limit_n == 3700.0 and records.kalman.process_noise_v == 0.05
     res = _one_episode(GraphProcesses(namespace='/params', params_file=str(params)), spec,
                        tmp_path / 'bag')
-    twin = run_twin(spec, records)
+    twin = _twin(spec, records)
     np.testing.assert_array_equal(res.data.force_n, twin.force_n)
     np.testing.assert_array_equal(res.data.x2_n_per_s, twin.x2_n_per_s)
     np.testing.assert_array_equal(res.data.voltage_v, twin.voltage_v)
-    nominal = run_twin(spec)
+    nominal = _twin(spec)
     assert np.max(np.abs(nominal.force_n - twin.force_n)) > 10.0  # the file did change it
 
 
@@ -236,10 +249,10 @@ def test_the_rig_plant_in_the_graph_is_the_rig_plant_of_the_twin(ros, tmp_path: 
     assert records.simulation.orifice_valve and records.observer_plant == records.plant
     spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=3)
     res = _one_episode(GraphProcesses('/rigp', options), spec, tmp_path / 'bag')
-    twin = run_twin(spec, records)
+    twin = _twin(spec, records)
     np.testing.assert_array_equal(res.data.force_n, twin.force_n)
     np.testing.assert_array_equal(res.data.p1_pa, twin.p1_pa)
     np.testing.assert_array_equal(res.data.voltage_v, twin.voltage_v)
     assert res.rig.get('plant_profile') == 'rig'
-    paper = run_twin(spec)
+    paper = _twin(spec)
     assert np.max(np.abs(paper.force_n - twin.force_n)) > 10.0

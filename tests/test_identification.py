@@ -175,6 +175,9 @@ def test_a_hidden_rig_with_noise(tmp_path: Path) -> None:
     got = GraphRecords.from_file(out)  # a file's plant_profile wins over the default paper
     assert got.effects == res.records.effects and got.plant == res.records.plant
     assert got.observer_plant == res.records.plant == got.controller_plant
+    # The intervals beside it, for robust tuning (./ehs tune --vary-intervals).
+    from ehs_identification.parameter_out import read_intervals
+    assert read_intervals(out) == tuple((e.name, e.low, e.high) for e in res.estimates)
 
 
 def _old_bag(path: Path, data, spec: EpisodeSpec) -> None:

@@ -30,7 +30,8 @@ def relaxed_watchdogs(tmp_path_factory) -> str:
 
 
 @pytest.mark.parametrize('rig, deployment', [('sim', 'loop'), ('sim', 'rig_loop'),
-                                             ('bridge', 'loop'), ('bridge', 'rig_loop')])
+                                             ('sim', 'fused'), ('bridge', 'loop'),
+                                             ('bridge', 'rig_loop'), ('bridge', 'fused')])
 def test_a_realtime_episode_records_what_lockstep_predicts(ros, tmp_path: Path,
                                                            relaxed_watchdogs: str, rig: str,
                                                            deployment: str) -> None:
@@ -48,6 +49,45 @@ def test_a_realtime_episode_records_what_lockstep_predicts(ros, tmp_path: Path,
     assert lockstep.itae_n_s2 * 0.8 <= m.itae_n_s2 <= lockstep.itae_n_s2 * 6.0
     assert m.rise_time_s == pytest.approx(lockstep.rise_time_s, rel=0.25)
     assert abs(m.steady_state_error_n) < 60.0  # of a 1000 N step
+
+
+@pytest.mark.parametrize('rig', ['sim', 'bridge'])
+def test_the_fused_loop_takes_its_gains_from_the_controllers_parameters(
+        ros, tmp_path: Path, relaxed_watchdogs: str, rig: str) -> None:
+    """Fused: the rig's thread runs the observer's and the controller's steps, yet the gains
+    are still the controller node's parameters: two episodes with different gains on one
+    graph, each recorded command equal to the law's for the recorded state with that
+    episode's gains, and the rig's diagnostics report each stage of the loop."""
+    from ehs_common.model import ReducedModel
+    from ehs_common.parameters import PlantParameters
+    from ehs_controller.backstepping import BacksteppingController, Reference
+    from ehs_episodes.graph import EpisodeRunner, GraphProcesses
+    ns = f'/fused_{rig}'
+    procs = GraphProcesses(namespace=ns, rig=rig, clock_mode='realtime', deployment='fused',
+                           params_file=relaxed_watchdogs, rt_priority=RT_PRIORITY)
+    procs.start(SPEC)
+    runner = EpisodeRunner(procs, ns)
+    model = ReducedModel.from_parameters(PlantParameters())
+    try:
+        runner.wait_ready(120.0)
+        for i, gains in enumerate((Gains(2681.0, 500.0, 100.0), Gains(1500.0, 300.0, 60.0))):
+            spec = EpisodeSpec(gains=gains, duration_s=0.5, period_s=SPEC.period_s,
+                               mode='kalman', reference='step:1000')
+            res = runner.run_episode(spec, tmp_path / f'e{i}')
+            d = res.data
+            assert d.end.ok and len(d) == spec.samples
+            law = BacksteppingController(model, gains)
+            want = [law.compute(x1, x2, x3, Reference(r)).voltage_v for x1, x2, x3, r in
+                    zip(d.x1_n, d.x2_n_per_s, d.x3_n, d.reference_n, strict=True)]
+            assert list(d.voltage_v) == want
+            assert res.rig['deployment'] == 'fused'
+            stages = ('wake-up', 'plant') if rig == 'sim' else ('link', 'bridge')
+            for stage in (*stages, 'observer', 'controller', 'valve', 'publish'):
+                assert float(res.rig[f'stage_{stage}_max_ms']) > 0.0, stage
+            assert float(res.rig['deadline_periods']) == spec.samples
+    finally:
+        runner.close()
+        procs.stop()
 
 
 def test_ten_bridge_episodes_complete_under_a_flood_at_the_bridge_port(

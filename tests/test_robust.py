@@ -75,6 +75,44 @@ def test_the_scenario_set_moves_only_the_simulated_plant() -> None:
         (7, 'step:1500', ())]
 
 
+def test_plant_draws_within_identified_intervals(tmp_path: Path) -> None:
+    """Draws within identification's 95 % intervals (from the file ./ehs identify writes
+    beside its parameter file), together with a relative range, each value once."""
+    from ehs_identification.parameter_out import intervals_path, read_intervals
+    nominal = GraphRecords.for_graph(GraphOptions(plant='rig'))
+    params = tmp_path / 'identified.yaml'
+    params.write_text('{}\n')
+    intervals_path(params).write_text(json.dumps({'intervals': {
+        'bulk_modulus_pa': {'value': 1.2e9, 'low': 1.1e9, 'high': 1.3e9},
+        'coulomb_friction_n': {'value': 40.0, 'low': 35.0, 'high': 50.0}}}))
+    intervals = read_intervals(params)
+    assert intervals == (('bulk_modulus_pa', 1.1e9, 1.3e9), ('coulomb_friction_n', 35.0, 50.0))
+    robust = RobustSettings(rule='mean', plant_draws=6, intervals=intervals,
+                            vary=(('valve_flow_gain_m3_per_s_v', 0.1),))
+    scenarios = robust.scenarios(nominal, 0, 'step:1000')
+    assert len(scenarios) == 6
+    kv = nominal.plant.valve_flow_gain_m3_per_s_v
+    for sc in scenarios:
+        values = dict(sc.plant_values)
+        assert 1.1e9 <= values['bulk_modulus_pa'] <= 1.3e9
+        assert 35.0 <= values['coulomb_friction_n'] <= 50.0
+        assert abs(values['valve_flow_gain_m3_per_s_v'] / kv - 1.0) <= 0.1
+        moved = sc.records(nominal)
+        assert moved.effects.coulomb_friction_n == values['coulomb_friction_n']
+    # A Latin hypercube: each of the 6 equal slices of an interval holds one draw.
+    slices = sorted(int((dict(sc.plant_values)['bulk_modulus_pa'] - 1.1e9) / 0.2e9 * 6)
+                    for sc in scenarios)
+    assert slices == list(range(6))
+    assert RobustSettings.from_json(robust.to_json()) == robust
+    with pytest.raises(ParameterError, match='low < high'):
+        RobustSettings(rule='mean', plant_draws=2, intervals=(('bulk_modulus_pa', 2.0, 1.0),))
+    with pytest.raises(ParameterError, match='varies once'):
+        RobustSettings(rule='mean', plant_draws=2, intervals=intervals,
+                       vary=(('bulk_modulus_pa', 0.1),))
+    with pytest.raises(ParameterError, match='written by ./ehs identify'):
+        read_intervals(tmp_path / 'other.yaml')
+
+
 ROBUST = TuningSettings(
     episode=EpisodeSpec(duration_s=0.3, mode='measured', derivative_cutoff_hz=50.0),
     pso=PsoSettings(particles=3, iterations=2, seed=4),

@@ -64,3 +64,49 @@ def test_parameters_get_set_dump(controller: ControllerNode,
 def test_values_parse_as_ros2_param_set_reads_them(text: str, value: object) -> None:
     got = ros_tools.parse_value(text)
     assert got == value and type(got) is type(value)
+
+
+def test_services_listed_and_called(controller: ControllerNode,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """ros2 service list / call shapes: the type looked up when left out, an integer taken
+    for a double field, an unknown field refused by name."""
+    services = dict(ros_tools.service_list())
+    assert services['/tools/ehs/controller/reset'] == 'ehs_interfaces/srv/Reset'
+    assert not any('parameter' in s for s in services)
+    assert any('parameter' in s for s, _ in ros_tools.service_list(include_hidden=True))
+    # Its links are not matched (no observer here): refused as not ready, with the reason.
+    res = ros_tools.service_call('/tools/ehs/controller/reset', '', {'initial_force_n': 0})
+    assert res.not_ready and not res.success and 'waiting for' in res.message
+    assert main(['service', 'call', '/tools/ehs/controller/reset', 'ehs_interfaces/srv/Reset',
+                 '{initial_force_n: nan}']) == 0
+    out = capsys.readouterr().out
+    assert 'response:' in out and 'initial force must be finite' in out
+    with pytest.raises(ros_tools.ToolError, match="no field 'force'.*initial_force_n"):
+        ros_tools.service_call('/tools/ehs/controller/reset', '', {'force': 1.0})
+    with pytest.raises(ros_tools.ToolError, match="initial_force_n takes a number, got 'a'"):
+        ros_tools.service_call('/tools/ehs/controller/reset', '', {'initial_force_n': 'a'})
+    with pytest.raises(ros_tools.ToolError, match='expect_recorder takes true or false'):
+        ros_tools.service_call('/tools/ehs/controller/reset', '', {'expect_recorder': 2})
+    with pytest.raises(ros_tools.ToolError, match='is not offered'):
+        ros_tools.service_call('/tools/nothing', '', {}, timeout_s=0.5)
+
+
+def test_param_load_is_all_or_nothing(controller: ControllerNode, tmp_path) -> None:
+    good = tmp_path / 'gains.yaml'
+    good.write_text('/**/controller:\n  ros__parameters:\n    k1: 2500\n    k2: 400\n'
+                    '/**/observer:\n  ros__parameters:\n    mode: kalman\n')
+    assert ros_tools.param_load('/tools/controller', str(good)) == ['k1', 'k2']
+    assert (controller.step.law.gains.k1, controller.step.law.gains.k2) == (2500.0, 400.0)
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**/controller:\n  ros__parameters:\n    k1: 900\n    k3: -1.0\n')
+    with pytest.raises(ros_tools.ToolError, match='refused'):
+        ros_tools.param_load('/tools/controller', str(bad))
+    assert controller.step.law.gains.k1 == 2500.0  # nothing of the refused file applied
+
+
+def test_diagnostics_view(controller: ControllerNode, capsys: pytest.CaptureFixture[str]) -> None:
+    statuses = ros_tools.diagnostics_snapshot(1.5)
+    assert '/tools/controller' in statuses
+    assert main(['diagnostics', '--once', '--period', '1.5']) == 0
+    out = capsys.readouterr().out
+    assert '/tools/controller' in out and 'k1: ' in out

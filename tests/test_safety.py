@@ -261,3 +261,19 @@ def test_a_restarted_sender_is_accepted_and_its_old_packets_stay_replays() -> No
     assert f.accept(new.packet(rp.COMMAND, 0, 0, 2.0), PEER, 0).a == 2.0
     assert f.accept(captured, PEER, 0) is None and f.counters.replayed == 1
     assert (f.counters.restarts, f.counters.lost) == (1, 0)  # a restart, not 200 000 losses
+
+
+def test_stage_times_name_the_stage_that_made_a_period_late() -> None:
+    """A fused loop's period: start, then each stage's end [s]; late past one period."""
+    from ehs_rig.safety import SIM_STAGES, StageTimes
+    st = StageTimes(SIM_STAGES, 0.001)
+    valve = SIM_STAGES.index('valve')
+    st.period([0.0, 0.0001, 0.0002, 0.0003, 0.0004, 0.0005, 0.0090], valve)  # publish slow: ok
+    assert st.late_note() == '' and st.summary()['late_periods'] == '0'
+    st.period([1.0, 1.0030, 1.0031, 1.0032, 1.0033, 1.0034, 1.0035], valve)  # woke 3 ms late
+    assert st.late_by_stage['wake-up'] == 1
+    assert st.late_note() == 'the late stage: wake-up (3.0 ms in one period of 1 ms)'
+    st.period([2.0, 2.0001, 2.0002, 2.0020, 2.0021, 2.0022, 2.0023], valve)  # observer slow
+    summary = st.summary()
+    assert (summary['late_by_observer'], summary['late_periods']) == ('1', '2')
+    assert float(summary['stage_publish_max_ms']) == pytest.approx(8.5)

@@ -1,5 +1,6 @@
 """What the ``ros2`` CLI does for a live graph, where the PyPI wheels do not ship it: list
-nodes and topics, echo a topic, measure its rate, list, get, set and dump parameters.
+nodes and topics, echo a topic, measure its rate, list, get, set, dump and load parameters,
+list and call services, read every node's diagnostics.
 
 Each call makes one short-lived node on the caller's ROS domain (discovery as the caller's
 environment says: the CLI keeps it on localhost) and waits for discovery before it answers.
@@ -17,10 +18,10 @@ import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from ehs_app.replay import message_class
-from ehs_common.ros_shell import SpinThread
+from ehs_common.ros_shell import DIAGNOSTICS_QOS, SpinThread
 
 DISCOVERY_S = 2.0  # how long a listing waits for the graph to be discovered [s]
 
@@ -82,6 +83,16 @@ def _topic_type(node: Node, topic: str, timeout_s: float) -> str:
     return found[0]
 
 
+def _matching_qos(node: Node, topic: str) -> QoSProfile:
+    """What ros2 topic echo subscribes with: reliable if every publisher is, else best effort
+    (a reliable reader matches no best-effort writer)."""
+    infos = node.get_publishers_info_by_topic(topic)
+    reliable = bool(infos) and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                                   for i in infos)
+    return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT)
+
+
 def topic_echo(topic: str, count: int, on_message: Callable[[Any], None],
                timeout_s: float = 10.0, context: Any = None) -> int:
     """Hand ``count`` messages of ``topic`` to ``on_message``; returns how many came."""
@@ -89,7 +100,7 @@ def topic_echo(topic: str, count: int, on_message: Callable[[Any], None],
     got: list[Any] = []
     try:
         cls = message_class(_topic_type(node, topic, timeout_s))
-        node.create_subscription(cls, topic, got.append, 100)
+        node.create_subscription(cls, topic, got.append, _matching_qos(node, topic))
         spinner = SpinThread(node)
         try:
             seen = 0
@@ -226,3 +237,162 @@ def param_dump(target: str, timeout_s: float = 5.0, context: Any = None) -> str:
             here = here.setdefault(part, {})
         here[leaf] = value
     return yaml.safe_dump({target: {'ros__parameters': nested}}, sort_keys=True)
+
+
+def param_load(target: str, path: str, timeout_s: float = 5.0, context: Any = None) -> list[str]:
+    """Set every value a ``ros__parameters`` file gives ``target`` (its sections for that
+    node: ``/**``, ``/**/NAME``, ``/NS/NAME``...) as one atomic change, as ros2 param load
+    does; returns the names set. Raises ToolError with the node's reason if refused."""
+    from ehs_common.parameter_files import read_parameter_file, values_for
+    from ehs_common.parameters import ParameterError
+    namespace, _, name = target.rstrip('/').rpartition('/')
+    try:
+        values = values_for(read_parameter_file(path), name, namespace)
+    except (OSError, ParameterError) as exc:
+        raise ToolError(f'{path}: {exc}') from None
+    if not values:
+        raise ToolError(f'{path} has no parameters for {target}')
+    param_set(target, values, timeout_s, context)
+    return sorted(values)
+
+
+def service_list(timeout_s: float = DISCOVERY_S, context: Any = None,
+                 include_hidden: bool = False) -> list[tuple[str, str]]:
+    """(service, type) of every service discovered; the parameter services of each node only
+    with ``include_hidden`` (ros2 lists them too, but they drown the graph's own)."""
+    node = _node(context)
+    try:
+        _wait(lambda: any('/ehs/' in s for s, _ in node.get_service_names_and_types()),
+              timeout_s)
+        time.sleep(0.2)
+        out = []
+        for name, types in node.get_service_names_and_types():
+            if not include_hidden and ('_parameter' in name.rsplit('/', 1)[-1]
+                                       or name.endswith('/get_type_description')
+                                       or node.get_name() in name):
+                continue
+            out.append((name, ', '.join(types)))
+        return sorted(out)
+    finally:
+        node.destroy_node()
+
+
+def service_class(srv_type: str) -> type:
+    """The Python class of ``pkg/srv/Name`` from this install."""
+    import importlib
+    try:
+        pkg, kind, name = srv_type.split('/')
+        if kind != 'srv':
+            raise ValueError
+        cls: type = getattr(importlib.import_module(f'{pkg}.srv'), name)
+    except (ValueError, ImportError, AttributeError):
+        raise ToolError(f'service type {srv_type} is not installed here (pkg/srv/Name, e.g. '
+                        'std_srvs/srv/Trigger)') from None
+    return cls
+
+
+_FLOATS = ('double', 'float')
+_INTS = ('int8', 'uint8', 'int16', 'uint16', 'int32', 'uint32', 'int64', 'uint64')
+
+
+def _field_value(key: str, kind: str, value: Any) -> Any:
+    """``value`` as field ``key`` of type ``kind`` takes it, or ToolError saying why: the
+    generated message classes do not check, and their C conversion aborts the process."""
+    if kind in _FLOATS:
+        if isinstance(value, str) and value.lower().lstrip('+-') in ('nan', 'inf', '.nan',
+                                                                      '.inf'):
+            value = float(value.replace('.', ''))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ToolError(f'{key} takes a number, got {value!r}')
+        return float(value)
+    if kind in _INTS:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ToolError(f'{key} takes an integer, got {value!r}')
+        if kind.startswith('u') and value < 0:
+            raise ToolError(f'{key} takes an integer >= 0, got {value}')
+        return value
+    if kind == 'boolean' and not isinstance(value, bool):
+        raise ToolError(f'{key} takes true or false, got {value!r}')
+    if kind == 'string' and not isinstance(value, str):
+        raise ToolError(f'{key} takes a string, got {value!r}')
+    return value
+
+
+def fill_message(msg: Any, values: dict[str, Any]) -> Any:
+    """Set ``values`` on ``msg`` field by field; an integer where a double is expected is
+    converted (as a user means it); an unknown field is refused by name with the fields."""
+    fields = msg.get_fields_and_field_types()
+    for key, value in values.items():
+        if key not in fields:
+            raise ToolError(f'{type(msg).__name__} has no field {key!r} (fields: '
+                            f'{", ".join(fields) or "none"})')
+        value = _field_value(key, fields[key], value)
+        try:
+            setattr(msg, key, value)
+        except (TypeError, ValueError, AssertionError) as exc:
+            raise ToolError(f'{key}: {exc}') from None
+    return msg
+
+
+def service_call(name: str, srv_type: str = '', values: dict[str, Any] | None = None,
+                 timeout_s: float = 10.0, context: Any = None) -> Any:
+    """Call service ``name`` (its type looked up in the graph when not given) with a request
+    made of ``values``; returns the response."""
+    node = _node(context)
+    try:
+        if not srv_type:
+            found: list[str] = []
+
+            def look() -> bool:
+                found[:] = [t for s, types in node.get_service_names_and_types() if s == name
+                            for t in types]
+                return bool(found)
+            if not _wait(look, timeout_s):
+                raise ToolError(f'service {name} is not offered (./ehs service list shows '
+                                'what is)')
+            srv_type = found[0]
+        cls = service_class(srv_type)
+        request = fill_message(cls.Request(), values or {})  # type: ignore[attr-defined]
+        client = node.create_client(cls, name)
+        spinner = SpinThread(node)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                raise ToolError(f'service {name} did not appear within {timeout_s:g} s')
+            future = client.call_async(request)
+            if not _wait(future.done, timeout_s):
+                raise ToolError(f'{name}: no answer within {timeout_s:g} s')
+            return future.result()
+        finally:
+            spinner.stop()
+    finally:
+        node.destroy_node()
+
+
+def diagnostics_snapshot(window_s: float = 1.5, context: Any = None) -> dict[str, Any]:
+    """The latest ``/diagnostics`` status of every node heard within ``window_s`` [s], by
+    name (each a DiagnosticStatus)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    node = _node(context)
+    latest: dict[str, Any] = {}
+
+    def take(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            latest[st.name] = st
+    def topics() -> set[str]:
+        return {n for n, _ in node.get_topic_names_and_types() if n.endswith('/diagnostics')}
+    subscribed: set[str] = set()
+    try:
+        _wait(lambda: bool(topics()), DISCOVERY_S)
+        spinner = SpinThread(node)
+        try:
+            end = time.monotonic() + window_s
+            while time.monotonic() < end:  # (a namespace's topic may be discovered late)
+                for topic in (topics() | {'/diagnostics'}) - subscribed:
+                    node.create_subscription(DiagnosticArray, topic, take, DIAGNOSTICS_QOS)
+                    subscribed.add(topic)
+                time.sleep(0.1)
+        finally:
+            spinner.stop()
+        return dict(sorted(latest.items()))
+    finally:
+        node.destroy_node()

@@ -8,12 +8,53 @@ States: x1 = F [N], x2 = dF/dt [N/s], x3 = P1*A1 - P2*A2 [N]; input u [V].
 
 The controller and the observer use these functions; the plant simulator integrates the
 full four-state model of eqs 1-5 instead (:mod:`ehs_plant_sim.dynamics`).
+
+The per-sample functions (phi1, phi2 and the voltage/u conversion) are compiled with numba
+and take the model as one float vector (:meth:`ReducedModel.vector`): the law and the Kalman
+update call them per sample in the nodes, the per-sample twin and the batched twin
+(:mod:`ehs_episodes.twin_batch`) alike, so there is one implementation that all of them run.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
+import numpy as np
+from numba import njit
+
 from ehs_common.parameters import PlantParameters
+
+# Indices into ReducedModel.vector().
+(M_PSI1, M_PSI2, M_GAMMA, M_A1, M_A2, M_C1, M_C2, M_B1, M_B2, M_AREA1, M_AREA2) = range(11)
+N_MODEL = 11
+
+
+@njit(cache=True, inline='always')
+def phi1_of(m: np.ndarray, x1: float) -> float:
+    """phi1(x1) [1/s] of the model vector ``m``: how the force rate feeds back into x3'."""
+    d1 = m[M_B1] + m[M_AREA1] * x1
+    d2 = m[M_B2] - m[M_AREA2] * x1
+    return float(m[M_A1] / d1 + m[M_A2] / d2)
+
+
+@njit(cache=True, inline='always')
+def phi2_of(m: np.ndarray, x1: float) -> float:
+    """phi2(x1) [N/(s V)] of the model vector ``m`` (areas not squared: PAPER-NOTES 3)."""
+    d1 = m[M_B1] + m[M_AREA1] * x1
+    d2 = m[M_B2] - m[M_AREA2] * x1
+    return float(m[M_C1] / d1 + m[M_C2] / d2)
+
+
+@njit(cache=True, inline='always')
+def voltage_from_u_of(m: np.ndarray, u: float, force_rate_n_per_s: float) -> float:
+    """Valve voltage Vin [V] for the model input u (eqs 4-5): u = Vin extending, gamma*Vin back."""
+    return u if force_rate_n_per_s >= 0.0 else u / m[M_GAMMA]
+
+
+@njit(cache=True, inline='always')
+def u_from_voltage_of(m: np.ndarray, voltage_v: float, force_rate_n_per_s: float) -> float:
+    """Model input u for a valve voltage Vin; the inverse of :func:`voltage_from_u_of`."""
+    return voltage_v if force_rate_n_per_s >= 0.0 else voltage_v * m[M_GAMMA]
 
 
 @dataclass(frozen=True)
@@ -45,17 +86,19 @@ class ReducedModel:
             b1=ks * p.volume_head_m3, b2=ks * p.volume_rod_m3,
             area_head_m2=p.area_head_m2, area_rod_m2=p.area_rod_m2)
 
+    @functools.cached_property
+    def vector(self) -> np.ndarray:
+        """The coefficients as the float vector the compiled functions take (M_* indices)."""
+        return np.array([self.psi1_per_s, self.psi2_per_s2, self.area_ratio, self.a1, self.a2,
+                         self.c1, self.c2, self.b1, self.b2, self.area_head_m2, self.area_rod_m2])
+
     def phi1(self, x1: float) -> float:
         """phi1(x1) [1/s]: how the force rate feeds back into x3' (eq 11)."""
-        d1 = self.b1 + self.area_head_m2 * x1
-        d2 = self.b2 - self.area_rod_m2 * x1
-        return self.a1 / d1 + self.a2 / d2
+        return float(phi1_of(self.vector, x1))
 
     def phi2(self, x1: float) -> float:
         """phi2(x1) [N/(s V)]: input gain of x3' (eq 11, areas not squared: PAPER-NOTES 3)."""
-        d1 = self.b1 + self.area_head_m2 * x1
-        d2 = self.b2 - self.area_rod_m2 * x1
-        return self.c1 / d1 + self.c2 / d2
+        return float(phi2_of(self.vector, x1))
 
     def derivatives(self, x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
         """(x1', x2', x3') of eq 11."""
@@ -65,8 +108,8 @@ class ReducedModel:
 
     def voltage_from_u(self, u: float, force_rate_n_per_s: float) -> float:
         """Valve voltage Vin for the model input u (eqs 4-5): u = Vin extending, gamma*Vin back."""
-        return u if force_rate_n_per_s >= 0.0 else u / self.area_ratio
+        return float(voltage_from_u_of(self.vector, u, force_rate_n_per_s))
 
     def u_from_voltage(self, voltage_v: float, force_rate_n_per_s: float) -> float:
         """Model input u for a valve voltage Vin; the inverse of :meth:`voltage_from_u`."""
-        return voltage_v if force_rate_n_per_s >= 0.0 else voltage_v * self.area_ratio
+        return float(u_from_voltage_of(self.vector, voltage_v, force_rate_n_per_s))

@@ -36,6 +36,10 @@ from ehs_common.topics import DIAGNOSTICS
 # that the recorder can fall behind by a few hundred samples without losing any.
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Diagnostics: once a second, the last ten kept (publishers and every subscriber here).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 # Episode status: the last one is kept for late joiners.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -163,7 +167,7 @@ class Diagnostics:
                  period_s: float = 1.0) -> None:
         self._node = node
         self._values = values
-        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.level = DiagnosticStatus.OK
         self.message = 'ok'
         self.stamp_ns = 0
@@ -277,14 +281,18 @@ def make_executor(context: Any = None) -> Any:
     return EventsExecutor(context=context)
 
 
-def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """Create nodes in this process and spin them until shutdown (Jazzy idiom)."""
+def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None,
+              wire: Callable[[list[Node]], None] | None = None) -> int:
+    """Create nodes in this process and spin them until shutdown (Jazzy idiom); ``wire``
+    connects them in-process before they spin (a fused loop)."""
     refused = apply_process_priority()
     rclpy.init(args=args)
     nodes: list[Node] = []
     code = 0
     try:
         nodes = [f() for f in factories]
+        if wire is not None:
+            wire(nodes)
         if refused:
             nodes[0].get_logger().warning(refused)
         executor = make_executor()

@@ -18,6 +18,7 @@ PLANT_RESET = 'ehs/plant/reset'
 PLANT_START = 'ehs/plant/start_episode'
 PLANT_CLEAR_FAULT = 'ehs/plant/clear_fault'   # std_srvs/Trigger: unlatch a safety fault
 PLANT_ABORT = 'ehs/plant/abort'               # std_srvs/Trigger: end the episode, 0 V now
+PLANT_STOP = 'ehs/plant/stop'                 # std_srvs/Trigger: end it as completed, 0 V
 OBSERVER_RESET = 'ehs/observer/reset'
 CONTROLLER_RESET = 'ehs/controller/reset'
 RECORDER_START = 'ehs/recorder/start'

@@ -1,7 +1,8 @@
 """Backstepping force control law (eq 12) with its whole derivative chain.
 
-Plain Python, no rclpy: the controller node and the in-process twin both call
-:meth:`BacksteppingController.compute` once per sample.
+No rclpy: the controller node and the per-sample twin call
+:meth:`BacksteppingController.compute` once per sample, which runs :func:`control_output`, the
+compiled law that the batched twin (:mod:`ehs_episodes.twin_batch`) runs too.
 """
 from __future__ import annotations
 
@@ -9,8 +10,58 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from ehs_common.model import ReducedModel
+import numpy as np
+from numba import njit
+
+from ehs_common.model import (
+    M_PSI1,
+    M_PSI2,
+    ReducedModel,
+    phi1_of,
+    phi2_of,
+    voltage_from_u_of,
+)
 from ehs_common.parameters import ParameterError, positive, validated
+
+
+@njit(cache=True, inline='always')
+def law_u(m: np.ndarray, k1: float, k2: float, k3: float, x1: float, x2: float, x3: float,
+          r: float, rd: float, rdd: float, rddd: float) -> float:
+    """Model input u [V] of eq 12 for the model vector ``m``, the gains [1/s], the states
+    (x1 [N], x2 [N/s], x3 [N]) and the reference with its first three derivatives."""
+    psi1, psi2 = m[M_PSI1], m[M_PSI2]
+    # Step 1: e1 and the virtual control x2d = r' - k1*e1.
+    e1 = x1 - r
+    e1d = x2 - rd
+    x2d = rd - k1 * e1
+    # Model derivatives of x1 and x2 (eq 11).
+    x2dot = -psi2 * x1 - psi1 * x2 + psi2 * x3
+    x2d_dot = rdd - k1 * e1d
+    x2d_ddot = rddd - k1 * (x2dot - rdd)
+    # Step 2: e2 and x3d = (psi2*x1 + psi1*x2 + x2d' - k2*e2)/psi2.
+    e2 = x2 - x2d
+    e2d = x2dot - x2d_dot
+    x3d = (psi2 * x1 + psi1 * x2 + x2d_dot - k2 * e2) / psi2
+    x3d_dot = (psi2 * x2 + psi1 * x2dot + x2d_ddot - k2 * e2d) / psi2
+    # Step 3: e3 and the real control (eq 12).
+    e3 = x3 - x3d
+    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3) / phi2_of(m, x1))
+
+
+@njit(cache=True, inline='always')
+def control_output(m: np.ndarray, k1: float, k2: float, k3: float, limit_v: float, x1: float,
+                   x2: float, x3: float, r: float, rd: float, rdd: float,
+                   rddd: float) -> tuple[float, float, bool]:
+    """(valve voltage after limiting [V], u [V], saturated) of eq 12; 0 V if u is not finite."""
+    u = law_u(m, k1, k2, k3, x1, x2, x3, r, rd, rdd, rddd)
+    if not math.isfinite(u):
+        return 0.0, 0.0, True
+    v = voltage_from_u_of(m, u, x2)
+    if v > limit_v:
+        return limit_v, u, True
+    if v < -limit_v:
+        return -limit_v, u, True
+    return v, u, False
 
 
 @dataclass(frozen=True)
@@ -67,36 +118,12 @@ class BacksteppingController:
 
     def law(self, x1: float, x2: float, x3: float, ref: Reference) -> float:
         """Model input u [V] of eq 12 for the states and the reference."""
-        m = self.model
-        k1, k2, k3 = self.gains.k1, self.gains.k2, self.gains.k3
-        psi1, psi2 = m.psi1_per_s, m.psi2_per_s2
-        r, rd, rdd, rddd = ref
-        # Step 1: e1 and the virtual control x2d = r' - k1*e1.
-        e1 = x1 - r
-        e1d = x2 - rd
-        x2d = rd - k1 * e1
-        # Model derivatives of x1 and x2 (eq 11).
-        x2dot = -psi2 * x1 - psi1 * x2 + psi2 * x3
-        x2d_dot = rdd - k1 * e1d
-        x2d_ddot = rddd - k1 * (x2dot - rdd)
-        # Step 2: e2 and x3d = (psi2*x1 + psi1*x2 + x2d' - k2*e2)/psi2.
-        e2 = x2 - x2d
-        e2d = x2dot - x2d_dot
-        x3d = (psi2 * x1 + psi1 * x2 + x2d_dot - k2 * e2) / psi2
-        x3d_dot = (psi2 * x2 + psi1 * x2dot + x2d_ddot - k2 * e2d) / psi2
-        # Step 3: e3 and the real control (eq 12).
-        e3 = x3 - x3d
-        return (m.phi1(x1) * x2 + x3d_dot - k3 * e3) / m.phi2(x1)
+        g = self.gains
+        return float(law_u(self.model.vector, g.k1, g.k2, g.k3, x1, x2, x3, *ref))
 
     def compute(self, x1: float, x2: float, x3: float, ref: Reference) -> ControlOutput:
         """Valve voltage for one sample; 0 V if anything is not finite."""
-        u = self.law(x1, x2, x3, ref)
-        if not math.isfinite(u):
-            return ControlOutput(0.0, 0.0, True)
-        v = self.model.voltage_from_u(u, x2)
-        lim = self.voltage_limit_v
-        if v > lim:
-            return ControlOutput(lim, u, True)
-        if v < -lim:
-            return ControlOutput(-lim, u, True)
-        return ControlOutput(v, u, False)
+        g = self.gains
+        v, u, saturated = control_output(self.model.vector, g.k1, g.k2, g.k3,
+                                         self.voltage_limit_v, x1, x2, x3, *ref)
+        return ControlOutput(v, u, saturated)

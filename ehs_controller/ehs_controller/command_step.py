@@ -8,12 +8,22 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from numba import njit
+
 from ehs_controller.backstepping import BacksteppingController, ControlOutput, Reference
 from ehs_controller.reference import ReferenceSignal
 
 # A state component beyond this is no state (a diverged or corrupted estimate) [N, N/s].
 ABSURD_STATE = 1.0e9
 SAFE_HOLD = ControlOutput(0.0, 0.0, False)
+
+
+@njit(cache=True, inline='always')
+def state_usable(valid: bool, x1: float, x2: float, x3: float) -> bool:
+    """The law may act on this state: the observer's word, and every component finite and not
+    absurd (abs(NaN) < limit is False: non-finite states fail the same test)."""
+    return (valid and abs(x1) < ABSURD_STATE and abs(x2) < ABSURD_STATE
+            and abs(x3) < ABSURD_STATE)
 
 
 class ControlStep(NamedTuple):
@@ -46,9 +56,7 @@ class ControllerStep:
             self._origin_ns = stamp_ns  # the reference starts with the episode's sample 0
         ref = self.reference.at((stamp_ns - self._origin_ns) * 1e-9)
         self.counts['samples'] += 1
-        # (abs(NaN) < limit is False: non-finite states fail the same test)
-        if not (valid and abs(x1) < ABSURD_STATE and abs(x2) < ABSURD_STATE
-                and abs(x3) < ABSURD_STATE):
+        if not state_usable(valid, x1, x2, x3):
             self.counts['safe_holds'] += 1
             return ControlStep(sample, ref, SAFE_HOLD, True)
         out = self.law.compute(x1, x2, x3, ref)

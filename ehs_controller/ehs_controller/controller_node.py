@@ -5,11 +5,18 @@ Gains ``k1``, ``k2``, ``k3`` are parameters, settable at runtime (use
 next sample). Each state goes through :class:`~.command_step.ControllerStep` (the twin's
 step too): the reference at the sample's stamp relative to sample 0 of the episode, published
 on ``ehs/reference`` with the sample it belongs to, and the law or the safe hold.
+
+Fused (``fused=True``, the ``fused`` deployment): the rig's loop thread calls :meth:`control`
+for each state in-process and :meth:`pending` (what to publish) once the valve has the
+command; the node
+subscribes to no loop topic, and gains and reference still change through its parameters.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
+import threading
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -39,8 +46,11 @@ from ehs_controller.reference import ReferenceSignal
 class ControllerNode(Node):
     """Subscribes to states, publishes valve commands and the reference."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, fused: bool = False, **kwargs: Any) -> None:
         super().__init__(topics.CONTROLLER_NODE, **kwargs)
+        self.fused = fused
+        # The fused loop's thread runs the law: a new reference waits for its sample.
+        self.loop_lock: contextlib.AbstractContextManager[Any] = threading.RLock()
         self._plant = RecordParameters(self, PlantParameters())
         self._gains = RecordParameters(self, Gains(), on_change=self._set_gains)
         self._opts = RecordParameters(self, ControllerOptions(), on_change=self._set_reference)
@@ -48,9 +58,15 @@ class ControllerNode(Node):
             BacksteppingController(ReducedModel.from_parameters(self._plant.value),
                                    self._gains.value, self._opts.value.voltage_limit_v),
             ReferenceSignal.parse(self._opts.value.reference))
+        # Load the law's compiled step now, not at a loop's first sample.
+        ControllerStep(self.step.law, self.step.reference).step(0, 0, 0.0, 0.0, 0.0, True)
         self._pub_cmd = self.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
         self._pub_ref = self.create_publisher(ReferenceMsg, topics.REFERENCE, LOOP_QOS)
-        self._sub = self.create_subscription(State, topics.STATE, self._on_state, LOOP_QOS)
+        self._subs: dict[Any, int] = {}
+        if not fused:
+            self._sub = self.create_subscription(State, topics.STATE, self._on_state, LOOP_QOS)
+            self._subs = {self._sub: 1}
+        self._pending = False
         self.create_service(Reset, topics.CONTROLLER_RESET, self._on_reset)
         self._cmd = ValveCommand()
         self._ref = ReferenceMsg()
@@ -68,31 +84,55 @@ class ControllerNode(Node):
         self.counts['gain_changes'] += 1
 
     def _set_reference(self, opts: ControllerOptions) -> None:
-        self.step.reference = ReferenceSignal.parse(opts.reference)
+        with self.loop_lock:
+            self.step.reference = ReferenceSignal.parse(opts.reference)
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
             return res
-        if dup := extra_publishers(self, {self._sub: 1}):
+        if dup := extra_publishers(self, self._subs):
             res.success, res.message = False, dup
             return res
         rec = int(req.expect_recorder)
-        waiting = unmatched_links({self._pub_cmd: 1 + rec, self._pub_ref: rec}, {self._sub: 1})
+        # (fused: the rig gets each command in-process; the topic is for the recorder)
+        waiting = unmatched_links({self._pub_cmd: int(not self.fused) + rec,
+                                   self._pub_ref: rec}, self._subs)
         if waiting:
             res.success, res.not_ready, res.message = False, True, waiting
             return res
-        self.step.reset()
-        self._last_sample = -1
+        with self.loop_lock:
+            self.step.reset()
+            self._last_sample = -1
         res.success, res.message = True, 'controller reset'
         return res
 
+    def control(self, s: State) -> ValveCommand:
+        """Fused: the command for state ``s`` (published from :meth:`pending`, with the
+        reference, off the loop's critical path)."""
+        self._compute(s)
+        self._pending = True
+        return self._cmd
+
+    def pending(self) -> list[tuple[Any, Any]]:
+        """Fused: (publisher, message) of the last command and reference, if not handed out."""
+        if not self._pending:
+            return []
+        self._pending = False
+        return [(self._pub_cmd, self._cmd), (self._pub_ref, self._ref)]
+
     def _on_state(self, s: State) -> None:
-        cmd, ref = self._cmd, self._ref
         if s.sample == self._last_sample:
             self.counts['repeated'] += 1
-            self._pub_cmd.publish(cmd)
+            self._pub_cmd.publish(self._cmd)
             return
+        self._compute(s)
+        self._pub_cmd.publish(self._cmd)  # first: the plant is waiting for it
+        self._pub_ref.publish(self._ref)
+
+    def _compute(self, s: State) -> None:
+        """Fill the command and the reference messages for state ``s``."""
+        cmd, ref = self._cmd, self._ref
         self._last_sample = s.sample
         t_ns = stamp_ns(s.header)
         out = self.step.step(s.sample, t_ns, s.x1_force_n, s.x2_force_rate_n_per_s,
@@ -106,8 +146,6 @@ class ControllerNode(Node):
         if out.safe_hold:
             self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: bad state, holding 0 V')
         self._diag.stamp_ns = t_ns
-        self._pub_cmd.publish(cmd)  # first: the plant is waiting for it
-        self._pub_ref.publish(ref)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -36,7 +36,7 @@ from std_srvs.srv import Trigger
 
 from ehs_common import topics
 from ehs_common.outcomes import EpisodeEnd
-from ehs_common.ros_shell import LATCHED_QOS
+from ehs_common.ros_shell import DIAGNOSTICS_QOS, LATCHED_QOS
 from ehs_episodes.bag_io import read_episode
 from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
@@ -189,6 +189,9 @@ class GraphProcesses:
         elif self.options.deployment == 'rig_loop':
             units = {'rig_loop': ('ehs_episodes', f'{self.rig}_loop'),
                      topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
+        elif self.options.deployment == 'fused':
+            units = {'fused': ('ehs_episodes', f'{self.rig}_fused'),
+                     topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
         for node, extra in self.params.items():
             values.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'].update(
                 extra)
@@ -300,6 +303,8 @@ class EpisodeRunner(Node):
         self._watch = watch_processes
         self.plant_node = processes.plant_node if processes else topics.PLANT_NODE
         self.ground_truth = processes.ground_truth if processes else True
+        # fused: the observer and the controller get the loop in-process, not by topic
+        self.fused = processes is not None and processes.options.deployment == 'fused'
         # A simulated rig's latched safety fault is cleared before the next episode (logged);
         # with clear_faults=False a latched fault stops the runner, for an operator to clear.
         self.clear_faults = clear_faults
@@ -313,6 +318,7 @@ class EpisodeRunner(Node):
                                       self.plant_node)}
         self._plant_clear = self.create_client(Trigger, topics.PLANT_CLEAR_FAULT)
         self._plant_abort = self.create_client(Trigger, topics.PLANT_ABORT)
+        self._plant_stop = self.create_client(Trigger, topics.PLANT_STOP)
         self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
         self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
         self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
@@ -325,7 +331,8 @@ class EpisodeRunner(Node):
         # The last diagnostics key/values of each node (by its short name), with a count.
         self.diagnostics: dict[str, dict[str, str]] = {}
         self._diag_count: dict[str, int] = {}
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 50)
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                                 DIAGNOSTICS_QOS)
 
     def _on_status(self, msg: EpisodeStatus) -> None:
         self._status = msg
@@ -390,7 +397,7 @@ class EpisodeRunner(Node):
                   (self._plant_reset, Reset.Request(initial_force_n=nan)),
                   (self._obs_reset, Reset.Request(initial_force_n=nan)),
                   (self._ctl_reset, Reset.Request(initial_force_n=nan)),
-                  (self._plant_start, StartEpisode.Request(duration_s=0.0)),
+                  (self._plant_start, StartEpisode.Request(duration_s=nan)),
                   (self._rec_start, StartRecording.Request(bag_path='')),
                   (self._rec_stop, StopRecording.Request(expected_samples=2**63, force=False))]
         for client, request in probes:
@@ -409,8 +416,9 @@ class EpisodeRunner(Node):
                     self._check_alive()
                     client.remove_pending_request(future)
         # Each loop topic needs its consumer in the loop and the recorder.
-        links = {topics.MEASUREMENT: 2, topics.STATE: 2, topics.VALVE_COMMAND: 2,
-                 topics.REFERENCE: 1}
+        loop = 0 if self.fused else 1
+        links = {topics.MEASUREMENT: 1 + loop, topics.STATE: 1 + loop,
+                 topics.VALVE_COMMAND: 2, topics.REFERENCE: 1}
         if self.ground_truth:
             links[topics.GROUND_TRUTH] = 1
         self._spin_until(lambda: all(self.count_subscribers(t) >= n and self.count_publishers(t)
@@ -442,6 +450,29 @@ class EpisodeRunner(Node):
         for node, values in spec.node_parameters(self.plant_node).items():
             self.set_node_parameters(node, values, ', '.join(f'{k} {v}' for k, v in values.items()))
 
+    def prepare(self, spec: EpisodeSpec, initial_force_n: float = 0.0,
+                expect_recorder: bool = False) -> None:
+        """The episode's options on the nodes, then the rig, the observer and the controller
+        reset (each retried while its links are not matched yet)."""
+        self.configure(spec)
+        reset = Reset.Request(initial_force_n=initial_force_n, expect_recorder=expect_recorder)
+        self._reset_plant(reset)
+        for client in (self._obs_reset, self._ctl_reset):
+            self._call_until_ready(client, reset, 'reset')
+
+    def start(self, duration_s: float) -> int:
+        """Start the loop for ``duration_s`` [s] (0: continuous, until :meth:`stop`); returns
+        its samples (0: continuous)."""
+        self._status = None
+        start = self._call(self._plant_start, StartEpisode.Request(duration_s=duration_s))
+        if not start.success:
+            raise GraphError(f'plant refused to start: {start.message}')
+        return int(start.samples)
+
+    def stop(self, timeout_s: float = 5.0) -> str:
+        """End the running episode as completed (valve at 0 V); the rig's word on it."""
+        return str(self._call(self._plant_stop, Trigger.Request(), timeout_s).message)
+
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
                     timeout_s: float | None = None,
                     on_started: Callable[[int], None] | None = None) -> EpisodeResult:
@@ -450,11 +481,7 @@ class EpisodeRunner(Node):
         ``on_started(samples)`` is called once the plant has accepted the start.
         """
         t_start = time.monotonic()
-        self.configure(spec)
-        reset = Reset.Request(initial_force_n=initial_force_n, expect_recorder=True)
-        self._reset_plant(reset)
-        for client in (self._obs_reset, self._ctl_reset):
-            self._call_until_ready(client, reset, 'reset')
+        self.prepare(spec, initial_force_n, expect_recorder=True)
         self._call_until_ready(self._rec_start, StartRecording.Request(
             bag_path=str(bag), ground_truth=self.ground_truth,
             episode_json=json.dumps(spec.as_dict())), 'start recording')
@@ -558,6 +585,10 @@ class EpisodeRunner(Node):
         if self.processes is not None and (dead := self.processes.dead()):
             who = ', '.join(f'{n} (exit code {c})' for n, c in dead.items())
             return f'episode failed: {reason}; silent node: {who} exited'
+        if self.diagnostics.get(self.plant_node, {}).get('deployment') == 'fused':
+            # One thread runs the rig, the observer and the controller: no node can fall
+            # silent alone, and the rig's reason names the stage that was late.
+            return f'episode failed: {reason}'
         m, s = counts.get(topics.MEASUREMENT, 0), counts.get(topics.STATE, 0)
         v = counts.get(topics.VALVE_COMMAND, 0)
         ns = self.get_namespace().rstrip('/')

@@ -14,8 +14,10 @@ from ehs_plant_sim.rig_effects import PROFILES
 
 # separate: one process per node (as ros2 run starts them); composed: every node in one;
 # loop: observer and controller in one process, the rig and the recorder in their own;
-# rig_loop: the rig, observer and controller in one process, the recorder in its own.
-DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop')
+# rig_loop: the rig, observer and controller in one process, the recorder in its own;
+# fused: as rig_loop, the rig's loop thread calling the observer and the controller itself
+# (realtime only: no DDS hop in the loop).
+DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop', 'fused')
 # sim: the simulator node; bridge: the hardware bridge to a device on the UDP protocol (a
 # simulated device process, or a rig's I/O box).
 RIGS = ('sim', 'bridge')
@@ -55,6 +57,9 @@ class GraphOptions:
         if self.device_params_file and self.device:
             raise ParameterError('device_params_file is for a simulated plant: an external '
                                  'device is a real one')
+        if self.deployment == 'fused' and not self.realtime:
+            raise ParameterError('deployment fused is a realtime loop: use clock_mode realtime '
+                                 'or rig bridge')
         if not 0 <= self.rt_priority <= 99:
             raise ParameterError(f'rt_priority must be 0 (off) to 99, got {self.rt_priority}')
         if not 0 <= self.bridge_port <= 65535:

@@ -26,6 +26,7 @@ from rosgraph_msgs.msg import Clock
 
 from ehs_common import topics
 from ehs_common.ros_shell import (
+    DIAGNOSTICS_QOS,
     LATCHED_QOS,
     LOOP_QOS,
     Diagnostics,
@@ -53,7 +54,7 @@ class RecorderNode(Node):
         self._subs = {}
         for name, msgtype in _TYPES.items():
             qos = LATCHED_QOS if name == topics.EPISODE_STATUS else (
-                10 if name == topics.DIAGNOSTICS else LOOP_QOS)
+                DIAGNOSTICS_QOS if name == topics.DIAGNOSTICS else LOOP_QOS)
             self._subs[name] = self.create_subscription(msgtype, name, self._writer_for(name),
                                                         qos, raw=True)
         self.create_service(StartRecording, topics.RECORDER_START, self._on_start)

@@ -61,7 +61,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         t = t_ns * 1e-9
         meas = plant.measure()
         if not supervisor.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa, t):
-            end = _safety_end(supervisor, notes)
+            end = safety_end(supervisor, notes)
             break
         true_x1, true_x2, true_x3 = plant.true_states()
         (state,) = observer.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa)
@@ -71,17 +71,13 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         out = step.output
         voltage = supervisor.command(out.voltage_v, t)
         if not supervisor.ok:
-            end = _safety_end(supervisor, notes)
+            end = safety_end(supervisor, notes)
             break
         rows.append((t, meas.force_n, meas.p1_pa, meas.p2_pa, st.x1_force_n,
                      st.x2_force_rate_n_per_s, st.x3_net_force_n, step.reference.force_n,
                      out.voltage_v, true_x1, true_x2, true_x3, plant.applied_v, k))
         if step.safe_hold:  # the rig ends the episode on the controller's safe hold
-            why = {StateOutcome.DIVERGED: f'the Kalman observer diverged (innovation '
-                                          f'{st.innovation_n:.1f} N)',
-                   StateOutcome.REJECTED: f'the reading was rejected ({state.problem})'}.get(
-                       state.outcome, 'the state was not usable')
-            notes.append(f'safe hold: the controller held 0 V at sample {k}: {why}')
+            notes.append(safe_hold_note(k, state.outcome, st.innovation_n, state.problem))
             end = EpisodeEnd.SAFE_HOLD
             break
         if k == n - 1:
@@ -98,7 +94,17 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
     return EpisodeData(**arrays, notes=notes, end=end)
 
 
-def _safety_end(supervisor: Supervisor, notes: list[str]) -> EpisodeEnd:
+def safe_hold_note(sample: int, outcome: StateOutcome, innovation_n: float,
+                   problem: str) -> str:
+    """Why the controller held 0 V at ``sample``: the observer's outcome, in words."""
+    why = {StateOutcome.DIVERGED: f'the Kalman observer diverged (innovation '
+                                  f'{innovation_n:.1f} N)',
+           StateOutcome.REJECTED: f'the reading was rejected ({problem})'}.get(
+               outcome, 'the state was not usable')
+    return f'safe hold: the controller held 0 V at sample {sample}: {why}'
+
+
+def safety_end(supervisor: Supervisor, notes: list[str]) -> EpisodeEnd:
     """The supervisor latched a fault: its note and its end code."""
     fault = supervisor.fault
     assert fault is not None

@@ -10,13 +10,15 @@ unless identified. No rclpy.
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from ehs_common import topics
 from ehs_common.parameter_files import Sections, dump_sections, values_for
-from ehs_common.parameters import PlantParameters
+from ehs_common.parameters import ParameterError, PlantParameters
 from ehs_identification.fit import Identification
 from ehs_identification.free_parameters import record_kind
 from ehs_plant_sim.plant_file import PlantRecords
@@ -42,9 +44,37 @@ def identified_sections(result: Identification, structure: str, base: Sections,
     return [*base, (SIMULATOR, simulator), (ALL_NODES, everyone)]
 
 
+def intervals_path(parameter_file: str | Path) -> Path:
+    """Where the intervals of an identified parameter file are kept, machine-readable: beside
+    it, ``NAME.intervals.json``."""
+    p = Path(parameter_file)
+    return p.with_name(p.stem + '.intervals.json')
+
+
+def read_intervals(path: str | Path) -> tuple[tuple[str, float, float], ...]:
+    """(name, low, high) of each identified value, from an identified parameter file (or its
+    intervals file); :class:`ParameterError` says what is missing or wrong."""
+    p = Path(path)
+    if p.suffix != '.json':
+        p = intervals_path(p)
+    try:
+        data = json.loads(p.read_text())
+        out = tuple((str(name), float(v['low']), float(v['high']))
+                    for name, v in data['intervals'].items())
+    except FileNotFoundError:
+        raise ParameterError(f'no intervals at {p}: it is written by ./ehs identify --out '
+                             'beside the parameter file') from None
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ParameterError(f'{p} is not an intervals file of ./ehs identify: {exc!r}') from None
+    if not out or not all(math.isfinite(lo) and math.isfinite(hi) for _, lo, hi in out):
+        raise ParameterError(f'{p} holds no finite intervals')
+    return out
+
+
 def write_parameter_file(path: str | Path, sections: Sections, result: Identification,
                          bags: Sequence[str]) -> Path:
-    """Write the file with a header: where it came from, each value's 95 % interval."""
+    """Write the file with a header: where it came from, each value's 95 % interval (also
+    beside it, machine-readable, for robust tuning: :func:`intervals_path`)."""
     lines = [f'# Identified by ./ehs identify on {time.strftime("%Y-%m-%d %H:%M")} from '
              f'{", ".join(bags)}',
              '# fit NRMSE: ' + ', '.join(f'{k} {100 * v:.1f} %'
@@ -57,6 +87,10 @@ def write_parameter_file(path: str | Path, sections: Sections, result: Identific
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text('\n'.join(lines) + '\n' + dump_sections(sections))
+    intervals_path(out).write_text(json.dumps({
+        'parameter_file': out.name, 'bags': list(bags), 'level': 0.95,
+        'intervals': {e.name: {'value': e.value, 'low': e.low, 'high': e.high}
+                      for e in result.estimates}}, indent=1) + '\n')
     return out
 
 

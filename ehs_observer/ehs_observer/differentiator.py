@@ -15,9 +15,27 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+from numba import njit
 from scipy.signal import cont2discrete
 
 from ehs_common.parameters import ParameterError
+
+# The differentiator's state vector: F[k-1], F[k-2], raw and filtered derivative at k-1.
+N_DERIVATIVE_STATE = 4
+# Its coefficient vector: b0, b1, a1 of the low-pass, 1 / (2 T).
+N_DERIVATIVE_COEFFS = 4
+
+
+@njit(cache=True, inline='always')
+def derivative_step(state: np.ndarray, coeffs: np.ndarray, value: float) -> float:
+    """Feed one sample to the differentiator ``state`` (updated in place); the derivative
+    [input unit / s]. Compiled: the observer node and both twins run this one function."""
+    d = (3.0 * value - 4.0 * state[0] + state[1]) * coeffs[3]
+    state[1], state[0] = state[0], value
+    y = coeffs[0] * d + coeffs[1] * state[2] - coeffs[2] * state[3]
+    state[2], state[3] = d, y
+    return float(y)
 
 
 class FilteredDerivative:
@@ -31,26 +49,20 @@ class FilteredDerivative:
                                  f' Hz (below Nyquist), got {cutoff_hz}')
         self.period_s = period_s
         self.cutoff_hz = cutoff_hz
-        self._b0, self._b1, self._a1 = 1.0, 0.0, 0.0
+        b0, b1, a1 = 1.0, 0.0, 0.0
         if cutoff_hz > 0:
             tau = 1.0 / (2.0 * math.pi * cutoff_hz)
             num, den, _ = cont2discrete(([1.0], [tau, 1.0]), period_s, method='bilinear')
             b = [float(v) for v in num.ravel()]
             a = [float(v) for v in den.ravel()]
-            self._b0, self._b1, self._a1 = b[0] / a[0], b[1] / a[0], a[1] / a[0]
-        self._f1 = self._f2 = 0.0     # F[k-1], F[k-2]
-        self._d1 = self._y1 = 0.0     # raw and filtered derivative at k-1
-        self._inv2t = 1.0 / (2.0 * period_s)
+            b0, b1, a1 = b[0] / a[0], b[1] / a[0], a[1] / a[0]
+        self.coeffs = np.array([b0, b1, a1, 1.0 / (2.0 * period_s)])
+        self.state = np.zeros(N_DERIVATIVE_STATE)
 
     def reset(self, value: float) -> None:
         """Start from a signal that has been constant at ``value`` (derivative 0)."""
-        self._f1 = self._f2 = value
-        self._d1 = self._y1 = 0.0
+        self.state[:] = (value, value, 0.0, 0.0)
 
     def update(self, value: float) -> float:
         """Feed one sample; return the derivative [input unit / s]."""
-        d = (3.0 * value - 4.0 * self._f1 + self._f2) * self._inv2t
-        self._f2, self._f1 = self._f1, value
-        y = self._b0 * d + self._b1 * self._d1 - self._a1 * self._y1
-        self._d1, self._y1 = d, y
-        return y
+        return float(derivative_step(self.state, self.coeffs, value))

@@ -27,9 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as la
+from numba import njit
 from scipy.signal import cont2discrete
 
-from ehs_common.model import ReducedModel
+from ehs_common.model import ReducedModel, u_from_voltage_of
 from ehs_common.parameters import ParameterError, PlantParameters, setting
 from ehs_observer.measured import StateEstimate
 
@@ -152,6 +153,29 @@ def design(params: PlantParameters, s: KalmanSettings, period_s: float) -> Obser
     return ObserverDesign(a, b, c, k, ad, bd, gain, p_prior, p_post, sv, period_s)
 
 
+@njit(cache=True, inline='always')
+def kalman_step(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, gain: np.ndarray, m: np.ndarray,
+                force_n: float, voltage_v: float) -> float:
+    """One predictor-corrector sample of the estimate ``x`` (updated in place) from the
+    force [N] and the command held since the previous sample [V]; returns the innovation [N].
+    Compiled: the observer node and both twins run this one function."""
+    u = u_from_voltage_of(m, voltage_v, x[1])
+    p0 = ad[0, 0] * x[0] + ad[0, 1] * x[1] + ad[0, 2] * x[2] + bd[0] * u
+    p1 = ad[1, 0] * x[0] + ad[1, 1] * x[1] + ad[1, 2] * x[2] + bd[1] * u
+    p2 = ad[2, 0] * x[0] + ad[2, 1] * x[1] + ad[2, 2] * x[2] + bd[2] * u
+    nu = force_n - p0
+    x[0] = p0 + gain[0] * nu
+    x[1] = p1 + gain[1] * nu
+    x[2] = p2 + gain[2] * nu
+    return float(nu)
+
+
+@njit(cache=True, inline='always')
+def count_misses(misses: int, innovation_n: float, limit_n: float) -> int:
+    """Innovations beyond ``limit_n`` [N] in a row, after this one."""
+    return misses + 1 if abs(innovation_n) > limit_n else 0
+
+
 class KalmanStates:
     """Estimated x2, x3 (and filtered x1) from the force and the valve command alone."""
 
@@ -162,26 +186,23 @@ class KalmanStates:
         self.settings = settings
         self._model = ReducedModel.from_parameters(params)
         d = self.design
-        # Plain floats: a 3-state update in Python arithmetic is several times cheaper than
-        # numpy calls on 3x3 arrays.
-        self._ad = [[float(v) for v in row] for row in d.ad]
-        self._bd = [float(v) for v in d.bd.ravel()]
-        self._l = [float(v) for v in d.l_discrete.ravel()]
+        self.ad = np.ascontiguousarray(d.ad, dtype=float)
+        self.bd = np.ascontiguousarray(d.bd.ravel(), dtype=float)
+        self.gain = np.ascontiguousarray(d.l_discrete.ravel(), dtype=float)
         self._var = (float(d.p_post[0, 0]), float(d.p_post[1, 1]), float(d.p_post[2, 2]))
-        self._sigma = math.sqrt(d.innovation_var_n2)
-        self.x = [0.0, 0.0, 0.0]
+        # An innovation beyond this is a miss [N].
+        self.miss_limit_n = settings.divergence_sigma * math.sqrt(d.innovation_var_n2)
+        self.x = np.zeros(3)
         self.misses = 0
         self.diverged = False
 
     def reset(self, initial_force_n: float) -> None:
         """The rig at rest at ``initial_force_n``: x = [F, 0, F]."""
-        self.x = [initial_force_n, 0.0, initial_force_n]
-        self.misses = 0
-        self.diverged = False
+        self.start_from(initial_force_n, 0.0, initial_force_n)
 
     def start_from(self, x1: float, x2: float, x3: float) -> None:
         """Continue from a given estimate (when switched on mid-episode)."""
-        self.x = [x1, x2, x3]
+        self.x[:] = (x1, x2, x3)
         self.misses = 0
         self.diverged = False
 
@@ -189,17 +210,9 @@ class KalmanStates:
                voltage_v: float = 0.0) -> StateEstimate:
         """One sample: ``voltage_v`` is the command held since the previous sample [V]."""
         x = self.x
-        u = self._model.u_from_voltage(voltage_v, x[1])
-        ad, bd, gain = self._ad, self._bd, self._l
-        p0 = ad[0][0] * x[0] + ad[0][1] * x[1] + ad[0][2] * x[2] + bd[0] * u
-        p1 = ad[1][0] * x[0] + ad[1][1] * x[1] + ad[1][2] * x[2] + bd[1] * u
-        p2 = ad[2][0] * x[0] + ad[2][1] * x[1] + ad[2][2] * x[2] + bd[2] * u
-        nu = force_n - p0
-        self.x = [p0 + gain[0] * nu, p1 + gain[1] * nu, p2 + gain[2] * nu]
-        if abs(nu) > self.settings.divergence_sigma * self._sigma:
-            self.misses += 1
-            if self.misses >= self.settings.divergence_samples:
-                self.diverged = True
-        else:
-            self.misses = 0
-        return StateEstimate(self.x[0], self.x[1], self.x[2], True, nu, self._var)
+        nu = float(kalman_step(x, self.ad, self.bd, self.gain, self._model.vector, force_n,
+                               voltage_v))
+        self.misses = int(count_misses(self.misses, nu, self.miss_limit_n))
+        if self.misses >= self.settings.divergence_samples:
+            self.diverged = True
+        return StateEstimate(float(x[0]), float(x[1]), float(x[2]), True, nu, self._var)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Protocol
 
+from numba import njit
+
 from ehs_common.parameters import PlantParameters
 from ehs_observer.differentiator import FilteredDerivative
 
@@ -28,11 +30,23 @@ class StateEstimate(NamedTuple):
     variance: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+@njit(cache=True, inline='always')
+def reading_usable(force_n: float, p1_pa: float, p2_pa: float) -> bool:
+    """The readings [N, Pa] are finite and not absurd (a NaN fails these comparisons)."""
+    return (abs(force_n) <= ABSURD_FORCE_N and abs(p1_pa) <= ABSURD_PRESSURE_PA
+            and abs(p2_pa) <= ABSURD_PRESSURE_PA)
+
+
+@njit(cache=True, inline='always')
+def net_force(p1_pa: float, p2_pa: float, area_head_m2: float, area_rod_m2: float) -> float:
+    """x3 = P1*A1 - P2*A2 [N] from the two chamber pressures."""
+    return p1_pa * area_head_m2 - p2_pa * area_rod_m2
+
+
 def reading_problem(force_n: float, p1_pa: float, p2_pa: float) -> str | None:
     """Why a sensor sample is unusable (non-finite or absurd), or None."""
-    if abs(force_n) <= ABSURD_FORCE_N and abs(p1_pa) <= ABSURD_PRESSURE_PA \
-            and abs(p2_pa) <= ABSURD_PRESSURE_PA:
-        return None  # the usual case, at once (a NaN fails these comparisons)
+    if reading_usable(force_n, p1_pa, p2_pa):
+        return None  # the usual case, at once
     for name, v, lim in (('force', force_n, ABSURD_FORCE_N), ('p1', p1_pa, ABSURD_PRESSURE_PA),
                          ('p2', p2_pa, ABSURD_PRESSURE_PA)):
         if not math.isfinite(v):
@@ -78,4 +92,4 @@ class MeasuredStates:
                voltage_v: float = 0.0) -> StateEstimate:
         """States for one sensor sample (the valve command is not needed in this mode)."""
         return StateEstimate(force_n, self.derivative.update(force_n),
-                             p1_pa * self._a1 - p2_pa * self._a2, False)
+                             net_force(p1_pa, p2_pa, self._a1, self._a2), False)

@@ -15,11 +15,18 @@ Bad samples (non-finite, absurd) are not passed on: the node publishes a State w
 The same happens while the Kalman observer has diverged (innovation beyond
 ``divergence_sigma`` for ``divergence_samples`` in a row), reported as an ERROR on
 ``diagnostics`` until the next reset. A repeated sample index gets the previous answer.
+
+Fused (``fused=True``, the ``fused`` deployment): the rig's loop thread calls :meth:`observe`
+and :meth:`heard` for each sample in-process, and :meth:`pending` (what to publish) once the
+valve has its command; the node subscribes to no loop topic, and keeps its parameters, services and
+diagnostics.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
+import threading
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -41,26 +48,34 @@ from ehs_common.ros_shell import (
 from ehs_observer.kalman import KalmanSettings, KalmanStates
 from ehs_observer.measured import StateSource
 from ehs_observer.options import ObserverOptions
-from ehs_observer.sources import make_source
+from ehs_observer.sources import MODES, make_source
 from ehs_observer.state_step import ObservedState, ObserverStep, StateOutcome
 
 
 class ObserverNode(Node):
     """Subscribes to measurements and valve commands, publishes states."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, fused: bool = False, **kwargs: Any) -> None:
         super().__init__(topics.OBSERVER_NODE, **kwargs)
+        self.fused = fused
+        # The fused loop's thread steps the estimator: a rebuild waits for its sample.
+        self.loop_lock: contextlib.AbstractContextManager[Any] = threading.RLock()
         self._plant = RecordParameters(self, PlantParameters())
         self._kalman = RecordParameters(self, KalmanSettings(), on_change=self._rebuild,
                                         check=lambda k: self._design_problem(None, k))
         self._opts = RecordParameters(self, ObserverOptions(), on_change=self._rebuild,
                                       check=lambda o: self._design_problem(o, None))
-        self.step = ObserverStep(self._make_source(), self._opts.value.command_input)
+        self.step = ObserverStep(self._make_source(), self._command_input())
+        self._warm_up()
         self._pub = self.create_publisher(State, topics.STATE, LOOP_QOS)
-        self._sub = self.create_subscription(Measurement, topics.MEASUREMENT,
-                                             self._on_measurement, LOOP_QOS)
-        self._sub_cmd = self.create_subscription(ValveCommand, topics.VALVE_COMMAND,
-                                                 self._on_command, LOOP_QOS)
+        self._subs: dict[Any, int] = {}
+        if not fused:
+            self._sub = self.create_subscription(Measurement, topics.MEASUREMENT,
+                                                 self._on_measurement, LOOP_QOS)
+            self._sub_cmd = self.create_subscription(ValveCommand, topics.VALVE_COMMAND,
+                                                     self._on_command, LOOP_QOS)
+            self._subs = {self._sub: 1, self._sub_cmd: 1}
+        self._pending = False
         self.create_service(Reset, topics.OBSERVER_RESET, self._on_reset)
         self._out = State()
         self._initial_force_n = 0.0
@@ -87,12 +102,35 @@ class ObserverNode(Node):
             return f'refused, keeping the last good design: {exc}'
         return None
 
+    def _warm_up(self) -> None:
+        """Load both modes' compiled steps now: a loop's first sample (or a switch of mode
+        mid-run) would otherwise stall for the hundreds of ms this takes."""
+        o = self._opts.value
+        for mode in MODES:
+            try:
+                source = make_source(mode, self._plant.value, o.period_s, o.derivative_cutoff_hz,
+                                     self._kalman.value)
+            except ParameterError:
+                continue  # (this design is refused; the node says so where it matters)
+            step = ObserverStep(source, 'latest')
+            step.measurement(0, 0.0, 0.0, 0.0)
+            step.command(0, 0.0)
+            step.measurement(1, 0.0, 0.0, 0.0)
+
+    def _command_input(self) -> str:
+        # Fused, the loop applies each command before the next sample: the latest is the one.
+        return 'latest' if self.fused else self._opts.value.command_input
+
     def _make_source(self) -> StateSource:
         o = self._opts.value
         return make_source(o.mode, self._plant.value, o.period_s, o.derivative_cutoff_hz,
                            self._kalman.value)
 
     def _rebuild(self, _record: object) -> None:
+        with self.loop_lock:
+            self._rebuild_source()
+
+    def _rebuild_source(self) -> None:
         last = self._out
         source = self._make_source()
         source.reset(self._initial_force_n)
@@ -100,7 +138,7 @@ class ObserverNode(Node):
             # Switched on mid-episode: carry on from the states the controller last got.
             source.start_from(last.x1_force_n, last.x2_force_rate_n_per_s, last.x3_net_force_n)
         self.step.source = source
-        self.step.command_input = self._opts.value.command_input
+        self.step.command_input = self._command_input()
         self.get_logger().info(f'state source: {self._opts.value.mode}')
 
     # -- services ---------------------------------------------------------------------------
@@ -108,16 +146,18 @@ class ObserverNode(Node):
         if not math.isfinite(req.initial_force_n):
             res.success, res.message = False, 'initial force must be finite (no change made)'
             return res
-        if dup := extra_publishers(self, {self._sub: 1, self._sub_cmd: 1}):
+        if dup := extra_publishers(self, self._subs):
             res.success, res.message = False, dup
             return res
-        waiting = unmatched_links({self._pub: 1 + int(req.expect_recorder)},
-                                  {self._sub: 1, self._sub_cmd: 1})
+        # (fused: the loop is in-process, the state goes to the recorder only)
+        waiting = unmatched_links({self._pub: int(not self.fused) + int(req.expect_recorder)},
+                                  self._subs)
         if waiting:
             res.success, res.not_ready, res.message = False, True, waiting
             return res
         self._initial_force_n = req.initial_force_n
-        self.step.reset(req.initial_force_n)
+        with self.loop_lock:
+            self.step.reset(req.initial_force_n)
         self._diag.set(DiagnosticStatus.OK, 'ok')
         res.success = True
         res.message = f'{self._opts.value.mode} reset at {req.initial_force_n:g} N'
@@ -134,28 +174,51 @@ class ObserverNode(Node):
             return
         self._publish(self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m))
 
+    def observe(self, m: Measurement) -> State:
+        """Fused: the state of the rig's measurement ``m`` (published from :meth:`pending`,
+        off the loop's critical path)."""
+        (state,) = self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m)
+        self._fill(state)
+        self._pending = True
+        return self._out
+
+    def heard(self, sample: int, voltage_v: float) -> None:
+        """Fused: the command that answered ``sample`` (the Kalman observer's input)."""
+        self.step.command(sample, voltage_v)
+
+    def pending(self) -> list[tuple[Any, State]]:
+        """Fused: (publisher, message) of the last state, if not handed out yet."""
+        if not self._pending:
+            return []
+        self._pending = False
+        return [(self._pub, self._out)]
+
     def _publish(self, states: list[ObservedState]) -> None:
         """Publish the states of the samples the step completed, in sample order."""
-        out = self._out
         for s in states:
-            m: Measurement = s.tag
-            out.header = m.header
-            out.sample = s.sample
-            est = s.estimate
-            out.x1_force_n, out.x2_force_rate_n_per_s, out.x3_net_force_n = est[:3]
-            out.estimated, out.innovation_n = est.estimated, est.innovation_n
-            out.variance = list(est.variance)
-            out.valid = s.valid
-            if s.outcome is StateOutcome.REJECTED:
-                self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: {s.problem}')
-            elif s.outcome is StateOutcome.DIVERGED and self._diag.level != DiagnosticStatus.ERROR:
-                self._diag.set(DiagnosticStatus.ERROR, f'Kalman observer diverged at sample '
-                               f'{s.sample} (innovation {est.innovation_n:.1f} N): holding '
-                               '0 V until reset')
-                self.get_logger().error(self._diag.message)
-                self._diag.publish()
-            self._diag.stamp_ns = stamp_ns(m.header)
-            self._pub.publish(out)
+            self._fill(s)
+            self._pub.publish(self._out)
+
+    def _fill(self, s: ObservedState) -> None:
+        """The State message of ``s`` (and the diagnostics it calls for)."""
+        out = self._out
+        m: Measurement = s.tag
+        out.header = m.header
+        out.sample = s.sample
+        est = s.estimate
+        out.x1_force_n, out.x2_force_rate_n_per_s, out.x3_net_force_n = est[:3]
+        out.estimated, out.innovation_n = est.estimated, est.innovation_n
+        out.variance = list(est.variance)
+        out.valid = s.valid
+        if s.outcome is StateOutcome.REJECTED:
+            self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: {s.problem}')
+        elif s.outcome is StateOutcome.DIVERGED and self._diag.level != DiagnosticStatus.ERROR:
+            self._diag.set(DiagnosticStatus.ERROR, f'Kalman observer diverged at sample '
+                           f'{s.sample} (innovation {est.innovation_n:.1f} N): holding '
+                           '0 V until reset')
+            self.get_logger().error(self._diag.message)
+            self._diag.publish()
+        self._diag.stamp_ns = stamp_ns(m.header)
 
 
 def main(args: list[str] | None = None) -> None:

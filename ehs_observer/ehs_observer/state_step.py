@@ -13,12 +13,20 @@ from __future__ import annotations
 from enum import IntEnum
 from typing import Any, NamedTuple
 
+from numba import njit
+
 from ehs_observer.measured import StateEstimate, StateSource, reading_problem
 
 COMMAND_INPUTS = ('matched', 'latest')
 ZERO_ESTIMATE = StateEstimate(0.0, 0.0, 0.0, False)
 # A command beyond this is no valve command: as the plant does, the valve gets 0 V [V].
 ABSURD_COMMAND_V = 1.0e6
+
+
+@njit(cache=True, inline='always')
+def heard_command(voltage_v: float) -> float:
+    """The command as an estimator takes it [V]: 0 V for one that is no valve command."""
+    return voltage_v if abs(voltage_v) < ABSURD_COMMAND_V else 0.0  # NaN, inf fail too
 
 
 class StateOutcome(IntEnum):
@@ -72,7 +80,7 @@ class ObserverStep:
 
     def command(self, sample: int, voltage_v: float) -> list[ObservedState]:
         """The valve command that answered ``sample``; returns the states it completes."""
-        v = voltage_v if abs(voltage_v) < ABSURD_COMMAND_V else 0.0  # NaN, inf fail too
+        v = float(heard_command(voltage_v))
         self._commands[sample] = self._latest_v = v
         if len(self._commands) > self.KEEP_COMMANDS:
             del self._commands[min(self._commands)]

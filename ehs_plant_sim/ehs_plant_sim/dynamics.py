@@ -133,7 +133,9 @@ def effective_bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: 
     at p0 = one atmosphere.
     """
     p = max(p_gauge_pa + ATMOSPHERE_PA, 1.0e3)
-    r = math.pow(ATMOSPHERE_PA / p, 1.0 / n)
+    # (isothermal air, the default: pow(x, 1) is x exactly, and a pow costs as much as the
+    # rest of the right-hand side; the result is the same to the last bit)
+    r = ATMOSPHERE_PA / p if n == 1.0 else math.pow(ATMOSPHERE_PA / p, 1.0 / n)
     return beta_oil_pa * (1.0 + air_fraction * r) / (1.0 + air_fraction * r * beta_oil_pa
                                                       / (n * p))
 
@@ -284,6 +286,12 @@ def sensor_outputs(x: np.ndarray, c: np.ndarray, fx: int, out: np.ndarray) -> No
         out[0], out[1], out[2] = x[6], x[7], x[8]
     else:
         out[0], out[1], out[2] = c[_KS] * x[0], x[2], x[3]
+
+
+@njit(cache=True, inline='always')
+def true_forces(x: np.ndarray, c: np.ndarray) -> tuple[float, float, float]:
+    """Noise-free (x1 = ks xp [N], x2 = ks vp [N/s], x3 = P1 A1 - P2 A2 [N]) of state ``x``."""
+    return c[_KS] * x[0], c[_KS] * x[1], x[2] * c[_A1] - x[3] * c[_A2]
 
 
 @njit(cache=True)

@@ -53,6 +53,8 @@ class PlantNode(RigNode):
         self.create_timer(0.05, self._watchdog)
         self._rt_thread: threading.Thread | None = None
         self._episode_id = 0
+        self._marks: list[float] = []  # this period's start and stage ends [s, monotonic]
+        self._fresh = True  # reset since the last episode
 
     @property
     def _realtime(self) -> bool:
@@ -79,15 +81,26 @@ class PlantNode(RigNode):
     def _extra_links(self, expect_recorder: bool) -> str | None:
         rec = int(expect_recorder)
         truth = rec if self._opts.value.publish_ground_truth else 0
-        return unmatched_links({self._pub_meas: 1 + rec, self._pub_clock: rec,
+        return unmatched_links({self._pub_meas: int(self.fused is None) + rec, self._pub_clock: rec,
                                 self._pub_truth: truth}, {self._sub_cmd: 1})
 
     def _reset_rig(self, initial_force_n: float) -> str | None:
         self.sim.reset(initial_force_n)
         self._held_v, self._held_sample = 0.0, -1
+        self._fresh = True
         return None
 
     def _begin(self) -> None:
+        if not self._fresh:
+            # Started again without a reset (after ehs/plant/stop): the rig goes on from where
+            # it stood, one period at 0 V (the valve held since the stop), so that the first
+            # sample of this episode is a new one.
+            try:
+                self.sim.advance(0.0)
+            except PlantFault as exc:
+                self._finish(EpisodeStatus.FAILED, str(exc), EpisodeEnd.STROKE)
+                return
+        self._fresh = False
         if self._realtime:
             self.supervisor.arm(self._now())
         if not self._publish_sample():
@@ -135,7 +148,14 @@ class PlantNode(RigNode):
         self._pending_since = self._last_sent = now
         if self._realtime:
             self.latency.sent(k, now)
+            marks, self._marks = self._marks or [time.monotonic()] * 2, []
+            self.deadline.sent(k, marks[0])
+            if self.fused is not None and self._running:
+                self._fused_answer(marks)
         return True
+
+    def _apply_fused(self, cmd: ValveCommand) -> None:
+        self._command(cmd)
 
     def _flush_deferred(self) -> None:
         super()._flush_deferred()
@@ -156,11 +176,18 @@ class PlantNode(RigNode):
             return
         if self._realtime:
             if self._running:
+                if msg.sample > self.sim.sample:
+                    # For a sample not measured yet: a late command of an earlier episode
+                    # (whose samples ran further), never this one's.
+                    self.counts['commands_unexpected'] += 1
+                    return
                 if msg.sample <= self._held_sample:
                     self._answered_again(msg)
                     return
                 self.latency.answered(msg.sample, now)
-                self._flush_deferred()  # the loop has turned around: now the rest
+                self.deadline.answered(msg.sample, time.monotonic())
+                if self.fused is None:  # (fused: after the in-process nodes' topics)
+                    self._flush_deferred()  # the loop has turned around: now the rest
             self._held_v, self._held_sample = v, msg.sample
             self._last_command = (msg.sample, msg.voltage_v)
             self.counts['commands_applied'] += 1
@@ -200,10 +227,15 @@ class PlantNode(RigNode):
                 # A clock thread serves its own episode only, never the next one.
                 if not self._running or self._episode_id != episode:
                     return
+                self._marks = [deadline, time.monotonic()]
                 self._realtime_tick()
 
     def _realtime_tick(self) -> None:
         if self.supervisor.watchdog(self._now()) is not None:
+            if self.stage_times is not None and self._marks:  # this wake-up, if it was late
+                wake = self._marks[1] - self._marks[0]
+                if wake > self.stage_times.period_s:
+                    self.stage_times.last_late = ('wake-up', wake)
             self._fault_detected()
             return
         self._flush_deferred()  # if no command came for the last sample

@@ -10,10 +10,39 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from ehs_common.parameters import PlantParameters, SimulationSettings, validated
-from ehs_plant_sim.dynamics import effect_flags, pack_coefficients, rest_state, rk4_advance
+from ehs_plant_sim.dynamics import (
+    effect_flags,
+    pack_coefficients,
+    rest_state,
+    rk4_advance,
+    sensor_outputs,
+    true_forces,
+)
 from ehs_plant_sim.rig_effects import PAPER, RigEffects
+
+
+@njit(cache=True, inline='always')
+def saturate_command(voltage_v: float, limit_v: float) -> float:
+    """The command the valve can follow: limited to +/- ``limit_v`` [V], 0 V if not finite."""
+    if not math.isfinite(voltage_v):
+        return 0.0
+    return min(max(voltage_v, -limit_v), limit_v)
+
+
+@njit(cache=True, inline='always')
+def adc_reading(value: float, lsb: float, low: float, high: float) -> float:
+    """A converter's reading of ``value``: whole steps of ``lsb`` (half to even), held in
+    [``low``, ``high``] (its range)."""
+    return float(min(max(np.rint(value / lsb) * lsb, low), high))
+
+
+def stroke_fault(time_s: float, xp_m: float, stroke_m: float) -> PlantFault:
+    """The fault of a piston that left its stroke (or a state that diverged) at ``time_s``."""
+    return PlantFault(f'piston left its stroke or state diverged at t = {time_s:.4f} s '
+                      f'(xp = {xp_m:.4g} m, stroke +/-{stroke_m:g} m)')
 
 
 class Sample(NamedTuple):
@@ -64,6 +93,24 @@ class SensorNoise:
         self._gain = math.sqrt(1.0 - pole * pole)
         self._state: list[float] | None = None
 
+    def rows(self, n: int) -> np.ndarray:
+        """The next ``n`` draws as an (n, 3) array (what ``n`` calls of :meth:`draw` give)."""
+        if not self._enabled:
+            return np.zeros((n, 3))
+        if self._pole != 0.0:
+            return np.array([self.draw() for _ in range(n)]).reshape(n, 3)
+        out = np.empty((n, 3))
+        done = 0
+        while done < n:  # white noise: whole runs of the blocks, as draw() takes them
+            if self._next >= len(self._block):
+                self._block = self._rng.standard_normal((self.BLOCK, 3)) * self._scale
+                self._next = 0
+            take = min(n - done, len(self._block) - self._next)
+            out[done:done + take] = self._block[self._next:self._next + take]
+            self._next += take
+            done += take
+        return out
+
     def _white(self) -> tuple[float, float, float]:
         if self._next >= len(self._block):
             self._block = self._rng.standard_normal((self.BLOCK, 3)) * self._scale
@@ -96,7 +143,7 @@ class SensorChain:
         self._lsb = (e.adc_force_lsb_n, e.adc_pressure_lsb_pa)
         self._range_n = e.force_range_n
         self._range_pa = e.pressure_range_pa
-        self._delay = e.sensor_delay_samples
+        self._delay = e.sensor_delay_samples  # (a queue: the batched twin keeps its readings)
         self._queue: collections.deque[Sample] = collections.deque()
 
     def reset(self) -> None:
@@ -106,9 +153,9 @@ class SensorChain:
     def __call__(self, s: Sample) -> Sample:
         if self._adc:
             f_lsb, p_lsb = self._lsb
-            s = Sample(min(max(round(s.force_n / f_lsb) * f_lsb, -self._range_n), self._range_n),
-                       min(max(round(s.p1_pa / p_lsb) * p_lsb, 0.0), self._range_pa),
-                       min(max(round(s.p2_pa / p_lsb) * p_lsb, 0.0), self._range_pa))
+            s = Sample(float(adc_reading(s.force_n, f_lsb, -self._range_n, self._range_n)),
+                       float(adc_reading(s.p1_pa, p_lsb, 0.0, self._range_pa)),
+                       float(adc_reading(s.p2_pa, p_lsb, 0.0, self._range_pa)))
         if not self._delay:
             return s
         self._queue.append(s)
@@ -127,7 +174,6 @@ class PlantSimulator:
         self.effects = validated(effects)
         self._coeffs = pack_coefficients(params, settings, effects)
         self._fx = effect_flags(effects)
-        self._sensors_dynamic = effects.sensor_dynamics
         self._noise_pole = (math.exp(-2.0 * math.pi * effects.noise_bandwidth_hz
                                      * settings.period_s) if effects.band_limited_noise else 0.0)
         self._chain = SensorChain(effects)
@@ -138,6 +184,7 @@ class PlantSimulator:
         self._lag, self._orifice = settings.valve_lag, settings.orifice_valve
         self._stroke = params.stroke_m
         self.x = rest_state(params, settings, 0.0)
+        self._reading = np.zeros(3)
         self.sample = 0
         self._noise = SensorNoise(settings.seed, 0.0, 0.0, False)
         self.reset(0.0)
@@ -145,6 +192,25 @@ class PlantSimulator:
         # stall for its first period by the ~0.3 s this takes.
         rk4_advance(self.x.copy(), 0.0, self._coeffs, self._lag, self._orifice, self._dt, 1,
                     self._stroke, self._fx)
+        sensor_outputs(self.x, self._coeffs, self._fx, self._reading)
+        true_forces(self.x, self._coeffs)
+        saturate_command(0.0, self._limit)
+        adc_reading(0.0, 1.0, -1.0, 1.0)
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        """The packed coefficient vector the compiled integrator takes."""
+        return self._coeffs
+
+    @property
+    def effect_flags(self) -> int:
+        """The integrator's bit mask of the rig effects switched on."""
+        return self._fx
+
+    @property
+    def noise_pole(self) -> float:
+        """The AR(1) pole of band-limited noise (0: white)."""
+        return self._noise_pole
 
     @property
     def time_s(self) -> float:
@@ -167,11 +233,9 @@ class PlantSimulator:
     def measure(self) -> Sample:
         """Sensor readings at the current sample (noise drawn once per call)."""
         nf, n1, n2 = self._noise.draw()
-        x = self.x
-        if self._sensors_dynamic:
-            raw = Sample(float(x[6]) + nf, float(x[7]) + n1, float(x[8]) + n2)
-        else:
-            raw = Sample(self.params.spring_stiffness_n_per_m * x[0] + nf, x[2] + n1, x[3] + n2)
+        r = self._reading
+        sensor_outputs(self.x, self._coeffs, self._fx, r)
+        raw = Sample(float(r[0]) + nf, float(r[1]) + n1, float(r[2]) + n2)
         return raw if self._plain_sensors else self._chain(raw)
 
     def truth(self) -> Truth:
@@ -181,16 +245,12 @@ class PlantSimulator:
 
     def true_states(self) -> tuple[float, float, float]:
         """Noise-free (x1 [N], x2 [N/s], x3 [N]) at the current sample (cheaper than truth())."""
-        x, p = self.x, self.params
-        ks = p.spring_stiffness_n_per_m
-        return (ks * float(x[0]), ks * float(x[1]),
-                float(x[2]) * p.area_head_m2 - float(x[3]) * p.area_rod_m2)
+        x1, x2, x3 = true_forces(self.x, self._coeffs)
+        return float(x1), float(x2), float(x3)
 
     def saturate(self, voltage_v: float) -> float:
         """The command the valve can follow: limited to +/- voltage_limit_v, 0 V if not finite."""
-        if not math.isfinite(voltage_v):
-            return 0.0
-        return min(max(voltage_v, -self._limit), self._limit)
+        return float(saturate_command(voltage_v, self._limit))
 
     def advance(self, voltage_v: float) -> None:
         """Hold ``voltage_v`` (zero-order hold) for one period and move to the next sample.
@@ -202,5 +262,4 @@ class PlantSimulator:
                          self._steps, self._stroke, self._fx)
         self.sample += 1
         if not ok:
-            raise PlantFault(f'piston left its stroke or state diverged at t = {self.time_s:.4f} s '
-                             f'(xp = {self.x[0]:.4g} m, stroke +/-{self.params.stroke_m:g} m)')
+            raise stroke_fault(self.time_s, float(self.x[0]), self.params.stroke_m)

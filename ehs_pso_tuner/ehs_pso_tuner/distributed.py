@@ -32,6 +32,8 @@ def evaluate_on_worker(settings_json: dict[str, Any], candidate: Candidate,
     key = json.dumps(settings_json, sort_keys=True)
     evaluator = _EVALUATORS.get(key)
     if evaluator is None:
+        import numba
+        numba.set_num_threads(1)  # one core per worker process: the workers share the machine
         evaluator = _EVALUATORS[key] = TwinEvaluator(TuningSettings.from_json(settings_json))
     out: list[Outcome] = []
     evaluator.evaluate([candidate], Path(session), lambda _c, o: out.append(o))

@@ -9,10 +9,10 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
-from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
 from ehs_episodes.node_parameters import GraphRecords
-from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 from ehs_pso_tuner.screening import Screen
 from ehs_pso_tuner.session import (
     Candidate,
@@ -28,8 +28,10 @@ MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets th
 
 
 class TwinEvaluator:
-    """Episodes in-process (same core code, no DDS); bags only if asked for. A robust session
-    runs each candidate over its scenarios (:mod:`ehs_pso_tuner.robust`)."""
+    """Episodes in-process (same core code, no DDS), every candidate of a call (over every
+    scenario, in a robust session: :mod:`ehs_pso_tuner.robust`) in one batch of the compiled
+    twin (:mod:`ehs_episodes.twin_batch`, equal to the per-sample twin to the last bit); bags
+    only if asked for."""
 
     def __init__(self, settings: TuningSettings) -> None:
         self.settings = settings
@@ -40,9 +42,17 @@ class TwinEvaluator:
             self.records, settings.episode.seed, settings.episode.reference)] \
             if robust.active else []
 
-    def _episode(self, spec: EpisodeSpec, records: GraphRecords, session: Path,
-                 bag_name: str) -> tuple[Scored, str]:
-        data = run_twin(spec, records)
+    def _episodes(self, c: Candidate) -> list[tuple[str, BatchEpisode]]:
+        """(bag name, episode) of each of the candidate's scenarios (one if not robust)."""
+        spec = self.settings.spec(Gains(*c.gains))
+        if not self.scenarios:
+            return [(c.bag_name, BatchEpisode(spec, self.records))]
+        return [(f'{c.bag_name}_s{sc.index}',
+                 BatchEpisode(dataclasses.replace(spec, seed=sc.seed, reference=sc.reference),
+                              records)) for sc, records in self.scenarios]
+
+    def _scored(self, data: EpisodeData, spec: EpisodeSpec, session: Path,
+                bag_name: str) -> tuple[Scored, str]:
         bag = ''
         if self.settings.backend.twin_bags:
             from ehs_episodes.bag_io import read_episode
@@ -55,26 +65,28 @@ class TwinEvaluator:
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:
-        """Run each candidate in turn (over every scenario, in a robust session)."""
-        for c in candidates:
-            t0 = time.perf_counter()
-            spec = self.settings.spec(Gains(*c.gains))
+        """Run the candidates in one batch; ``done`` for each, in order (the wall time of
+        each is its share of the batch's)."""
+        if not candidates:
+            return
+        t0 = time.perf_counter()
+        plan = [self._episodes(c) for c in candidates]
+        results = iter(run_twin_batch([e for episodes in plan for _, e in episodes]))
+        wall = (time.perf_counter() - t0) / len(candidates)
+        for c, episodes in zip(candidates, plan, strict=True):
+            scored = [(*self._scored(next(results), e.spec, session, name), i)
+                      for i, (name, e) in enumerate(episodes)]
             if not self.scenarios:
-                (f, status, kind), bag = self._episode(spec, self.records, session, c.bag_name)
-                done(c, Outcome(f, status, bag, time.perf_counter() - t0, kind))
+                ((f, status, kind), bag, _) = scored[0]
+                done(c, Outcome(f, status, bag, wall, kind))
                 continue
-            scores = []
-            for sc, records in self.scenarios:
-                (f, status, _kind), bag = self._episode(
-                    dataclasses.replace(spec, seed=sc.seed, reference=sc.reference), records,
-                    session, f'{c.bag_name}_s{sc.index}')
-                scores.append(ScenarioScore(sc.index, f, status, bag))
+            scores = [ScenarioScore(self.scenarios[i][0].index, f, status, bag)
+                      for (f, status, _kind), bag, i in scored]
             failed = [s for s in scores if s.status != 'ok']
             status = 'ok' if not failed else (f'penalty: {len(failed)} of {len(scores)} '
                                               f'scenarios, first {failed[0].status}')
             done(c, Outcome(self.settings.robust.aggregate([s.fitness for s in scores]), status,
-                            '', time.perf_counter() - t0,
-                            OutcomeKind.PENALTY if failed else OutcomeKind.SCORED,
+                            '', wall, OutcomeKind.PENALTY if failed else OutcomeKind.SCORED,
                             tuple(scores)))
 
     def close(self) -> None:

@@ -1,9 +1,10 @@
 """Robust fitness: each candidate scored over a set of scenarios, and one number from them.
 
 A scenario is one episode of the candidate's gains on one simulated plant (the nominal one,
-or a draw with some plant values moved by stated relative ranges), with one noise seed and one
-reference. The nodes' model (the observer's and the controller's plant) stays as it is: a
-draw is a rig that differs from the model the gains are tuned on. The set is the product of
+or a draw with some plant values moved within stated relative ranges or within the 95 %
+intervals that identification wrote), with one noise seed and one reference. The nodes'
+model (the observer's and the controller's plant) stays as it is: a draw is a rig that
+differs from the model the gains are tuned on. The set is the product of
 the plant draws (or the nominal plant), the noise seeds and the references, fixed by the
 settings alone, so a resumed session scores over the very same scenarios.
 
@@ -60,8 +61,10 @@ class RobustSettings:
     """
 
     rule: str = ''
-    plant_draws: int = 0     # plant draws (Latin hypercube over ``vary``); 0: nominal only
+    plant_draws: int = 0     # plant draws (Latin hypercube over ``vary`` and ``intervals``)
     vary: tuple[tuple[str, float], ...] = ()  # (plant value, relative +/- range)
+    # (plant value, low, high in its unit): identification's intervals (``--vary-intervals``)
+    intervals: tuple[tuple[str, float, float], ...] = ()
     seeds: tuple[int, ...] = ()              # noise seeds; (): the episode's
     references: tuple[str, ...] = ()         # references; (): the episode's
     draw_seed: int = 0
@@ -77,9 +80,16 @@ class RobustSettings:
             reasons.append('scenarios need a rule: --robust mean|worst|cvar:ALPHA')
         if self.plant_draws < 0:
             reasons.append('plant_draws must be >= 0')
-        if bool(self.plant_draws) != bool(self.vary):
-            reasons.append('plant draws need ranges to vary (--vary NAME=FRACTION,...) and '
-                           'ranges need --plant-draws N >= 1')
+        if bool(self.plant_draws) != bool(self.vary or self.intervals):
+            reasons.append('plant draws need ranges to vary (--vary NAME=FRACTION,... or '
+                           '--vary-intervals FILE) and ranges need --plant-draws N >= 1')
+        for name, low, high in self.intervals:
+            if not (math.isfinite(low) and math.isfinite(high) and low < high):
+                reasons.append(f'the interval of {name} must be finite with low < high, got '
+                               f'[{low}, {high}]')
+        names = [n for n, _ in self.vary] + [n for n, _, _ in self.intervals]
+        if len(set(names)) != len(names):
+            reasons.append(f'each plant value varies once, got {", ".join(names)}')
         for name, fraction in self.vary:
             if not (math.isfinite(fraction) and 0 < fraction < 1):
                 reasons.append(f'the range of {name} must be a fraction in (0, 1), got '
@@ -117,12 +127,15 @@ class RobustSettings:
         draws: list[tuple[tuple[str, float], ...]] = [()]
         if self.plant_draws:
             from scipy.stats import qmc
-            u = qmc.LatinHypercube(d=len(self.vary), seed=self.draw_seed).random(
-                self.plant_draws)
+            u = qmc.LatinHypercube(d=len(self.vary) + len(self.intervals),
+                                   seed=self.draw_seed).random(self.plant_draws)
             draws = []
             for row in u:
                 values = tuple((name, _current(records, name) * (1.0 + f * (2.0 * x - 1.0)))
-                               for (name, f), x in zip(self.vary, row, strict=True))
+                               for (name, f), x in zip(self.vary, row[:len(self.vary)],
+                                                       strict=True))
+                values += tuple((name, low + (high - low) * x) for (name, low, high), x
+                                in zip(self.intervals, row[len(self.vary):], strict=True))
                 try:
                     moved_plant(records, dict(values))
                 except ParameterError as exc:
@@ -146,7 +159,8 @@ class RobustSettings:
     def to_json(self) -> dict[str, Any]:
         """JSON-able (settings.json)."""
         return {'rule': self.rule, 'plant_draws': self.plant_draws,
-                'vary': [list(v) for v in self.vary], 'seeds': list(self.seeds),
+                'vary': [list(v) for v in self.vary],
+                'intervals': [list(v) for v in self.intervals], 'seeds': list(self.seeds),
                 'references': list(self.references), 'draw_seed': self.draw_seed}
 
     @classmethod
@@ -154,6 +168,8 @@ class RobustSettings:
         """Back from :meth:`to_json`."""
         return cls(rule=d['rule'], plant_draws=d['plant_draws'],
                    vary=tuple((str(n), float(f)) for n, f in d['vary']),
+                   intervals=tuple((str(n), float(lo), float(hi))
+                                   for n, lo, hi in d.get('intervals', [])),
                    seeds=tuple(int(s) for s in d['seeds']),
                    references=tuple(d['references']), draw_seed=d['draw_seed'])
 

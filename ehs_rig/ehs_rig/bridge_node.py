@@ -80,8 +80,8 @@ class BridgeNode(RigNode):
             return (f'waiting for the device at {self.device}: no fresh authentic measurement '
                     f'for {quiet:.3g} s (link: {self.driver.counters()})')
         rec = int(expect_recorder)
-        return unmatched_links({self._pub_meas: 1 + rec, self._pub_clock: rec},
-                               {self._sub_cmd: 1})
+        return unmatched_links({self._pub_meas: int(self.fused is None) + rec,
+                                self._pub_clock: rec}, {self._sub_cmd: 1})
 
     def _reset_rig(self, initial_force_n: float) -> str | None:
         # A simulated device rests at the force; a real one may run a homing routine. Either
@@ -92,6 +92,7 @@ class BridgeNode(RigNode):
         return None
 
     def _begin(self) -> None:
+        self._pending, self._answered = None, -1  # this episode's samples count from 0
         self.supervisor.arm(self._now())
 
     def _valve_zero(self) -> None:
@@ -135,8 +136,11 @@ class BridgeNode(RigNode):
         self._flush_deferred()  # the previous sample's clock, if its command never came
         self._pending = (k, s.device_sample)
         self.latency.sent(k, now)
+        self.deadline.sent(k, now - s.age_s)  # from the device's reading, its delivery too
         self._publish_measurement(k, self.get_clock().now().nanoseconds, s.force_n, s.p1_pa,
                                   s.p2_pa, s.valve_v, s.device_sample, defer=True)
+        if self.fused is not None:
+            self._fused_answer([now - s.age_s, now])
         if self._episode_samples >= self._samples:
             self._finish(EpisodeStatus.COMPLETED, '')
 
@@ -154,6 +158,7 @@ class BridgeNode(RigNode):
                 return
             if self._running:
                 self.latency.answered(msg.sample, now)
+                self.deadline.answered(msg.sample, now)
             if not self._running or pending is None or msg.sample != pending[0]:
                 # Late (a newer sample is out): never sent, the valve would get a command
                 # computed from stale data.
@@ -163,9 +168,14 @@ class BridgeNode(RigNode):
             self._last_command = (msg.sample, msg.voltage_v)
             self.driver.command(v, pending[1])
             self.counts['commands_applied'] += 1
-            self._flush_deferred()
+            if self.fused is None:  # (fused: after the in-process nodes' topics)
+                self._flush_deferred()
             if msg.safe_hold:
                 self._safe_hold(msg)
+
+
+    def _apply_fused(self, cmd: ValveCommand) -> None:
+        self._on_command(cmd)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -25,6 +25,7 @@ class RigSample(NamedTuple):
     device_watchdog: bool  # the device holds 0 V: no command came in time
     reset_done: bool     # first sample after a reset request
     fresh: bool = True   # False: authentic and in order but too old to forward (late)
+    age_s: float = 0.0   # how long it took to arrive, beyond the quickest delivery seen [s]
 
 
 class RigDriver(Protocol):
@@ -92,13 +93,14 @@ class UdpDriver:
         except ConnectionRefusedError:
             return None  # ICMP: nobody listens at the device's address yet (or any more)
         self._filter.last_late = None
-        p = self._filter.accept(data, source, self._clock_ns())
+        now_ns = self._clock_ns()
+        p = self._filter.accept(data, source, now_ns)
         fresh = p is not None
         p = p or self._filter.last_late
         if p is None or p.kind != rp.MEASUREMENT:
             return None
         return RigSample(p.ref, p.a, p.b, p.c, p.d, bool(p.flags & rp.DEVICE_WATCHDOG),
-                         bool(p.flags & rp.RESET_DONE), fresh)
+                         bool(p.flags & rp.RESET_DONE), fresh, self._filter.age_s(p, now_ns))
 
     def _send(self, kind: int, ref: int, a: float, flags: int = 0) -> None:
         try:

@@ -2,11 +2,18 @@
 
 Both publish ``ehs/measurement``, ``clock`` and ``ehs/episode_status``, take
 ``ehs/valve_command``, serve ``ehs/plant/reset``, ``ehs/plant/start_episode``,
-``ehs/plant/clear_fault`` and ``ehs/plant/abort`` (both std_srvs/Trigger), and declare the same
+``ehs/plant/clear_fault``, ``ehs/plant/abort`` and ``ehs/plant/stop`` (std_srvs/Trigger), and
+declare the same
 parameters (Table 1, the simulation settings, and the supervisor's ``safety.*`` limits).
 Every measurement and command passes the :class:`~ehs_rig.safety.Supervisor`; a fault
 closes the valve, ends the episode as FAILED, is reported on ``diagnostics`` at once, and
 refuses resets and starts until cleared.
+
+Fused (:meth:`RigNode.fuse`, the ``fused`` deployment, the ros2_control pattern): the loop's
+own thread hands each measurement to the observer and the controller in this process
+(:class:`FusedLoop`), gives the valve the command, and only then publishes the sample's topics,
+so no DDS hop sits between a reading and its command. How long each stage of a period took,
+and which stage made a late period late, is on ``diagnostics`` and in a watchdog's fault.
 """
 from __future__ import annotations
 
@@ -14,12 +21,13 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus, Measurement, ValveCommand
 from ehs_interfaces.srv import Reset, StartEpisode
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -36,7 +44,22 @@ from ehs_common.ros_shell import (
     set_stamp,
     set_time,
 )
-from ehs_rig.safety import LoopLatency, SafetyLimits, Supervisor
+from ehs_rig.safety import LoopLatency, SafetyLimits, StageTimes, Supervisor
+
+CONTINUOUS = 2**62  # the samples of a continuous episode: no end of its own
+
+
+class FusedLoop(Protocol):
+    """The observer and the controller as the rig's loop thread calls them in-process."""
+
+    def step(self, m: Measurement, marks: list[float]) -> ValveCommand:
+        """The command for measurement ``m``; appends the monotonic time [s] at the end of
+        each stage (observer, controller) to ``marks``."""
+        ...
+
+    def pending(self) -> list[tuple[Publisher, Any]]:
+        """(publisher, message) of what the step left to publish (state, command, reference)."""
+        ...
 
 
 class RigNode(Node):
@@ -57,18 +80,29 @@ class RigNode(Node):
         self._limits = RecordParameters(self, SafetyLimits(), prefix='safety.')
         period = self._sim_params.value.period_s
         self.supervisor = Supervisor(self._limits.value, period)
+        # Load the supervisor's compiled checks now, not at a loop's first sample.
+        warm = Supervisor(self._limits.value, period)
+        warm.measurement(0, 0.0, 0.0, 0.0, 0.0)
+        warm.command(0.0, 0.0)
         self.latency = LoopLatency(period)
+        # From each sample's start (its deadline, or the reading's arrival) to the valve
+        # getting its command, on time.monotonic: what a late wake-up costs shows here.
+        self.deadline = LoopLatency(period)
+        self.fused: FusedLoop | None = None
+        self.stage_times: StageTimes | None = None
+        self._meas_pending = False
         # The bridge calls in from its receiver thread: one lock around the loop's state.
         self._lock = threading.RLock()
         self._pub_meas = self.create_publisher(Measurement, topics.MEASUREMENT, LOOP_QOS)
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, LOOP_QOS)
         self._pub_status = self.create_publisher(EpisodeStatus, topics.EPISODE_STATUS, LATCHED_QOS)
         self._sub_cmd = self.create_subscription(ValveCommand, topics.VALVE_COMMAND,
-                                                 self._on_command, LOOP_QOS)
+                                                 self._on_command_topic, LOOP_QOS)
         self.create_service(Reset, topics.PLANT_RESET, self._on_reset)
         self.create_service(StartEpisode, topics.PLANT_START, self._on_start)
         self.create_service(Trigger, topics.PLANT_CLEAR_FAULT, self._on_clear_fault)
         self.create_service(Trigger, topics.PLANT_ABORT, self._on_abort)
+        self.create_service(Trigger, topics.PLANT_STOP, self._on_stop)
         self._running = False
         self._samples = 0
         self._episode_samples = 0
@@ -111,6 +145,38 @@ class RigNode(Node):
     def _extra_diagnostics(self) -> dict:
         return {}
 
+    def _apply_fused(self, cmd: ValveCommand) -> None:
+        """Fused: the command the in-process controller computed, as if it had arrived."""
+        raise NotImplementedError
+
+    def fuse(self, loop: FusedLoop, stages: tuple[str, ...]) -> None:
+        """Run the observer and the controller of ``loop`` in this node's loop thread."""
+        self.fused = loop
+        self.stage_times = StageTimes(stages, self._sim_params.value.period_s)
+
+    @property
+    def loop_lock(self) -> threading.RLock:
+        """The lock the loop's state is changed under (a fused loop's nodes share it)."""
+        return self._lock
+
+    def _fused_answer(self, marks: list[float]) -> None:
+        """Fused: the sample just measured goes through the observer and the controller, the
+        valve gets the command, then the topics go out. ``marks``: the period's start and the
+        end of each stage so far [s, monotonic]; the rig's own stage ends now."""
+        assert self.fused is not None and self.stage_times is not None
+        marks.append(time.monotonic())
+        cmd = self.fused.step(self._msg, marks)
+        self._apply_fused(cmd)
+        marks.append(time.monotonic())
+        valve = len(marks) - 2
+        # Published from this thread: a publisher thread would not help, since rclpy holds the
+        # GIL through a DDS write, also one that blocks (see docs/live.md).
+        for publisher, msg in self.fused.pending():
+            publisher.publish(msg)
+        self._flush_deferred()
+        marks.append(time.monotonic())
+        self.stage_times.period(marks, valve)
+
     # -- shared -----------------------------------------------------------------------------
     def _diag_values(self) -> dict:
         values = {**self.counts, 'running': self._running, **self.supervisor.report(),
@@ -119,6 +185,12 @@ class RigNode(Node):
         if self.latency.total:
             values.update({k: str(v) if isinstance(v, int) else f'{v:.4g}'
                            for k, v in self.latency.summary().items()})
+        if self.deadline.total:
+            values.update({f'deadline_{k}': str(v) if isinstance(v, int) else f'{v:.4g}'
+                           for k, v in self.deadline.summary().items()})
+        if self.stage_times is not None:
+            values.update(self.stage_times.summary())
+            values['deployment'] = 'fused'
         return values
 
     def _publish_measurement(self, k: int, t_ns: int, force_n: float, p1_pa: float,
@@ -139,7 +211,10 @@ class RigNode(Node):
         set_stamp(m.header, t_ns)
         m.sample, m.force_n, m.p1_pa, m.p2_pa = k, force_n, p1_pa, p2_pa
         m.valve_applied_v, m.rig_sample = applied_v, rig_sample
-        self._pub_meas.publish(m)
+        if self.fused is None:
+            self._pub_meas.publish(m)
+        else:  # fused: the valve gets its command first
+            self._meas_pending = True
         self._diag.stamp_ns = t_ns
         self.counts['samples_published'] += 1
         self._episode_samples += 1
@@ -152,6 +227,9 @@ class RigNode(Node):
         """Publish what the last sample deferred (the clock; subclasses add theirs)."""
         if self._deferred:
             self._deferred = False
+            if self._meas_pending:
+                self._meas_pending = False
+                self._pub_meas.publish(self._msg)
             self._pub_clock.publish(self._clock_msg)
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
@@ -188,8 +266,9 @@ class RigNode(Node):
                   res: StartEpisode.Response) -> StartEpisode.Response:
         period = self._sim_params.value.period_s
         with self._lock:
-            if not (math.isfinite(req.duration_s) and req.duration_s > 0):
-                res.success, res.message = False, f'duration must be > 0 s, got {req.duration_s}'
+            if not (math.isfinite(req.duration_s) and req.duration_s >= 0):
+                res.success, res.message = False, (f'duration must be > 0 s (or 0: '
+                                                   f'continuous), got {req.duration_s}')
             elif self._running:
                 res.success, res.message = False, 'an episode is already running'
             elif self.supervisor.fault is not None:
@@ -198,14 +277,21 @@ class RigNode(Node):
             elif self._pub_meas.get_subscription_count() == 0:
                 res.success, res.message = False, 'nobody subscribes to the measurement yet'
             else:
-                self._samples = int(round(req.duration_s / period)) + 1
+                continuous = req.duration_s == 0
+                self._samples = CONTINUOUS if continuous else int(round(req.duration_s
+                                                                         / period)) + 1
                 self._running = True
                 self.counts['episodes'] += 1
                 self.latency.reset()
+                self.deadline.reset()
+                if self.stage_times is not None:
+                    self.stage_times.reset()
                 self._episode_samples = 0
                 self._status(EpisodeStatus.RUNNING, '')
-                res.success, res.samples = True, self._samples
-                res.message = f'{self._samples} samples at {period * 1e3:g} ms'
+                res.success, res.samples = True, 0 if continuous else self._samples
+                res.message = (f'continuous at {period * 1e3:g} ms, until '
+                               f'{self.resolve_service_name(topics.PLANT_STOP)}' if continuous
+                               else f'{self._samples} samples at {period * 1e3:g} ms')
                 self._begin()
         return res
 
@@ -233,6 +319,37 @@ class RigNode(Node):
         res.message = 'episode aborted, valve at 0 V' if running else 'no episode was running'
         return res
 
+    def _on_command_topic(self, msg: ValveCommand) -> None:
+        """A command from the topic. Fused, the valve already had it (these are the own
+        controller's, published for the recorder after the fact); a second publisher on the
+        topic is a conflict, as in the other deployments."""
+        if self.fused is None:
+            self._on_command(msg)
+            return
+        # (no lock for the usual case: the loop thread must not wait on this one)
+        self.counts['commands_repeated'] += 1
+        if self._running and self._sub_cmd.get_publisher_count() > 1:
+            with self._lock:
+                if not self._running:
+                    return
+                self.counts['commands_unexpected'] += 1
+                who = publisher_names(self, self._sub_cmd.topic_name)
+                self._finish(EpisodeStatus.FAILED, (
+                    f'conflicting valve commands: {len(who)} publishers on '
+                    f'{self._sub_cmd.topic_name} ({", ".join(who) or "?"}) in a fused loop '
+                    'whose controller is in-process: valve held at 0 V'), EpisodeEnd.CONFLICT)
+
+    def _on_stop(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        # An operator ends the episode (a continuous one, say): completed, valve at 0 V.
+        with self._lock:
+            running = self._running
+            if running:
+                self._finish(EpisodeStatus.COMPLETED, 'stopped by a service call')
+        res.success = True
+        res.message = (f'stopped after {self._episode_samples} samples, valve at 0 V'
+                       if running else 'no episode was running')
+        return res
+
     def _answered_again(self, msg: ValveCommand) -> None:
         """A command for a sample that was already answered (or never sent), mid-episode.
 
@@ -257,6 +374,9 @@ class RigNode(Node):
         fault = self.supervisor.fault
         assert fault is not None  # called once the supervisor latched one
         reason = f'safety: {fault.reason}: valve held at 0 V'
+        late = self.stage_times.late_note() if self.stage_times is not None else ''
+        if late and fault.kind.endswith('watchdog'):
+            reason += f'; {late}'
         if self._running:
             self._finish(EpisodeStatus.FAILED, reason, end_of_fault(fault.kind))
         else:

@@ -174,6 +174,10 @@ class PacketFilter:
         c.accepted += 1
         return packet
 
+    def age_s(self, packet: Packet, now_ns: int) -> float:
+        """How long ``packet`` took beyond the quickest delivery seen from this peer [s]."""
+        return max(0.0, (now_ns - packet.timestamp_ns - self._offset_ns) * 1e-9)
+
     def _in_order(self, seq: int) -> bool:
         c = self.counters
         if seq > self._highest:

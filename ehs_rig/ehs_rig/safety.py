@@ -4,8 +4,10 @@ It runs in the process that owns the valve (the simulator or the hardware bridge
 holding when any other node dies. Every measurement and every valve command passes through it:
 a value outside its limit, or a silence longer than a watchdog allows, latches a fault; from
 then on the valve gets 0 V until :meth:`Supervisor.clear` (a service call, never automatic).
-Pure Python, no rclpy; times are seconds on one monotonic clock chosen by the caller (wall
-time in a node, simulated time in the twin).
+No rclpy; times are seconds on one monotonic clock chosen by the caller (wall time in a node,
+simulated time in the twin). The per-sample checks are compiled functions
+(:func:`within_limits`, :func:`force_rate_push`, :func:`command_ok`) that the batched twin runs
+too; the fault's record and reason stay here.
 """
 from __future__ import annotations
 
@@ -14,8 +16,44 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from ehs_common.parameters import positive, setting
+
+
+@njit(cache=True, inline='always')
+def within_limits(bounds: np.ndarray, force_n: float, p1_pa: float, p2_pa: float) -> bool:
+    """The readings are inside ``bounds`` = (|F| limit, P1 min, P1 max, P2 min, P2 max) [N,
+    Pa]; one chained comparison, and NaN fails it."""
+    return bool(-bounds[0] <= force_n <= bounds[0] and bounds[1] <= p1_pa <= bounds[2]
+                and bounds[3] <= p2_pa <= bounds[4])
+
+
+@njit(cache=True, inline='always')
+def force_rate_push(ring_k: np.ndarray, ring_f: np.ndarray, n: int, sample: int,
+                    force_n: float, limit_n_per_sample: float) -> tuple[int, int]:
+    """Push (sample, force [N]) on the ring of the last window + 1 readings (``n`` pushed so
+    far; a sample not after the last one starts it over). Returns (n after the push, the ring
+    index of the oldest entry when the force moved more than ``limit_n_per_sample`` per sample
+    since it, else -1)."""
+    size = len(ring_k)
+    if n > 0 and sample <= ring_k[(n - 1) % size]:
+        n = 0  # a new episode or a reset: the rate starts over
+    i = n % size
+    ring_k[i] = sample
+    ring_f[i] = force_n
+    n += 1
+    if n >= size:
+        j = n % size  # the oldest entry
+        if abs(force_n - ring_f[j]) > limit_n_per_sample * (sample - ring_k[j]):
+            return n, j
+    return n, -1
+
+
+@njit(cache=True, inline='always')
+def command_ok(voltage_v: float, limit_v: float) -> bool:
+    """The valve command is within +/- ``limit_v`` [V] (NaN is not)."""
+    return -limit_v <= voltage_v <= limit_v
 
 
 @dataclass(frozen=True)
@@ -80,17 +118,17 @@ class Supervisor:
         self.period_s = period_s
         self.fault: Fault | None = None
         self.counts = {'faults': 0, 'commands_zeroed': 0, 'watchdog_trips': 0}
-        window = max(1, round(limits.force_rate_window_s / period_s))  # [samples]
-        self._ring_k = [0] * (window + 1)
-        self._ring_f = [0.0] * (window + 1)
+        self.window_samples = max(1, round(limits.force_rate_window_s / period_s))
+        self._ring_k = np.zeros(self.window_samples + 1, dtype=np.int64)
+        self._ring_f = np.zeros(self.window_samples + 1)
         self._n = 0
-        self._rate_per_sample = limits.force_rate_limit_n_per_s * period_s  # [N per sample]
+        self.rate_per_sample_n = limits.force_rate_limit_n_per_s * period_s  # [N per sample]
         self._armed = False
         self._last_measurement_s = 0.0
         self._last_command_s = 0.0
         self._sample = -1
-        self._bounds = (limits.force_limit_n, limits.p1_min_pa, limits.p1_max_pa,
-                        limits.p2_min_pa, limits.p2_max_pa)
+        self.bounds = np.array([limits.force_limit_n, limits.p1_min_pa, limits.p1_max_pa,
+                                limits.p2_min_pa, limits.p2_max_pa])
 
     @property
     def ok(self) -> bool:
@@ -125,28 +163,18 @@ class Supervisor:
         """Check one measurement; False when a fault is (or already was) latched."""
         self._sample = sample
         self._last_measurement_s = now_s
-        # One chained comparison on the hot path (NaN fails it): the twin pays this per sample.
-        f_lim, p1_lo, p1_hi, p2_lo, p2_hi = self._bounds
-        if not (-f_lim <= force_n <= f_lim and p1_lo <= p1_pa <= p1_hi
-                and p2_lo <= p2_pa <= p2_hi):
+        if not within_limits(self.bounds, force_n, p1_pa, p2_pa):
             self._limit_fault(sample, force_n, p1_pa, p2_pa, now_s)
             return False
         # Force rate over the last `force_rate_window_s`, from a ring of (sample, force).
-        n, ring_k, ring_f = self._n, self._ring_k, self._ring_f
-        if n and sample <= ring_k[(n - 1) % len(ring_k)]:
-            n = 0  # a new episode or a reset: the rate starts over
-        i = n % len(ring_k)
-        ring_k[i], ring_f[i] = sample, force_n
-        n += 1
-        self._n = n
-        if n >= len(ring_k):
-            j = n % len(ring_k)  # the oldest entry
-            df, dk = force_n - ring_f[j], sample - ring_k[j]
-            if abs(df) > self._rate_per_sample * dk:
-                rate = df / (dk * self.period_s)
-                self.trip('force_rate', f'force rate {rate:.4g} N/s beyond '
-                          f'+/-{self.limits.force_rate_limit_n_per_s:g} N/s over samples '
-                          f'{ring_k[j]}..{sample}', now_s)
+        self._n, j = force_rate_push(self._ring_k, self._ring_f, self._n, sample, force_n,
+                                     self.rate_per_sample_n)
+        if j >= 0:
+            k0 = int(self._ring_k[j])
+            rate = (force_n - float(self._ring_f[j])) / ((sample - k0) * self.period_s)
+            self.trip('force_rate', f'force rate {rate:.4g} N/s beyond '
+                      f'+/-{self.limits.force_rate_limit_n_per_s:g} N/s over samples '
+                      f'{k0}..{sample}', now_s)
         return self.fault is None
 
     def _limit_fault(self, sample: int, force_n: float, p1_pa: float, p2_pa: float,
@@ -169,7 +197,7 @@ class Supervisor:
         """The voltage the valve may get for this command: the command, or 0 V after a fault."""
         self._last_command_s = now_s
         limit = self.limits.command_limit_v
-        if not -limit <= voltage_v <= limit:  # NaN included
+        if not command_ok(voltage_v, limit):
             self.trip('command', f'valve command {voltage_v!r} V beyond +/-{limit:g} V at '
                       f'sample {self._sample}', now_s)
         if self.fault is not None:
@@ -260,3 +288,58 @@ class LoopLatency:
                 'latency_max_ms': float(v.max() * 1e3),
                 'misses_per_10k': 1e4 * self.misses / max(self.total - 1, 1),
                 'periods': self.total, 'latency_over_20_periods': self.stalls}
+
+
+# The stages of one period of a fused loop, in order (see :class:`StageTimes`).
+SIM_STAGES = ('wake-up', 'plant', 'observer', 'controller', 'valve', 'publish')
+BRIDGE_STAGES = ('link', 'bridge', 'observer', 'controller', 'valve', 'publish')
+
+
+class StageTimes:
+    """How long each stage of a fused loop's periods took, and which made a late one late.
+
+    :meth:`period` takes the times [s] at which the period started (its deadline, or the
+    device's reading arriving) and each stage ended; a period whose command reached the valve
+    more than one period after its start is late, and the stage that took longest in it is
+    named for it. Pure Python, no rclpy.
+    """
+
+    def __init__(self, stages: tuple[str, ...], period_s: float) -> None:
+        self.stages = stages
+        self.period_s = period_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every period (a new episode)."""
+        self.max_s = dict.fromkeys(self.stages, 0.0)
+        self.late_by_stage = dict.fromkeys(self.stages, 0)
+        self.periods = 0
+        self.last_late: tuple[str, float] | None = None  # (stage, its duration [s])
+
+    def period(self, marks: list[float], valve_stage: int) -> None:
+        """One period: ``marks`` = [start, end of each stage...]; ``valve_stage`` is the index
+        of the stage after which the valve has the command."""
+        self.periods += 1
+        spans = [b - a for a, b in zip(marks, marks[1:], strict=False)]
+        for name, d in zip(self.stages, spans, strict=False):
+            if d > self.max_s[name]:
+                self.max_s[name] = d
+        if marks[valve_stage + 1] - marks[0] > self.period_s:
+            i = max(range(valve_stage + 1), key=spans.__getitem__)
+            self.late_by_stage[self.stages[i]] += 1
+            self.last_late = (self.stages[i], spans[i])
+
+    def late_note(self) -> str:
+        """The last late period's stage, in words ('' if none was late)."""
+        if self.last_late is None:
+            return ''
+        stage, d = self.last_late
+        return f'the late stage: {stage} ({d * 1e3:.1f} ms in one period of ' \
+            f'{self.period_s * 1e3:g} ms)'
+
+    def summary(self) -> dict[str, str]:
+        """Key/values for diagnostics: each stage's longest [ms] and late periods it caused."""
+        out = {f'stage_{n}_max_ms': f'{v * 1e3:.3f}' for n, v in self.max_s.items()}
+        out.update({f'late_by_{n}': str(v) for n, v in self.late_by_stage.items()})
+        out['late_periods'] = str(sum(self.late_by_stage.values()))
+        return out

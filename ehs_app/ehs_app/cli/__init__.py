@@ -28,6 +28,7 @@ from ehs_app.cli import (
     score,
     study,
     tune,
+    up,
 )
 from ehs_app.cli.common import Interrupted, raise_interrupted
 from ehs_common.parameters import ParameterError
@@ -35,7 +36,7 @@ from ehs_identification.errors import IdentificationError
 
 __all__ = ['Interrupted', 'build_parser', 'main']
 
-COMMANDS = (episode, run, params, tune, score, replay, reproduce, study, reestimate, report,
+COMMANDS = (episode, up, run, params, tune, score, replay, reproduce, study, reestimate, report,
             excite, identify, commission, bag, ros)
 
 

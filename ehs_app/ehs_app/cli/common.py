@@ -97,7 +97,9 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
     g = GraphOptions()  # the one source of the defaults
     p.add_argument('--deployment', choices=DEPLOYMENTS,
                    default=g.deployment, help='one process per node; all in one; observer + '
-                   'controller in one; rig + observer + controller in one (default %(default)s)')
+                   'controller in one; rig + observer + controller in one; fused: those three '
+                   "with the rig's loop thread calling the other two (realtime; no DDS hop in "
+                   'the loop) (default %(default)s)')
     p.add_argument('--composed', action='store_true', help='same as --deployment composed')
     p.add_argument('--plant', choices=PROFILES, default=g.plant,
                    help="the simulated plant: paper (eqs 1-5, Table 1) or rig (valve orifice "

@@ -78,6 +78,17 @@ def run_and_report(spec: EpisodeSpec, a: argparse.Namespace, kind: str = 'episod
             where += (f'\n  realtime loop       latency p50 {r["latency_p50_ms"]} ms, p99 '
                       f'{r["latency_p99_ms"]} ms, max {r["latency_max_ms"]} ms; '
                       f'{r["misses_per_10k"]} missed deadlines per 10 000 periods')
+            if 'deadline_latency_p50_ms' in r:
+                where += (f'\n  from each deadline  p50 {r["deadline_latency_p50_ms"]} ms, p99 '
+                          f'{r["deadline_latency_p99_ms"]} ms, max '
+                          f'{r["deadline_latency_max_ms"]} ms; {r["deadline_misses_per_10k"]} '
+                          'missed per 10 000 (the wake-up included)')
+            stages = {k[len('stage_'):-len('_max_ms')]: v for k, v in r.items()
+                      if k.startswith('stage_')}
+            if stages:
+                where += ('\n  fused loop stages   longest ' + ', '.join(
+                    f'{n} {v} ms' for n, v in stages.items()) + f'; late periods '
+                    f'{r.get("late_periods", "0")}')
     m = data.metrics()
     print(f'episode {spec.reference}, mode {spec.mode}, gains {spec.gains.k1:g},{spec.gains.k2:g},'
           f'{spec.gains.k3:g}, period {spec.period_s * 1e3:g} ms, noise '

@@ -1,5 +1,7 @@
 """The ros2 CLI's everyday verbs for a live graph (the PyPI wheels lack ``ros2``):
-``./ehs node list``, ``./ehs topic list|echo|hz``, ``./ehs param list|get|set|dump``."""
+``./ehs node list``, ``./ehs topic list|echo|hz``, ``./ehs param list|get|set|dump|load``,
+``./ehs service list|call``, ``./ehs diagnostics`` (a live view of every node's status), and
+``./ehs record`` (the graph's recorder, on demand, like ``ros2 bag record``)."""
 from __future__ import annotations
 
 import argparse
@@ -48,6 +50,39 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pd = verbs.add_parser('dump', help="a node's parameters as a ros__parameters YAML")
     pd.add_argument('node')
     pd.set_defaults(func=cmd_param_dump)
+    po = verbs.add_parser('load', help="set a node's values from a ros__parameters YAML (one "
+                          'atomic change: all or none)')
+    po.add_argument('node')
+    po.add_argument('file')
+    po.set_defaults(func=cmd_param_load)
+
+    service = sub.add_parser('service', help='services of the running graph (like ros2 service)')
+    verbs = service.add_subparsers(dest='verb', required=True)
+    sl = verbs.add_parser('list', help="every service discovered (the nodes' parameter "
+                          'services with --all)')
+    sl.add_argument('-t', '--show-types', action='store_true', help='with their types')
+    sl.add_argument('--all', action='store_true', help='parameter services too')
+    sl.set_defaults(func=cmd_service_list)
+    sc = verbs.add_parser('call', help='call a service: NAME [TYPE] [VALUES]')
+    sc.add_argument('name', help='e.g. /ehs/plant/start_episode')
+    sc.add_argument('rest', nargs='*', metavar='TYPE VALUES',
+                    help="the type (pkg/srv/Name; looked up when left out) and the request "
+                    "as YAML, e.g. '{duration_s: 2.0}'")
+    sc.add_argument('--timeout', type=float, default=10.0, help='give up after [s]')
+    sc.set_defaults(func=cmd_service_call)
+
+    diag = sub.add_parser('diagnostics', help="a live view of every node's /diagnostics")
+    diag.add_argument('--once', action='store_true', help='one snapshot, then exit')
+    diag.add_argument('-v', '--verbose', action='store_true', help='every key/value')
+    diag.add_argument('--period', type=float, default=1.0, help='refresh every [s]')
+    diag.set_defaults(func=cmd_diagnostics)
+
+    rec = sub.add_parser('record', help="record the running graph's topics into a new bag "
+                         "(its recorder node; like ros2 bag record) until Ctrl-C")
+    rec.add_argument('-o', '--output', required=True, help='the bag directory to create')
+    rec.add_argument('--namespace', default='', help="the graph's namespace")
+    rec.add_argument('--duration', type=float, default=0.0, help='stop after [s] (0: Ctrl-C)')
+    rec.set_defaults(func=cmd_record)
 
 
 def _verb(body: Callable[[Any, argparse.Namespace], None]) -> Callable[[argparse.Namespace],
@@ -121,3 +156,99 @@ def cmd_param_set(t: Any, a: argparse.Namespace) -> None:
 def cmd_param_dump(t: Any, a: argparse.Namespace) -> None:
     """Print the node's parameters as a parameter file."""
     print(t.param_dump(a.node), end='')
+
+
+@_verb
+def cmd_param_load(t: Any, a: argparse.Namespace) -> None:
+    """Load a file's values for the node; a refusal prints the node's reason, nothing set."""
+    names = t.param_load(a.node, a.file)
+    print(f'Set {len(names)} parameters on {a.node}: {", ".join(names)}')
+
+
+@_verb
+def cmd_service_list(t: Any, a: argparse.Namespace) -> None:
+    """Print each service (and its type with -t)."""
+    for name, types in t.service_list(include_hidden=a.all):
+        print(f'{name} [{types}]' if a.show_types else name)
+
+
+@_verb
+def cmd_service_call(t: Any, a: argparse.Namespace) -> None:
+    """Call a service as ros2 service call does; print the request and the response."""
+    srv_type, text = '', ''
+    for item in a.rest:
+        if not srv_type and not text and item.count('/') == 2 and '{' not in item:
+            srv_type = item
+        else:
+            text = f'{text} {item}'.strip()
+    values = t.parse_value(text) if text else {}
+    if text and not isinstance(values, dict):
+        import yaml
+        try:
+            values = yaml.safe_load(text)
+        except yaml.YAMLError:
+            values = None
+        if not isinstance(values, dict):
+            raise t.ToolError(f"the request must be YAML fields, e.g. '{{duration_s: 2.0}}', "
+                              f'got {text!r}')
+    print(f'requester: making request to {a.name}', flush=True)
+    response = t.service_call(a.name, srv_type, values, a.timeout)
+    print('response:\n' + t.message_to_yaml(response), end='')
+
+
+def _diagnostics_table(statuses: dict[str, Any], verbose: bool) -> str:
+    """One block: each node's level, message and its key figures."""
+    levels = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+    key_figures = ('running', 'samples_published', 'samples', 'deadline_latency_p99_ms',
+                   'latency_p99_ms', 'misses_per_10k', 'late_periods', 'fault', 'k1', 'k2',
+                   'k3', 'mode', 'reference', 'recording', 'bag')
+    lines = []
+    for name, st in statuses.items():
+        level = levels.get(st.level[0] if isinstance(st.level, bytes) else int(st.level), '?')
+        lines.append(f'{name:28s} {level:5s} {st.message}')
+        values = {kv.key: kv.value for kv in st.values}
+        shown = values if verbose else {k: values[k] for k in key_figures if values.get(k)}
+        lines += [f'    {k}: {v}' for k, v in shown.items()]
+    return '\n'.join(lines) if lines else '(no node publishes diagnostics)'
+
+
+@_verb
+def cmd_diagnostics(t: Any, a: argparse.Namespace) -> None:
+    """Print every node's diagnostics, refreshed each --period until Ctrl-C (or once)."""
+    tty = sys.stdout.isatty()
+    while True:
+        block = _diagnostics_table(t.diagnostics_snapshot(a.period), a.verbose)
+        if a.once:
+            print(block)
+            return
+        print(('\033[H\033[2J' if tty else '---\n') + block, flush=True)
+
+
+@_verb
+def cmd_record(t: Any, a: argparse.Namespace) -> None:
+    """Start the graph's recorder into a new bag; stop it on Ctrl-C or after --duration."""
+    import time
+    from pathlib import Path
+
+    from ehs_app.cli.common import Interrupted
+    ns = a.namespace.rstrip('/')
+    bag = str(Path(a.output).resolve())
+    topics = dict(t.topic_list())
+    truth = f'{ns}/ehs/ground_truth' in topics
+    started = t.service_call(f'{ns}/ehs/recorder/start', 'ehs_interfaces/srv/StartRecording',
+                             {'bag_path': bag, 'ground_truth': truth})
+    if not started.success:
+        raise t.ToolError(f'the recorder refused: {started.message}')
+    print(f'recording into {bag} (Ctrl-C stops)', flush=True)
+    try:
+        t0 = time.monotonic()
+        while not a.duration or time.monotonic() - t0 < a.duration:
+            time.sleep(0.1)
+    except Interrupted:
+        pass
+    finally:
+        stopped = t.service_call(f'{ns}/ehs/recorder/stop', 'ehs_interfaces/srv/StopRecording',
+                                 {'expected_samples': 0, 'force': True})
+        counts = ', '.join(f'{n} {c}' for n, c in zip(stopped.topics, stopped.counts,
+                                                      strict=True))
+        print(f'{stopped.message}: {counts}', flush=True)

@@ -34,10 +34,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help='score each candidate over scenarios: mean | worst | cvar:ALPHA (the '
                    'mean of the worst ALPHA share); twin sessions only')
     t.add_argument('--plant-draws', type=int, default=0, metavar='N',
-                   help='robust: N simulated plants drawn (Latin hypercube) within --vary')
+                   help='robust: N simulated plants drawn (Latin hypercube) within --vary '
+                   'and --vary-intervals')
     t.add_argument('--vary', default='', metavar='NAME=FRACTION,...',
                    help='robust: plant values and their relative +/- ranges, e.g. '
                    'bulk_modulus_pa=0.3,valve_flow_gain_m3_per_s_v=0.2')
+    t.add_argument('--vary-intervals', default='', metavar='PARAMS',
+                   help='robust: vary each value ./ehs identify fitted within its 95 %% '
+                   'interval (PARAMS: the file it wrote with --out; its .intervals.json '
+                   'beside it holds them)')
     t.add_argument('--noise-seeds', default='', metavar='S,...',
                    help="robust: noise seeds (default: the episode's --seed)")
     t.add_argument('--references', default='', metavar='REF,...',
@@ -87,7 +92,12 @@ def _robust(a: argparse.Namespace) -> RobustSettings:
         seeds = tuple(int(s) for s in filter(None, a.noise_seeds.split(',')))
     except ValueError:
         raise ParameterError(f'--noise-seeds takes integers, got {a.noise_seeds!r}') from None
+    intervals: tuple[tuple[str, float, float], ...] = ()
+    if a.vary_intervals:
+        from ehs_identification.parameter_out import read_intervals
+        intervals = read_intervals(a.vary_intervals)
     return RobustSettings(rule=a.robust, plant_draws=a.plant_draws, vary=tuple(vary),
+                          intervals=intervals,
                           seeds=seeds, references=tuple(filter(None, a.references.split(','))),
                           draw_seed=a.draw_seed)
 

@@ -1,0 +1,84 @@
+"""A live graph driven the ROS way: ``./ehs up`` brings it up and runs the loop continuously;
+the CLI's verbs change a gain, record a bag on demand, stop and start the loop through the
+rig's services and read the diagnostics; Ctrl-C stops the loop with the valve at 0 V and
+every process with it."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ehs_app import ros_tools
+from ehs_app.cli import main
+
+pytestmark = pytest.mark.graph
+
+NS = '/live'
+
+
+def _rig(timeout_s: float = 60.0, **want: str) -> dict[str, str]:
+    """The rig's diagnostics once they show ``want`` (key: value), or fail after timeout."""
+    deadline = time.monotonic() + timeout_s
+    values: dict[str, str] = {}
+    while time.monotonic() < deadline:
+        st = ros_tools.diagnostics_snapshot(1.2).get(f'{NS}/plant_sim')
+        if st is not None:
+            values = {kv.key: kv.value for kv in st.values}
+            if all(values.get(k) == v for k, v in want.items()):
+                return values
+    raise AssertionError(f'the rig never showed {want}: {values}')
+
+
+def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    params = tmp_path / 'rig.yaml'
+    # Watchdogs of 2 s: each verb's node joining and leaving the graph can stall a DDS write
+    # for ~333 ms, with the GIL held (docs/live.md); what is tested here is the workflow.
+    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': 1000, 'measurement_timeout_periods': 1000}}}}))
+    up = subprocess.Popen(
+        [sys.executable, '-m', 'ehs_app.cli', 'up', '--namespace', NS, '--clock', 'realtime',
+         '--deployment', 'fused', '--period', '0.002', '--rt-priority', '20', '--params',
+         str(params), '--mode', 'kalman', '--gains', '2681,500,100'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        first = int(_rig(120.0, running='True')['samples_published'])
+        # A gain set the ROS way reaches the in-process controller of the fused loop.
+        assert main(['param', 'set', f'{NS}/controller', 'k1', '3000']) == 0
+        assert ros_tools.param_get(f'{NS}/controller', ['k1']) == {'k1': 3000.0}
+        # Record on demand, from the graph's recorder, while the loop runs.
+        bag = tmp_path / 'live_bag'
+        assert main(['record', '-o', str(bag), '--namespace', NS, '--duration', '1.5']) == 0
+        assert 'closed' in capsys.readouterr().out
+        from ehs_episodes.bag_info import bag_info
+        info = bag_info(bag)
+        counts = {t.name: t.count for t in info.topics}
+        assert counts['/ehs/measurement'] > 100 and counts['/ehs/valve_command'] > 100, counts
+        # Stop (the episode ends as completed, valve at 0 V), then start again, continuous.
+        assert main(['service', 'call', f'{NS}/ehs/plant/stop']) == 0
+        assert 'stopped after' in capsys.readouterr().out
+        stopped = int(_rig(30.0, running='False')['samples_published'])
+        assert stopped > first
+        assert main(['service', 'call', f'{NS}/ehs/plant/start_episode',
+                     '{duration_s: 0}']) == 0
+        assert 'continuous' in capsys.readouterr().out
+        assert int(_rig(30.0, running='True')['samples_published']) >= stopped
+        assert main(['diagnostics', '--once', '--period', '1.5']) == 0
+        view = capsys.readouterr().out
+        assert f'{NS}/plant_sim' in view and 'k1: 3000.0' in view
+    finally:
+        os.killpg(up.pid, signal.SIGINT)  # Ctrl-C
+        out, _ = up.communicate(timeout=60)
+        print(out)  # (shown when the test fails)
+    assert up.returncode == 128 + signal.SIGINT, out
+    assert 'running continuously' in out and 'episode completed' in out, out
+    # Every node of the graph went with it.
+    deadline = time.monotonic() + 30.0
+    while any(n.startswith(f'{NS}/') for n in ros_tools.node_list(1.0)):
+        assert time.monotonic() < deadline, ros_tools.node_list(1.0)

@@ -51,13 +51,14 @@ def test_a_realtime_episode_records_what_lockstep_predicts(ros, tmp_path: Path,
     assert abs(m.steady_state_error_n) < 60.0  # of a 1000 N step
 
 
-@pytest.mark.parametrize('rig', ['sim', 'bridge'])
+@pytest.mark.parametrize('rig', ['sim'])
 def test_the_fused_loop_takes_its_gains_from_the_controllers_parameters(
         ros, tmp_path: Path, relaxed_watchdogs: str, rig: str) -> None:
     """Fused: the rig's thread runs the observer's and the controller's steps, yet the gains
     are still the controller node's parameters: two episodes with different gains on one
     graph, each recorded command equal to the law's for the recorded state with that
-    episode's gains, and the rig's diagnostics report each stage of the loop."""
+    episode's gains, and the rig's diagnostics report each stage of the loop. (The simulator
+    only: the bridge's fused loop is the same object, and its episodes are checked above.)"""
     from ehs_common.model import ReducedModel
     from ehs_common.parameters import PlantParameters
     from ehs_controller.backstepping import BacksteppingController, Reference

@@ -1,0 +1,31 @@
+"""Compile every numba function of the per-sample steps, the twins and identification's
+kernels into numba's on-disk cache: ``./ehs setup`` runs this after the build, so that no node
+process, episode or test pays the ~20 s of compilation (many processes at once, the first
+time) and a realtime loop never starts on a cold cache. No rclpy.
+
+Run: ``python -m ehs_episodes.compile_cache``.
+"""
+from __future__ import annotations
+
+import time
+
+
+def main() -> None:
+    """Run one tiny episode of each kind (both modes, both plants, batched and not)."""
+    t0 = time.monotonic()
+    from ehs_episodes.episode import EpisodeSpec
+    from ehs_episodes.graph_options import GraphOptions
+    from ehs_episodes.node_parameters import GraphRecords
+    from ehs_episodes.twin import run_twin
+    from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
+    episodes = [BatchEpisode(EpisodeSpec(duration_s=0.01, mode=mode),
+                             GraphRecords.for_graph(GraphOptions(plant=plant)))
+                for mode in ('measured', 'kalman') for plant in ('paper', 'rig')]
+    for e in episodes:
+        run_twin(e.spec, e.records)
+    run_twin_batch(episodes)
+    print(f'numba cache ready ({time.monotonic() - t0:.1f} s)')
+
+
+if __name__ == '__main__':
+    main()

@@ -71,7 +71,8 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
         assert int(_rig(30.0, running='True')['samples_published']) >= stopped
         assert main(['diagnostics', '--once', '--period', '1.5']) == 0
         view = capsys.readouterr().out
-        assert f'{NS}/plant_sim' in view and 'k1: 3000.0' in view
+        assert f'{NS}/plant_sim' in view and f'{NS}/controller' in view, view
+        assert 'k1: 3000.0' in view
     finally:
         os.killpg(up.pid, signal.SIGINT)  # Ctrl-C
         out, _ = up.communicate(timeout=60)

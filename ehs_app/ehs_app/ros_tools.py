@@ -368,31 +368,64 @@ def service_call(name: str, srv_type: str = '', values: dict[str, Any] | None = 
         node.destroy_node()
 
 
-def diagnostics_snapshot(window_s: float = 1.5, context: Any = None) -> dict[str, Any]:
-    """The latest ``/diagnostics`` status of every node heard within ``window_s`` [s], by
-    name (each a DiagnosticStatus)."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    node = _node(context)
-    latest: dict[str, Any] = {}
+class DiagnosticsView:
+    """Every node's latest ``/diagnostics`` status, from one long-lived node (a live view
+    that made a node per refresh would churn the graph: each node joining and leaving costs
+    every participant discovery work, and can stall a realtime loop's writes, docs/live.md).
+    Subscribes to each ``*/diagnostics`` topic as it is discovered; use as a context."""
 
-    def take(msg: DiagnosticArray) -> None:
+    def __init__(self, context: Any = None) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._type = DiagnosticArray
+        self.node = _node(context)
+        self.latest: dict[str, Any] = {}
+        self._subscribed: set[str] = set()
+        self._spinner = SpinThread(self.node)
+        self.refresh_topics()
+
+    def _take(self, msg: Any) -> None:
         for st in msg.status:
-            latest[st.name] = st
-    def topics() -> set[str]:
-        return {n for n, _ in node.get_topic_names_and_types() if n.endswith('/diagnostics')}
-    subscribed: set[str] = set()
-    try:
-        _wait(lambda: bool(topics()), DISCOVERY_S)
-        spinner = SpinThread(node)
-        try:
-            end = time.monotonic() + window_s
-            while time.monotonic() < end:  # (a namespace's topic may be discovered late)
-                for topic in (topics() | {'/diagnostics'}) - subscribed:
-                    node.create_subscription(DiagnosticArray, topic, take, DIAGNOSTICS_QOS)
-                    subscribed.add(topic)
-                time.sleep(0.1)
-        finally:
-            spinner.stop()
-        return dict(sorted(latest.items()))
-    finally:
-        node.destroy_node()
+            self.latest[st.name] = st
+
+    def refresh_topics(self) -> None:
+        """Subscribe to diagnostics topics discovered since the last call."""
+        topics = {n for n, _ in self.node.get_topic_names_and_types()
+                  if n.endswith('/diagnostics')} | {'/diagnostics'}
+        for topic in topics - self._subscribed:
+            self.node.create_subscription(self._type, topic, self._take, DIAGNOSTICS_QOS)
+            self._subscribed.add(topic)
+
+    def unheard(self) -> set[str]:
+        """Nodes publishing on a subscribed topic whose status has not come yet."""
+        return {f'{i.node_namespace.rstrip("/")}/{i.node_name}' for t in self._subscribed
+                for i in self.node.get_publishers_info_by_topic(t)} - set(self.latest)
+
+    def collect(self, window_s: float, patience_s: float = 5.0) -> dict[str, Any]:
+        """The statuses after ``window_s`` [s], and up to ``patience_s`` [s] more while a
+        node that publishes diagnostics has not been heard yet."""
+        end = time.monotonic() + window_s
+        while time.monotonic() < end or (self.unheard() and time.monotonic() < end + patience_s):
+            self.refresh_topics()
+            time.sleep(0.1)
+        return dict(sorted(self.latest.items()))
+
+    def close(self) -> None:
+        self._spinner.stop()
+        self.node.destroy_node()
+
+    def __enter__(self) -> DiagnosticsView:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def diagnostics_snapshot(window_s: float = 1.5, context: Any = None) -> dict[str, Any]:
+    """The latest ``/diagnostics`` status of every node heard within ``window_s`` [s] (and a
+    little more for a node discovered but not heard yet), by name (each a DiagnosticStatus)."""
+    with DiagnosticsView(context) as view:
+        def discovered() -> bool:  # a publisher of diagnostics is known, or has been heard
+            view.refresh_topics()
+            return bool(view.latest or view.unheard())
+        _wait(discovered, DISCOVERY_S)
+        return view.collect(window_s)

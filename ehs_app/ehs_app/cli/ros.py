@@ -181,16 +181,14 @@ def cmd_service_call(t: Any, a: argparse.Namespace) -> None:
             srv_type = item
         else:
             text = f'{text} {item}'.strip()
-    values = t.parse_value(text) if text else {}
-    if text and not isinstance(values, dict):
-        import yaml
-        try:
-            values = yaml.safe_load(text)
-        except yaml.YAMLError:
-            values = None
-        if not isinstance(values, dict):
-            raise t.ToolError(f"the request must be YAML fields, e.g. '{{duration_s: 2.0}}', "
-                              f'got {text!r}')
+    import yaml
+    try:
+        values = yaml.safe_load(text) if text else {}
+    except yaml.YAMLError:
+        values = None
+    if not isinstance(values, dict):
+        raise t.ToolError(f"the request must be YAML fields, e.g. '{{duration_s: 2.0}}', got "
+                          f'{text!r}')
     print(f'requester: making request to {a.name}', flush=True)
     response = t.service_call(a.name, srv_type, values, a.timeout)
     print('response:\n' + t.message_to_yaml(response), end='')
@@ -215,13 +213,14 @@ def _diagnostics_table(statuses: dict[str, Any], verbose: bool) -> str:
 @_verb
 def cmd_diagnostics(t: Any, a: argparse.Namespace) -> None:
     """Print every node's diagnostics, refreshed each --period until Ctrl-C (or once)."""
+    if a.once:
+        print(_diagnostics_table(t.diagnostics_snapshot(a.period), a.verbose))
+        return
     tty = sys.stdout.isatty()
-    while True:
-        block = _diagnostics_table(t.diagnostics_snapshot(a.period), a.verbose)
-        if a.once:
-            print(block)
-            return
-        print(('\033[H\033[2J' if tty else '---\n') + block, flush=True)
+    with t.DiagnosticsView() as view:  # one node for the whole view
+        while True:
+            block = _diagnostics_table(view.collect(a.period, patience_s=0.0), a.verbose)
+            print(('\033[H\033[2J' if tty else '---\n') + block, flush=True)
 
 
 @_verb

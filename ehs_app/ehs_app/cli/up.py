@@ -34,9 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     u.set_defaults(func=cmd_up)
 
 
-def _status_line(rig: dict[str, str], samples: int, wall_s: float) -> str:
+def _status_line(rig: dict[str, str], wall_s: float) -> str:
     """One line of what the rig reported last."""
-    parts = [f'{wall_s:7.1f} s', f'samples {rig.get("samples_published", samples)}']
+    parts = [f'{wall_s:7.1f} s', f'samples {rig.get("samples_published", "?")}']
     if 'deadline_latency_p99_ms' in rig:
         parts.append(f'latency p99 {rig["deadline_latency_p99_ms"]} ms, '
                      f'{rig.get("deadline_misses_per_10k", "?")} missed / 10k')
@@ -85,7 +85,7 @@ def cmd_up(a: argparse.Namespace) -> int:
             now = time.monotonic()
             if now - last >= 1.0:
                 last = now
-                print(_status_line(runner.diagnostics.get(procs.plant_node, {}), 0, now - t0),
+                print(_status_line(runner.diagnostics.get(procs.plant_node, {}), now - t0),
                       flush=True)
             if status is not None and (status.status, status.samples) != shown \
                     and status.status != EpisodeStatus.RUNNING:

@@ -70,17 +70,23 @@ def topic_list(timeout_s: float = DISCOVERY_S, context: Any = None) -> list[tupl
         node.destroy_node()
 
 
-def _topic_type(node: Node, topic: str, timeout_s: float) -> str:
+def _discovered_type(names_and_types: Callable[[], list[tuple[str, list[str]]]], name: str,
+                     timeout_s: float) -> str | None:
+    """The type of topic or service ``name`` once discovery shows it, or None by the timeout."""
     found: list[str] = []
 
     def look() -> bool:
-        found[:] = [ty for t, types in node.get_topic_names_and_types() if t == topic
-                    for ty in types]
+        found[:] = [ty for n, types in names_and_types() if n == name for ty in types]
         return bool(found)
-    if not _wait(look, timeout_s):
+    return found[0] if _wait(look, timeout_s) else None
+
+
+def _topic_type(node: Node, topic: str, timeout_s: float) -> str:
+    found = _discovered_type(node.get_topic_names_and_types, topic, timeout_s)
+    if found is None:
         raise ToolError(f'topic {topic} is not published (nobody offers it within '
                         f'{timeout_s:g} s; ./ehs topic list shows what is)')
-    return found[0]
+    return found
 
 
 def _matching_qos(node: Node, topic: str) -> QoSProfile:
@@ -341,16 +347,11 @@ def service_call(name: str, srv_type: str = '', values: dict[str, Any] | None = 
     node = _node(context)
     try:
         if not srv_type:
-            found: list[str] = []
-
-            def look() -> bool:
-                found[:] = [t for s, types in node.get_service_names_and_types() if s == name
-                            for t in types]
-                return bool(found)
-            if not _wait(look, timeout_s):
+            found = _discovered_type(node.get_service_names_and_types, name, timeout_s)
+            if found is None:
                 raise ToolError(f'service {name} is not offered (./ehs service list shows '
                                 'what is)')
-            srv_type = found[0]
+            srv_type = found
         cls = service_class(srv_type)
         request = fill_message(cls.Request(), values or {})  # type: ignore[attr-defined]
         client = node.create_client(cls, name)

@@ -318,7 +318,6 @@ class EpisodeRunner(Node):
                                       self.plant_node)}
         self._plant_clear = self.create_client(Trigger, topics.PLANT_CLEAR_FAULT)
         self._plant_abort = self.create_client(Trigger, topics.PLANT_ABORT)
-        self._plant_stop = self.create_client(Trigger, topics.PLANT_STOP)
         self._plant_reset = self.create_client(Reset, topics.PLANT_RESET)
         self._plant_start = self.create_client(StartEpisode, topics.PLANT_START)
         self._obs_reset = self.create_client(Reset, topics.OBSERVER_RESET)
@@ -461,17 +460,13 @@ class EpisodeRunner(Node):
             self._call_until_ready(client, reset, 'reset')
 
     def start(self, duration_s: float) -> int:
-        """Start the loop for ``duration_s`` [s] (0: continuous, until :meth:`stop`); returns
-        its samples (0: continuous)."""
+        """Start the loop for ``duration_s`` [s] (0: continuous, until the rig's
+        ``ehs/plant/stop``); returns its samples (0: continuous)."""
         self._status = None
         start = self._call(self._plant_start, StartEpisode.Request(duration_s=duration_s))
         if not start.success:
             raise GraphError(f'plant refused to start: {start.message}')
         return int(start.samples)
-
-    def stop(self, timeout_s: float = 5.0) -> str:
-        """End the running episode as completed (valve at 0 V); the rig's word on it."""
-        return str(self._call(self._plant_stop, Trigger.Request(), timeout_s).message)
 
     def run_episode(self, spec: EpisodeSpec, bag: Path, initial_force_n: float = 0.0,
                     timeout_s: float | None = None,

@@ -313,13 +313,11 @@ class StageTimes:
         """Forget every period (a new episode)."""
         self.max_s = dict.fromkeys(self.stages, 0.0)
         self.late_by_stage = dict.fromkeys(self.stages, 0)
-        self.periods = 0
         self.last_late: tuple[str, float] | None = None  # (stage, its duration [s])
 
     def period(self, marks: list[float], valve_stage: int) -> None:
         """One period: ``marks`` = [start, end of each stage...]; ``valve_stage`` is the index
         of the stage after which the valve has the command."""
-        self.periods += 1
         spans = [b - a for a, b in zip(marks, marks[1:], strict=False)]
         for name, d in zip(self.stages, spans, strict=False):
             if d > self.max_s[name]:

@@ -274,7 +274,9 @@ class RigNode(Node):
             elif self.supervisor.fault is not None:
                 res.success = False
                 res.message = f'safety fault latched: {self.supervisor.fault.reason}'
-            elif self._pub_meas.get_subscription_count() == 0:
+            elif self.fused is None and self._pub_meas.get_subscription_count() == 0:
+                # (fused, the loop's observer is in-process: a recorder is optional, as in
+                # _extra_links)
                 res.success, res.message = False, 'nobody subscribes to the measurement yet'
             else:
                 continuous = req.duration_s == 0

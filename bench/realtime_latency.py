@@ -11,16 +11,23 @@ default 20-period watchdog are counted too, and for the fused deployment the sta
 the most periods late is named.
 Targets (fused): SCHED_FIFO p99 <= 0.5 ms and <= 5 misses per 10 000; normal scheduling
 p99 <= 2 ms and no period past the 20-period watchdog.
+With --views 0,1 each row is also run with the Foxglove live view serving the graph (in the
+benchmark's process, every message forwarded) to a WebSocket client subscribed to every
+channel: what watching the loop costs it.
 Run: ./ehs bench realtime_latency [--periods 10000] [--rigs sim,bridge]
-     [--deployments separate,rig_loop,fused] [--rt-priority 0,20]
+     [--deployments separate,rig_loop,fused] [--rt-priority 0,20] [--views 0,1]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import json
 import subprocess
 import sys
 import tempfile
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import yaml
@@ -33,12 +40,37 @@ RELAXED = {'/**': {'ros__parameters': {'safety': {'command_timeout_periods': 10_
                                                   'measurement_timeout_periods': 10_000}}}}
 
 
+@contextlib.contextmanager
+def watched(namespace: str) -> Iterator[None]:
+    """The live view of ``namespace`` with a WebSocket client subscribed to every channel."""
+    from websockets.sync.client import connect
+
+    from ehs_app.live_view import LiveView
+    view = LiveView(namespace, port=0)
+    ws = connect(f'ws://127.0.0.1:{view.port}', subprotocols=['foxglove.sdk.v1'], legacy=True)
+
+    def read() -> None:
+        with contextlib.suppress(Exception):  # (closed at the end)
+            for frame in ws:
+                if isinstance(frame, str) and (op := json.loads(frame))['op'] == 'advertise':
+                    ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+                        {'id': ch['id'], 'channelId': ch['id']} for ch in op['channels']]}))
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        yield
+    finally:
+        ws.close()
+        reader.join(5.0)
+        view.close()
+
+
 def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
-        tmp: Path) -> dict[str, str]:
+        tmp: Path, view: bool = False) -> dict[str, str]:
     """One realtime episode; the rig's diagnostics at its end."""
     params = tmp / 'relaxed.yaml'
     params.write_text(yaml.safe_dump(RELAXED))
-    name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}'
+    name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}_{int(view)}'
     procs = GraphProcesses(namespace=name, rig=rig, clock_mode='realtime', deployment=deployment,
                            rt_priority=rt, params_file=str(params))
     procs.start(spec)
@@ -46,11 +78,13 @@ def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
     load = None
     try:
         runner.wait_ready(120.0)
-        runner.run_episode(dataclasses.replace(spec, duration_s=0.5),
-                           tmp / f'{name[1:]}-warmup')
-        if loaded:
-            load = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-        res = runner.run_episode(spec, tmp / name[1:], timeout_s=spec.duration_s * 3 + 30)
+        # (the view joins the graph before the warm-up: its discovery is not measured)
+        with watched(name) if view else contextlib.nullcontext():
+            runner.run_episode(dataclasses.replace(spec, duration_s=0.5),
+                               tmp / f'{name[1:]}-warmup')
+            if loaded:
+                load = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+            res = runner.run_episode(spec, tmp / name[1:], timeout_s=spec.duration_s * 3 + 30)
         return res.rig
     finally:
         if load is not None:
@@ -67,32 +101,33 @@ def main() -> None:
     ap.add_argument('--deployments', default='separate,rig_loop,fused')
     ap.add_argument('--rt-priority', default='0,20',
                     help='SCHED_FIFO priorities to try (0 = normal scheduling)')
+    ap.add_argument('--views', default='0', help='without (0) and/or with (1) the live view')
     a = ap.parse_args()
     init_ros()
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,
                        mode='kalman', reference='sine:1000:300:2')
-    print(f'{"rig":6s} {"deployment":10s} {"sched":8s} {"load":6s} {"p50 ms":>7s} '
+    print(f'{"rig":6s} {"deployment":10s} {"sched":8s} {"load":6s} {"view":4s} {"p50 ms":>7s} '
           f'{"p99 ms":>7s} {"max ms":>7s} {"miss/10k":>9s} {"> 20 ms":>8s}  late stage',
           flush=True)
     with tempfile.TemporaryDirectory(prefix='ehs-bench-rt-') as tmp:
         for rig in a.rigs.split(','):
             for deployment in a.deployments.split(','):
                 for rt in (int(v) for v in a.rt_priority.split(',')):
-                    for loaded in (False, True):
+                    for loaded, view in ((ld, v) for ld in (False, True)
+                                         for v in (bool(int(x)) for x in a.views.split(','))):
                         sched = f'fifo {rt}' if rt else 'normal'
+                        row = (f'{rig:6s} {deployment:10s} {sched:8s} '
+                               f'{"1 core" if loaded else "none":6s} {"yes" if view else "no":4s}')
                         try:
-                            r = run(rig, deployment, rt, loaded, spec, Path(tmp))
+                            r = run(rig, deployment, rt, loaded, spec, Path(tmp), view)
                         except GraphError as exc:
-                            print(f'{rig:6s} {deployment:10s} {sched:8s} '
-                                  f'{"1 core" if loaded else "none":6s} failed: '
+                            print(f'{row} failed: '
                                   f'{str(exc).splitlines()[0]}', flush=True)
                             continue
                         late = {k[len('late_by_'):]: int(v) for k, v in r.items()
                                 if k.startswith('late_by_')}
                         worst = max(late, key=late.__getitem__) if any(late.values()) else ''
-                        print(f'{rig:6s} {deployment:10s} {sched:8s} '
-                              f'{"1 core" if loaded else "none":6s} '
-                              f'{float(r["deadline_latency_p50_ms"]):7.3f} '
+                        print(f'{row} {float(r["deadline_latency_p50_ms"]):7.3f} '
                               f'{float(r["deadline_latency_p99_ms"]):7.3f} '
                               f'{float(r["deadline_latency_max_ms"]):7.2f} '
                               f'{float(r["deadline_misses_per_10k"]):9.0f} '

@@ -18,7 +18,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import init_ros
 from ehs_episodes.graph_options import GraphOptions
 from ehs_observer.sources import MODES
-from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
+from ehs_pso_tuner.evaluators import TwinEvaluator, evaluator_for
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
 
@@ -48,7 +48,8 @@ def main() -> None:
                 ('separate, --workers 2', replace(base, pso=short,
                                                   backend=BackendOptions(workers=2)))):
             t0 = time.perf_counter()
-            r = run_session(Path(tmp) / label.replace(' ', '_'), settings, GraphEvaluator)
+            r = run_session(Path(tmp) / label.replace(' ', '_'), settings,
+                            evaluator_for(settings))
             wall = time.perf_counter() - t0
             rate = r.evaluations / wall * 60
             print(f'graph     {label:22s} 5 x {a.iterations}: {wall:6.1f} s wall incl. start-up,'

@@ -15,7 +15,7 @@ setup(
     maintainer='EHS maintainers',
     maintainer_email='ehs@example.org',
     description=('The application: the ehs CLI (cli/ package of thin commands), report, '
-                 'reproduce, replay, re-estimation and the fault drills.'),
+                 'reproduce, replay, re-estimation, the fault drills and the Foxglove live view.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -72,6 +72,10 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     (('tune', '--twin', '--robust', 'mean', '--plant-draws', '4', '--vary', 'bulk_modulus_pa'),
      '--vary takes NAME=FRACTION', 2),
     (('tune', '--twin', '--optimizer', 'de', '--particles', '4'), 'particles >= 5', 2),
+    (('tune', '--rig', 'bridge', '--device', '127.0.0.1:9', '--workers', '2'),
+     'a real rig runs one episode at a time', 2),
+    (('tune', '--screen', 'model.yaml', '--workers', '2'), 'no --workers or --cluster with '
+     '--screen', 2),
     (('run', 'no_such_package', 'x'), 'error', 2),
 ])
 def test_bad_input_is_an_error_message(args: tuple, words: str, code: int) -> None:

@@ -1,7 +1,8 @@
 """A live graph driven the ROS way: ``./ehs up`` brings it up and runs the loop continuously;
 the CLI's verbs change a gain, record a bag on demand, stop and start the loop through the
-rig's services and read the diagnostics; Ctrl-C stops the loop with the valve at 0 V and
-every process with it."""
+rig's services and read the diagnostics; the Foxglove live view serves what the graph
+publishes (a WebSocket client decodes it and finds the recorded messages); Ctrl-C stops the
+loop with the valve at 0 V and every process with it."""
 from __future__ import annotations
 
 import os
@@ -13,13 +14,38 @@ from pathlib import Path
 
 import pytest
 import yaml
+from foxglove_ws import FoxgloveClient
 
 from ehs_app import ros_tools
 from ehs_app.cli import main
+from ehs_app.live_view import LiveView
 
 pytestmark = pytest.mark.graph
 
 NS = '/live'
+# What the Foxglove client subscribes to (channels are named as in the bags).
+LIVE = ('/ehs/measurement', '/ehs/valve_command', '/ehs/reference', '/ehs/episode_status')
+
+
+def _served_as_recorded(client: FoxgloveClient, bag: Path) -> None:
+    """Every per-sample message the view served for a sample the bag holds is the bag's."""
+    from rosbags.highlevel import AnyReader
+    fields = {'/ehs/measurement': ('force_n', 'p1_pa', 'p2_pa', 'rig_sample'),
+              '/ehs/valve_command': ('voltage_v', 'u_v', 'saturated', 'safe_hold'),
+              '/ehs/reference': ('force_n', 'force_rate_n_per_s')}
+    recorded: dict[str, dict[int, tuple]] = {t: {} for t in fields}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages([c for c in reader.connections
+                                              if c.topic in fields]):
+            m = reader.deserialize(raw, conn.msgtype)
+            recorded[conn.topic][m.sample] = tuple(getattr(m, f) for f in fields[conn.topic])
+    for topic, names in fields.items():
+        served = {m.sample: tuple(getattr(m, f) for f in names)
+                  for _, m in list(client.messages[topic])}
+        both = sorted(set(served) & set(recorded[topic]))
+        assert len(both) > 100, (topic, len(served), len(recorded[topic]))
+        wrong = [k for k in both if served[k] != recorded[topic][k]]
+        assert not wrong, (topic, wrong[:3], served[wrong[0]], recorded[topic][wrong[0]])
 
 
 def _rig(timeout_s: float = 60.0, **want: str) -> dict[str, str]:
@@ -36,7 +62,7 @@ def _rig(timeout_s: float = 60.0, **want: str) -> dict[str, str]:
 
 
 def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:
+                                             capfd: pytest.CaptureFixture[str]) -> None:
     params = tmp_path / 'rig.yaml'
     # Watchdogs of 2 s: each verb's node joining and leaving the graph can stall a DDS write
     # for ~333 ms, with the GIL held (docs/live.md); what is tested here is the workflow.
@@ -52,25 +78,39 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
         # A gain set the ROS way reaches the in-process controller of the fused loop.
         assert main(['param', 'set', f'{NS}/controller', 'k1', '3000']) == 0
         assert ros_tools.param_get(f'{NS}/controller', ['k1']) == {'k1': 3000.0}
-        # Record on demand, from the graph's recorder, while the loop runs.
-        bag = tmp_path / 'live_bag'
-        assert main(['record', '-o', str(bag), '--namespace', NS, '--duration', '1.5']) == 0
-        assert 'closed' in capsys.readouterr().out
-        from ehs_episodes.bag_info import bag_info
-        info = bag_info(bag)
-        counts = {t.name: t.count for t in info.topics}
-        assert counts['/ehs/measurement'] > 100 and counts['/ehs/valve_command'] > 100, counts
-        # Stop (the episode ends as completed, valve at 0 V), then start again, continuous.
-        assert main(['service', 'call', f'{NS}/ehs/plant/stop']) == 0
-        assert 'stopped after' in capsys.readouterr().out
+        # Record on demand, from the graph's recorder, while the loop runs and the live view
+        # serves it to a Foxglove client.
+        view = LiveView(NS, port=0)
+        client = FoxgloveClient(f'ws://127.0.0.1:{view.port}', list(LIVE))
+        try:
+            assert client.wait(lambda c: c.subscribed() == set(LIVE), 10.0), client.channels
+            assert '/ehs/state' not in client.channels  # (not plotted: served on request)
+            assert client.wait(lambda c: all(c.messages[t] for t in LIVE[:3]), 30.0)
+            bag = tmp_path / 'live_bag'
+            assert main(['record', '-o', str(bag), '--namespace', NS, '--duration', '1.5']) == 0
+            assert 'closed' in capfd.readouterr().out
+            from ehs_episodes.bag_info import bag_info
+            info = bag_info(bag)
+            counts = {t.name: t.count for t in info.topics}
+            assert counts['/ehs/measurement'] > 100 and counts['/ehs/valve_command'] > 100, counts
+            _served_as_recorded(client, bag)
+            # Stop (the episode ends as completed, valve at 0 V), then start again, continuous.
+            assert main(['service', 'call', f'{NS}/ehs/plant/stop']) == 0
+            assert 'stopped after' in capfd.readouterr().out
+            # (the latched status reaches the view's client too)
+            assert client.wait(lambda c: any(
+                m.status == 1 for _, m in c.messages['/ehs/episode_status']), 30.0)
+        finally:
+            client.close()
+            view.close()
         stopped = int(_rig(30.0, running='False')['samples_published'])
         assert stopped > first
         assert main(['service', 'call', f'{NS}/ehs/plant/start_episode',
                      '{duration_s: 0}']) == 0
-        assert 'continuous' in capsys.readouterr().out
+        assert 'continuous' in capfd.readouterr().out
         assert int(_rig(30.0, running='True')['samples_published']) >= stopped
         assert main(['diagnostics', '--once', '--period', '1.5']) == 0
-        view = capsys.readouterr().out
+        view = capfd.readouterr().out
         assert f'{NS}/plant_sim' in view and f'{NS}/controller' in view, view
         assert 'k1: 3000.0' in view
     finally:

@@ -1,5 +1,6 @@
-"""Tuning sessions: the graph equals the twin, workers equal serial, resume after SIGKILL,
-retry on a dead plant, score checks the log, and the session bag reads back."""
+"""Tuning sessions: the graph equals the twin, Dask graph workers (one killed) equal serial,
+resume after SIGKILL, retry on a dead plant, score checks the log, and the session bag reads
+back."""
 from __future__ import annotations
 
 import json
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from ehs_episodes.episode import EpisodeSpec
+from ehs_pso_tuner.distributed import DaskEvaluator, graphs_on_worker
 from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import (
@@ -60,12 +62,40 @@ def test_twin_session_log_and_bag(twin_reference: Path) -> None:
     assert not (twin_reference / '.log-writing').exists()
 
 
-def test_graph_session_equals_the_twin_and_workers_equal_serial(ros, tmp_path: Path,
-                                                                 twin_reference: Path) -> None:
+class KillingAWorker(DaskEvaluator):
+    """SIGKILLs a Dask worker process that holds a graph episode, once, at the first result
+    of the second iteration (its graph instance dies with it): the task must run again on a
+    graph elsewhere."""
+
+    killed: list[int] = []
+    domains: list[str] = []  # the ROS domain of each worker with a graph, at the end
+
+    def evaluate(self, candidates, session, done) -> None:
+        def watch(c, o) -> None:
+            done(c, o)
+            if c.iteration == 1 and not KillingAWorker.killed:
+                busy = [w for w, keys in self.client.processing().items() if keys]
+                if busy:
+                    pid = self.worker_pids()[busy[0]]
+                    os.kill(pid, signal.SIGKILL)
+                    KillingAWorker.killed.append(pid)
+        super().evaluate(candidates, session, watch)
+        KillingAWorker.domains = sorted(domain for domain, graphs in self.client.run(
+            graphs_on_worker).values() if graphs)
+
+
+def test_graph_session_equals_the_twin_and_dask_workers_equal_serial(
+        ros, tmp_path: Path, twin_reference: Path) -> None:
+    """Serially on one graph here, and on two Dask workers, each with a graph instance in a
+    ROS domain of its own, one of them killed mid-session: the twin's result every time."""
     serial, parallel = tmp_path / 'serial', tmp_path / 'parallel'
     run_session(serial, SMALL, GraphEvaluator)
     from dataclasses import replace
-    run_session(parallel, replace(SMALL, backend=BackendOptions(workers=2)), GraphEvaluator)
+    run_session(parallel, replace(SMALL, backend=BackendOptions(workers=2)), KillingAWorker)
+    assert KillingAWorker.killed, 'no worker was busy when the test meant to kill one'
+    domains = KillingAWorker.domains
+    assert domains and len(set(domains)) == len(domains), domains
+    assert os.environ['ROS_DOMAIN_ID'] not in domains
     ref = _results(twin_reference)
     for path in (serial, parallel):
         got = _results(path)
@@ -195,7 +225,7 @@ def test_a_dead_plant_is_retried_on_a_fresh_instance(ros, tmp_path: Path,
     settings = replace(SMALL, pso=PsoSettings(particles=1, iterations=1, seed=11))
     ev = GraphEvaluator(settings)
     try:
-        worker = ev.workers[0]
+        worker = ev.graph
         real = worker.runner.run_episode
 
         def run_and_kill_plant(spec, bag, **kw):
@@ -229,7 +259,7 @@ def test_a_candidate_that_fails_the_loop_is_scored_once_not_retried(ros, tmp_pat
     graph: list = []
     try:
         ev.evaluate([candidate], tmp_path, lambda c, o: graph.append(o))
-        assert ev.workers[0].restarts == 0
+        assert ev.graph.restarts == 0
     finally:
         ev.close()
     for o in (twin[0], graph[0]):

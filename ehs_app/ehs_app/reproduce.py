@@ -54,7 +54,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
               profile: str = 'paper') -> Path:
     """Run everything into ``out``; returns the path of the combined report."""
     from ehs_episodes.graph import init_ros, run_graph_episode
-    from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
+    from ehs_pso_tuner.evaluators import evaluator_for
     prof = REPRODUCE_PROFILES[profile]
     condition = prof.condition
     plant = condition.plant
@@ -73,7 +73,7 @@ def reproduce(out: Path, *, graph: bool = False, iterations: int = 250, workers:
         log(f'tuning {mode} states ({settings.backend.kind}, 5 x {iterations}) into {session} '
             '...')
         t0 = time.perf_counter()
-        r = run_session(session, settings, GraphEvaluator if graph else TwinEvaluator,
+        r = run_session(session, settings, evaluator_for(settings),
                         resume=(session / 'settings.json').exists(), progress=progress)
         wall = time.perf_counter() - t0
         log(f'  best {r.best_fitness:.3f} with k = {r.best_gains}, {r.evaluations} evaluations, '

@@ -248,12 +248,15 @@ def stamp_ns(header: Any) -> int:
 
 class SpinThread:
     """Spins ``node`` in an executor of its own on a thread of its own until :meth:`stop`:
-    for a node that must keep hearing while the calling thread waits or blocks."""
+    for a node that must keep hearing while the calling thread waits or blocks. ``events``:
+    the nodes' executor (:func:`make_executor`) for a node with many messages a second."""
 
-    def __init__(self, node: Node, period_s: float = 0.01) -> None:
+    def __init__(self, node: Node, period_s: float = 0.01, events: bool = False) -> None:
         import threading
-        self._executor = SingleThreadedExecutor(context=node.context)
+        self._executor = make_executor(node.context) if events else \
+            SingleThreadedExecutor(context=node.context)
         self._executor.add_node(node)
+        self._node = node
         self._stop = threading.Event()
         self._period_s = period_s
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -264,9 +267,12 @@ class SpinThread:
             self._executor.spin_once(timeout_sec=self._period_s)
 
     def stop(self) -> None:
-        """Stop spinning (the node stays: destroy it after)."""
+        """Stop spinning and let go of the node (which stays: destroy it after; an events
+        executor that still held it would keep it in the graph)."""
         self._stop.set()
         self._thread.join(2.0)
+        self._executor.remove_node(self._node)
+        self._executor.shutdown()
 
 
 def make_executor(context: Any = None) -> Any:

@@ -17,7 +17,6 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.signal import cont2discrete
 
 from ehs_common.parameters import ParameterError
 
@@ -52,6 +51,9 @@ class FilteredDerivative:
         b0, b1, a1 = 1.0, 0.0, 0.0
         if cutoff_hz > 0:
             tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+            # (imported here: scipy.signal takes 0.6 s to import, which every process that
+            # never designs a filter, the recorder and the CLI among them, would pay at start)
+            from scipy.signal import cont2discrete
             num, den, _ = cont2discrete(([1.0], [tau, 1.0]), period_s, method='bilinear')
             b = [float(v) for v in num.ravel()]
             a = [float(v) for v in den.ravel()]

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as la
 from numba import njit
-from scipy.signal import cont2discrete
 
 from ehs_common.model import ReducedModel, u_from_voltage_of
 from ehs_common.parameters import ParameterError, PlantParameters, setting
@@ -142,6 +141,9 @@ def design(params: PlantParameters, s: KalmanSettings, period_s: float) -> Obser
     try:
         p = la.solve_continuous_are(a.T, c.T, q, r2)
         k = p @ c.T / r2[0, 0]
+        # (imported here: scipy.signal takes 0.6 s to import, which every process that
+        # never designs a filter, the recorder and the CLI among them, would pay at start)
+        from scipy.signal import cont2discrete
         ad, bd, *_ = cont2discrete((a, b, c, np.zeros((1, 1))), period_s, method='zoh')
         qd = s.process_noise_v ** 2 * (bd @ bd.T)
         p_prior = la.solve_discrete_are(ad.T, c.T, qd, r2)

@@ -1,5 +1,7 @@
-"""Twin episodes on a Dask cluster: a local one of worker processes (``--workers N``) or a
-running one (``--cluster ADDRESS``).
+"""A session's episodes on a Dask cluster: a local one of worker processes (``--workers N``)
+or a running one (``--cluster ADDRESS``); twin episodes (one candidate's scenarios as one
+batch a task) or graph episodes (each worker process runs a graph instance of its own, in a
+ROS domain and namespace of its own, discovery on localhost).
 
 Dask distributed, not Ray: it needs no daemon of its own (a scheduler and workers are plain
 processes started by ``dask scheduler`` / ``dask worker`` or by :class:`LocalCluster`), it
@@ -7,7 +9,8 @@ retries the tasks of a worker that died on the others (``distributed.scheduler.a
 and it is pure Python on PyPI for Python 3.11 here. What travels: the session's settings
 (JSON) and one candidate per task out, its :class:`Outcome` (fitness, status, scenario scores)
 back; bags stay where the worker ran unless the session keeps them (``--twin-bags``, whose
-directory must then be one that every worker sees). Each evaluation is a function of the
+directory must then be one that every worker sees; a graph episode always records its bag
+there). Each evaluation is a function of the
 settings and the gains alone (common random numbers), so the result equals the serial one
 however the tasks were spread, retried or reordered.
 """
@@ -40,8 +43,62 @@ def evaluate_on_worker(settings_json: dict[str, Any], candidate: Candidate,
     return out[0]
 
 
+# One graph instance per settings per worker process, started at its first task.
+_GRAPHS: dict[str, Any] = {}
+DOMAINS = 100  # a worker's ROS domain: the caller's + 1 + (its index mod this), mod 230
+
+
+def _worker_ros() -> str:
+    """Give this worker process a ROS domain of its own (before rclpy starts here) and
+    return a namespace of its own for its graph."""
+    import os
+    import zlib
+
+    from distributed import get_worker
+
+    from ehs_episodes.graph import init_ros
+    name = str(get_worker().name)
+    index = int(name) if name.isdigit() else zlib.crc32(name.encode())
+    base = int(os.environ.get('ROS_DOMAIN_ID', '0'))
+    os.environ['ROS_DOMAIN_ID'] = str((base + 1 + index % DOMAINS) % 230)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    init_ros()
+    # The pid in the namespace too: a worker restarted after a kill (same name, same domain)
+    # does not meet the dead one's nodes, which discovery may list for a while.
+    return f'/dask{index}_{os.getpid()}'
+
+
+def graph_episode_on_worker(settings_json: dict[str, Any], candidate: Candidate,
+                            session: str) -> Outcome:
+    """One candidate on this worker's own graph instance (retried on a fresh instance when
+    a node dies, as on the tuner's own machine)."""
+    from ehs_pso_tuner.evaluators import GraphInstance
+    key = json.dumps(settings_json, sort_keys=True)
+    graph = _GRAPHS.get(key)
+    if graph is None:
+        graph = _GRAPHS[key] = GraphInstance(TuningSettings.from_json(settings_json),
+                                             _worker_ros())
+    return graph.run(candidate, Path(session))
+
+
+def graphs_on_worker() -> tuple[str, list[str]]:
+    """This worker process's ROS domain and the namespaces of its graph instances."""
+    import os
+    return os.environ.get('ROS_DOMAIN_ID', ''), [g.namespace for g in _GRAPHS.values()]
+
+
+def stop_graphs_on_worker() -> int:
+    """Stop every graph instance of this worker process; how many there were."""
+    n = len(_GRAPHS)
+    for graph in _GRAPHS.values():
+        graph.stop()
+    _GRAPHS.clear()
+    return n
+
+
 class DaskEvaluator:
-    """A session's twin candidates as Dask tasks; ``done`` is called as each one finishes."""
+    """A session's candidates as Dask tasks (twin or graph episodes, as the settings' backend
+    says); ``done`` is called as each one finishes."""
 
     def __init__(self, settings: TuningSettings) -> None:
         import dask
@@ -60,6 +117,8 @@ class DaskEvaluator:
                     host='127.0.0.1', dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
         self._settings = settings.to_json()
+        self._task = graph_episode_on_worker if settings.backend.kind == 'graph' else \
+            evaluate_on_worker
 
     def worker_pids(self) -> dict[str, int]:
         """Worker address -> process id (a test kills one)."""
@@ -70,13 +129,18 @@ class DaskEvaluator:
                  done: Callable[[Candidate, Outcome], None]) -> None:
         """Submit every candidate; report each as it completes (in any order)."""
         from distributed import as_completed
-        futures = {self.client.submit(evaluate_on_worker, self._settings, c, str(session),
+        futures = {self.client.submit(self._task, self._settings, c, str(session),
                                       pure=False): c for c in candidates}
         for future in as_completed(futures):
             done(futures[future], future.result())
 
     def close(self) -> None:
-        """Disconnect; a local cluster is shut down with its workers."""
+        """Stop the workers' graphs (if any), disconnect; a local cluster is shut down with
+        its workers."""
+        if self._task is graph_episode_on_worker:
+            import contextlib
+            with contextlib.suppress(Exception):  # a worker gone already took its graph along
+                self.client.run(stop_graphs_on_worker)
         self.client.close()
         if self._cluster is not None:
             self._cluster.close()

@@ -5,7 +5,6 @@ import dataclasses
 import shutil
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from ehs_controller.backstepping import Gains
@@ -16,6 +15,7 @@ from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 from ehs_pso_tuner.screening import Screen
 from ehs_pso_tuner.session import (
     Candidate,
+    Evaluator,
     Outcome,
     OutcomeKind,
     ScenarioScore,
@@ -93,8 +93,9 @@ class TwinEvaluator:
         """Nothing to stop."""
 
 
-class _Worker:
-    """One graph instance under its own namespace, restartable."""
+class GraphInstance:
+    """One graph instance under its own namespace, restartable (the tuner's own, or one per
+    Dask worker process: :mod:`ehs_pso_tuner.distributed`)."""
 
     def __init__(self, settings: TuningSettings, namespace: str) -> None:
         self.settings = settings
@@ -163,56 +164,39 @@ class _Worker:
 
 
 class GraphEvaluator:
-    """Episodes over the real ROS graph; ``workers`` instances run episodes in parallel."""
+    """Episodes over the real ROS graph, one instance on this machine (several instances in
+    parallel go through Dask workers: :class:`~ehs_pso_tuner.distributed.DaskEvaluator`)."""
 
     def __init__(self, settings: TuningSettings) -> None:
+        if settings.backend.distributed:
+            raise ValueError('graph episodes on several workers go through DaskEvaluator')
         self.settings = settings
         self.screen = Screen(settings) if settings.backend.screen_params else None
-        self.workers = [_Worker(settings, f'/tune{i}') for i in range(settings.backend.workers)]
-        for w in self.workers:
-            w.start()
-        self._pool = ThreadPoolExecutor(max_workers=len(self.workers)) \
-            if len(self.workers) > 1 else None
+        self.graph = GraphInstance(settings, '/tune0')
+        self.graph.start()
 
     def evaluate(self, candidates: list[Candidate], session: Path,
                  done: Callable[[Candidate, Outcome], None]) -> None:
-        """Dispatch the candidates to free instances; ``done`` is called as each finishes.
-        With a screen, a candidate the identified twin predicts to trip never reaches them."""
-        if self.screen is not None:
-            sent = []
-            for c in candidates:
-                t0 = time.perf_counter()
-                why = self.screen.reason(Gains(*c.gains))
-                if why:
-                    done(c, Outcome(self.settings.penalty, f'penalty: screened: {why}', '',
-                                    time.perf_counter() - t0, OutcomeKind.SCREENED))
-                else:
-                    sent.append(c)
-            candidates = sent
-        if self._pool is None:
-            for c in candidates:
-                done(c, self.workers[0].run(c, session))
-            return
-        queue = list(candidates)
-        free = list(self.workers)
-        pending: dict[Future[Outcome], tuple[_Worker, Candidate]] = {}
-        while queue or pending:
-            while queue and free:
-                w, c = free.pop(0), queue.pop(0)
-                pending[self._pool.submit(w.run, c, session)] = (w, c)
-            finished = next(iter(_wait_any(pending)))
-            w, c = pending.pop(finished)
-            free.append(w)
-            done(c, finished.result())
+        """Run the candidates one after the other; ``done`` for each. With a screen, a
+        candidate the identified twin predicts to trip never reaches the rig."""
+        for c in candidates:
+            t0 = time.perf_counter()
+            why = self.screen.reason(Gains(*c.gains)) if self.screen is not None else ''
+            if why:
+                done(c, Outcome(self.settings.penalty, f'penalty: screened: {why}', '',
+                                time.perf_counter() - t0, OutcomeKind.SCREENED))
+            else:
+                done(c, self.graph.run(c, session))
 
     def close(self) -> None:
-        """Stop every instance."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-        for w in self.workers:
-            w.stop()
+        """Stop the instance."""
+        self.graph.stop()
 
 
-def _wait_any(futures: dict) -> set:
-    from concurrent.futures import FIRST_COMPLETED, wait
-    return wait(list(futures), return_when=FIRST_COMPLETED).done
+def evaluator_for(settings: TuningSettings) -> Callable[[TuningSettings], Evaluator]:
+    """The evaluator a session's backend asks for: Dask workers (``workers`` > 1 or a
+    ``cluster``), else one graph instance here, else the in-process twin."""
+    if settings.backend.distributed:
+        from ehs_pso_tuner.distributed import DaskEvaluator
+        return DaskEvaluator
+    return GraphEvaluator if settings.backend.kind == 'graph' else TwinEvaluator

@@ -74,8 +74,9 @@ class BackendOptions:
     # graph: screen each candidate on the twin of this identified model first; one predicted
     # to trip or chatter is not sent to the rig ('' : no screening)
     screen_params: str = ''
-    # twin: the address of a running Dask scheduler (tcp://HOST:PORT) to spread the episodes
-    # over; with workers > 1 and no address, a local cluster of that many processes
+    # the address of a running Dask scheduler (tcp://HOST:PORT) to spread the episodes over;
+    # with workers > 1 and no address, a local cluster of that many processes (graph
+    # episodes: a graph instance in each worker process)
     cluster: str = ''
 
     def __post_init__(self) -> None:
@@ -88,14 +89,18 @@ class BackendOptions:
             raise ParameterError('workers must be >= 1')
         if self.screen_params and self.kind != 'graph':
             raise ParameterError('screening is for sessions on a rig (the graph backend)')
-        if self.cluster and self.kind != 'twin':
-            raise ParameterError('--cluster spreads twin episodes (--twin); graph sessions use '
-                                 '--workers graph instances on this machine')
+        if self.kind == 'graph' and self.graph.device and (self.workers > 1 or self.cluster):
+            raise ParameterError('a real rig runs one episode at a time: no --workers or '
+                                 '--cluster with --device')
+        if self.screen_params and (self.workers > 1 or self.cluster):
+            raise ParameterError('screening is for a session on a real rig, which runs on one '
+                                 'graph instance: no --workers or --cluster with --screen')
 
     @property
     def distributed(self) -> bool:
-        """Twin episodes through Dask (a local cluster or a running one)."""
-        return self.kind == 'twin' and (self.workers > 1 or bool(self.cluster))
+        """Episodes through Dask (a local cluster or a running one): twin batches, or graph
+        instances one per worker process."""
+        return self.workers > 1 or bool(self.cluster)
 
     @property
     def keeps_bags(self) -> bool:
@@ -104,12 +109,12 @@ class BackendOptions:
 
     def describe(self) -> str:
         """One phrase for progress lines."""
+        where = (f', Dask cluster {self.cluster}' if self.cluster else
+                 f', {self.workers} local Dask workers' if self.workers > 1 else '')
         if self.kind == 'twin':
-            where = (f', Dask cluster {self.cluster}' if self.cluster else
-                     f', {self.workers} local Dask workers' if self.workers > 1 else '')
             return 'twin' + where
         screen = f', screened on {self.screen_params}' if self.screen_params else ''
-        return f'graph, {self.graph.describe()}, {self.workers} worker(s){screen}'
+        return f'graph, {self.graph.describe()}{where}{screen}'
 
 
 @dataclass(frozen=True)
@@ -473,6 +478,25 @@ def _gains(x: np.ndarray) -> tuple[float, float, float]:
     return float(x[0]), float(x[1]), float(x[2])
 
 
+def evaluation_cdr(e: LogEntry, settings: TuningSettings) -> tuple[int, bytes]:
+    """One logged evaluation as a serialized TuningEvaluation, and its wall-clock stamp [ns]
+    (the session bag's messages and the live view's)."""
+    from ehs_episodes.bag_io import typestore
+
+    ts = typestore()
+    t = ts.types
+    ns = int(e.ended_unix_s * 1e9)
+    msg = t['ehs_interfaces/msg/TuningEvaluation'](
+        header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+            sec=ns // 10**9, nanosec=ns % 10**9), frame_id=''),
+        iteration=e.iteration, particle=e.particle, evaluation=e.evaluation,
+        gains=np.array(e.gains), fitness=e.fitness, fitness_kind=settings.fitness,
+        status=e.status, best_fitness=e.best_fitness,
+        best_gains=np.array(e.best_gains or [math.nan] * 3),
+        pbest_mode=settings.pso.pbest, bag=e.bag, wall_s=e.wall_s)
+    return ns, bytes(ts.serialize_cdr(msg, 'ehs_interfaces/msg/TuningEvaluation'))
+
+
 def write_session_bag(session: Path, settings: TuningSettings) -> Path:
     """(Re)write log/ from evaluations.jsonl: one TuningEvaluation per evaluation + settings."""
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -499,16 +523,8 @@ def write_session_bag(session: Path, settings: TuningSettings) -> Path:
         writer.write(c_set, first, ts.serialize_cdr(t['std_msgs/msg/String'](
             data=json.dumps(settings.to_json())), 'std_msgs/msg/String'))
         for e in entries:
-            ns = int(e.ended_unix_s * 1e9)
-            msg = t['ehs_interfaces/msg/TuningEvaluation'](
-                header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
-                    sec=ns // 10**9, nanosec=ns % 10**9), frame_id=''),
-                iteration=e.iteration, particle=e.particle, evaluation=e.evaluation,
-                gains=np.array(e.gains), fitness=e.fitness, fitness_kind=settings.fitness,
-                status=e.status, best_fitness=e.best_fitness,
-                best_gains=np.array(e.best_gains or [math.nan] * 3),
-                pbest_mode=settings.pso.pbest, bag=e.bag, wall_s=e.wall_s)
-            writer.write(c_eval, ns, ts.serialize_cdr(msg, 'ehs_interfaces/msg/TuningEvaluation'))
+            ns, raw = evaluation_cdr(e, settings)
+            writer.write(c_eval, ns, raw)
     finally:
         writer.close()
     shutil.rmtree(out, ignore_errors=True)

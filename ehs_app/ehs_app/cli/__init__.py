@@ -29,6 +29,7 @@ from ehs_app.cli import (
     study,
     tune,
     up,
+    view,
 )
 from ehs_app.cli.common import Interrupted, raise_interrupted
 from ehs_common.parameters import ParameterError
@@ -37,7 +38,7 @@ from ehs_identification.errors import IdentificationError
 __all__ = ['Interrupted', 'build_parser', 'main']
 
 COMMANDS = (episode, up, run, params, tune, score, replay, reproduce, study, reestimate, report,
-            excite, identify, commission, bag, ros)
+            excite, identify, commission, bag, ros, view)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,7 +15,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rr.add_argument('--graph', action='store_true',
                     help='tune over the graph (composed; ~15 min a mode) instead of the twin')
     rr.add_argument('--iterations', type=int, default=250)
-    rr.add_argument('--workers', type=int, default=1, help='with --graph: graph instances')
+    rr.add_argument('--workers', type=int, default=1,
+                    help='local Dask worker processes (with --graph, a graph instance in each)')
     rr.add_argument('--profile', choices=list(REPRODUCE_PROFILES), default='paper',
                     help="paper: the paper's model (Table 3 as documented); rig: the rig plant "
                     'under the conditions of docs/fidelity.md closest to the paper\'s findings')

@@ -60,10 +60,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     t.add_argument('--stall', type=int, default=0, help='stop after N iterations without gain')
     t.add_argument('--fitness', choices=('itae', 'iae', 'ise', 'itse'), default='itae')
     t.add_argument('--workers', type=int, default=1,
-                   help='graph instances in parallel; with --twin, local Dask worker processes')
+                   help='local Dask worker processes (each with a graph instance of its own in '
+                   'a ROS domain of its own; with --twin, each runs twin batches)')
     t.add_argument('--cluster', default='', metavar='ADDRESS',
-                   help='with --twin: a running Dask scheduler (tcp://HOST:8786) whose workers '
-                   'run the episodes (docs/scaling.md)')
+                   help='a running Dask scheduler (tcp://HOST:8786) whose workers run the '
+                   'episodes (docs/scaling.md)')
     add_graph_options(t)
     t.add_argument('--twin', action='store_true', help='episodes in-process, no DDS')
     t.add_argument('--twin-bags', action='store_true', help='with --twin: record bags too')
@@ -133,18 +134,11 @@ def cmd_tune(a: argparse.Namespace) -> int:
         backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=graph_options(a),
                                workers=a.workers, twin_bags=a.twin_bags, cluster=a.cluster,
                                screen_params=str(Path(a.screen).resolve()) if a.screen else ''))
-    factory: Callable[[TuningSettings], Evaluator]
-    if settings.backend.kind == 'graph':
+    from ehs_pso_tuner.evaluators import evaluator_for
+    factory: Callable[[TuningSettings], Evaluator] = evaluator_for(settings)
+    if settings.backend.kind == 'graph' and not settings.backend.distributed:
         from ehs_episodes.graph import init_ros
-        from ehs_pso_tuner.evaluators import GraphEvaluator
-        init_ros()
-        factory = GraphEvaluator
-    elif settings.backend.distributed:
-        from ehs_pso_tuner.distributed import DaskEvaluator
-        factory = DaskEvaluator
-    else:
-        from ehs_pso_tuner.evaluators import TwinEvaluator
-        factory = TwinEvaluator
+        init_ros()  # (a Dask worker starts rclpy in its own ROS domain)
     saved = session / SETTINGS_FILE
     backend = settings.backend
     if a.resume and saved.exists():  # the rig of a resumed session is the saved one

@@ -30,6 +30,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     u.add_argument('--idle', action='store_true',
                    help='bring the graph up and configure it, but do not start the loop '
                    '(start it with ./ehs service call /ehs/plant/start_episode)')
+    from ehs_app.live_view import DEFAULT_PORT
+    u.add_argument('--view', type=int, nargs='?', const=DEFAULT_PORT, metavar='PORT',
+                   help='also serve the graph to Foxglove on ws://127.0.0.1:PORT '
+                   f'({DEFAULT_PORT}), as ./ehs view does')
     add_graph_options(u)
     u.set_defaults(func=cmd_up)
 
@@ -58,6 +62,7 @@ def cmd_up(a: argparse.Namespace) -> int:
     init_ros()
     procs = GraphProcesses(a.namespace, graph)
     runner: EpisodeRunner | None = None
+    view = None
     print(f'starting the graph ({graph.describe()}, namespace {a.namespace or "/"}) ...',
           flush=True)
     try:
@@ -65,6 +70,11 @@ def cmd_up(a: argparse.Namespace) -> int:
         runner = EpisodeRunner(procs, a.namespace)
         runner.wait_ready(120.0)
         runner.prepare(spec)
+        if a.view is not None:
+            from ehs_app.live_view import LiveView
+            view = LiveView(a.namespace, port=a.view)
+            print(f'Foxglove live view on ws://127.0.0.1:{view.port} (layout '
+                  'docs/foxglove/ehs_live.json)', flush=True)
         print(f'up: gains {spec.gains.k1:g},{spec.gains.k2:g},{spec.gains.k3:g}, reference '
               f'{spec.reference}, mode {spec.mode}; node logs in {procs.log_dir}', flush=True)
         if a.idle:
@@ -102,6 +112,8 @@ def cmd_up(a: argparse.Namespace) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 1
     finally:
+        if view is not None:
+            view.close()
         if runner is not None:
             runner.abort()  # valve at 0 V before the processes go
             runner.close()

@@ -43,8 +43,9 @@ from ehs_pso_tuner.session import (
 DEFAULT_PORT = 8765  # foxglove_bridge's
 EVALUATION_TYPE = 'ehs_interfaces/msg/TuningEvaluation'
 # The graph topics served: all the bags have but the clock (1 kHz of nothing a view shows).
-# Each message received costs this process ~40 us, so by default only the per-sample topics
-# the layout plots are subscribed; ``all_topics`` adds the state and the ground truth.
+# Every message is received (10 % of a core for three topics at 1 kHz, docs/live.md), so by
+# default only the per-sample topics the layout plots; ``all_topics`` adds the state and the
+# ground truth.
 GRAPH_TOPICS = {name: msgtype for name, msgtype in topics.TOPIC_TYPES.items()
                 if name != topics.CLOCK}
 UNPLOTTED = (topics.STATE, topics.GROUND_TRUTH)

@@ -10,9 +10,9 @@ and it is pure Python on PyPI for Python 3.11 here. What travels: the session's 
 (JSON) and one candidate per task out, its :class:`Outcome` (fitness, status, scenario scores)
 back; bags stay where the worker ran unless the session keeps them (``--twin-bags``, whose
 directory must then be one that every worker sees; a graph episode always records its bag
-there). Each evaluation is a function of the
-settings and the gains alone (common random numbers), so the result equals the serial one
-however the tasks were spread, retried or reordered.
+there). Each evaluation is a function of the settings and the gains alone (common random
+numbers), so the result equals the serial one however the tasks were spread, retried or
+reordered.
 """
 from __future__ import annotations
 

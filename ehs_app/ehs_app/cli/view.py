@@ -25,8 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help='forward every N-th message of the per-sample topics (10: 100 Hz of a '
                    '1 kHz loop)')
     v.add_argument('--all-topics', action='store_true', help='also the state and the ground '
-                   'truth (by default only the per-sample topics the layout plots: each costs '
-                   'this process ~4 %% of a core at 1 kHz)')
+                   'truth (by default only the per-sample topics the layout plots: each more '
+                   'costs this process ~1.5 %% of a core at 1 kHz)')
     v.add_argument('--session', type=Path, help='also follow this tuning session\'s '
                    'evaluations as they are logged (a twin session has no ROS topics)')
     v.add_argument('--write-layout', type=Path, metavar='FILE',

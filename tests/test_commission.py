@@ -30,10 +30,10 @@ RT_PRIORITY = 20  # the loop's processes under SCHED_FIFO, as a rig runs them
 
 def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> None:
     """The issue's hidden rig (every value identification frees drawn from a seed) as the
-    simulated device behind the realtime bridge (1 kHz, the loop under SCHED_FIFO, relaxed
-    watchdogs as in tests/test_realtime.py: a loaded 2-core machine misses deadlines, which
-    the fit survives because the rig reports what the valve held, but the supervisor would
-    not), commissioned end to end: each freed value near the hidden one (its interval over
+    simulated device behind the realtime bridge (1 kHz, the loop under SCHED_FIFO, watchdogs
+    relaxed to 1 s: a loaded 2-core machine misses deadlines, which the fit survives because
+    the rig reports what the valve held, but the supervisor would not), commissioned end to
+    end: each freed value near the hidden one (its interval over
     the link: measured, not asserted, below); a step (the baseline gains' confirmation) and
     a square not used in the fit predicted with force NRMSE <= 5 %; the twin-tuned gains
     within 10 % of gains tuned on the hidden rig itself, both measured on the hidden rig; a
@@ -42,8 +42,10 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
     hidden = stand_in.draw(0, nominal)
     device = stand_in.write_file(hidden, tmp_path / 'hidden.yaml')
     relaxed = tmp_path / 'watchdogs.yaml'
+    # Watchdogs of 1 s: a loaded CI machine stalled the link for 101 ms once (a 100-period
+    # watchdog tripped in the excitation); what is tested here is the commissioning.
     relaxed.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
-        'command_timeout_periods': 100, 'measurement_timeout_periods': 100}}}}))
+        'command_timeout_periods': 1000, 'measurement_timeout_periods': 1000}}}}))
     graph = GraphOptions(rig='bridge', deployment='loop', plant='rig',
                          device_params_file=str(device), params_file=str(relaxed),
                          rt_priority=RT_PRIORITY)

@@ -80,8 +80,8 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
         assert ros_tools.param_get(f'{NS}/controller', ['k1']) == {'k1': 3000.0}
         # Record on demand, from the graph's recorder, while the loop runs and the live view
         # serves it to a Foxglove client.
-        view = LiveView(NS, port=0)
-        client = FoxgloveClient(f'ws://127.0.0.1:{view.port}', list(LIVE))
+        live = LiveView(NS, port=0)
+        client = FoxgloveClient(f'ws://127.0.0.1:{live.port}', list(LIVE))
         try:
             assert client.wait(lambda c: c.subscribed() == set(LIVE), 10.0), client.channels
             assert '/ehs/state' not in client.channels  # (not plotted: served on request)
@@ -102,7 +102,7 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
                 m.status == 1 for _, m in c.messages['/ehs/episode_status']), 30.0)
         finally:
             client.close()
-            view.close()
+            live.close()
         stopped = int(_rig(30.0, running='False')['samples_published'])
         assert stopped > first
         assert main(['service', 'call', f'{NS}/ehs/plant/start_episode',

@@ -20,10 +20,8 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import foxglove
-import foxglove.layouts as fl
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -34,14 +32,19 @@ from ehs_common.ros_shell import DIAGNOSTICS_QOS, LATCHED_QOS, LOOP_QOS, SpinThr
 from ehs_episodes.bag_io import bag_topic, typestore
 from ehs_pso_tuner.session import (
     EVALUATION_TOPIC,
+    EVALUATION_TYPE,
     SETTINGS_FILE,
     TuningSettings,
     evaluation_cdr,
     read_log,
 )
 
+if TYPE_CHECKING:  # (imported where used: every ./ehs start builds the parser, which reads
+    # DEFAULT_PORT here, and foxglove's import costs ~70 ms)
+    import foxglove
+    import foxglove.layouts as fl
+
 DEFAULT_PORT = 8765  # foxglove_bridge's
-EVALUATION_TYPE = 'ehs_interfaces/msg/TuningEvaluation'
 # The graph topics served: all the bags have but the clock (1 kHz of nothing a view shows).
 # Every message is received (10 % of a core for three topics at 1 kHz, docs/live.md), so by
 # default only the per-sample topics the layout plots; ``all_topics`` adds the state and the
@@ -81,6 +84,7 @@ class LiveView:
                  session: Path | None = None, context: Any = None) -> None:
         if every < 1:
             raise ValueError(f'every must be at least 1 (got {every})')
+        import foxglove
         self._fg = foxglove.Context()
         ts = typestore()
         served = {name: ty for name, ty in GRAPH_TOPICS.items()
@@ -161,6 +165,8 @@ class LiveView:
 def layout() -> fl.Layout:
     """The Foxglove layout of the live view: force and reference, the chamber pressures, the
     valve command, the tuning progress, the episode status and every node's diagnostics."""
+    import foxglove.layouts as fl
+
     def plot(title: str, series: list[tuple[str, str]], **config: Any) -> fl.PlotPanel:
         return fl.PlotPanel(title=title, config=fl.PlotConfig(
             paths=[fl.PlotSeries(value=v, label=label) for v, label in series],

@@ -26,7 +26,7 @@ from ehs_episodes.bag_io import (
     stream_records,
     typestore,
 )
-from ehs_pso_tuner.session import EVALUATION_TOPIC
+from ehs_pso_tuner.session import EVALUATION_TOPIC, EVALUATION_TYPE
 
 
 @dataclass
@@ -198,13 +198,13 @@ def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None =
     if (log_bag / 'metadata.yaml').exists():
         notes: list[str] = []
         for _ts, _topic, raw in _load(log_bag, [EVALUATION_TOPIC], 0.0, notes)[0]:
-            msg: Any = typestore().deserialize_cdr(raw, 'ehs_interfaces/msg/TuningEvaluation')
+            msg: Any = typestore().deserialize_cdr(raw, EVALUATION_TYPE)
             evaluations[(msg.iteration, msg.particle)] = raw
         for note in notes:
             log(f'session log: {note}')
     node = Node('session_player', namespace=namespace or '/')
     pubs = _Publishers(node)
-    pubs.add(EVALUATION_TOPIC, 'ehs_interfaces/msg/TuningEvaluation')
+    pubs.add(EVALUATION_TOPIC, EVALUATION_TYPE)
     clock_pub = node.create_publisher(Clock, 'clock', 10)
     played = 0
     try:

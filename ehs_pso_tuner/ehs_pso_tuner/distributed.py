@@ -46,26 +46,31 @@ def evaluate_on_worker(settings_json: dict[str, Any], candidate: Candidate,
 # One graph instance per settings per worker process, started at its first task.
 _GRAPHS: dict[str, Any] = {}
 DOMAINS = 100  # a worker's ROS domain: the caller's + 1 + (its index mod this), mod 230
+_WORKER_INDEX: list[int] = []  # this process's worker index, once its domain is set
 
 
 def _worker_ros() -> str:
-    """Give this worker process a ROS domain of its own (before rclpy starts here) and
-    return a namespace of its own for its graph."""
+    """Give this worker process a ROS domain of its own (once: before rclpy starts here, and
+    never again, since rclpy keeps the domain it started in) and return a namespace of its
+    own for its next graph."""
     import os
     import zlib
 
     from distributed import get_worker
 
     from ehs_episodes.graph import init_ros
-    name = str(get_worker().name)
-    index = int(name) if name.isdigit() else zlib.crc32(name.encode())
-    base = int(os.environ.get('ROS_DOMAIN_ID', '0'))
-    os.environ['ROS_DOMAIN_ID'] = str((base + 1 + index % DOMAINS) % 230)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    init_ros()
+    if not _WORKER_INDEX:
+        name = str(get_worker().name)
+        index = int(name) if name.isdigit() else zlib.crc32(name.encode())
+        base = int(os.environ.get('ROS_DOMAIN_ID', '0'))
+        os.environ['ROS_DOMAIN_ID'] = str((base + 1 + index % DOMAINS) % 230)
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        init_ros()
+        _WORKER_INDEX.append(index)
     # The pid in the namespace too: a worker restarted after a kill (same name, same domain)
-    # does not meet the dead one's nodes, which discovery may list for a while.
-    return f'/dask{index}_{os.getpid()}'
+    # does not meet the dead one's nodes, which discovery may list for a while; the count
+    # keeps apart the graphs of two sessions served by one worker.
+    return f'/dask{_WORKER_INDEX[0]}_{os.getpid()}_{len(_GRAPHS)}'
 
 
 def graph_episode_on_worker(settings_json: dict[str, Any], candidate: Candidate,

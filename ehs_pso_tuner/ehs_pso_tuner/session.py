@@ -52,6 +52,7 @@ from ehs_pso_tuner.robust import RobustSettings
 SETTINGS_FILE = 'settings.json'
 LOG_FILE = 'evaluations.jsonl'
 EVALUATION_TOPIC = '/ehs/tuning/evaluation'  # in the session bag (log/) and on replay
+EVALUATION_TYPE = 'ehs_interfaces/msg/TuningEvaluation'  # its type
 PENALTY = 1e9
 
 
@@ -486,7 +487,7 @@ def evaluation_cdr(e: LogEntry, settings: TuningSettings) -> tuple[int, bytes]:
     ts = typestore()
     t = ts.types
     ns = int(e.ended_unix_s * 1e9)
-    msg = t['ehs_interfaces/msg/TuningEvaluation'](
+    msg = t[EVALUATION_TYPE](
         header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
             sec=ns // 10**9, nanosec=ns % 10**9), frame_id=''),
         iteration=e.iteration, particle=e.particle, evaluation=e.evaluation,
@@ -494,7 +495,7 @@ def evaluation_cdr(e: LogEntry, settings: TuningSettings) -> tuple[int, bytes]:
         status=e.status, best_fitness=e.best_fitness,
         best_gains=np.array(e.best_gains or [math.nan] * 3),
         pbest_mode=settings.pso.pbest, bag=e.bag, wall_s=e.wall_s)
-    return ns, bytes(ts.serialize_cdr(msg, 'ehs_interfaces/msg/TuningEvaluation'))
+    return ns, bytes(ts.serialize_cdr(msg, EVALUATION_TYPE))
 
 
 def write_session_bag(session: Path, settings: TuningSettings) -> Path:
@@ -517,7 +518,7 @@ def write_session_bag(session: Path, settings: TuningSettings) -> Path:
     writer.open()
     try:
         c_eval = writer.add_connection(EVALUATION_TOPIC,
-                                       'ehs_interfaces/msg/TuningEvaluation', typestore=ts)
+                                       EVALUATION_TYPE, typestore=ts)
         c_set = writer.add_connection('/ehs/tuning/settings', 'std_msgs/msg/String', typestore=ts)
         first = int((entries[0].ended_unix_s if entries else time.time()) * 1e9)
         writer.write(c_set, first, ts.serialize_cdr(t['std_msgs/msg/String'](

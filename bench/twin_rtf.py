@@ -3,7 +3,8 @@
 Prints the real-time factor of whole episodes in the per-sample twin and in the batched twin
 (one core, then every core), and what one sample costs in each part of the core, all measured
 in this run, for the paper and the rig plant.
-Run: ./ehs bench twin_rtf [--episodes N] [--batch N] [--duration S] [--plant paper,rig]
+Run: ./ehs bench twin_rtf [--episodes N] [--batch N] [--repeats N] [--duration S]
+[--plant paper,rig]
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--episodes', type=int, default=20)
     ap.add_argument('--batch', type=int, default=64, help='episodes in each batched run')
+    ap.add_argument('--repeats', type=int, default=5, help='batched runs timed (median)')
     ap.add_argument('--duration', type=float, default=2.0)
     ap.add_argument('--plant', default='paper,rig',
                     help='plant profiles to time, comma-separated (default both, in one run)')
@@ -68,11 +70,15 @@ def main() -> None:
                  for i in range(a.batch)]
         for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
             numba.set_num_threads(threads)
-            t0 = time.perf_counter()
-            run_twin_batch(batch)
-            per = (time.perf_counter() - t0) / a.batch  # wall per episode [s]
-            print(f'        batched, {a.batch} episodes on {threads} thread(s): '
-                  f'{per * 1e3:.2f} ms wall, {per * threads * 1e3:.2f} ms of a core an episode '
+            batch_walls = []
+            for _ in range(a.repeats):  # (a batch takes ~0.1 s: one VM stall would skew one)
+                t0 = time.perf_counter()
+                run_twin_batch(batch)
+                batch_walls.append((time.perf_counter() - t0) / a.batch)
+            per = statistics.median(batch_walls)  # wall per episode [s]
+            print(f'        batched, {a.batch} episodes on {threads} thread(s), median of '
+                  f'{a.repeats}: {per * 1e3:.2f} ms wall (min {min(batch_walls) * 1e3:.2f}), '
+                  f'{per * threads * 1e3:.2f} ms of a core an episode '
                   f' ->  {a.duration / (per * threads):.0f}x real time a core, '
                   f'{a.duration / per:.0f}x in all, {med / per:.1f}x the per-sample twin '
                   '(target: <= 2 ms of a core, >= 1000x)')

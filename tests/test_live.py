@@ -109,9 +109,14 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
                      '{duration_s: 0}']) == 0
         assert 'continuous' in capfd.readouterr().out
         assert int(_rig(30.0, running='True')['samples_published']) >= stopped
-        assert main(['diagnostics', '--once', '--period', '1.5']) == 0
-        view = capfd.readouterr().out
-        assert f'{NS}/plant_sim' in view and f'{NS}/controller' in view, view
+        # A snapshot shows the nodes discovered by its end: on a loaded machine the loop's
+        # process may be discovered after the recorder's, so ask again until it is.
+        deadline = time.monotonic() + 60.0
+        view = ''
+        while not (f'{NS}/plant_sim' in view and f'{NS}/controller' in view):
+            assert time.monotonic() < deadline, view
+            assert main(['diagnostics', '--once', '--period', '1.5']) == 0
+            view = capfd.readouterr().out
         assert 'k1: 3000.0' in view
     finally:
         os.killpg(up.pid, signal.SIGINT)  # Ctrl-C

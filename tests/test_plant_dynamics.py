@@ -131,3 +131,45 @@ def test_noise_is_seeded_and_switchable() -> None:
     assert a == b and a != c
     assert np.std(a) == pytest.approx(10.0, rel=0.1)
     assert first_readings(3, False) == [0.0] * 2000
+
+
+@pytest.mark.parametrize('plant', ['paper', 'paper+lag', 'rig'])
+def test_lanes_advance_each_plant_exactly_as_alone(plant: str) -> None:
+    """rk4_lanes (how the batched twin advances 8 episodes together) gives every lane the very
+    bits rk4_advance (what the plant node calls) gives it alone, whatever its neighbours do:
+    other coefficients, commands and step sizes, and one that leaves its stroke."""
+    from ehs_plant_sim import dynamics as dyn
+    from ehs_plant_sim.rig_effects import PAPER, profile_defaults
+    s, e = profile_defaults('rig') if plant == 'rig' else (SimulationSettings(), PAPER)
+    if plant == 'paper+lag':
+        s = SimulationSettings(valve_lag=True)
+    lanes, steps, fx = 8, s.substeps(), dyn.effect_flags(e)
+    c = np.array([dyn.pack_coefficients(
+        PlantParameters(bulk_modulus_pa=P.bulk_modulus_pa * (0.8 + 0.05 * j)), s, e)
+        for j in range(lanes)])
+    x = np.array([rest_state(P, s, 500.0 + 100.0 * j) for j in range(lanes)])
+    alone = x.copy()
+    ints = np.zeros((lanes, 4), dtype=np.int64)
+    ints[:, dyn.LANE_LAG], ints[:, dyn.LANE_ORIFICE] = s.valve_lag, s.orifice_valve
+    ints[:, dyn.LANE_STEPS], ints[:, dyn.LANE_FX] = steps, fx
+    floats = np.zeros((lanes, 2))
+    floats[:, dyn.LANE_DT] = [s.period_s / steps * (1.0 - 0.01 * j) for j in range(lanes)]
+    floats[:, dyn.LANE_STROKE] = P.stroke_m
+    floats[3, dyn.LANE_STROKE] = 1e-4 + abs(x[3, 0])  # lane 3 leaves this short stroke
+    ok = np.ones(lanes, dtype=np.bool_)
+    scratch = np.empty((5, lanes, dyn.N_STATES))
+    left = set()
+    for k in range(120):
+        v = np.array([varied_command(k + 7 * j, s.period_s) for j in range(lanes)])
+        dyn.rk4_lanes(x, v, c, ints, floats, ok, scratch)
+        for j in range(lanes):
+            assert ok[j] == dyn.rk4_advance(alone[j], v[j], c[j], s.valve_lag, s.orifice_valve,
+                                            floats[j, dyn.LANE_DT], steps,
+                                            floats[j, dyn.LANE_STROKE], fx)
+            if not ok[j]:
+                left.add(j)
+        assert np.array_equal(x, alone)  # every bit of every lane
+    assert left == {3}
+    ints[5, dyn.LANE_STEPS] += 1
+    with pytest.raises(ValueError):
+        dyn.rk4_lanes(x, v, c, ints, floats, ok, scratch)

@@ -2,7 +2,7 @@
 
 Each episode runs exactly the per-sample sequence of :func:`ehs_episodes.twin.run_twin` (the
 graph's lockstep), through the very functions the nodes call per sample: the plant's RK4
-(:func:`~ehs_plant_sim.dynamics.rk4_advance`), its readings and converter
+(:func:`~ehs_plant_sim.dynamics.rk4_lanes`), its readings and converter
 (:func:`~ehs_plant_sim.dynamics.sensor_outputs`, :func:`~ehs_plant_sim.simulator.adc_reading`),
 the supervisor's checks (:mod:`ehs_rig.safety`), the observer's estimators
 (:func:`~ehs_observer.differentiator.derivative_step`, :func:`~ehs_observer.kalman.kalman_step`)
@@ -12,8 +12,11 @@ computed once in Python by the same objects the nodes use: the reference
 (:class:`~ehs_plant_sim.simulator.SensorNoise`), so a batch equals the per-sample twin, and
 the graph, to the last bit.
 
-The kernel loops over episodes with numba's ``prange`` (one thread per core; episodes are
-independent, so the thread count never changes a result). An episode that ends early gets
+The kernel runs blocks of 8 episodes in lockstep, their plants advanced together by
+:func:`~ehs_plant_sim.dynamics.rk4_lanes` (each lane's arithmetic that of the lane alone, so
+the block never changes a result), and the blocks with numba's ``prange`` (one thread per
+core; blocks are independent, so neither the thread count nor the batch's order changes a
+result). An episode that ends early gets
 its note from the supervisor's, the observer's or the plant's own words, re-derived from its
 samples. No rclpy.
 """
@@ -24,6 +27,7 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -41,7 +45,19 @@ from ehs_observer.kalman import KalmanStates, count_misses, kalman_step
 from ehs_observer.measured import MeasuredStates, net_force, reading_problem, reading_usable
 from ehs_observer.sources import make_source
 from ehs_observer.state_step import StateOutcome, heard_command
-from ehs_plant_sim.dynamics import N_COEFFS, N_STATES, rk4_advance, sensor_outputs, true_forces
+from ehs_plant_sim.dynamics import (
+    LANE_DT,
+    LANE_FX,
+    LANE_LAG,
+    LANE_ORIFICE,
+    LANE_STEPS,
+    LANE_STROKE,
+    N_COEFFS,
+    N_STATES,
+    rk4_lanes,
+    sensor_outputs,
+    true_forces,
+)
 from ehs_plant_sim.simulator import (
     PlantSimulator,
     SensorNoise,
@@ -59,6 +75,13 @@ _LAST_F, _LAST_P1, _LAST_P2, _LAST_V, _LAST_NU, _LAST_XP, _LAST_OUTCOME = range(
 _N_LAST = 7
 _N_COLUMNS = len(EpisodeData.COLUMNS)
 _KALMAN = 1
+# Episodes a kernel thread runs in lockstep, their plants advanced together by rk4_lanes
+# (8: the throughput of the paper plant's RK4 stops growing past it on this machine's cores).
+_LANES = 8
+# The columns of an episode's plant settings: the integrator's lanes' (LANE_*), then the
+# sensor delay [samples] and the valve's voltage limit [V].
+_DELAY = 4
+_VOLTAGE_LIMIT = 2
 
 
 @dataclass(frozen=True)
@@ -88,8 +111,8 @@ class _Packed:
         self.kal_need = np.zeros(count, dtype=np.int64)
         self.coeffs = z((count, N_COEFFS))
         self.x0 = z((count, N_STATES))
-        self.plant_int = np.zeros((count, 5), dtype=np.int64)  # lag, orifice, steps, fx, delay
-        self.plant_f = z((count, 3))                           # dt, stroke, voltage limit
+        self.plant_int = np.zeros((count, 5), dtype=np.int64)  # the LANE_* columns, delay
+        self.plant_f = z((count, 3))                           # LANE_DT, LANE_STROKE, limit
         self.adc = z((count, 5))                               # on, lsb F, lsb P, range F, P
         self.safety_f = z((count, 7))                          # bounds (5), rate, cmd limit
         self.window = np.zeros(count, dtype=np.int64)
@@ -128,6 +151,18 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
     refs: dict[str, int] = {}
     setups = []
     t_s = np.array([sample_time_ns(k, period_s) * 1e-9 for k in range(n)])
+    # Episodes whose plants integrate alike sit next to each other, so that they share lanes.
+    keys = [_integrator(e) for e in episodes]
+    order = sorted(range(len(episodes)), key=lambda i: keys[i])
+    episodes = [episodes[i] for i in order]
+    # Each block of lanes: up to _LANES episodes of one kind, from bounds[i] to bounds[i + 1];
+    # narrower when there are fewer episodes than threads x _LANES, so every thread has some.
+    width = max(1, min(_LANES, -(-len(order) // numba.get_num_threads())))
+    bounds = [0]
+    for b in range(1, len(order) + 1):
+        if (b == len(order) or b - bounds[-1] == width
+                or keys[order[b]] != keys[order[b - 1]]):
+            bounds.append(b)
     for b, e in enumerate(episodes):
         setup = _pack(packed, b, e)
         setups.append(setup)
@@ -140,9 +175,17 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
     ends = np.zeros(len(episodes), dtype=np.int64)
     last = np.zeros((len(episodes), _N_LAST))
     args = (*packed.arrays(), noise, reference, t_s, rows, counts, ends, last)
-    _kernel(*args)
-    return [_finish(setup, rows[b, :counts[b]], int(ends[b]), last[b])
-            for b, setup in enumerate(setups)]
+    _kernel(np.array(bounds, dtype=np.int64), *args)
+    out: list[EpisodeData | None] = [None] * len(order)
+    for b, setup in enumerate(setups):
+        out[order[b]] = _finish(setup, rows[b, :counts[b]], int(ends[b]), last[b])
+    return [d for d in out if d is not None]
+
+
+def _integrator(e: BatchEpisode) -> tuple[int, ...]:
+    """What lanes advanced together must share (rk4_lanes): lag, orifice, steps, flags."""
+    row, _ = _template(e.records, dataclasses.replace(e.spec, gains=Gains(), seed=0))
+    return tuple(row['plant_int'][i] for i in (LANE_LAG, LANE_ORIFICE, LANE_STEPS, LANE_FX))
 
 
 @dataclass(frozen=True)
@@ -195,9 +238,11 @@ def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], _Setu
     steps = settings.substeps()
     row.update(
         coeffs=plant.coefficients, x0=plant.x.copy(), initial=f0,
-        plant_int=(settings.valve_lag, settings.orifice_valve, steps, plant.effect_flags,
-                   fx.sensor_delay_samples),
-        plant_f=(settings.period_s / steps, r.plant.stroke_m, settings.voltage_limit_v),
+        plant_int=_columns({LANE_LAG: settings.valve_lag, LANE_ORIFICE: settings.orifice_valve,
+                            LANE_STEPS: steps, LANE_FX: plant.effect_flags,
+                            _DELAY: fx.sensor_delay_samples}),
+        plant_f=_columns({LANE_DT: settings.period_s / steps, LANE_STROKE: r.plant.stroke_m,
+                          _VOLTAGE_LIMIT: settings.voltage_limit_v}),
         adc=(float(fx.adc), fx.adc_force_lsb_n, fx.adc_pressure_lsb_pa, fx.force_range_n,
              fx.pressure_range_pa),
         safety_f=(*supervisor.bounds, supervisor.rate_per_sample_n, r.safety.command_limit_v),
@@ -205,6 +250,12 @@ def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], _Setu
     noise_key = (settings.seed, settings.force_noise_std_n, settings.pressure_noise_std_pa,
                  settings.noise, plant.noise_pole)
     return row, _Setup(BatchEpisode(spec, r), reference, noise_key, r.plant.stroke_m)
+
+
+def _columns(values: dict[int, Any]) -> tuple[Any, ...]:
+    """A row of packed settings from {column: value} (every column 0 .. n - 1 given once)."""
+    assert sorted(values) == list(range(len(values))), values
+    return tuple(values[i] for i in range(len(values)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -255,7 +306,7 @@ def _finish(setup: _Setup, rows: np.ndarray, code: int, last: np.ndarray) -> Epi
 
 
 @njit(cache=True, parallel=True)
-def _kernel(gains: np.ndarray, ctl_model: np.ndarray, ctl_limit: np.ndarray,
+def _kernel(bounds: np.ndarray, gains: np.ndarray, ctl_model: np.ndarray, ctl_limit: np.ndarray,
             obs_kind: np.ndarray, obs_areas: np.ndarray, deriv: np.ndarray, kal_ad: np.ndarray,
             kal_bd: np.ndarray, kal_gain: np.ndarray, kal_model: np.ndarray,
             kal_limit: np.ndarray, kal_need: np.ndarray, coeffs: np.ndarray, x0: np.ndarray,
@@ -263,36 +314,65 @@ def _kernel(gains: np.ndarray, ctl_model: np.ndarray, ctl_limit: np.ndarray,
             window: np.ndarray, initial: np.ndarray, noise_index: np.ndarray,
             ref_index: np.ndarray, noise: np.ndarray, reference: np.ndarray, t_s: np.ndarray,
             rows: np.ndarray, counts: np.ndarray, ends: np.ndarray, last: np.ndarray) -> None:
-    """Every episode b, sample by sample, in the order of ``run_twin``."""
+    """Every episode, sample by sample in the order of ``run_twin``, block by block (block i
+    the episodes from ``bounds[i]`` to ``bounds[i + 1]``, one kind of plant integrator)."""
+    for block in prange(len(bounds) - 1):  # blocks of episodes, independent of each other
+        b0 = bounds[block]
+        _run_lanes(b0, bounds[block + 1] - b0, gains, ctl_model, ctl_limit, obs_kind,
+                   obs_areas, deriv, kal_ad, kal_bd, kal_gain, kal_model, kal_limit, kal_need,
+                   coeffs, x0, plant_int, plant_f, adc, safety_f, window, initial, noise_index,
+                   ref_index, noise, reference, t_s, rows, counts, ends, last)
+
+
+@njit(cache=True)
+def _run_lanes(b0: int, m: int, gains: np.ndarray, ctl_model: np.ndarray,
+               ctl_limit: np.ndarray, obs_kind: np.ndarray, obs_areas: np.ndarray,
+               deriv: np.ndarray, kal_ad: np.ndarray, kal_bd: np.ndarray, kal_gain: np.ndarray,
+               kal_model: np.ndarray, kal_limit: np.ndarray, kal_need: np.ndarray,
+               coeffs: np.ndarray, x0: np.ndarray, plant_int: np.ndarray, plant_f: np.ndarray,
+               adc: np.ndarray, safety_f: np.ndarray, window: np.ndarray, initial: np.ndarray,
+               noise_index: np.ndarray, ref_index: np.ndarray, noise: np.ndarray,
+               reference: np.ndarray, t_s: np.ndarray, rows: np.ndarray, counts: np.ndarray,
+               ends: np.ndarray, last: np.ndarray) -> None:
+    """Episodes b0 .. b0 + m - 1 in lockstep: each sample, every running episode measures,
+    observes and commands as alone; then their plants advance together (:func:`rk4_lanes`).
+    An episode that ends drops out of the lanes; the others go on as if it never ran."""
     n = len(t_s)
-    for b in prange(len(gains)):  # one episode per iteration, independent of the others
-        x = x0[b].copy()
-        c = coeffs[b]
-        lag, orifice = plant_int[b, 0] != 0, plant_int[b, 1] != 0
-        steps, fx, delay = plant_int[b, 2], plant_int[b, 3], plant_int[b, 4]
-        dt, stroke, vlimit = plant_f[b, 0], plant_f[b, 1], plant_f[b, 2]
-        bounds = safety_f[b, :5]
-        ring_k = np.zeros(window[b] + 1, dtype=np.int64)
-        ring_f = np.zeros(window[b] + 1)
-        ring_n = 0
-        held = np.zeros((delay + 1, 3))  # the sensor chain's delayed readings
-        reading = np.zeros(3)
-        f0 = initial[b]
-        dstate = np.array([f0, f0, 0.0, 0.0])
-        kx = np.array([f0, 0.0, f0])
-        misses = 0
-        diverged = False
-        kalman = obs_kind[b] == _KALMAN
-        k1, k2, k3 = gains[b, 0], gains[b, 1], gains[b, 2]
-        applied = 0.0
-        heard = 0.0  # the command that answered the previous sample, as the observer heard it
-        noise_b = noise[noise_index[b]]
-        ref_b = reference[ref_index[b]]
-        code = _COMPLETED
-        count = 0
-        for k in range(n):
+    # (contiguous copies: rk4_lanes is compiled once, for the types the nodes call it with)
+    x = x0[b0:b0 + m].copy()
+    c = coeffs[b0:b0 + m].copy()
+    lane_int, lane_f = plant_int[b0:b0 + m, :4].copy(), plant_f[b0:b0 + m, :2].copy()
+    ring_size = 1 + max(window[b0:b0 + m])
+    ring_k = np.zeros((m, ring_size), dtype=np.int64)
+    ring_f = np.zeros((m, ring_size))
+    ring_n = np.zeros(m, dtype=np.int64)
+    held = np.zeros((m, 1 + max(plant_int[b0:b0 + m, _DELAY]), 3))  # the delayed readings
+    reading = np.zeros(3)
+    dstate = np.zeros((m, 4))
+    kx = np.zeros((m, 3))
+    misses = np.zeros(m, dtype=np.int64)
+    diverged = np.zeros(m, dtype=np.bool_)
+    applied = np.zeros(m)
+    heard = np.zeros(m)  # the command that answered the previous sample, as the observer heard
+    code = np.full(m, _COMPLETED, dtype=np.int64)
+    count = np.zeros(m, dtype=np.int64)
+    running = np.ones(m, dtype=np.bool_)
+    ok = np.ones(m, dtype=np.bool_)
+    scratch = np.empty((5, m, N_STATES))
+    for j in range(m):
+        f0 = initial[b0 + j]
+        dstate[j, 0], dstate[j, 1] = f0, f0
+        kx[j, 0], kx[j, 2] = f0, f0
+    for k in range(n):
+        for j in range(m):
+            if not running[j]:
+                continue
+            b = b0 + j
+            fx, delay = plant_int[b, LANE_FX], plant_int[b, _DELAY]
+            noise_b = noise[noise_index[b]]
+            ref_b = reference[ref_index[b]]
             # The plant measures: sensors, noise, converter, delay.
-            sensor_outputs(x, c, fx, reading)
+            sensor_outputs(x[j], c[j], fx, reading)
             f = reading[0] + noise_b[k, 0]
             p1 = reading[1] + noise_b[k, 1]
             p2 = reading[2] + noise_b[k, 2]
@@ -302,19 +382,21 @@ def _kernel(gains: np.ndarray, ctl_model: np.ndarray, ctl_limit: np.ndarray,
                 p2 = adc_reading(p2, adc[b, 2], 0.0, adc[b, 4])
             if delay > 0:
                 slot = k % (delay + 1)
-                held[slot, 0], held[slot, 1], held[slot, 2] = f, p1, p2
+                held[j, slot, 0], held[j, slot, 1], held[j, slot, 2] = f, p1, p2
                 oldest = max(0, k - delay) % (delay + 1)
-                f, p1, p2 = held[oldest, 0], held[oldest, 1], held[oldest, 2]
+                f, p1, p2 = held[j, oldest, 0], held[j, oldest, 1], held[j, oldest, 2]
             last[b, _LAST_F], last[b, _LAST_P1], last[b, _LAST_P2] = f, p1, p2
             # The supervisor checks it.
-            if not within_limits(bounds, f, p1, p2):
-                code = _SAFETY_MEASUREMENT
-                break
-            ring_n, j = force_rate_push(ring_k, ring_f, ring_n, k, f, safety_f[b, 5])
-            if j >= 0:
-                code = _SAFETY_MEASUREMENT
-                break
-            tx1, tx2, tx3 = true_forces(x, c)
+            if not within_limits(safety_f[b, :5], f, p1, p2):
+                code[j], running[j] = _SAFETY_MEASUREMENT, False
+                continue
+            ring_n[j], moved = force_rate_push(ring_k[j, :window[b] + 1],
+                                                ring_f[j, :window[b] + 1], ring_n[j], k, f,
+                                                safety_f[b, 5])
+            if moved >= 0:
+                code[j], running[j] = _SAFETY_MEASUREMENT, False
+                continue
+            tx1, tx2, tx3 = true_forces(x[j], c[j])
             # The observer's step.
             valid = True
             outcome = 0
@@ -323,46 +405,57 @@ def _kernel(gains: np.ndarray, ctl_model: np.ndarray, ctl_limit: np.ndarray,
             if not reading_usable(f, p1, p2):
                 valid = False
                 outcome = 1  # StateOutcome.REJECTED
-            elif kalman:
-                nu = kalman_step(kx, kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], f,
-                                 heard if k > 0 else 0.0)
-                misses = count_misses(misses, nu, kal_limit[b])
-                if misses >= kal_need[b]:
-                    diverged = True
-                e1, e2, e3 = kx[0], kx[1], kx[2]
-                if diverged:
+            elif obs_kind[b] == _KALMAN:
+                nu = kalman_step(kx[j], kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], f,
+                                 heard[j] if k > 0 else 0.0)
+                misses[j] = count_misses(misses[j], nu, kal_limit[b])
+                if misses[j] >= kal_need[b]:
+                    diverged[j] = True
+                e1, e2, e3 = kx[j, 0], kx[j, 1], kx[j, 2]
+                if diverged[j]:
                     valid = False
                     outcome = 2  # StateOutcome.DIVERGED
             else:
                 e1 = f
-                e2 = derivative_step(dstate, deriv[b], f)
+                e2 = derivative_step(dstate[j], deriv[b], f)
                 e3 = net_force(p1, p2, obs_areas[b, 0], obs_areas[b, 1])
             # The controller's step: the law, or the safe hold.
             safe_hold = not state_usable(valid, e1, e2, e3)
             v = 0.0
             if not safe_hold:
-                v, _u, _sat = control_output(ctl_model[b], k1, k2, k3, ctl_limit[b], e1, e2, e3,
+                v, _u, _sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
+                                             gains[b, 2], ctl_limit[b], e1, e2, e3,
                                              ref_b[k, 0], ref_b[k, 1], ref_b[k, 2], ref_b[k, 3])
             last[b, _LAST_V], last[b, _LAST_NU], last[b, _LAST_OUTCOME] = v, nu, outcome
             # The supervisor passes the command, or latches.
             if not command_ok(v, safety_f[b, 6]):
-                code = _SAFETY_COMMAND
-                break
+                code[j], running[j] = _SAFETY_COMMAND, False
+                continue
             row = rows[b, k]
             row[0], row[1], row[2], row[3] = t_s[k], f, p1, p2
             row[4], row[5], row[6], row[7], row[8] = e1, e2, e3, ref_b[k, 0], v
-            row[9], row[10], row[11], row[12], row[13] = tx1, tx2, tx3, applied, k
-            count = k + 1
+            row[9], row[10], row[11], row[12], row[13] = tx1, tx2, tx3, applied[j], k
+            count[j] = k + 1
             if safe_hold:
-                code = _SAFE_HOLD
-                break
+                code[j], running[j] = _SAFE_HOLD, False
+                continue
             if k == n - 1:
-                break
-            heard = heard_command(v)
-            applied = saturate_command(v, vlimit)
-            if not rk4_advance(x, applied, c, lag, orifice, dt, steps, stroke, fx):
-                last[b, _LAST_XP] = x[0]
-                code = _STROKE
-                break
-        counts[b] = count
-        ends[b] = code
+                running[j] = False
+                continue
+            heard[j] = heard_command(v)
+            applied[j] = saturate_command(v, plant_f[b, _VOLTAGE_LIMIT])
+        if not running.any():
+            break
+        # The plants of the running episodes advance one period together.
+        rk4_lanes(x, applied, c, lane_int, lane_f, ok, scratch)
+        for j in range(m):
+            if running[j] and not ok[j]:
+                last[b0 + j, _LAST_XP] = x[j, 0]
+                code[j], running[j] = _STROKE, False
+            if not running[j]:
+                # An ended episode's lane idles at its start, at 0 V: its arithmetic goes on
+                # (the lanes' stages stay in step) but can never overflow.
+                x[j, :] = x0[b0 + j]
+                applied[j] = 0.0
+    counts[b0:b0 + m] = count
+    ends[b0:b0 + m] = code

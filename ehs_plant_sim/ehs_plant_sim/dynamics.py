@@ -233,40 +233,104 @@ def _constrain(x: np.ndarray, c: np.ndarray, fx: int) -> None:
             x[5] = max(x[5], 0.0)
 
 
+# The columns of the lanes' settings (:func:`rk4_lanes`): integers, then floats.
+LANE_LAG, LANE_ORIFICE, LANE_STEPS, LANE_FX = range(4)
+LANE_DT, LANE_STROKE = range(2)
+
+
+@njit(cache=True)
+def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
+              floats: np.ndarray, ok: np.ndarray, scratch: np.ndarray) -> None:
+    """Advance each lane j of ``x`` (L, N_STATES) in place by ``ints[0, LANE_STEPS]`` classical
+    RK4 steps of ``floats[j, LANE_DT]`` [s] at the constant command ``vcmd[j]`` [V], with lane
+    j's coefficients ``c[j]``; the lag, orifice and effect flags and the step count (columns
+    LANE_* of ``ints``) must be the same in every lane (ValueError if not).
+
+    ``ok[j]`` becomes False if lane j's piston left +/- ``floats[j, LANE_STROKE]`` or a pressure
+    stopped being finite. ``scratch`` is (5, L, N_STATES) of work space. Each lane's arithmetic
+    is that of the lane run alone, operation for operation, so a lane's result never depends on
+    the other lanes. The lanes go stage by stage together, so the CPU overlaps (and the
+    compiler vectorises) their independent chains of divisions; for the paper's model the flags
+    are compiled in as constants, so that no effect's branch stands in the way. Measured for
+    the paper's plant: 26 ns a step and lane with 8 lanes, 70 ns with one, ~150 ns with the
+    flags at run time. (With the rig's effects on, their branches and libm calls keep the lanes
+    apart: ~260-300 ns a step either way.)
+    """
+    lanes = x.shape[0]
+    for j in range(1, lanes):
+        for col in (LANE_LAG, LANE_ORIFICE, LANE_STEPS, LANE_FX):
+            if ints[j, col] != ints[0, col]:
+                raise ValueError('rk4_lanes: every lane needs the same flags and step count')
+    lag, orifice = ints[0, LANE_LAG] != 0, ints[0, LANE_ORIFICE] != 0
+    steps, fx = ints[0, LANE_STEPS], ints[0, LANE_FX]
+    if fx == 0 and not lag and not orifice:  # the paper's model, compiled with them as constants
+        _lockstep(x, vcmd, c, floats, steps, scratch, False, False, 0)
+    else:
+        _lockstep(x, vcmd, c, floats, steps, scratch, lag, orifice, fx)
+    for j in range(lanes):
+        if ints[j, LANE_LAG] == 0 and not (ints[j, LANE_FX] & FX_SPOOL):
+            x[j, 4] = vcmd[j]
+        ok[j] = (abs(x[j, 0]) < floats[j, LANE_STROKE] and math.isfinite(x[j, 2])
+                 and math.isfinite(x[j, 3]))
+
+
+@njit(cache=True, inline='always')
+def _lockstep(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, floats: np.ndarray, steps: int,
+              scratch: np.ndarray, lag: bool, orifice: bool, fx: int) -> None:
+    """``steps`` RK4 steps of every lane of ``x``, stage by stage across the lanes (all with
+    these flags; inlined, so that constant flags compile to a body of their own)."""
+    lanes = x.shape[0]
+    k1, k2, k3, k4, y = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    # Without the spool and the sensors the last four states stand still: skip them.
+    n = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
+    for j in range(lanes):
+        y[j, :] = x[j]  # (states beyond n are read only when their effect is on)
+    for _ in range(steps):
+        for j in range(lanes):
+            plant_rhs(x[j], vcmd[j], c[j], lag, orifice, k1[j], fx)
+        for j in range(lanes):
+            h2 = 0.5 * floats[j, LANE_DT]
+            for i in range(n):
+                y[j, i] = x[j, i] + h2 * k1[j, i]
+        for j in range(lanes):
+            plant_rhs(y[j], vcmd[j], c[j], lag, orifice, k2[j], fx)
+        for j in range(lanes):
+            h2 = 0.5 * floats[j, LANE_DT]
+            for i in range(n):
+                y[j, i] = x[j, i] + h2 * k2[j, i]
+        for j in range(lanes):
+            plant_rhs(y[j], vcmd[j], c[j], lag, orifice, k3[j], fx)
+        for j in range(lanes):
+            dt = floats[j, LANE_DT]
+            for i in range(n):
+                y[j, i] = x[j, i] + dt * k3[j, i]
+        for j in range(lanes):
+            plant_rhs(y[j], vcmd[j], c[j], lag, orifice, k4[j], fx)
+        for j in range(lanes):
+            dt = floats[j, LANE_DT]
+            for i in range(n):
+                x[j, i] += dt / 6.0 * (k1[j, i] + 2.0 * k2[j, i] + 2.0 * k3[j, i] + k4[j, i])
+            if fx:
+                _constrain(x[j], c[j], fx)
+
+
 @njit(cache=True)
 def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: bool,
                 dt: float, steps: int, stroke_m: float, fx: int = 0) -> bool:
-    """Advance ``x`` in place by ``steps`` classical RK4 steps of ``dt`` [s] at constant command.
+    """Advance ``x`` in place by ``steps`` classical RK4 steps of ``dt`` [s] at constant command
+    (:func:`rk4_lanes` with one lane).
 
     Returns False if the piston left +/- ``stroke_m`` or a pressure stopped being finite.
     """
-    # Without the spool and the sensors the last four states stand still: skip them.
-    n = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
-    k1 = np.empty(N_STATES)
-    k2 = np.empty(N_STATES)
-    k3 = np.empty(N_STATES)
-    k4 = np.empty(N_STATES)
-    y = np.empty(N_STATES)
-    y[:] = x  # (states beyond n are read only when their effect is on)
-    h2 = 0.5 * dt
-    for _ in range(steps):
-        plant_rhs(x, vcmd, c, lag, orifice, k1, fx)
-        for i in range(n):
-            y[i] = x[i] + h2 * k1[i]
-        plant_rhs(y, vcmd, c, lag, orifice, k2, fx)
-        for i in range(n):
-            y[i] = x[i] + h2 * k2[i]
-        plant_rhs(y, vcmd, c, lag, orifice, k3, fx)
-        for i in range(n):
-            y[i] = x[i] + dt * k3[i]
-        plant_rhs(y, vcmd, c, lag, orifice, k4, fx)
-        for i in range(n):
-            x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if fx:
-            _constrain(x, c, fx)
-    if not lag and not (fx & FX_SPOOL):
-        x[4] = vcmd
-    return abs(x[0]) < stroke_m and math.isfinite(x[2]) and math.isfinite(x[3])
+    ints = np.empty((1, 4), dtype=np.int64)
+    ints[0, LANE_LAG], ints[0, LANE_ORIFICE] = int(lag), int(orifice)
+    ints[0, LANE_STEPS], ints[0, LANE_FX] = steps, fx
+    floats = np.empty((1, 2))
+    floats[0, LANE_DT], floats[0, LANE_STROKE] = dt, stroke_m
+    ok = np.ones(1, dtype=np.bool_)
+    rk4_lanes(x.reshape((1, N_STATES)), np.full(1, vcmd), c.reshape((1, c.shape[0])), ints,
+              floats, ok, np.empty((5, 1, N_STATES)))
+    return bool(ok[0])
 
 
 def rest_state(p: PlantParameters, s: SimulationSettings, force_n: float) -> np.ndarray:

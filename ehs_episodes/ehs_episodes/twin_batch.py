@@ -336,7 +336,7 @@ def _run_lanes(b0: int, m: int, gains: np.ndarray, ctl_model: np.ndarray,
                ends: np.ndarray, last: np.ndarray) -> None:
     """Episodes b0 .. b0 + m - 1 in lockstep: each sample, every running episode measures,
     observes and commands as alone; then their plants advance together (:func:`rk4_lanes`).
-    An episode that ends drops out of the lanes; the others go on as if it never ran."""
+    An episode that ends idles in its lane; the others go on as if it never ran."""
     n = len(t_s)
     # (contiguous copies: rk4_lanes is compiled once, for the types the nodes call it with)
     x = x0[b0:b0 + m].copy()

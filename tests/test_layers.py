@@ -41,7 +41,7 @@ ROS_FREE = [
     'ehs_plant_sim.dynamics', 'ehs_plant_sim.simulator', 'ehs_plant_sim.options',
     'ehs_plant_sim.rig_effects', 'ehs_plant_sim.plant_file', 'ehs_episodes.graph_options',
     'ehs_episodes.episode', 'ehs_episodes.twin', 'ehs_episodes.node_parameters',
-    'ehs_episodes.twin_checks', 'ehs_episodes.twin_batch', 'ehs_episodes.compile_cache',
+    'ehs_episodes.twin_checks', 'ehs_episodes.twin_batch', 'ehs_app.compile_cache',
     'ehs_pso_tuner.pso', 'ehs_pso_tuner.session', 'ehs_pso_tuner.screening',
     'ehs_pso_tuner.optimizers', 'ehs_pso_tuner.robust',
     'ehs_identification.errors', 'ehs_identification.free_parameters',

@@ -1,9 +1,9 @@
 """Compile every numba function of the per-sample steps, the twins and identification's
 kernels into numba's on-disk cache: ``./ehs setup`` runs this after the build, so that no node
-process, episode or test pays the ~20 s of compilation (many processes at once, the first
+process, episode or test pays the ~40 s of compilation (many processes at once, the first
 time) and a realtime loop never starts on a cold cache. No rclpy.
 
-Run: ``python -m ehs_episodes.compile_cache``.
+Run: ``python -m ehs_app.compile_cache``.
 """
 from __future__ import annotations
 
@@ -11,18 +11,26 @@ import time
 
 
 def main() -> None:
-    """Run one tiny episode of each kind (both modes, both plants, batched and not)."""
+    """Run one short episode of each kind (both modes, both plants, batched and not), and
+    predict each with identification's segment simulator (it needs >= 100 samples)."""
     t0 = time.monotonic()
     from ehs_episodes.episode import EpisodeSpec
     from ehs_episodes.graph_options import GraphOptions
     from ehs_episodes.node_parameters import GraphRecords
     from ehs_episodes.twin import run_twin
     from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
-    episodes = [BatchEpisode(EpisodeSpec(duration_s=0.01, mode=mode),
+    episodes = [BatchEpisode(EpisodeSpec(duration_s=0.15, mode=mode),
                              GraphRecords.for_graph(GraphOptions(plant=plant)))
                 for mode in ('measured', 'kalman') for plant in ('paper', 'rig')]
+    from ehs_identification import recordings
+    from ehs_identification.fit import predict
+    from ehs_plant_sim.plant_file import PlantRecords
     for e in episodes:
-        run_twin(e.spec, e.records)
+        data = run_twin(e.spec, e.records)
+        # identification's segment simulator, on the episode it just ran
+        r = e.records
+        predict(recordings.from_episode(data, e.spec.period_s),
+                PlantRecords(r.plant, r.simulation, r.effects))
     run_twin_batch(episodes)
     print(f'numba cache ready ({time.monotonic() - t0:.1f} s)')
 

@@ -40,12 +40,14 @@ from ehs_pso_tuner.session import read_log
 
 # 500 Hz: a loaded 2-core CI machine keeps up with the realtime graph in separate processes
 # (at 1 kHz it falls behind without SCHED_FIFO; see bench/realtime_latency.py). The fault
-# paths do not depend on the rate. Without SCHED_FIFO a process on a busy 2-core machine
-# stalls for tens of milliseconds now and then, so the rig's watchdogs get 50 periods
-# (100 ms) here, as a rig's parameter file would set them; the device's stays at 20 ms.
+# paths do not depend on the rate. On a busy 2-core machine the loop stalls now and then,
+# even under SCHED_FIFO: for ~100 ms each time with two processes keeping the cores busy
+# (docs/live.md; 100.9 ms ended an observer drill before its kill once), so the rig's
+# watchdogs get 250 periods (0.5 s) here, as a rig's parameter file would set them; the
+# device's stays at 20 ms.
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, period_s=2e-3,
                    mode='kalman', reference='sine:1000:300:2', noise=True)
-WATCHDOG_PERIODS = 50
+WATCHDOG_PERIODS = 250
 RT_PRIORITY = 20
 
 

@@ -152,9 +152,9 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
     setups = []
     t_s = np.array([sample_time_ns(k, period_s) * 1e-9 for k in range(n)])
     # Episodes whose plants integrate alike sit next to each other, so that they share lanes.
-    keys = [_integrator(e) for e in episodes]
+    templates = [_template_of(e) for e in episodes]
+    keys = [_integrator(row) for row, _ in templates]
     order = sorted(range(len(episodes)), key=lambda i: keys[i])
-    episodes = [episodes[i] for i in order]
     # Each block of lanes: up to _LANES episodes of one kind, from bounds[i] to bounds[i + 1];
     # narrower when there are fewer episodes than threads x _LANES, so every thread has some.
     width = max(1, min(_LANES, -(-len(order) // numba.get_num_threads())))
@@ -163,8 +163,8 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
         if (b == len(order) or b - bounds[-1] == width
                 or keys[order[b]] != keys[order[b - 1]]):
             bounds.append(b)
-    for b, e in enumerate(episodes):
-        setup = _pack(packed, b, e)
+    for b, i in enumerate(order):
+        setup = _pack(packed, b, episodes[i], templates[i])
         setups.append(setup)
         packed.noise_index[b] = noises.setdefault(setup.noise_key, len(noises))
         packed.ref_index[b] = refs.setdefault(setup.reference.spec, len(refs))
@@ -182,9 +182,8 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
     return [d for d in out if d is not None]
 
 
-def _integrator(e: BatchEpisode) -> tuple[int, ...]:
+def _integrator(row: dict[str, Any]) -> tuple[int, ...]:
     """What lanes advanced together must share (rk4_lanes): lag, orifice, steps, flags."""
-    row, _ = _template(e.records, dataclasses.replace(e.spec, gains=Gains(), seed=0))
     return tuple(row['plant_int'][i] for i in (LANE_LAG, LANE_ORIFICE, LANE_STEPS, LANE_FX))
 
 
@@ -198,10 +197,16 @@ class _Setup:
     stroke_m: float
 
 
-def _pack(p: _Packed, b: int, e: BatchEpisode) -> _Setup:
-    """Fill row ``b``: the gains, the seed, and the rest from :func:`_template`."""
+def _template_of(e: BatchEpisode) -> tuple[dict[str, Any], _Setup]:
+    """The episode's :func:`_template`: its row but for its gains and seed."""
+    return _template(e.records, dataclasses.replace(e.spec, gains=Gains(), seed=0))
+
+
+def _pack(p: _Packed, b: int, e: BatchEpisode,
+          template: tuple[dict[str, Any], _Setup]) -> _Setup:
+    """Fill row ``b``: the gains, the seed, and the rest from the episode's template."""
     spec = e.spec
-    row, setup = _template(e.records, dataclasses.replace(spec, gains=Gains(), seed=0))
+    row, setup = template
     for name, value in row.items():
         getattr(p, name)[b] = value
     g = spec.gains

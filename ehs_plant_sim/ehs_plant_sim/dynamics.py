@@ -268,7 +268,7 @@ def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
     else:
         _lockstep(x, vcmd, c, floats, steps, scratch, lag, orifice, fx)
     for j in range(lanes):
-        if ints[j, LANE_LAG] == 0 and not (ints[j, LANE_FX] & FX_SPOOL):
+        if not lag and not (fx & FX_SPOOL):
             x[j, 4] = vcmd[j]
         ok[j] = (abs(x[j, 0]) < floats[j, LANE_STROKE] and math.isfinite(x[j, 2])
                  and math.isfinite(x[j, 3]))

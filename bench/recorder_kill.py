@@ -1,6 +1,6 @@
 """Recording loss at a recorder crash: samples a bag lacks after a SIGKILL of the recorder.
 
-A realtime graph (one process per node, the loop under SCHED_FIFO 20, the recorder not) runs 2 s
+A realtime graph (one process per node, the loop under SCHED_FIFO 20, the recorder at 19) runs 2 s
 episodes at 1 ms; the recorder is killed with SIGKILL once the rig has published a random
 sample (seeded), a new recorder is started, and what the cut bag holds is counted against what
 the rig had published by the kill (by the samples' wall-clock stamps). In one run: today's

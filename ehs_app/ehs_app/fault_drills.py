@@ -190,7 +190,11 @@ def kill_recorder_at(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
         raise GraphError(f'the episode ended before sample {at_sample}: {error}')
     procs.procs[topics.RECORDER_NODE].wait(10)
     procs.respawn(topics.RECORDER_NODE)
-    runner.wait_ready(60.0)
+    try:
+        runner.wait_ready(60.0)
+    except GraphError as exc:
+        raise GraphError(f'the restarted recorder: {exc}; its log:\n'
+                         f'{procs.log_tail(topics.RECORDER_NODE)}') from exc
     try:
         kept = len(read_episode(bag))
     except BagError:

@@ -209,12 +209,16 @@ class GraphProcesses:
     def _spawn(self, name: str, argv: list[str]) -> None:
         env = dict(os.environ)
         if name == topics.RECORDER_NODE:
-            # Off a realtime loop's critical path under normal scheduling: yield the CPU to it.
+            # Off a realtime loop's critical path. Under normal scheduling: yield the CPU to it.
             # Not in lockstep (the loop waits for no one, and a recorder starved behind it
-            # loses its whole backlog when it dies: 700 ms of samples, with a core busy), nor
-            # under SCHED_FIFO (which no nice value competes with).
+            # loses its whole backlog when it dies: 700 ms of samples, with a core busy). Under
+            # SCHED_FIFO: one priority below the loop, so that the machine's other load cannot
+            # starve it either (two busy processes left a normal-priority recorder 124 ms
+            # behind the loop, all of it lost when it was killed).
             if self.realtime and not self.options.rt_priority:
                 env['EHS_NICE'] = '10'
+            elif self.options.rt_priority:
+                env['EHS_RT_PRIORITY'] = str(max(1, self.options.rt_priority - 1))
         elif self.options.rt_priority and name != 'composed_graph':
             env['EHS_RT_PRIORITY'] = str(self.options.rt_priority)
         log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
@@ -392,19 +396,23 @@ class EpisodeRunner(Node):
         deadline = time.monotonic() + timeout_s
         # Every probe is refused without effect, so that one delivered late is harmless.
         nan = float('nan')
-        probes = [*((c, SetParametersAtomically.Request()) for c in self._set_params.values()),
-                  (self._plant_reset, Reset.Request(initial_force_n=nan)),
-                  (self._obs_reset, Reset.Request(initial_force_n=nan)),
-                  (self._ctl_reset, Reset.Request(initial_force_n=nan)),
-                  (self._plant_start, StartEpisode.Request(duration_s=nan)),
-                  (self._rec_start, StartRecording.Request(bag_path='')),
-                  (self._rec_stop, StopRecording.Request(expected_samples=2**63, force=False))]
-        for client, request in probes:
+        probes = [*((n, c, SetParametersAtomically.Request())
+                    for n, c in self._set_params.items()),
+                  (self.plant_node, self._plant_reset, Reset.Request(initial_force_n=nan)),
+                  (topics.OBSERVER_NODE, self._obs_reset, Reset.Request(initial_force_n=nan)),
+                  (topics.CONTROLLER_NODE, self._ctl_reset, Reset.Request(initial_force_n=nan)),
+                  (self.plant_node, self._plant_start, StartEpisode.Request(duration_s=nan)),
+                  (topics.RECORDER_NODE, self._rec_start, StartRecording.Request(bag_path='')),
+                  (topics.RECORDER_NODE, self._rec_stop,
+                   StopRecording.Request(expected_samples=2**63, force=False))]
+        for node, client, request in probes:
             while True:
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    seen = node in self.get_node_names()
                     raise GraphError(f'timed out after {timeout_s:g} s waiting for '
-                                     f'{client.srv_name} to answer')
+                                     f'{client.srv_name} to answer (its node {node} is '
+                                     f'{"" if seen else "not "}in the ROS graph)')
                 self._spin_until(lambda c=client: c.service_is_ready(), left,
                                  f'the service {client.srv_name}')
                 future = client.call_async(request)

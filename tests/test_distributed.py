@@ -2,11 +2,10 @@
 session, and still so when a worker is killed in the middle of a task. No ROS graph."""
 from __future__ import annotations
 
-import os
-import signal
 from pathlib import Path
 
 import pytest
+from dask_kill import KillsOneMidTask
 
 from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.distributed import DaskEvaluator
@@ -35,25 +34,6 @@ def serial(tmp_path_factory) -> Path:
     return path
 
 
-class KillingOne(DaskEvaluator):
-    """Kills (SIGKILL) a worker that is running a task, once, after the first result of the
-    second iteration: its task must be retried elsewhere."""
-
-    killed: list[tuple[int, list[str]]] = []
-
-    def evaluate(self, candidates, session, done) -> None:
-        def watch(c, o) -> None:
-            done(c, o)
-            if c.iteration == 1 and not KillingOne.killed:
-                busy = {w: list(keys) for w, keys in self.client.processing().items() if keys}
-                if busy:
-                    victim = next(iter(busy))
-                    pid = self.worker_pids()[victim]
-                    os.kill(pid, signal.SIGKILL)
-                    KillingOne.killed.append((pid, busy[victim]))
-        super().evaluate(candidates, session, watch)
-
-
 def test_two_local_workers_give_the_serial_result_even_when_one_is_killed(
         serial: Path, tmp_path: Path) -> None:
     whole = run_session(tmp_path / 'cluster', CLUSTER, DaskEvaluator)
@@ -61,9 +41,10 @@ def test_two_local_workers_give_the_serial_result_even_when_one_is_killed(
     assert by_candidate(tmp_path / 'cluster') == by_candidate(serial)
     assert (whole.best_gains, whole.best_fitness) == (reference.best_gains,
                                                       reference.best_fitness)
-    killed = run_session(tmp_path / 'killed', CLUSTER, KillingOne)
-    assert KillingOne.killed, 'no worker was busy when the test meant to kill one'
-    pid, keys = KillingOne.killed[0]
+    KillsOneMidTask.marker, KillsOneMidTask.killed = str(tmp_path / 'stalled.pid'), []
+    killed = run_session(tmp_path / 'killed', CLUSTER, KillsOneMidTask)
+    assert KillsOneMidTask.killed, 'the task meant to stall never started'
+    pid, keys = KillsOneMidTask.killed[0]
     assert keys  # it was in the middle of a task
     assert by_candidate(tmp_path / 'killed') == by_candidate(serial)
     assert (killed.best_gains, killed.best_fitness) == (reference.best_gains,

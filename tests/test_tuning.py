@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dask_kill import KillsOneMidTask
 
 from ehs_episodes.episode import EpisodeSpec
-from ehs_pso_tuner.distributed import DaskEvaluator, graphs_on_worker
+from ehs_pso_tuner.distributed import graphs_on_worker
 from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import (
@@ -62,24 +63,14 @@ def test_twin_session_log_and_bag(twin_reference: Path) -> None:
     assert not (twin_reference / '.log-writing').exists()
 
 
-class KillingAWorker(DaskEvaluator):
-    """SIGKILLs a Dask worker process that holds a graph episode, once, at the first result
-    of the second iteration (its graph instance dies with it): the task must run again on a
-    graph elsewhere."""
+class KillingAWorker(KillsOneMidTask):
+    """SIGKILLs the Dask worker process running candidate (1, 0), mid-task (its graph
+    instance dies with it): the task must run again on a graph elsewhere."""
 
-    killed: list[int] = []
     domains: list[str] = []  # the ROS domain of each worker with a graph, at the end
 
     def evaluate(self, candidates, session, done) -> None:
-        def watch(c, o) -> None:
-            done(c, o)
-            if c.iteration == 1 and not KillingAWorker.killed:
-                busy = [w for w, keys in self.client.processing().items() if keys]
-                if busy:
-                    pid = self.worker_pids()[busy[0]]
-                    os.kill(pid, signal.SIGKILL)
-                    KillingAWorker.killed.append(pid)
-        super().evaluate(candidates, session, watch)
+        super().evaluate(candidates, session, done)
         KillingAWorker.domains = sorted(domain for domain, graphs in self.client.run(
             graphs_on_worker).values() if graphs)
 
@@ -91,8 +82,10 @@ def test_graph_session_equals_the_twin_and_dask_workers_equal_serial(
     serial, parallel = tmp_path / 'serial', tmp_path / 'parallel'
     run_session(serial, SMALL, GraphEvaluator)
     from dataclasses import replace
+    KillsOneMidTask.marker, KillsOneMidTask.killed = str(tmp_path / 'stalled.pid'), []
     run_session(parallel, replace(SMALL, backend=BackendOptions(workers=2)), KillingAWorker)
-    assert KillingAWorker.killed, 'no worker was busy when the test meant to kill one'
+    assert KillsOneMidTask.killed, 'the task meant to stall never started'
+    assert KillsOneMidTask.killed[0][1]  # the worker was in the middle of a task
     domains = KillingAWorker.domains
     assert domains and len(set(domains)) == len(domains), domains
     assert os.environ['ROS_DOMAIN_ID'] not in domains

@@ -409,7 +409,8 @@ class EpisodeRunner(Node):
             while True:
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    seen = node in self.get_node_names()
+                    seen = (node, self.get_namespace()) in \
+                        self.get_node_names_and_namespaces()
                     raise GraphError(f'timed out after {timeout_s:g} s waiting for '
                                      f'{client.srv_name} to answer (its node {node} is '
                                      f'{"" if seen else "not "}in the ROS graph)')

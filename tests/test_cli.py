@@ -1,6 +1,7 @@
 """The command line: every command parses, bad input is an error message, not a traceback."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -114,12 +115,63 @@ def test_a_bad_parameter_file_is_one_line_on_every_command(tmp_path: Path) -> No
 
 
 def test_the_twin_loads_the_parameter_file_the_graph_would(tmp_path: Path) -> None:
-    soft = tmp_path / 'soft.yaml'
-    soft.write_text('/**:\n  ros__parameters:\n    bulk_modulus_pa: 0.5e9\n'
-                    '    valve_lag: true\n')
-    args = ('--duration', '0.5', '--noise', 'off', '--no-plot', '--json')
-    ehs('episode', '--twin', *args, str(tmp_path / 'a.json'))
-    ehs('episode', '--twin', *args, str(tmp_path / 'b.json'), '--params', str(soft))
+    """A softer oil for the simulated plant alone, then for every node: the second differs
+    from the first only if the observer and the controller took the file's physics too."""
     import json
-    a, b = (json.loads((tmp_path / f).read_text()) for f in ('a.json', 'b.json'))
-    assert a['itae_n_s2'] != b['itae_n_s2']
+    physics = '    bulk_modulus_pa: 0.5e9\n    valve_lag: true\n'
+    files = {'plant': f'/**/plant_sim:\n  ros__parameters:\n{physics}',
+             'all': f'/**:\n  ros__parameters:\n{physics}'}
+    args = ('--duration', '0.5', '--noise', 'off', '--no-plot', '--mode', 'kalman', '--json')
+    itae = {}
+    for name in ('none', *files):
+        extra: tuple[str, ...] = ()
+        if name in files:
+            (tmp_path / f'{name}.yaml').write_text(files[name])
+            extra = ('--params', str(tmp_path / f'{name}.yaml'))
+        run = ehs('episode', '--twin', *args, str(tmp_path / f'{name}.json'), *extra)
+        assert run.returncode == 0, run.stderr
+        itae[name] = json.loads((tmp_path / f'{name}.json').read_text())['itae_n_s2']
+    assert itae['none'] != itae['plant'] != itae['all'] != itae['none'], itae
+
+
+def _table_rows(text: str, first_cell: str) -> list[list[str]]:
+    """The cells of each markdown table row whose first cell starts with ``first_cell``."""
+    rows = [[c.strip() for c in line.strip().strip('|').split('|')]
+            for line in text.splitlines() if line.startswith('|')]
+    return [r for r in rows if r[0].startswith(first_cell)]
+
+
+def test_reproduce_end_to_end_writes_table3_and_every_figure(tmp_path: Path) -> None:
+    """The README's first command on a small budget: both modes tuned, confirmed over the
+    graph with no twin gap, Table 3 beside the paper's with finite numbers, Figs 5-10 drawn."""
+    import math
+
+    import matplotlib.image as mpimg
+    out = tmp_path / 'repro'
+    run = ehs('reproduce', '--iterations', '2', '--out', str(out), timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    readme = (out / 'README.md').read_text()
+    (best,) = _table_rows(readme, 'best ITAE')
+    assert [math.isfinite(float(best[i])) and float(best[i]) > 0 for i in (2, 4)] == [True] * 2
+    (gains,) = _table_rows(readme, 'k1, k2, k3')
+    for mode, cell in (('measured', gains[2]), ('kalman', gains[4])):
+        assert len([float(g) for g in cell.split(',')]) == 3, (mode, cell)
+    confirmations = _table_rows(readme, 'measured, ') + _table_rows(readme, 'kalman, ')
+    assert len(confirmations) == 4  # both modes on the step and the square wave
+    for row in confirmations:
+        assert math.isfinite(float(row[1])) and float(row[-1]) == 0.0, row  # ITAE, twin gap
+    assert [float(r[1]) for r in _table_rows(readme, 'measured, step')] == [float(best[2])]
+    for mode in ('measured', 'kalman'):
+        report = out / mode / 'report' / 'report.md'
+        figures = re.findall(r'!\[[^]]*\]\(([^)]+\.png)\)', report.read_text())
+        assert [f.split('_')[0] for f in figures] == [f'fig{n}' for n in range(5, 11)], figures
+        for name in figures:
+            image = mpimg.imread(report.parent / name)
+            assert image.ndim == 3 and image.shape[0] > 100 and image[..., :3].std() > 0.02, name
+
+
+def test_design_takes_its_linearisation_operating_force_and_period() -> None:
+    out = ehs('design', '--linearisation', 'exact', '--operating-force', '800', '--period',
+              '0.002')
+    assert out.returncode == 0, out.stderr
+    assert 'linearisation exact at x1 = 800 N' in out.stdout and 'T = 2 ms' in out.stdout

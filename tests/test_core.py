@@ -135,6 +135,8 @@ def test_square_and_step_references() -> None:
     sq = ReferenceSignal.parse('square:200:1000:1')
     assert [sq.at(t).force_n for t in (0.0, 0.49, 0.5, 0.99, 1.0)] == [1000, 1000, 200, 200, 1000]
     assert ReferenceSignal.parse('step:1000').at(0.0) == Reference(1000.0)
+    delayed = ReferenceSignal.parse('step:200:1000:0.3')
+    assert [delayed.at(t).force_n for t in (0.0, 0.29, 0.3, 1.0)] == [200, 200, 1000, 1000]
     for bad in ('pulse:1', 'step:', 'square:1:2', 'sine:0:1:-1', 'step:nan'):
         with pytest.raises(ParameterError):
             ReferenceSignal.parse(bad)
@@ -247,3 +249,18 @@ def test_a_session_tunes_on_the_fitness_it_is_given(kind: str, tmp_path) -> None
     for e in read_log(tmp_path / 's'):
         metrics = read_episode(tmp_path / 's' / e.bag).metrics()
         assert e.fitness == metrics.fitness(kind) != metrics.itae_n_s2
+
+
+def test_measured_states_are_the_force_its_bdf2_rate_and_the_net_piston_force() -> None:
+    """x1 = F, x2 = (3 F_k - 4 F_k-1 + F_k-2) / 2T, x3 = P1 A1 - P2 A2 (Table 1's areas)."""
+    from ehs_observer.measured import MeasuredStates
+    p = PlantParameters()
+    src = MeasuredStates(p, 1e-3)
+    src.reset(100.0)
+    src.update(100.0, 0.0, 0.0)
+    src.update(110.0, 0.0, 0.0)
+    est = src.update(130.0, 4.0e6, 1.5e6)
+    assert est.x1_force_n == 130.0 and not est.estimated
+    assert est.x2_force_rate_n_per_s == pytest.approx((3 * 130 - 4 * 110 + 100) / 2e-3)
+    assert est.x3_net_force_n == pytest.approx(4.0e6 * p.area_head_m2 - 1.5e6 * p.area_rod_m2,
+                                               rel=1e-12)

@@ -12,10 +12,11 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from ehs_interfaces.msg import Measurement, State, ValveCommand
+from ehs_interfaces.msg import EpisodeStatus, Measurement, State, ValveCommand
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.context import Context
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.parameter import Parameter
 
 from ehs_common.parameters import PlantParameters, SimulationSettings, problems
@@ -82,17 +83,51 @@ def test_observer_publishes_finite_states_or_marks_them_invalid(nodes, sample, f
     assert finite or not out.valid
 
 
-@FAST
-@given(commands=st.lists(st.tuples(SAMPLE, ANY_FLOAT), min_size=1, max_size=5))
-def test_plant_applies_only_finite_commands_within_the_rating(nodes, commands) -> None:
-    _, _, plant = nodes
-    for sample, v in commands:
-        plant._on_command(ValveCommand(sample=sample, voltage_v=v))
-        held = plant._held_v
-        assert math.isfinite(held) and abs(held) <= 10.0
-        if not (math.isfinite(v) and abs(v) <= 10.0):
-            assert plant.supervisor.fault is not None  # refused, latched, 0 V
+def _start_plant(plant: PlantNode) -> None:
+    """A fresh lockstep episode on the plant (its fault cleared, at rest at 0 N)."""
+    import time
+
+    from ehs_interfaces.srv import Reset, StartEpisode
+    deadline = time.monotonic() + 30  # the observer's subscription, discovered once
+    while plant._pub_meas.get_subscription_count() == 0:
+        assert time.monotonic() < deadline, 'the observer never subscribed'
+        time.sleep(0.01)
     plant.supervisor.clear()
+    assert plant._on_reset(Reset.Request(initial_force_n=0.0), Reset.Response()).success
+    res = plant._on_start(StartEpisode.Request(duration_s=10.0), StartEpisode.Response())
+    assert res.success, res.message
+
+
+@FAST
+@given(volts=st.lists(ANY_FLOAT, min_size=1, max_size=5))
+def test_plant_applies_only_finite_commands_within_the_rating(nodes, volts) -> None:
+    """Each command answers the running episode's sample; what reaches the valve (the
+    simulator's advance) is finite and within +/-10 V, and a command outside is refused
+    whole: a latched fault, nothing applied."""
+    _, _, plant = nodes
+    _start_plant(plant)
+    applied: list[float] = []
+    real_advance = plant.sim.advance
+
+    def advance(v: float) -> None:
+        applied.append(v)
+        real_advance(v)
+    plant.sim.advance = advance  # type: ignore[method-assign]
+    try:
+        for v in volts:
+            before = len(applied)
+            plant._on_command(ValveCommand(sample=plant.sim.sample, voltage_v=v))
+            if not (math.isfinite(v) and abs(v) <= 10.0):
+                assert plant.supervisor.fault is not None  # refused, latched, 0 V
+                assert len(applied) == before
+            elif plant.supervisor.fault is None:
+                assert applied[before:] == [v]
+        assert all(math.isfinite(a) and abs(a) <= 10.0 for a in applied)
+    finally:
+        del plant.sim.advance
+        if plant._running:
+            plant._finish(EpisodeStatus.FAILED, 'test over')
+        plant.supervisor.clear()
 
 
 @FAST
@@ -137,9 +172,8 @@ def test_refused_parameters_are_never_applied(nodes, name, value) -> None:
     before = ctl.step.law.gains, ctl.step.reference.spec
     try:
         result = ctl.set_parameters([Parameter(name, value=value)])[0]
-    except Exception as exc:  # noqa: BLE001 (rclpy refuses a wrong type by raising)
-        assert 'type' in str(exc).lower() or 'read-only' in str(exc).lower() or \
-            'range' in str(exc).lower(), exc
+    except InvalidParameterTypeException:  # rclpy refuses a wrong type by raising
+        assert not isinstance(value, float) or name == 'reference', (name, value)
         result = None
     if result is None or not result.successful:
         assert (ctl.step.law.gains, ctl.step.reference.spec) == before

@@ -111,3 +111,37 @@ def test_a_wrong_measurement_is_declared_divergence() -> None:
     assert k.diverged
     k.reset(0.0)
     assert not k.diverged
+
+
+def test_each_update_is_the_discrete_kalman_predictor_corrector() -> None:
+    """x+ = x- + L (y - C x-), x- = Ad x + Bd u, written out with numpy from the design's
+    matrices, for random states, forces and commands of both directions."""
+    from ehs_common.model import ReducedModel
+    obs = KalmanStates(P, 1e-3, KalmanSettings())
+    d, model = obs.design, ReducedModel.from_parameters(P)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        x = rng.normal([1000.0, 0.0, 1000.0], [300.0, 5000.0, 300.0])
+        force, volts = rng.normal(1000.0, 300.0), rng.uniform(-10.0, 10.0)
+        obs.start_from(*x)
+        est = obs.update(force, voltage_v=volts)
+        prior = d.ad @ x + d.bd.ravel() * model.u_from_voltage(volts, x[1])
+        want = prior + d.l_discrete.ravel() * (force - prior[0])
+        got = [est.x1_force_n, est.x2_force_rate_n_per_s, est.x3_net_force_n]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+        assert est.innovation_n == pytest.approx(force - prior[0], rel=1e-12)
+
+
+def test_divergence_needs_its_misses_in_a_row() -> None:
+    """An innovation within the limit starts the count again: scattered outliers (one every
+    other sample, as many as the divergence count) never declare divergence."""
+    from ehs_observer.kalman import count_misses
+    assert [count_misses(3, v, 10.0) for v in (10.0, 10.5, -11.0, 0.0)] == [0, 4, 4, 0]
+    obs = KalmanStates(P, 1e-3, KalmanSettings())
+    obs.reset(1000.0)
+    n = obs.settings.divergence_samples
+    for k in range(2 * n + 2):
+        far = obs.x[0] + (3.0 * obs.miss_limit_n if k % 2 == 0 else 0.0)
+        obs.update(far)
+        assert obs.misses == (1 if k % 2 == 0 else 0), k
+    assert not obs.diverged

@@ -49,17 +49,20 @@ def test_sections_address_nodes_as_rcl_matches_them(section, node, namespace, ex
 
 
 def test_numbers_nesting_and_later_sections_as_rcl_reads_them(tmp_path: Path) -> None:
+    # (7 kg, not Table 1's 5 kg: a node that ignored the file would still pass on a default)
     path = _file(tmp_path, '/**:\n  ros__parameters:\n    bulk_modulus_pa: 0.5e9\n'
-                 '    piston_mass_kg: 5\n    safety:\n      force_limit_n: 3000\n'
+                 '    piston_mass_kg: 7\n    safety:\n      force_limit_n: 3000\n'
                  '/**/plant_sim:\n  ros__parameters:\n    piston_mass_kg: 6.5\n')
     sections = load_checked(path)
     plant = values_for(sections, 'plant_sim')
     assert plant == {'bulk_modulus_pa': 5e8, 'piston_mass_kg': 6.5,
                      'safety.force_limit_n': 3000.0}
     assert all(isinstance(v, float) for v in plant.values())  # ints made floats
-    assert values_for(sections, 'observer')['piston_mass_kg'] == 5.0
+    assert values_for(sections, 'observer')['piston_mass_kg'] == 7.0
     records = GraphRecords.from_sections(sections)
-    assert records.plant.piston_mass_kg == 6.5 and records.observer_plant.piston_mass_kg == 5.0
+    assert records.plant.piston_mass_kg == 6.5 and records.safety.force_limit_n == 3000.0
+    for held in (records.observer_plant, records.controller_plant):
+        assert (held.piston_mass_kg, held.bulk_modulus_pa) == (7.0, 5e8)
 
 
 @pytest.mark.parametrize('text, message', [

@@ -173,3 +173,43 @@ def test_lanes_advance_each_plant_exactly_as_alone(plant: str) -> None:
     ints[5, dyn.LANE_STEPS] += 1
     with pytest.raises(ValueError):
         dyn.rk4_lanes(x, v, c, ints, floats, ok, scratch)
+
+
+def _valve_state_after_steps(volts: float, periods: int, **kwargs) -> tuple[np.ndarray, float]:
+    """The valve state (x[4]) after each period of a held command, and the period [s]."""
+    from ehs_plant_sim.rig_effects import PAPER
+    effects = kwargs.pop('effects', PAPER)
+    s = SimulationSettings(noise=False, **kwargs)
+    sim = PlantSimulator(P, s, effects)
+    sim.reset(0.0)
+    out = []
+    for _ in range(periods):
+        sim.advance(volts)
+        out.append(float(sim.x[4]))
+    return np.array(out), s.period_s
+
+
+@pytest.mark.parametrize('bandwidth_hz', [50.0, 100.0, 300.0])
+def test_valve_lag_is_the_first_order_step_response_of_its_corner(bandwidth_hz: float) -> None:
+    """Closed form: v(t) = V (1 - exp(-2 pi f_c t)) for a step held from rest."""
+    got, dt = _valve_state_after_steps(5.0, 20, valve_lag=True, valve_bandwidth_hz=bandwidth_hz)
+    t = dt * np.arange(1, 21)
+    np.testing.assert_allclose(got, 5.0 * (1.0 - np.exp(-2 * math.pi * bandwidth_hz * t)),
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_spool_is_the_second_order_step_response_of_its_frequency_and_damping() -> None:
+    """Closed form of x'' = wn^2 (V - x) - 2 zeta wn x' from rest, underdamped."""
+    import dataclasses
+
+    from ehs_plant_sim.rig_effects import PAPER
+    fn, zeta = 120.0, 0.6
+    effects = dataclasses.replace(PAPER, spool_dynamics=True, spool_natural_frequency_hz=fn,
+                                  spool_damping=zeta)
+    got, dt = _valve_state_after_steps(4.0, 25, effects=effects)
+    wn = 2 * math.pi * fn
+    wd = wn * math.sqrt(1 - zeta ** 2)
+    t = dt * np.arange(1, 26)
+    want = 4.0 * (1 - np.exp(-zeta * wn * t) * (np.cos(wd * t)
+                                                + zeta / math.sqrt(1 - zeta ** 2) * np.sin(wd * t)))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)

@@ -31,6 +31,17 @@ def kalman_bag(tmp_path_factory) -> Path:
     return path
 
 
+def test_the_bag_reads_back_the_twins_samples_times_and_metrics(kalman_bag: Path) -> None:
+    """Written by the episode writer, read by read_episode: every sample at k T from its
+    header stamp, and the metrics (ITAE, ...) of the episode that was written."""
+    twin = run_twin(SPEC)
+    back = read_episode(kalman_bag)
+    np.testing.assert_allclose(back.t_s, np.arange(SPEC.samples) * SPEC.period_s, rtol=0,
+                               atol=1e-12)
+    np.testing.assert_array_equal(back.force_n, twin.force_n)
+    assert back.metrics() == twin.metrics()
+
+
 def test_replay_into_the_observer_reproduces_the_recorded_estimates(ros, kalman_bag: Path) -> None:
     recorded = read_episode(kalman_bag)
     same = reestimate(kalman_bag, ['mode:=kalman'], namespace='/replay_same')
@@ -103,6 +114,57 @@ def test_replay_paces_at_the_recorded_rate(ros, kalman_bag: Path) -> None:
     assert stats.duration_s >= SPEC.duration_s / 2.0 - 1e-6
     assert [k for k, _f in heard] == list(range(SPEC.samples))
     np.testing.assert_array_equal([f for _k, f in heard], recorded.force_n)
+
+
+class _FakeClock:
+    """A wall clock that moves only when the player sleeps (and a little when it polls)."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += max(dt, 1e-5)
+
+
+@pytest.mark.parametrize('rate', [0.5, 2.0])
+def test_replay_publishes_each_message_at_its_log_time_over_the_rate(ros, kalman_bag: Path,
+                                                                     rate: float) -> None:
+    """On an injected clock: message k goes out (t_k - t_0) / rate after the start, within
+    1 ms and never before; the log times are read by the mcap library, not the player's
+    reader."""
+    from mcap.reader import make_reader
+    player = BagPlayer(kalman_bag, rate=rate, namespace='/pace_clock')
+    clock = _FakeClock()
+    sent: list[tuple[float, str, bytes]] = []
+
+    class Pub:
+        def __init__(self, topic: str) -> None:
+            self.topic = topic
+
+        def publish(self, raw: bytes) -> None:
+            sent.append((clock.now(), self.topic, bytes(raw)))
+    try:
+        player._pubs.by_topic = {t: Pub(t) for t in player.pubs}
+        start = clock.now()
+        stats = player.play(now=clock.now, sleep=clock.sleep)
+    finally:
+        player.destroy_node()
+    (mcap_file,) = kalman_bag.glob('*.mcap')
+    with mcap_file.open('rb') as f:
+        recorded = [(m.log_time, c.topic, bytes(m.data))
+                    for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
+    assert len(sent) == len(recorded) == stats.messages
+    t0 = recorded[0][0]
+    for topic in {c for _t, c, _d in recorded}:  # in each topic's own order
+        out = [(t - start, raw) for t, c, raw in sent if c == topic]
+        want = [((t - t0) * 1e-9 / rate, raw) for t, c, raw in recorded if c == topic]
+        assert [r for _t, r in out] == [r for _t, r in want], topic
+        offsets, due = np.array([t for t, _r in out]), np.array([t for t, _r in want])
+        assert np.all(offsets >= due - 1e-12), f'{topic}: a message went out before its time'
+        assert np.all(offsets < due + 1e-3), f'{topic}: a message went out over 1 ms late'
 
 
 def test_replay_refuses_what_is_not_a_bag(ros, tmp_path: Path) -> None:

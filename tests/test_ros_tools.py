@@ -3,6 +3,8 @@ echo, hz, and parameters read, set (an integer taken as a double; a refusal with
 reason), dumped as a file; and the commands' ros2 shapes."""
 from __future__ import annotations
 
+import itertools
+
 import pytest
 import yaml
 
@@ -30,8 +32,12 @@ def test_lists_echo_and_rate(controller: ControllerNode) -> None:
     assert ros_tools.topic_echo('/tools/diagnostics', 1, got.append, timeout_s=10.0) == 1
     text = ros_tools.message_to_yaml(got[0])
     assert yaml.safe_load(text)['status'][0]['name'].endswith('controller')
-    hz, n = ros_tools.topic_hz('/tools/diagnostics', window=2, timeout_s=10.0)
-    assert n >= 3 and 0.5 < hz < 2.0
+    # Each arrival stamped by a clock that ticks 0.5 s per message: the rate is the count's,
+    # not the machine's (a loaded machine delays a diagnostics message by 100 ms and more).
+    ticks = itertools.count(0.0, 0.5)
+    hz, n = ros_tools.topic_hz('/tools/diagnostics', window=2, timeout_s=10.0,
+                               clock=lambda: next(ticks))
+    assert n >= 3 and hz == 2.0
     with pytest.raises(ros_tools.ToolError, match='is not published'):
         ros_tools.topic_echo('/tools/nothing', 1, got.append, timeout_s=0.5)
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 import math
 import os
 import socket
-import time
 from pathlib import Path
 
 import pytest
@@ -248,14 +247,17 @@ def test_device_watchdog_zeroes_the_valve_without_commands() -> None:
         bridge.close()
 
 
-def test_a_restarted_sender_is_accepted_and_its_old_packets_stay_replays() -> None:
+def test_a_restarted_sender_is_accepted_and_its_old_packets_stay_replays(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     f = rp.PacketFilter(KEY, PEER)
+    wall_ns = [1_800_000_000 * 10**9]  # the sender numbers from the wall clock [ns]
+    monkeypatch.setattr(rp.time, 'time_ns', lambda: wall_ns[0])
     old = rp.Sender(KEY)
     captured = old.packet(rp.COMMAND, 0, 0, 1.0)
     assert f.accept(captured, PEER, 0) is not None
     for _ in range(100):
         assert f.accept(old.packet(rp.COMMAND, 0, 0, 1.0), PEER, 0) is not None
-    time.sleep(0.2)  # the process restarts: a new sender with the same key
+    wall_ns[0] += 200_000_000  # 0.2 s later the process restarts: a new sender, same key
     new = rp.Sender(KEY)
     assert new.sequence > old.sequence
     assert f.accept(new.packet(rp.COMMAND, 0, 0, 2.0), PEER, 0).a == 2.0

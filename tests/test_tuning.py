@@ -22,6 +22,8 @@ from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import (
     BackendOptions,
     Candidate,
+    Outcome,
+    SessionLog,
     TuningSettings,
     read_log,
     run_session,
@@ -261,6 +263,30 @@ def test_a_candidate_that_fails_the_loop_is_scored_once_not_retried(ros, tmp_pat
 
 
 @pytest.mark.graph
+@pytest.mark.pure
+def test_each_log_line_is_one_write_call(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The guarantee the SIGKILL test below relies on, checked where a kill cannot show it:
+    every evaluation reaches the file in exactly one write(2) carrying one whole line (a kill
+    between two writes would leave a torn line that read_log drops, or worse, merges)."""
+    log = SessionLog(tmp_path, [])
+    calls: list[bytes] = []
+    real_write = os.write
+
+    def spy(fd: int, data: bytes) -> int:
+        if fd == log._fd:
+            calls.append(bytes(data))
+        return real_write(fd, data)
+    monkeypatch.setattr(os, 'write', spy)
+    for k in range(3):
+        log.append(Candidate(k, 0, k, (1000.0 + k, 500.0, 100.0)), Outcome(10.0 - k))
+    log.close()
+    assert len(calls) == 3
+    for k, data in enumerate(calls):
+        assert data.endswith(b'\n') and data.count(b'\n') == 1
+        assert json.loads(data)['evaluation'] == k
+    assert [e.fitness for e in read_log(tmp_path)] == [10.0, 9.0, 8.0]
+
+
 def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     """SIGKILL of a twin session at random moments: each evaluation line is whole or absent,
     and the resumed session ends as an uninterrupted one."""

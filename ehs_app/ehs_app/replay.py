@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -121,28 +122,32 @@ class _Publishers:
         return True
 
 
-def _play_rows(rows: list, pubs: _Publishers, rate: float, clock_pub: Publisher | None,
-               ) -> ReplayStats:
-    """Publish every (log time [ns], topic, CDR bytes) at its time; returns the lateness."""
+def _play_rows(rows: list, pubs: _Publishers, rate: float, clock_pub: Publisher | None, *,
+               now: Callable[[], float] = time.perf_counter,
+               sleep: Callable[[float], None] = time.sleep) -> ReplayStats:
+    """Publish every (log time [ns], topic, CDR bytes) at its time; returns the lateness.
+
+    ``now`` [s] and ``sleep`` are the wall clock's (injected by the tests, which check the
+    pace against a clock that moves only when this sleeps)."""
     t_bag0 = rows[0][0]
-    wall0 = time.perf_counter()
+    wall0 = now()
     late = []
     last_clock = -1
     clock = Clock()
     for ts, topic, raw in rows:
         due = wall0 + (ts - t_bag0) * 1e-9 / rate
         while True:
-            left = due - time.perf_counter()
+            left = due - now()
             if left <= 0:
                 break
-            time.sleep(left - 0.0005 if left > 0.001 else 0)
+            sleep(left - 0.0005 if left > 0.001 else 0)
         if clock_pub is not None and ts != last_clock:
             clock.clock.sec, clock.clock.nanosec = divmod(ts, 1_000_000_000)
             clock_pub.publish(clock)
             last_clock = ts
         pubs.by_topic[topic].publish(raw)
-        late.append(time.perf_counter() - due)
-    return ReplayStats(len(rows), late, time.perf_counter() - wall0)
+        late.append(now() - due)
+    return ReplayStats(len(rows), late, now() - wall0)
 
 
 class BagPlayer(Node):
@@ -165,7 +170,8 @@ class BagPlayer(Node):
         self._has_clock = any(t.lstrip('/') == 'clock' for t in types)
         self._clock_pub = None if self._has_clock else self.create_publisher(Clock, 'clock', 10)
 
-    def play(self, wait_s: float = 0.0) -> ReplayStats:
+    def play(self, wait_s: float = 0.0, *, now: Callable[[], float] = time.perf_counter,
+             sleep: Callable[[float], None] = time.sleep) -> ReplayStats:
         """Publish every message at its time; returns the lateness of each publication.
 
         With ``wait_s`` > 0, first wait up to that long until every topic's publisher has
@@ -174,7 +180,8 @@ class BagPlayer(Node):
         """
         if wait_s:
             self._pubs.wait_matched(list(self.pubs), wait_s)
-        return _play_rows(self.rows, self._pubs, self.rate, self._clock_pub)
+        return _play_rows(self.rows, self._pubs, self.rate, self._clock_pub, now=now,
+                          sleep=sleep)
 
 
 def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None = None,

@@ -124,14 +124,15 @@ def topic_echo(topic: str, count: int, on_message: Callable[[Any], None],
 
 
 def topic_hz(topic: str, window: int = 1000, timeout_s: float = 10.0,
-             context: Any = None) -> tuple[float, int]:
+             context: Any = None, clock: Callable[[], float] = time.monotonic
+             ) -> tuple[float, int]:
     """The rate of ``topic`` [Hz] over ``window`` messages (or what ``timeout_s`` gives), and
-    how many it was measured over."""
+    how many it was measured over; ``clock`` [s] stamps each arrival (injected by tests)."""
     node = _node(context)
     stamps: list[float] = []
     try:
         cls = message_class(_topic_type(node, topic, timeout_s))
-        node.create_subscription(cls, topic, lambda _m: stamps.append(time.monotonic()),
+        node.create_subscription(cls, topic, lambda _m: stamps.append(clock()),
                                  qos_profile_sensor_data)
         spinner = SpinThread(node, 0.001)
         try:

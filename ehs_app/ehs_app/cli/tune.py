@@ -8,6 +8,7 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ehs_app.cli.common import (
     Interrupted,
@@ -20,6 +21,9 @@ from ehs_app.cli.common import (
 )
 from ehs_pso_tuner.optimizers import OPTIMIZERS
 from ehs_pso_tuner.robust import RobustSettings
+
+if TYPE_CHECKING:
+    from ehs_pso_tuner.session import TuningSettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -103,12 +107,27 @@ def _robust(a: argparse.Namespace) -> RobustSettings:
                           draw_seed=a.draw_seed)
 
 
+def tune_settings(a: argparse.Namespace) -> TuningSettings:
+    """The session's settings from the flags (ParameterError with the reason)."""
+    from ehs_pso_tuner.pso import PsoSettings
+    from ehs_pso_tuner.session import BackendOptions, TuningSettings
+    lo = tuple(float(v) for v in a.lower.split(','))
+    hi = tuple(float(v) for v in a.upper.split(','))
+    return TuningSettings(
+        episode=episode_spec(a), fitness=a.fitness, optimizer=a.optimizer,
+        robust=_robust(a),
+        pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
+                        seed=a.pso_seed, lower=lo, upper=hi,
+                        max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
+        backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=graph_options(a),
+                               workers=a.workers, twin_bags=a.twin_bags, cluster=a.cluster,
+                               screen_params=str(Path(a.screen).resolve()) if a.screen else ''))
+
+
 def cmd_tune(a: argparse.Namespace) -> int:
     """A PSO tuning session on the graph (or the twin); every episode recorded and scored."""
-    from ehs_pso_tuner.pso import PsoSettings
     from ehs_pso_tuner.session import (
         SETTINGS_FILE,
-        BackendOptions,
         Evaluator,
         SessionError,
         TuningSettings,
@@ -123,17 +142,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
         from ehs_episodes.node_parameters import load_checked
         load_checked(a.params_file)
     session = Path(a.resume or a.session or default_bag('session'))
-    lo = tuple(float(v) for v in a.lower.split(','))
-    hi = tuple(float(v) for v in a.upper.split(','))
-    settings = TuningSettings(
-        episode=episode_spec(a), fitness=a.fitness, optimizer=a.optimizer,
-        robust=_robust(a),
-        pso=PsoSettings(particles=a.particles, iterations=a.iterations, pbest=a.pbest,
-                        seed=a.pso_seed, lower=lo, upper=hi,
-                        max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),
-        backend=BackendOptions(kind='twin' if a.twin else 'graph', graph=graph_options(a),
-                               workers=a.workers, twin_bags=a.twin_bags, cluster=a.cluster,
-                               screen_params=str(Path(a.screen).resolve()) if a.screen else ''))
+    settings = tune_settings(a)
     from ehs_pso_tuner.evaluators import evaluator_for
     factory: Callable[[TuningSettings], Evaluator] = evaluator_for(settings)
     if settings.backend.kind == 'graph' and not settings.backend.distributed:

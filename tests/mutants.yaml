@@ -1,0 +1,398 @@
+# Mutants: one-line breaks a reviewer would try, and the tests that must fail on each.
+# ./ehs bench mutants applies each in a scratch copy (never the working tree);
+# tests/test_mutant_catalogue.py checks every line before is still in its file.
+- name: log-line-two-writes
+  area: session log
+  file: ehs_pso_tuner/ehs_pso_tuner/session.py
+  before: '        if os.write(self._fd, line) != len(line):  # a regular file takes it whole, or fails'
+  after: '        if os.write(self._fd, line[:9]) + os.write(self._fd, line[9:]) != len(line):  # a regular
+    file takes it whole, or fails'
+  effect: a SIGKILL between the two writes leaves a torn evaluation line
+  tests:
+  - tests/test_tuning.py::test_each_log_line_is_one_write_call
+- name: replay-rate-ignored
+  area: replay
+  file: ehs_app/ehs_app/replay.py
+  before: '        due = wall0 + (ts - t_bag0) * 1e-9 / rate'
+  after: '        due = wall0 + (ts - t_bag0) * 1e-9'
+  effect: replay --rate 2 plays at the recorded pace
+  tests:
+  - tests/test_replay.py::test_replay_publishes_each_message_at_its_log_time_over_the_rate
+- name: replay-every-other-early
+  area: replay
+  file: ehs_app/ehs_app/replay.py
+  before: '        due = wall0 + (ts - t_bag0) * 1e-9 / rate'
+  after: '        due = wall0 + (ts - t_bag0) * 1e-9 / rate - (0.005 if ts // 1_000_000 % 2 else 0.0)'
+  effect: the messages of every other millisecond are published 5 ms before their time
+  tests:
+  - tests/test_replay.py::test_replay_publishes_each_message_at_its_log_time_over_the_rate
+- name: valve-lag-corner-10x
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '    c[_WV] = 2.0 * math.pi * s.valve_bandwidth_hz'
+  after: '    c[_WV] = 2.0 * math.pi * s.valve_bandwidth_hz * 10.0'
+  effect: the valve lag is ten times faster than its stated corner frequency
+  tests:
+  - tests/test_plant_dynamics.py::test_valve_lag_is_the_first_order_step_response_of_its_corner
+- name: observer-ignores-file-physics
+  area: parameter files
+  file: ehs_episodes/ehs_episodes/node_parameters.py
+  before: '            observer_plant=record_for(PlantParameters(), obs, node=topics.OBSERVER_NODE),'
+  after: '            observer_plant=PlantParameters(),'
+  effect: the observer keeps Table 1 whatever the parameter file says
+  tests:
+  - tests/test_parameter_files.py::test_numbers_nesting_and_later_sections_as_rcl_reads_them
+  - tests/test_cli.py::test_the_twin_loads_the_parameter_file_the_graph_would
+- name: controller-ignores-file-physics
+  area: parameter files
+  file: ehs_episodes/ehs_episodes/node_parameters.py
+  before: '            controller_plant=record_for(PlantParameters(), ctl, node=topics.CONTROLLER_NODE),'
+  after: '            controller_plant=PlantParameters(),'
+  effect: the controller's model keeps Table 1 whatever the parameter file says
+  tests:
+  - tests/test_parameter_files.py::test_numbers_nesting_and_later_sections_as_rcl_reads_them
+- name: itae-without-time-weight
+  area: metrics
+  file: ehs_common/ehs_common/metrics.py
+  before: '    itae = float(np.trapezoid(t * ae, t))'
+  after: '    itae = float(np.trapezoid(ae, t))'
+  effect: 'ITAE is the IAE: late errors weigh no more than early ones'
+  tests:
+  - tests/test_core.py
+- name: iae-signed-error
+  area: metrics
+  file: ehs_common/ehs_common/metrics.py
+  before: '    iae = float(np.trapezoid(ae, t))'
+  after: '    iae = float(np.trapezoid(e, t))'
+  effect: 'IAE integrates the signed error: overshoot cancels the rise'
+  tests:
+  - tests/test_core.py
+- name: rise-10-to-80
+  area: metrics
+  file: ehs_common/ehs_common/metrics.py
+  before: '        hit90 = np.flatnonzero(ys >= 0.9)'
+  after: '        hit90 = np.flatnonzero(ys >= 0.8)'
+  effect: rise time measured 10-80 % instead of 10-90 %
+  tests:
+  - tests/test_core.py::test_rise_time_and_overshoot_of_a_known_response
+- name: overshoot-not-percent
+  area: metrics
+  file: ehs_common/ehs_common/metrics.py
+  before: '        over = float(max(0.0, (ys.max() - 1.0) * 100.0))'
+  after: '        over = float(max(0.0, (ys.max() - 1.0)))'
+  effect: overshoot printed as a fraction, labelled %
+  tests:
+  - tests/test_core.py::test_rise_time_and_overshoot_of_a_known_response
+- name: sse-sign-flipped
+  area: metrics
+  file: ehs_common/ehs_common/metrics.py
+  before: '        sse = float(np.mean(e[i1 - tail:i1]))'
+  after: '        sse = float(-np.mean(e[i1 - tail:i1]))'
+  effect: steady-state error with the wrong sign (y - r)
+  tests:
+  - tests/test_core.py
+- name: sine-rate-sign
+  area: reference
+  file: ehs_controller/ehs_controller/reference.py
+  before: '            return Reference(mean + amp * s, amp * w * c, -amp * w * w * s, -amp * w ** 3 *
+    c)'
+  after: '            return Reference(mean + amp * s, -amp * w * c, -amp * w * w * s, -amp * w ** 3 *
+    c)'
+  effect: the sine's feed-forward rate has the wrong sign
+  tests:
+  - tests/test_core.py::test_reference_derivatives_are_consistent
+- name: step-time-ignored
+  area: reference
+  file: ehs_controller/ehs_controller/reference.py
+  before: '            return Reference(v[1] if t >= v[2] else v[0])'
+  after: '            return Reference(v[1] if t >= 0.0 else v[0])'
+  effect: step:F0:F1:T steps at t = 0, not at T
+  tests:
+  - tests/test_core.py::test_square_and_step_references
+- name: square-duty-75
+  area: reference
+  file: ehs_controller/ehs_controller/reference.py
+  before: '            return Reference(high if (t * hz) % 1.0 < 0.5 else low)'
+  after: '            return Reference(high if (t * hz) % 1.0 < 0.75 else low)'
+  effect: the square wave is high for three quarters of its period
+  tests:
+  - tests/test_core.py::test_square_and_step_references
+- name: chirp-jerk-term
+  area: reference
+  file: ehs_controller/ehs_controller/reference.py
+  before: '                     amp * (-w ** 3 * c - 3.0 * w * dw * s))'
+  after: '                     amp * (-w ** 3 * c - w * dw * s))'
+  effect: the chirp's third derivative drops a term of its product rule
+  tests:
+  - tests/test_core.py::test_reference_derivatives_are_consistent
+- name: law-virtual-control-sign
+  area: law
+  file: ehs_controller/ehs_controller/backstepping.py
+  before: '    x2d = rd - k1 * e1'
+  after: '    x2d = rd + k1 * e1'
+  effect: the first backstepping step is unstable
+  tests:
+  - tests/test_core.py::test_backstepping_error_dynamics_are_the_designed_cascade
+- name: law-drops-k3-term
+  area: law
+  file: ehs_controller/ehs_controller/backstepping.py
+  before: '    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3) / phi2_of(m, x1))'
+  after: '    return float((phi1_of(m, x1) * x2 + x3d_dot) / phi2_of(m, x1))'
+  effect: k3 has no effect on the command
+  tests:
+  - tests/test_core.py::test_backstepping_error_dynamics_are_the_designed_cascade
+- name: law-limit-asymmetric
+  area: law
+  file: ehs_controller/ehs_controller/backstepping.py
+  before: '    if v < -limit_v:'
+  after: '    if v < -2.0 * limit_v:'
+  effect: negative commands are not limited to the valve rating
+  tests:
+  - tests/test_core.py
+  - tests/test_hostile.py
+- name: kalman-correction-dropped
+  area: kalman
+  file: ehs_observer/ehs_observer/kalman.py
+  before: '    x[1] = p1 + gain[1] * nu'
+  after: '    x[1] = p1'
+  effect: the force-rate estimate runs open loop
+  tests:
+  - tests/test_kalman.py::test_each_update_is_the_discrete_kalman_predictor_corrector
+- name: kalman-linearisation-b
+  area: kalman
+  file: ehs_observer/ehs_observer/kalman.py
+  before: '    b = np.array([[0.0], [0.0], [m.phi2(x1op)]])'
+  after: '    b = np.array([[0.0], [0.0], [2.0 * m.phi2(x1op)]])'
+  effect: the observer's model has twice the valve's gain
+  tests:
+  - tests/test_kalman.py::test_table1_gives_the_papers_gain_with_its_linearisation
+- name: kalman-divergence-never
+  area: kalman
+  file: ehs_observer/ehs_observer/kalman.py
+  before: '    return misses + 1 if abs(innovation_n) > limit_n else 0'
+  after: '    return misses + 1 if abs(innovation_n) > limit_n else misses'
+  effect: innovations beyond the limit are counted over the whole episode, not in a row
+  tests:
+  - tests/test_kalman.py::test_divergence_needs_its_misses_in_a_row
+- name: bdf2-coefficient
+  area: measured
+  file: ehs_observer/ehs_observer/differentiator.py
+  before: '    d = (3.0 * value - 4.0 * state[0] + state[1]) * coeffs[3]'
+  after: '    d = (2.0 * value - 4.0 * state[0] + state[1]) * coeffs[3]'
+  effect: the force derivative is biased by the force itself
+  tests:
+  - tests/test_core.py::test_bdf2_differentiator_is_exact_for_quadratics
+- name: x3-rod-area-sign
+  area: measured
+  file: ehs_observer/ehs_observer/measured.py
+  before: '    return p1_pa * area_head_m2 - p2_pa * area_rod_m2'
+  after: '    return p1_pa * area_head_m2 + p2_pa * area_rod_m2'
+  effect: the measured x3 adds the rod-side force
+  tests:
+  - tests/test_core.py::test_measured_states_are_the_force_its_bdf2_rate_and_the_net_piston_force
+- name: supervisor-force-limit-off
+  area: supervisor
+  file: ehs_rig/ehs_rig/safety.py
+  before: '        elif abs(force_n) > lim.force_limit_n:'
+  after: '        elif abs(force_n) > 2.0 * lim.force_limit_n:'
+  effect: the force limit trips at twice its setting
+  tests:
+  - tests/test_safety.py::test_each_limit_latches_a_fault_and_zeroes_the_valve
+- name: supervisor-fault-passes-command
+  area: supervisor
+  file: ehs_rig/ehs_rig/safety.py
+  before: '            self.counts[''commands_zeroed''] += 1'
+  after: '            self.counts[''commands_zeroed''] += 1; return voltage_v'
+  effect: a latched fault no longer zeroes the valve
+  tests:
+  - tests/test_safety.py
+  - tests/test_hostile.py
+- name: watchdog-measurement-never
+  area: watchdog
+  file: ehs_rig/ehs_rig/safety.py
+  before: '            if quiet_m > lim.measurement_timeout_periods * period:'
+  after: '            if quiet_m > 1e9 + lim.measurement_timeout_periods * period:'
+  effect: a silent sensor never trips the measurement watchdog
+  tests:
+  - tests/test_safety.py::test_watchdogs_trip_after_their_periods_only_when_armed
+- name: watchdog-command-periods
+  area: watchdog
+  file: ehs_rig/ehs_rig/safety.py
+  before: '            elif quiet_c > lim.command_timeout_periods * period:'
+  after: '            elif quiet_c > (lim.command_timeout_periods + 5) * period:'
+  effect: the command watchdog trips 5 periods late
+  tests:
+  - tests/test_safety.py::test_watchdogs_trip_after_their_periods_only_when_armed
+- name: rate-window-one-sample
+  area: supervisor
+  file: ehs_rig/ehs_rig/safety.py
+  before: '        self.window_samples = max(1, round(limits.force_rate_window_s / period_s))'
+  after: '        self.window_samples = max(1, 1)'
+  effect: the force-rate check over one sample trips on sensor noise
+  tests:
+  - tests/test_safety.py::test_the_force_rate_window_is_a_time_so_noise_alone_never_trips_it
+- name: pso-social-term-pbest
+  area: pso
+  file: ehs_pso_tuner/ehs_pso_tuner/pso.py
+  before: '        v = s.inertia * sw.v + s.c1 * r1 * (pbest - sw.x) + s.c2 * r2 * (sw.gbest_x - sw.x)'
+  after: '        v = s.inertia * sw.v + s.c1 * r1 * (pbest - sw.x) + s.c2 * r2 * (pbest - sw.x)'
+  effect: the swarm never pulls towards its global best
+  tests:
+  - tests/test_pso.py
+- name: pso-walls-not-absorbing
+  area: pso
+  file: ehs_pso_tuner/ehs_pso_tuner/pso.py
+  before: '        v[low | high] = 0.0'
+  after: '        v[low | high] = -v[low | high]'
+  effect: a particle that hits a wall bounces instead of stopping
+  tests:
+  - tests/test_pso.py::test_walls_absorb_and_velocity_clamp
+- name: pso-pbest-on-equal
+  area: pso
+  file: ehs_pso_tuner/ehs_pso_tuner/pso.py
+  before: '        better = f < sw.pbest_f'
+  after: '        better = f > sw.pbest_f'
+  effect: each particle remembers its worst position
+  tests:
+  - tests/test_pso.py
+- name: pso-stall-never
+  area: pso
+  file: ehs_pso_tuner/ehs_pso_tuner/pso.py
+  before: '            if old - new <= s.stall_tolerance * max(abs(old), 1e-300):'
+  after: '            if old - new < s.stall_tolerance * max(abs(old), 1e-300):'
+  effect: a swarm that has stopped improving at all is never stopped for stalling
+  tests:
+  - tests/test_pso.py::test_stall_stop
+- name: bounded-best-not-kept
+  area: optimizers
+  file: ehs_pso_tuner/ehs_pso_tuner/optimizers.py
+  before: '        if f[i] < self._best_f:'
+  after: '        if True:'
+  effect: CMA-ES and DE report the last population's best, not the best seen
+  tests:
+  - tests/test_optimizers.py
+- name: unit-cube-map
+  area: optimizers
+  file: ehs_pso_tuner/ehs_pso_tuner/optimizers.py
+  before: '        return np.asarray(np.clip(self.lo + u * (self.hi - self.lo), self.lo, self.hi))'
+  after: '        return np.asarray(np.clip(self.lo + u * self.hi, self.lo, self.hi))'
+  effect: CMA-ES and DE search beyond the upper bounds, clipped
+  tests:
+  - tests/test_optimizers.py
+- name: cvar-best-first
+  area: robust
+  file: ehs_pso_tuner/ehs_pso_tuner/robust.py
+  before: '        f = np.sort(np.asarray(scores, dtype=float))[::-1]  # worst first'
+  after: '        f = np.sort(np.asarray(scores, dtype=float))  # worst first'
+  effect: cvar averages the best scenarios instead of the worst
+  tests:
+  - tests/test_robust.py::test_the_rules
+- name: cvar-count-floor
+  area: robust
+  file: ehs_pso_tuner/ehs_pso_tuner/robust.py
+  before: '        k = max(1, math.ceil(self.alpha * len(f) - 1e-9))  # worst: the largest alone'
+  after: '        k = max(1, math.floor(self.alpha * len(f) - 1e-9))  # worst: the largest alone'
+  effect: cvar:0.3 of 5 scenarios averages one, not two
+  tests:
+  - tests/test_robust.py::test_the_rules
+- name: check-ignores-gains
+  area: score
+  file: ehs_pso_tuner/ehs_pso_tuner/session_check.py
+  before: '    if [float(g) for g in options.get(''gains'', [])] != [float(g) for g in e.gains]:'
+  after: '    if [float(g) for g in options.get(''gains'', [])] == [float(g) for g in e.gains]:'
+  effect: score accepts a bag recorded with other gains than logged
+  tests:
+  - tests/test_tuning.py::test_score_fails_on_every_tampering_naming_the_line
+- name: check-ignores-session-bag-count
+  area: score
+  file: ehs_pso_tuner/ehs_pso_tuner/session_check.py
+  before: '    if len(msgs) != len(entries):'
+  after: '    if False:'
+  effect: score accepts a session bag that lacks evaluations
+  tests:
+  - tests/test_tuning.py::test_score_fails_on_every_tampering_naming_the_line
+- name: check-robust-fitness-loose
+  area: score
+  file: ehs_pso_tuner/ehs_pso_tuner/session_check.py
+  before: '    if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):'
+  after: '    if not math.isclose(f, e.fitness, rel_tol=0.5, abs_tol=1e-12):'
+  effect: score accepts a robust evaluation whose fitness is not its scenarios' rule
+  tests:
+  - tests/test_robust.py::test_a_robust_session_logs_every_scenario_and_score_rechecks_them
+- name: bag-first-sample-lost
+  area: bags
+  file: ehs_episodes/ehs_episodes/bag_io.py
+  before: '                continue  # a retransmitted sample'
+  after: '                rows[name].pop(k)  # a retransmitted sample'
+  effect: a retransmitted sample replaces the first one recorded, and then drops out
+  tests:
+  - tests/test_bag_info.py
+  - tests/test_hostile.py
+- name: bag-stamp-nanoseconds
+  area: bags
+  file: ehs_episodes/ehs_episodes/bag_io.py
+  before: '                stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec'
+  after: '                stamps[k] = msg.header.stamp.sec * 1_000_000_000'
+  effect: sample stamps lose their sub-second part
+  tests:
+  - tests/test_replay.py::test_the_bag_reads_back_the_twins_samples_times_and_metrics
+- name: bound-open-low-inclusive
+  area: parameters
+  file: ehs_common/ehs_common/parameters.py
+  before: '        if self.lo_open and value <= self.lo:'
+  after: '        if self.lo_open and value < self.lo:'
+  effect: a positive parameter (mass, bulk modulus) accepts 0
+  tests:
+  - tests/test_core.py
+  - tests/test_hostile.py
+- name: bound-high-ignored
+  area: parameters
+  file: ehs_common/ehs_common/parameters.py
+  before: '        if value > self.hi:'
+  after: '        if False:'
+  effect: no parameter has an upper bound any more
+  tests:
+  - tests/test_core.py
+  - tests/test_parameter_files.py
+  - tests/test_nodes.py
+- name: fit-noise-weights-inverted
+  area: identification
+  file: ehs_identification/ehs_identification/fit.py
+  before: '        return np.asarray(1.0 / np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))'
+  after: '        return np.asarray(np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))'
+  effect: force and pressures weighed by their noise, not against it
+  tests:
+  - tests/test_identification.py::test_a_hidden_rig_with_noise
+- name: screen-force-margin-off
+  area: screening
+  file: ehs_episodes/ehs_episodes/twin_checks.py
+  before: '    if peak > margins.force * lim.force_limit_n:'
+  after: '    if peak > 2.0 * lim.force_limit_n:'
+  effect: screening lets through gains the twin sees pass the force margin
+  tests:
+  - tests/test_screening.py
+- name: protocol-mac-unchecked
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '        if not hmac.compare_digest(mac, hmac.new(self.key, body, hashlib.sha256).digest()):'
+  after: '        if False and not hmac.compare_digest(mac, hmac.new(self.key, body, hashlib.sha256).digest()):'
+  effect: forged packets are accepted
+  tests:
+  - tests/test_safety.py::test_hostile_packets_are_dropped_and_counted_by_kind
+- name: protocol-duplicates-accepted
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '        if seq > self._highest:'
+  after: '        if seq >= self._highest:'
+  effect: a repeated packet is accepted again
+  tests:
+  - tests/test_safety.py::test_hostile_packets_are_dropped_and_counted_by_kind
+  - tests/test_safety.py::test_lost_out_of_order_and_late_packets
+- name: protocol-age-unchecked
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '        if (delay - self._offset_ns) * 1e-9 > self.max_age_s:'
+  after: '        if (delay - self._offset_ns) * 1e-9 > 1e9 * self.max_age_s:'
+  effect: a late packet is acted on
+  tests:
+  - tests/test_safety.py::test_lost_out_of_order_and_late_packets

@@ -1,0 +1,41 @@
+"""The mutant catalogue stays applicable: each line before is in its file once, each named test
+exists, and it covers the areas a reviewer would break (./ehs bench mutants runs them)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from mutant_catalogue import CATALOGUE, CatalogueError, load_catalogue
+
+ROOT = Path(__file__).resolve().parents[1]
+AREAS = {'metrics', 'reference', 'law', 'kalman', 'measured', 'supervisor', 'watchdog', 'pso',
+         'optimizers', 'robust', 'score', 'session log', 'bags', 'replay', 'parameters',
+         'parameter files', 'identification', 'screening', 'rig protocol', 'plant'}
+
+pytestmark = pytest.mark.pure
+
+
+def test_every_mutant_applies_to_one_line_and_names_tests_that_exist() -> None:
+    mutants = load_catalogue()
+    assert len(mutants) >= 40
+    assert AREAS <= {m.area for m in mutants}, AREAS - {m.area for m in mutants}
+    for m in mutants:
+        lines = (ROOT / m.file).read_text().split('\n')
+        assert lines.count(m.before) == 1, f'{m.name}: the line before is not in {m.file} once'
+        compile('\n'.join(line if line != m.before else m.after for line in lines), m.file,
+                'exec')  # the mutant is valid Python: it breaks behaviour, not the import
+        for node in m.tests:
+            path, _, func = node.partition('::')
+            assert (ROOT / path).is_file(), f'{m.name}: no {path}'
+            if func:
+                name = func.split('[')[0]
+                text = (ROOT / path).read_text()
+                assert re.search(rf'^def {re.escape(name)}\(', text, re.M), f'{m.name}: {node}'
+
+
+def test_a_malformed_entry_is_refused_naming_it(tmp_path: Path) -> None:
+    bad = tmp_path / 'mutants.yaml'
+    bad.write_text(CATALOGUE.read_text().replace('  effect:', '  effects:', 1))
+    with pytest.raises(CatalogueError, match='entry 0 must have exactly the fields'):
+        load_catalogue(bad)

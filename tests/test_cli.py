@@ -17,14 +17,9 @@ def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
-def test_every_command_has_help(capsys: pytest.CaptureFixture[str]) -> None:
-    from ehs_app.cli import build_parser
-    # In-process (each new interpreter costs ~3 s here, for the same parser); the top level
-    # once through a new process, as a user starts it.
-    for command in COMMANDS:
-        with pytest.raises(SystemExit) as done:
-            build_parser().parse_args([command, '--help'])
-        assert done.value.code == 0 and 'usage:' in capsys.readouterr().out, command
+def test_the_top_level_help_lists_the_commands() -> None:
+    """Through a new process, as a user starts it (every command's own --help:
+    tests/test_cli_options.py)."""
     out = ehs('--help')
     assert out.returncode == 0 and all(c in out.stdout for c in COMMANDS)
 

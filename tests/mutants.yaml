@@ -66,7 +66,7 @@
   after: '    iae = float(np.trapezoid(e, t))'
   effect: 'IAE integrates the signed error: overshoot cancels the rise'
   tests:
-  - tests/test_core.py
+  - tests/test_core.py::test_iae_and_itae_count_errors_of_either_sign
 - name: rise-10-to-80
   area: metrics
   file: ehs_common/ehs_common/metrics.py
@@ -270,7 +270,7 @@
   after: '        if True:'
   effect: CMA-ES and DE report the last population's best, not the best seen
   tests:
-  - tests/test_optimizers.py
+  - tests/test_optimizers.py::test_the_best_is_the_best_ever_told_and_the_unit_cube_spans_the_bounds
 - name: unit-cube-map
   area: optimizers
   file: ehs_pso_tuner/ehs_pso_tuner/optimizers.py
@@ -278,7 +278,7 @@
   after: '        return np.asarray(np.clip(self.lo + u * self.hi, self.lo, self.hi))'
   effect: CMA-ES and DE search beyond the upper bounds, clipped
   tests:
-  - tests/test_optimizers.py
+  - tests/test_optimizers.py::test_the_best_is_the_best_ever_told_and_the_unit_cube_spans_the_bounds
 - name: cvar-best-first
   area: robust
   file: ehs_pso_tuner/ehs_pso_tuner/robust.py
@@ -326,8 +326,7 @@
   after: '                rows[name].pop(k)  # a retransmitted sample'
   effect: a retransmitted sample replaces the first one recorded, and then drops out
   tests:
-  - tests/test_bag_info.py
-  - tests/test_hostile.py
+  - tests/test_replay.py::test_a_retransmitted_sample_keeps_the_first_recording
 - name: bag-stamp-nanoseconds
   area: bags
   file: ehs_episodes/ehs_episodes/bag_io.py
@@ -352,23 +351,21 @@
   after: '        if False:'
   effect: no parameter has an upper bound any more
   tests:
-  - tests/test_core.py
-  - tests/test_parameter_files.py
-  - tests/test_nodes.py
-- name: fit-noise-weights-inverted
+  - tests/test_core.py::test_bad_simulation_settings_are_refused
+- name: fit-interval-50-percent
   area: identification
   file: ehs_identification/ehs_identification/fit.py
-  before: '        return np.asarray(1.0 / np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))'
-  after: '        return np.asarray(np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))'
-  effect: force and pressures weighed by their noise, not against it
+  before: '    quantile = float(student_t.ppf(0.975, len(groups) - 1))'
+  after: '    quantile = float(student_t.ppf(0.75, len(groups) - 1))'
+  effect: 'the fit''s 95 % intervals are 50 % intervals: the truth falls outside them'
   tests:
   - tests/test_identification.py::test_a_hidden_rig_with_noise
-- name: screen-force-margin-off
+- name: screen-chatter-unchecked
   area: screening
   file: ehs_episodes/ehs_episodes/twin_checks.py
-  before: '    if peak > margins.force * lim.force_limit_n:'
-  after: '    if peak > 2.0 * lim.force_limit_n:'
-  effect: screening lets through gains the twin sees pass the force margin
+  before: '    if share > margins.saturated:'
+  after: '    if False:'
+  effect: screening sends gains the twin sees chattering on the valve limits to the rig
   tests:
   - tests/test_screening.py
 - name: protocol-mac-unchecked

@@ -42,6 +42,8 @@ def test_bad_simulation_settings_are_refused() -> None:
         replace_validated(SimulationSettings(), period_s=0.0)
     with pytest.raises(ParameterError, match='unknown setting'):
         replace_validated(SimulationSettings(), perod_s=1e-3)
+    with pytest.raises(ParameterError, match=r'valve_bandwidth_hz must be <= 100000, got 1e\+06'):
+        replace_validated(SimulationSettings(), valve_bandwidth_hz=1e6)
 
 
 def test_table1_coefficients_match_the_notes() -> None:
@@ -264,3 +266,12 @@ def test_measured_states_are_the_force_its_bdf2_rate_and_the_net_piston_force() 
     assert est.x2_force_rate_n_per_s == pytest.approx((3 * 130 - 4 * 110 + 100) / 2e-3)
     assert est.x3_net_force_n == pytest.approx(4.0e6 * p.area_head_m2 - 1.5e6 * p.area_rod_m2,
                                                rel=1e-12)
+
+
+def test_iae_and_itae_count_errors_of_either_sign() -> None:
+    """e = 100 sin(2 pi t) over one period: IAE = 200/pi N s (a signed integral would be 0);
+    ITAE = integral t |e| dt = 100/pi N s^2 (by the symmetry of |sin| about each half)."""
+    t = np.linspace(0.0, 1.0, 200_001)
+    m = episode_metrics(t, 1000.0 - 100.0 * np.sin(2 * math.pi * t), np.full_like(t, 1000.0))
+    assert m.iae_n_s == pytest.approx(200.0 / math.pi, rel=1e-6)
+    assert m.itae_n_s2 == pytest.approx(100.0 / math.pi, rel=1e-6)

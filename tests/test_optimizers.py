@@ -136,3 +136,24 @@ def test_unknown_optimisers_and_small_de_populations_are_refused() -> None:
         TuningSettings(optimizer='bfgs')
     with pytest.raises(ParameterError, match='particles >= 5'):
         TuningSettings(optimizer='de', pso=PsoSettings(particles=4))
+
+
+@pytest.mark.parametrize('name', ['cma', 'de'])
+def test_the_best_is_the_best_ever_told_and_the_unit_cube_spans_the_bounds(name: str) -> None:
+    """A worse population after a good one leaves the best where it was; the search space's
+    corners and centre map onto the bounds' (CMA-ES and DE search the unit cube)."""
+    s = PsoSettings(particles=5, iterations=4, seed=2, lower=(10.0, 1.0, 1.0),
+                    upper=(9000.0, 400.0, 90.0))
+    opt = make_optimizer(name, s)
+    try:
+        first = opt.ask()
+        opt.tell([1.0 + i for i in range(len(first))])
+        opt.ask()
+        opt.tell([50.0] * s.particles)
+        best, f = opt.best
+        assert f == 1.0 and np.array_equal(best, first[0])
+        lo, hi = opt.lo, opt.hi  # type: ignore[attr-defined]
+        for u, want in ((0.0, lo), (1.0, hi), (0.5, (lo + hi) / 2)):
+            np.testing.assert_allclose(opt._from_unit(np.full(3, u)), want, rtol=1e-12)  # type: ignore[attr-defined]
+    finally:
+        opt.close()

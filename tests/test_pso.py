@@ -87,6 +87,12 @@ def test_stall_stop() -> None:
     while not pso.done:
         pso.tell([1.0] * 3)                             # nothing ever improves
     assert pso.swarm.iteration == 11
+    # No tolerance: an improvement of exactly nothing is still a stall.
+    exact = ParticleSwarm(PsoSettings(particles=3, iterations=500, seed=6, stall_iterations=10,
+                                      stall_tolerance=0.0, **BOUNDS))
+    while not exact.done:
+        exact.tell([1.0] * 3)
+    assert exact.swarm.iteration == 11
 
 
 @pytest.mark.parametrize('bad', [dict(particles=0), dict(pbest='global'), dict(inertia=-1.0),

@@ -42,6 +42,24 @@ def test_the_bag_reads_back_the_twins_samples_times_and_metrics(kalman_bag: Path
     assert back.metrics() == twin.metrics()
 
 
+def test_a_retransmitted_sample_keeps_the_first_recording(kalman_bag: Path,
+                                                         tmp_path: Path) -> None:
+    """Twenty records from the middle written again at the end (retransmissions): the bag
+    reads the same, the copies ignored."""
+    from ehs_episodes.bag_io import EpisodeBagWriter, stream_records
+    again = tmp_path / 'again'
+    writer = EpisodeBagWriter(again, episode=SPEC.as_dict())
+    records = list(stream_records(kalman_bag, []))
+    middle = len(records) // 2
+    for topic, _type, t, data in records + records[middle:middle + 20]:
+        writer.write(topic.lstrip('/'), data, t)
+    writer.close()
+    a, b = read_episode(kalman_bag), read_episode(again)
+    assert len(a) == len(b) == SPEC.samples
+    np.testing.assert_array_equal(a.force_n, b.force_n)
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+
+
 def test_replay_into_the_observer_reproduces_the_recorded_estimates(ros, kalman_bag: Path) -> None:
     recorded = read_episode(kalman_bag)
     same = reestimate(kalman_bag, ['mode:=kalman'], namespace='/replay_same')

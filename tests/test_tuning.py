@@ -127,6 +127,12 @@ def _tamper(session: Path, how: str) -> None:
         first['gains'][0] += 1.0
     elif how == 'status':
         first['status'] = 'ok, trust me'
+    if how == 'session bag short':  # the session bag rewritten from all but the last line
+        from ehs_pso_tuner.session import write_session_bag
+        log.write_text('\n'.join(lines[:-1]) + '\n')
+        write_session_bag(session, TuningSettings.from_json(json.loads(
+            (session / 'settings.json').read_text())))
+        first = json.loads(lines[0])
     if how == 'first line':
         lines[0] = lines[0][:40] + '#' + lines[0][41:]
     elif how == 'line removed':
@@ -143,6 +149,7 @@ def _tamper(session: Path, how: str) -> None:
     ('gains', r'line 1 .*: logged gains \[\d+\.\d+, .* but the bag recorded'),
     ('status', r'line 1: evaluations.jsonl has .* the session bag'),
     ('line removed', r'line 3 is evaluation 3, expected 2'),
+    ('session bag short', r'session bag: \d+ evaluations, evaluations.jsonl \d+'),
 ])
 def test_score_fails_on_every_tampering_naming_the_line(bagged_twin_session: Path,
                                                        tmp_path: Path, how: str,

@@ -111,12 +111,15 @@ def test_a_bad_parameter_file_is_one_line_on_every_command(tmp_path: Path) -> No
 
 def test_the_twin_loads_the_parameter_file_the_graph_would(tmp_path: Path) -> None:
     """A softer oil for the simulated plant alone, then for every node: the second differs
-    from the first only if the observer and the controller took the file's physics too."""
+    from the first only if the controller took the file's physics too (the observer's copy:
+    tests/test_parameter_files.py)."""
     import json
     physics = '    bulk_modulus_pa: 0.5e9\n    valve_lag: true\n'
     files = {'plant': f'/**/plant_sim:\n  ros__parameters:\n{physics}',
              'all': f'/**:\n  ros__parameters:\n{physics}'}
-    args = ('--duration', '0.5', '--noise', 'off', '--no-plot', '--mode', 'kalman', '--json')
+    # (measured states: a Kalman observer on the wrong model can diverge, a correct outcome
+    # but not the one compared here)
+    args = ('--duration', '0.5', '--noise', 'off', '--no-plot', '--mode', 'measured', '--json')
     itae = {}
     for name in ('none', *files):
         extra: tuple[str, ...] = ()

@@ -46,13 +46,19 @@ def test_a_retransmitted_sample_keeps_the_first_recording(kalman_bag: Path,
                                                          tmp_path: Path) -> None:
     """Twenty records from the middle written again at the end (retransmissions): the bag
     reads the same, the copies ignored."""
-    from ehs_episodes.bag_io import EpisodeBagWriter, stream_records
+    from ehs_episodes.bag_io import EpisodeBagWriter, stream_records, typestore
+    ts = typestore()
     again = tmp_path / 'again'
     writer = EpisodeBagWriter(again, episode=SPEC.as_dict())
     records = list(stream_records(kalman_bag, []))
-    middle = len(records) // 2
-    for topic, _type, t, data in records + records[middle:middle + 20]:
+    for topic, _type, t, data in records:
         writer.write(topic.lstrip('/'), data, t)
+    middle = len(records) // 2
+    for topic, msgtype, t, data in records[middle:middle + 20]:
+        msg = ts.deserialize_cdr(bytes(data), msgtype)
+        if hasattr(msg, 'force_n'):  # the copy says otherwise: only the first may count
+            msg.force_n += 1000.0
+        writer.write(topic.lstrip('/'), ts.serialize_cdr(msg, msgtype), t + 1)
     writer.close()
     a, b = read_episode(kalman_bag), read_episode(again)
     assert len(a) == len(b) == SPEC.samples

@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests'))
 
-from mutant_catalogue import CATALOGUE, Mutant, load_catalogue  # noqa: E402
+from mutant_catalogue import CATALOGUE, CatalogueError, Mutant, load_catalogue  # noqa: E402
 
 # Not copied into the scratch checkout: the environment (shared, read-only use), build output,
 # recorded data.
@@ -55,9 +55,10 @@ def run_mutant(m: Mutant, keep: bool) -> tuple[str, float, str]:
         scratch_copy(checkout)
         target = checkout / m.file
         text = target.read_text()
-        if text.count(m.before + '\n') != 1:
-            return 'error', time.monotonic() - t0, f'the line before is not in {m.file} once'
-        target.write_text(text.replace(m.before + '\n', m.after + '\n'))
+        try:
+            target.write_text(m.apply(text))
+        except CatalogueError as exc:
+            return 'error', time.monotonic() - t0, str(exc)
         if '@njit' in text:  # a cold cache: a stale inlined copy would hide the change
             for f in checkout.rglob('*.nb[ic]'):
                 f.unlink()

@@ -28,6 +28,14 @@ class Mutant:
     effect: str    # what a user would see
     tests: tuple[str, ...]  # pytest node ids, at least one of which must fail
 
+    def apply(self, text: str) -> str:
+        """``text`` (the file's) with the line replaced; :class:`CatalogueError` unless the
+        line before stands in it exactly once, whole."""
+        lines = text.split('\n')
+        if lines.count(self.before) != 1:
+            raise CatalogueError(f'{self.name}: the line before is not in {self.file} once')
+        return '\n'.join(self.after if line == self.before else line for line in lines)
+
 
 def load_catalogue(path: Path = CATALOGUE) -> list[Mutant]:
     """The catalogue's mutants, in its order; :class:`CatalogueError` on a bad entry."""

@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 
 import pytest
-from mutant_catalogue import CATALOGUE, CatalogueError, load_catalogue
+from mutant_catalogue import CATALOGUE, CatalogueError, Mutant, load_catalogue
 
 ROOT = Path(__file__).resolve().parents[1]
 AREAS = {'metrics', 'reference', 'law', 'kalman', 'measured', 'supervisor', 'watchdog', 'pso',
@@ -21,10 +21,8 @@ def test_every_mutant_applies_to_one_line_and_names_tests_that_exist() -> None:
     assert len(mutants) >= 40
     assert AREAS <= {m.area for m in mutants}, AREAS - {m.area for m in mutants}
     for m in mutants:
-        lines = (ROOT / m.file).read_text().split('\n')
-        assert lines.count(m.before) == 1, f'{m.name}: the line before is not in {m.file} once'
-        compile('\n'.join(line if line != m.before else m.after for line in lines), m.file,
-                'exec')  # the mutant is valid Python: it breaks behaviour, not the import
+        # (valid Python once applied: a mutant breaks behaviour, not the import)
+        compile(m.apply((ROOT / m.file).read_text()), m.file, 'exec')
         for node in m.tests:
             path, _, func = node.partition('::')
             assert (ROOT / path).is_file(), f'{m.name}: no {path}'
@@ -39,3 +37,11 @@ def test_a_malformed_entry_is_refused_naming_it(tmp_path: Path) -> None:
     bad.write_text(CATALOGUE.read_text().replace('  effect:', '  effects:', 1))
     with pytest.raises(CatalogueError, match='entry 0 must have exactly the fields'):
         load_catalogue(bad)
+
+
+def test_a_mutant_replaces_its_whole_line_once_or_is_refused() -> None:
+    m = Mutant('m', 'metrics', 'f.py', '    x = 1', '    x = 2', 'x is 2', ('t',))
+    assert m.apply('a\n    x = 1\nb\n') == 'a\n    x = 2\nb\n'
+    for text in ('a\n        x = 1\n', '    x = 1\n    x = 1\n'):  # part of a line; twice
+        with pytest.raises(CatalogueError, match='not in f.py once'):
+            m.apply(text)

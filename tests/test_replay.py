@@ -16,7 +16,7 @@ from ehs_app.reestimate import reestimate
 from ehs_app.replay import BagPlayer
 from ehs_controller.backstepping import Gains
 from ehs_episodes.bag_io import BagError, read_episode
-from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_bag import write_twin_bag
 
@@ -25,16 +25,22 @@ SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.3, noise=True
 
 
 @pytest.fixture(scope='module')
-def kalman_bag(tmp_path_factory) -> Path:
+def kalman_twin() -> EpisodeData:
+    return run_twin(SPEC)
+
+
+@pytest.fixture(scope='module')
+def kalman_bag(tmp_path_factory, kalman_twin: EpisodeData) -> Path:
     path = tmp_path_factory.mktemp('bags') / 'kalman'
-    write_twin_bag(run_twin(SPEC), path, SPEC)
+    write_twin_bag(kalman_twin, path, SPEC)
     return path
 
 
-def test_the_bag_reads_back_the_twins_samples_times_and_metrics(kalman_bag: Path) -> None:
+def test_the_bag_reads_back_the_twins_samples_times_and_metrics(kalman_twin: EpisodeData,
+                                                                kalman_bag: Path) -> None:
     """Written by the episode writer, read by read_episode: every sample at k T from its
     header stamp, and the metrics (ITAE, ...) of the episode that was written."""
-    twin = run_twin(SPEC)
+    twin = kalman_twin
     back = read_episode(kalman_bag)
     np.testing.assert_allclose(back.t_s, np.arange(SPEC.samples) * SPEC.period_s, rtol=0,
                                atol=1e-12)

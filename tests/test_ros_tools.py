@@ -36,7 +36,7 @@ def test_lists_echo_and_rate(controller: ControllerNode) -> None:
     # not the machine's (a loaded machine delays a diagnostics message by 100 ms and more).
     ticks = itertools.count(0.0, 0.5)
     hz, n = ros_tools.topic_hz('/tools/diagnostics', window=2, timeout_s=10.0,
-                               clock=lambda: next(ticks))
+                               clock=ticks.__next__)
     assert n >= 3 and hz == 2.0
     with pytest.raises(ros_tools.ToolError, match='is not published'):
         ros_tools.topic_echo('/tools/nothing', 1, got.append, timeout_s=0.5)

@@ -393,3 +393,68 @@
   effect: a late packet is acted on
   tests:
   - tests/test_safety.py::test_lost_out_of_order_and_late_packets
+- name: spool-damping-sign
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        out[5] = c[_WN] * (c[_WN] * (vcmd - veff) - 2.0 * c[_ZETA] * x[5])'
+  after: '        out[5] = c[_WN] * (c[_WN] * (vcmd - veff) - 1.0 * c[_ZETA] * x[5])'
+  effect: the spool rings with half its stated damping
+  tests:
+  - tests/test_plant_dynamics.py::test_spool_is_the_second_order_step_response_of_its_frequency_and_damping
+- name: twin-controller-ignores-file
+  area: parameter files
+  file: ehs_episodes/ehs_episodes/twin.py
+  before: '        BacksteppingController(ReducedModel.from_parameters(r.controller_plant), spec.gains,'
+  after: '        BacksteppingController(ReducedModel.from_parameters(GraphRecords().controller_plant),
+    spec.gains,'
+  effect: the twin's controller keeps Table 1 whatever the parameter file says
+  tests:
+  - tests/test_cli.py::test_the_twin_loads_the_parameter_file_the_graph_would
+- name: plant-applies-refused-command
+  area: supervisor
+  file: ehs_plant_sim/ehs_plant_sim/plant_node.py
+  before: '        if not self.supervisor.ok:'
+  after: '        if False:'
+  effect: a refused command still advances the simulated valve (at the 0 V it was turned into)
+  tests:
+  - tests/test_hostile.py::test_plant_applies_only_finite_commands_within_the_rating
+- name: topic-hz-off-by-one
+  area: ros tools
+  file: ehs_app/ehs_app/ros_tools.py
+  before: '        return (len(stamps) - 1) / (stamps[-1] - stamps[0]), len(stamps)'
+  after: '        return len(stamps) / (stamps[-1] - stamps[0]), len(stamps)'
+  effect: ehs topic hz counts one interval too many
+  tests:
+  - tests/test_ros_tools.py::test_lists_echo_and_rate
+- name: sender-numbers-from-zero
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '    return time.time_ns() // 1000'
+  after: '    return 0'
+  effect: a restarted device's packets are taken for replays of its old ones
+  tests:
+  - tests/test_safety.py::test_a_restarted_sender_is_accepted_and_its_old_packets_stay_replays
+- name: graph-bridge-port-dropped
+  area: cli
+  file: ehs_app/ehs_app/cli/common.py
+  before: '                        bridge_port=a.bridge_port, rt_priority=a.rt_priority,'
+  after: '                        bridge_port=0, rt_priority=a.rt_priority,'
+  effect: '--bridge-port is ignored: the bridge binds a port of its own choosing'
+  tests:
+  - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
+- name: tune-stall-dropped
+  area: cli
+  file: ehs_app/ehs_app/cli/tune.py
+  before: '                        max_velocity_fraction=a.max_velocity, stall_iterations=a.stall),'
+  after: '                        max_velocity_fraction=a.max_velocity, stall_iterations=0),'
+  effect: 'tune --stall is ignored: the session runs every iteration'
+  tests:
+  - tests/test_cli_options.py::test_the_tuning_options_reach_the_session_settings
+- name: reproduce-confirms-default-gains
+  area: reproduce
+  file: ehs_app/ehs_app/reproduce.py
+  before: '            spec = replace(settings.spec(Gains(*r.best_gains)), reference=reference)'
+  after: '            spec = replace(settings.spec(Gains()), reference=reference)'
+  effect: reproduce confirms Table 2's default gains over the graph, not the tuned ones
+  tests:
+  - tests/test_cli.py::test_reproduce_end_to_end_writes_table3_and_every_figure

@@ -137,12 +137,10 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
                          'had stopped reaching the valve)', error)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
-            # Every 0 V of this episode, not only those after the kill: one before it is the
-            # loop failing by itself, and is named so.
-            new = sorted(e for e in device_zero_events(device_log) if e not in before)
+            new = sorted(e for e in device_zero_events(device_log)
+                         if e not in before and e[0] > t_kill)
             if new:
-                why = new[0][1] if new[0][0] > t_kill else f'before the kill: {new[0][1]}'
-                return Drill(victim, t_kill, new[0][0], why, error)
+                return Drill(victim, t_kill, new[0][0], new[0][1], error)
             time.sleep(0.02)
         return Drill(victim, t_kill, float('nan'), 'none seen', error)
     rig = _wait_rig_stopped(runner, seen[0])

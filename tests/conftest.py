@@ -25,6 +25,36 @@ def ros():
     rclpy.try_shutdown()
 
 
+@pytest.fixture
+def context():
+    """A context of the test's own, destroyed after it with every node the test dropped."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    _release_dropped_nodes()
+    rclpy.try_shutdown(context=ctx)
+    ctx.destroy()
+
+
+def _release_dropped_nodes() -> None:
+    # A node whose constructor refused its parameters has already created its publishers
+    # (a bridge refused for its key holds /ehs/measurement), and nodes sit in reference cycles:
+    # until the collector frees them, their endpoints stay in the ROS graph and a later graph
+    # in this domain counts a second plant.
+    import gc
+    gc.collect()
+
+
+@pytest.fixture(autouse=True)
+def _dropped_nodes_released(request):
+    """After a test with in-process nodes, release the ones it dropped (see above)."""
+    yield
+    if 'ros' in request.fixturenames:
+        _release_dropped_nodes()
+
+
 # Test tiers (pytest.ini): a test marked with one keeps it; a module below has one for all its
 # tests; elsewhere a test that takes the ``ros`` or ``nodes`` fixture gets its module's ROS tier
 # (``node`` unless listed) and every other test is ``pure``.

@@ -7,10 +7,8 @@ import socket
 from pathlib import Path
 
 import pytest
-import rclpy
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import StartEpisode
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rig_probe import ManualClock, rig_probe
@@ -38,13 +36,6 @@ def key_file(tmp_path: Path) -> Path:
     os.chmod(path, 0o600)
     return path
 
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _params(key_file: Path, bridge_port: int, device_port: int, **more) -> list[Parameter]:

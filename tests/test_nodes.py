@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 import rclpy
 from ehs_interfaces.msg import Measurement, State, ValveCommand
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rig_probe import rig_probe
@@ -19,14 +18,6 @@ from ehs_common.ros_shell import LOOP_QOS
 from ehs_controller.controller_node import ControllerNode
 from ehs_observer.observer_node import ObserverNode
 from ehs_plant_sim.plant_node import PlantNode
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def test_plant_refuses_bad_parameters_at_start(context) -> None:

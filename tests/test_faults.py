@@ -28,6 +28,7 @@ import yaml
 
 from ehs_app.fault_drills import (
     VICTIMS,
+    device_valve_at,
     device_zero_events,
     kill_mid_episode,
     start_realtime_graph,
@@ -141,6 +142,11 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
         while not any(f.stat().st_size > 8192 for f in episode.glob('*.mcap')):
             assert time.monotonic() < deadline and tuner.poll() is None
             time.sleep(0.01)
+        while device_valve_at(device_log, time.monotonic()) == 'at 0 V':
+            # A stall of the machine let the device's watchdog close the valve just now: the
+            # kill is to strike a valve that commands drive, so wait for them to come back.
+            assert time.monotonic() < deadline and tuner.poll() is None
+            time.sleep(0.001)
         t_kill = time.monotonic()
         tuner.send_signal(signal.SIGKILL)
         tuner.wait(10)
@@ -152,6 +158,8 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
             time.sleep(0.02)
         assert events and events[0][1] == 'device watchdog'
         assert events[0][0] > t_kill  # held at 0 V by the device, after the kill
+        # ... and not before it: at the kill the valve followed the tuner's graph.
+        assert device_valve_at(device_log, t_kill) != 'at 0 V', device_log.read_text()
         out = subprocess.run([*args[:4], '--resume', str(session)], env=env,
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stdout + out.stderr

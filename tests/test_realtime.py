@@ -1,16 +1,17 @@
 """Realtime episodes end to end, in each deployment that composes the loop, on the simulator
-and on the bridge: the bag's metrics are close to those of the same episode in lockstep."""
+and on the bridge: every sample in the bag is what the loop's steps make of the samples before
+it, whatever the machine's timing did to the loop (which period got which command)."""
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import run_graph_episode
-from ehs_episodes.twin import run_twin
 
 # 500 Hz, watchdogs of 100 periods, and the loop's processes under SCHED_FIFO: as a rig runs
 # it. Under normal scheduling, with another process keeping a core busy, the same loop misses
@@ -29,26 +30,64 @@ def relaxed_watchdogs(tmp_path_factory) -> str:
     return str(path)
 
 
+def _held_commands(applied_v: np.ndarray, sent_v: np.ndarray) -> list[int]:
+    """For each sample k >= 1, the sample whose command the valve held over the period that
+    ended at k (-1: 0 V, no command yet or a stale one); raises if the valve got a voltage the
+    controller never sent, or went back to an older command than one it already held."""
+    held, j = [], 0
+    for k in range(1, len(applied_v)):
+        if applied_v[k] == 0.0 and 0.0 not in sent_v[j:k]:
+            held.append(-1)
+            continue
+        while j < k and sent_v[j] != applied_v[k]:
+            j += 1
+        assert j < k, f'sample {k}: the valve got {applied_v[k]} V, sent by no sample before it'
+        held.append(j)
+    return held
+
+
 @pytest.mark.parametrize('rig, deployment', [('sim', 'loop'), ('sim', 'rig_loop'),
                                              ('sim', 'fused'), ('bridge', 'loop'),
                                              ('bridge', 'rig_loop'), ('bridge', 'fused')])
-def test_a_realtime_episode_records_what_lockstep_predicts(ros, tmp_path: Path,
-                                                           relaxed_watchdogs: str, rig: str,
-                                                           deployment: str) -> None:
-    lockstep = run_twin(SPEC).metrics()
+def test_a_realtime_episode_records_what_its_steps_make_of_each_sample(
+        ros, tmp_path: Path, relaxed_watchdogs: str, rig: str, deployment: str) -> None:
+    """Nothing here depends on the machine's speed: a late command (the valve holding the one
+    before for a period or several; a stall of 100 ms is 50 periods) changes the trajectory,
+    not these relations. Every sample is in the bag; each command is the law's for the
+    recorded state and reference; the valve held only the controller's commands, in order;
+    and on the simulator the recorded truth is the plant's own response to what the valve
+    held, to the last bit."""
+    from ehs_common.model import ReducedModel
+    from ehs_controller.backstepping import BacksteppingController, Reference
+    from ehs_episodes.node_parameters import GraphRecords
+    from ehs_plant_sim.simulator import PlantSimulator
     res = run_graph_episode(SPEC, tmp_path / 'bag', namespace=f'/rt_{rig}_{deployment}',
                             rig=rig, deployment=deployment, clock_mode='realtime',
                             params_file=relaxed_watchdogs, rt_priority=RT_PRIORITY)
-    m = res.data.metrics()
-    assert res.samples == SPEC.samples == len(res.data)  # every sample in the bag
-    assert res.data.end.ok and float(res.rig['periods']) == SPEC.samples
-    # Late commands (a period held twice, the observer a sample behind) cost ITAE: measured
-    # here 1.0-2x lockstep on an idle machine, up to 3.7x with a core busy under SCHED_FIFO.
-    # A loop that does not control (0 V held, or chattering at the valve limits) costs 50x
-    # and never settles.
-    assert lockstep.itae_n_s2 * 0.8 <= m.itae_n_s2 <= lockstep.itae_n_s2 * 6.0
-    assert m.rise_time_s == pytest.approx(lockstep.rise_time_s, rel=0.25)
-    assert abs(m.steady_state_error_n) < 60.0  # of a 1000 N step
+    d = res.data
+    assert res.samples == SPEC.samples == len(d)  # every sample in the bag
+    assert d.end.ok and float(res.rig['periods']) == SPEC.samples
+    r = GraphRecords()
+    law = BacksteppingController(ReducedModel.from_parameters(r.controller_plant), SPEC.gains,
+                                 r.controller.voltage_limit_v)
+    want = [law.compute(x1, x2, x3, Reference(ref)).voltage_v for x1, x2, x3, ref in
+            zip(d.x1_n, d.x2_n_per_s, d.x3_n, d.reference_n, strict=True)]
+    np.testing.assert_array_equal(d.voltage_v, want)
+    held = _held_commands(d.applied_v, d.voltage_v)
+    late = sum(1 for k, j in enumerate(held, 1) if j != k - 1)
+    if rig == 'sim':
+        plant = PlantSimulator(r.plant, SPEC.simulation(r.simulation), r.effects)
+        plant.reset(0.0)
+        truth = []
+        for k in range(len(d)):
+            if k:
+                plant.advance(d.applied_v[k])
+            truth.append(plant.true_states()[0])
+        np.testing.assert_array_equal(d.true_force_n, truth,
+                                      err_msg=f'{late} periods held an older command')
+    # And the loop controls (a loop holding 0 V stays at rest; one chattering at the valve
+    # limits would have tripped the force-rate watchdog).
+    assert d.force_n.max() > 0.5 * d.reference_n.max(), late
 
 
 @pytest.mark.parametrize('rig', ['sim'])

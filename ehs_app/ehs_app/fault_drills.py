@@ -95,6 +95,15 @@ def device_zero_events(log: Path) -> list[tuple[float, str]]:
     return [(float(m[1]), m[2]) for m in ZERO_LINE.finditer(log.read_text(errors='replace'))]
 
 
+def device_valve_at(log: Path, t_s: float) -> str:
+    """What the simulated device's log says of its valve at monotonic ``t_s`` [s]: 'at 0 V'
+    (its watchdog or a safe hold had closed it), 'released' (commands reached it) or '' (no
+    event yet: the valve follows commands from the start)."""
+    states = [(float(m[2]), m[1]) for m in VALVE_LINE.finditer(log.read_text(errors='replace'))]
+    held = [st for t, st in states if t <= t_s]
+    return held[-1] if held else ''
+
+
 def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: EpisodeSpec,
                      victim: str, bag: Path, after_samples: int = 200,
                      timeout_s: float = 10.0) -> Drill:
@@ -130,9 +139,7 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
     t_kill = killed[0]
     if procs.rig == 'bridge' and victim != 'sim_device':
         # The device is the valve: its log says whether commands still reached it at the kill.
-        states = [(float(m[2]), m[1]) for m in VALVE_LINE.finditer(device_log.read_text())]
-        held = [st for t, st in states if t <= t_kill]
-        if held and held[-1] == 'at 0 V':
+        if device_valve_at(device_log, t_kill) == 'at 0 V':
             return Drill(victim, t_kill, t_kill, 'before the kill: device watchdog (commands '
                          'had stopped reaching the valve)', error)
         deadline = time.monotonic() + 5.0

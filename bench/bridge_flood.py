@@ -20,7 +20,8 @@ from pathlib import Path
 from ehs_app.fault_drills import Flood, udp_no_ports
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses, free_udp_port, init_ros
+from ehs_episodes.graph import EpisodeRunner, init_ros
+from ehs_episodes.processes import GraphError, GraphProcesses, free_udp_port
 
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=2.0, mode='kalman',
                    reference='sine:1000:300:2')

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphProcesses, init_ros
+from ehs_episodes.graph import EpisodeRunner, init_ros
+from ehs_episodes.processes import GraphProcesses
 
 GAINS = {'2000, 500, 100': Gains(2000.0, 500.0, 100.0),
          'paper, measured (Table 3)': Gains(13550.7, 483.54, 32.03),

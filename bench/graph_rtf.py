@@ -16,7 +16,8 @@ from pathlib import Path
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphProcesses, init_ros
+from ehs_episodes.graph import EpisodeRunner, init_ros
+from ehs_episodes.processes import GraphProcesses
 
 
 def cpu_s(pid: int) -> float:

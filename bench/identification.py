@@ -29,7 +29,8 @@ from ehs_identification.parameter_out import identified_sections, write_paramete
 from ehs_plant_sim.plant_file import plant_records
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 TUNING = EpisodeSpec(mode='measured', derivative_cutoff_hz=50.0)
 SHORT = {'bulk_modulus_pa': 'beta', 'valve_flow_gain_m3_per_s_v': 'Kv',

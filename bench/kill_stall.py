@@ -22,7 +22,8 @@ from ehs_app.fault_drills import LoopWatch, start_realtime_graph
 from ehs_common import topics
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import GraphError, init_ros
+from ehs_episodes.graph import init_ros
+from ehs_episodes.processes import GraphError
 
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, period_s=2e-3,
                    mode='kalman')

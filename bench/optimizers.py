@@ -27,7 +27,9 @@ from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.optimizers import OPTIMIZERS
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.robust import RobustSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 BUDGETS = (100, 300, 1250)
 

@@ -34,7 +34,8 @@ import yaml
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses, init_ros
+from ehs_episodes.graph import EpisodeRunner, init_ros
+from ehs_episodes.processes import GraphError, GraphProcesses
 
 RELAXED = {'/**': {'ros__parameters': {'safety': {'command_timeout_periods': 10_000,
                                                   'measurement_timeout_periods': 10_000}}}}

@@ -24,7 +24,8 @@ from ehs_common import topics
 from ehs_controller.backstepping import Gains
 from ehs_episodes.bag_io import CHUNK_BYTES
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import GraphError, init_ros
+from ehs_episodes.graph import init_ros
+from ehs_episodes.processes import GraphError
 
 SPEC = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=2.0, mode='kalman')
 

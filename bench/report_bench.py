@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from ehs_app.report import write_report
-from ehs_pso_tuner.session import read_log
+from ehs_pso_tuner.session_log import read_log
 
 
 def main() -> None:

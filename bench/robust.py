@@ -26,7 +26,8 @@ from ehs_episodes.twin import run_twin
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.robust import RobustSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, fitness_of, run_session
+from ehs_pso_tuner.session import fitness_of, run_session
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 VARIED = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'valve_leakage_m3_per_s_pa',
           'coulomb_friction_n')

@@ -22,7 +22,8 @@ from ehs_episodes.twin import run_twin
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.robust import RobustSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 
 def main() -> None:

@@ -33,7 +33,9 @@ from ehs_identification.parameter_out import (
 from ehs_plant_sim.plant_file import plant_records
 from ehs_pso_tuner.evaluators import GraphEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import BackendOptions, OutcomeKind, TuningSettings, read_log, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import OutcomeKind, read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 
 def main() -> None:

@@ -18,9 +18,11 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import init_ros
 from ehs_episodes.graph_options import GraphOptions
 from ehs_observer.sources import MODES
-from ehs_pso_tuner.evaluators import TwinEvaluator, evaluator_for
+from ehs_pso_tuner.backends import evaluator_for
+from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 FULL = 5 * 250
 

@@ -15,12 +15,12 @@ setup(
     zip_safe=True,
     maintainer='EHS maintainers',
     maintainer_email='ehs@example.org',
-    description=('The simulated electro-hydraulic force rig: the nonlinear plant (eqs 1-5, Table 1), its ROS node and a simulated I/O box on the rig UDP protocol. Keeps the rig_bridge executable name as an alias of ehs_rig rig_bridge.'),
+    description=('The simulated electro-hydraulic force rig: the nonlinear plant (eqs 1-5, '
+                 'Table 1), its ROS node and a simulated I/O box on the rig UDP protocol.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'plant_sim = ehs_plant_sim.plant_node:main',
-            'rig_bridge = ehs_rig.bridge_node:main',
             'sim_device = ehs_plant_sim.sim_device:main',
         ],
     },

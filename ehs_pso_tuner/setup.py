@@ -15,16 +15,9 @@ setup(
     maintainer='EHS maintainers',
     maintainer_email='ehs@example.org',
     description=('Tuning: the particle-swarm optimiser, tuning sessions (log, resume, check) and '
-                 'the evaluators. Keeps the old executable names (recorder, composed_graph, '
-                 'loop_graph, sim_loop, bridge_loop) as aliases.'),
+                 'the evaluators.'),
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-            'recorder = ehs_episodes.recorder_node:main',
-            'composed_graph = ehs_episodes.composed:main',
-            'loop_graph = ehs_episodes.composed:loop_main',
-            'sim_loop = ehs_episodes.composed:sim_loop_main',
-            'bridge_loop = ehs_episodes.composed:bridge_loop_main',
-        ],
+        'console_scripts': [],
     },
 )

@@ -14,7 +14,7 @@ from typing import Any
 import cloudpickle
 
 from ehs_pso_tuner.distributed import DaskEvaluator
-from ehs_pso_tuner.session import TuningSettings
+from ehs_pso_tuner.session_settings import TuningSettings
 
 STALLED = (1, 0)  # (iteration, particle) of the task whose worker is killed
 STALL_LIMIT_S = 120.0  # a stalled task nobody killed fails instead of hanging the test

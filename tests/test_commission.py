@@ -22,7 +22,8 @@ from ehs_identification.fit import predict
 from ehs_plant_sim.plant_file import PlantRecords, plant_records
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 pytestmark = pytest.mark.graph
 

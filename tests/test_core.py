@@ -243,7 +243,9 @@ def test_a_session_tunes_on_the_fitness_it_is_given(kind: str, tmp_path) -> None
     from ehs_episodes.bag_io import read_episode
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+    from ehs_pso_tuner.session import run_session
+    from ehs_pso_tuner.session_log import read_log
+    from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
     settings = TuningSettings(episode=EpisodeSpec(duration_s=0.2, mode='kalman'), fitness=kind,
                               backend=BackendOptions(kind='twin', twin_bags=True),
                               pso=PsoSettings(particles=2, iterations=1))

@@ -12,7 +12,9 @@ from ehs_pso_tuner.distributed import DaskEvaluator
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.robust import RobustSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 SERIAL = TuningSettings(episode=EpisodeSpec(duration_s=1.0, mode='kalman'),
                         pso=PsoSettings(particles=5, iterations=3, seed=6),

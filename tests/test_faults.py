@@ -36,8 +36,8 @@ from ehs_app.fault_drills import (
 from ehs_common import topics
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import executable, free_udp_port
-from ehs_pso_tuner.session import read_log
+from ehs_episodes.processes import executable, free_udp_port
+from ehs_pso_tuner.session_log import read_log
 
 # 500 Hz: a loaded 2-core CI machine keeps up with the realtime graph in separate processes
 # (at 1 kHz it falls behind without SCHED_FIFO; see bench/realtime_latency.py). The fault

@@ -14,7 +14,8 @@ import yaml
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
+from ehs_episodes.graph import EpisodeRunner
+from ehs_episodes.processes import GraphError, GraphProcesses
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 
@@ -128,7 +129,7 @@ def test_a_second_controller_stops_the_reset_naming_both(separate, tmp_path: Pat
     import subprocess
 
     from ehs_common.outcomes import EpisodeEnd
-    from ehs_episodes.graph import executable
+    from ehs_episodes.processes import executable
     procs, runner = separate
     log = (tmp_path / 'second.log').open('wb')
     second = subprocess.Popen([executable('ehs_controller', 'controller'), '--ros-args', '-r',

@@ -231,7 +231,9 @@ def test_a_cut_bag_is_read_by_score_replay_and_report(long_bag: Path, tmp_path: 
     from ehs_app.report import write_report
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+    from ehs_pso_tuner.session import run_session
+    from ehs_pso_tuner.session_log import read_log
+    from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
     session = tmp_path / 'session'
     settings_ = TuningSettings(episode=EpisodeSpec(duration_s=2.0, mode='kalman'),
                                backend=BackendOptions(kind='twin', twin_bags=True),

@@ -28,7 +28,7 @@ from ehs_identification.fit import FitSettings, identify, predict
 from ehs_identification.free_parameters import UnknownParameter, with_values
 from ehs_identification.parameter_out import identified_sections, write_parameter_file
 from ehs_plant_sim.dynamics import (
-    effect_flags,
+    integrator_of,
     pack_coefficients,
     rest_state,
     simulate_commands,
@@ -73,10 +73,8 @@ def test_the_open_loop_kernel_is_the_simulator_sample_by_sample() -> None:
         sim.advance(float(v))
     c = pack_coefficients(RIG.plant, s, RIG.effects)
     out = np.zeros((len(volts), 3))
-    n = simulate_commands(rest_state(RIG.plant, s, 0.0), volts, c, s.valve_lag,
-                          s.orifice_valve, s.period_s / s.substeps(), s.substeps(),
-                          RIG.plant.stroke_m, effect_flags(RIG.effects), s.voltage_limit_v,
-                          out, out)
+    n = simulate_commands(rest_state(RIG.plant, s, 0.0), volts, c,
+                          integrator_of(RIG.plant, s, RIG.effects), out, out)
     assert n == len(volts)
     # ADC steps apart (the simulator quantises its readings; the kernel does not).
     lsb = (RIG.effects.adc_force_lsb_n, RIG.effects.adc_pressure_lsb_pa,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from ehs_pso_tuner.session import read_log
+from ehs_pso_tuner.session_log import read_log
 
 
 def _node_processes(domain: str) -> list[int]:

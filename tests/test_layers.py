@@ -31,22 +31,53 @@ LAYERS: dict[str, int] = {
 
 # The pure cores: no rclpy, directly or through the ehs modules they import.
 ROS_FREE = [
-    'ehs_common.parameters', 'ehs_common.topics', 'ehs_common.model', 'ehs_common.outcomes',
-    'ehs_common.metrics', 'ehs_common.scheduling', 'ehs_common.parameter_files',
-    'ehs_controller.backstepping', 'ehs_controller.reference', 'ehs_controller.options',
-    'ehs_controller.command_step', 'ehs_observer.state_step',
-    'ehs_observer.kalman', 'ehs_observer.measured', 'ehs_observer.differentiator',
-    'ehs_observer.sources', 'ehs_observer.options',
-    'ehs_rig.safety', 'ehs_rig.rig_protocol', 'ehs_rig.rig_driver', 'ehs_rig.options',
-    'ehs_plant_sim.dynamics', 'ehs_plant_sim.simulator', 'ehs_plant_sim.options',
-    'ehs_plant_sim.rig_effects', 'ehs_plant_sim.plant_file', 'ehs_episodes.graph_options',
-    'ehs_episodes.episode', 'ehs_episodes.twin', 'ehs_episodes.node_parameters',
-    'ehs_episodes.twin_checks', 'ehs_episodes.twin_batch', 'ehs_app.compile_cache',
-    'ehs_pso_tuner.pso', 'ehs_pso_tuner.session', 'ehs_pso_tuner.screening',
-    'ehs_pso_tuner.optimizers', 'ehs_pso_tuner.robust',
-    'ehs_identification.errors', 'ehs_identification.free_parameters',
-    'ehs_identification.recordings', 'ehs_identification.fit', 'ehs_identification.excitation',
-    'ehs_identification.parameter_out', 'ehs_identification.stand_in', 'ehs_identification.run',
+    'ehs_common.parameters',
+    'ehs_common.topics',
+    'ehs_common.model',
+    'ehs_common.outcomes',
+    'ehs_common.metrics',
+    'ehs_common.scheduling',
+    'ehs_common.parameter_files',
+    'ehs_controller.backstepping',
+    'ehs_controller.reference',
+    'ehs_controller.options',
+    'ehs_controller.command_step',
+    'ehs_observer.state_step',
+    'ehs_observer.kalman',
+    'ehs_observer.measured',
+    'ehs_observer.differentiator',
+    'ehs_observer.sources',
+    'ehs_observer.options',
+    'ehs_rig.safety',
+    'ehs_rig.rig_protocol',
+    'ehs_rig.rig_driver',
+    'ehs_rig.options',
+    'ehs_plant_sim.dynamics',
+    'ehs_plant_sim.simulator',
+    'ehs_plant_sim.options',
+    'ehs_plant_sim.rig_effects',
+    'ehs_plant_sim.plant_file',
+    'ehs_episodes.graph_options',
+    'ehs_episodes.episode',
+    'ehs_episodes.twin',
+    'ehs_episodes.node_parameters',
+    'ehs_episodes.twin_checks',
+    'ehs_episodes.twin_batch',
+    'ehs_app.compile_cache',
+    'ehs_pso_tuner.pso',
+    'ehs_pso_tuner.session',
+    'ehs_pso_tuner.screening',
+    'ehs_pso_tuner.optimizers',
+    'ehs_pso_tuner.robust',
+    'ehs_identification.errors',
+    'ehs_identification.free_parameters',
+    'ehs_identification.recordings',
+    'ehs_identification.fit',
+    'ehs_identification.excitation',
+    'ehs_identification.parameter_out',
+    'ehs_identification.stand_in',
+    'ehs_identification.run',
+    'ehs_app.commission_settings',
 ]
 
 
@@ -135,7 +166,8 @@ def test_the_layer_test_catches_an_upward_import(tmp_path: Path) -> None:
     assert 'ehs_app.cli' in names and 'ehs_controller.backstepping' in names
 
 
-OLD_EXECUTABLES = [  # names from before the layout change, kept for users' scripts
+# Names from before the layout change: their aliases are gone (one name per executable).
+OLD_EXECUTABLES = [
     ('ehs_plant_sim', 'rig_bridge'), ('ehs_pso_tuner', 'recorder'),
     ('ehs_pso_tuner', 'composed_graph'), ('ehs_pso_tuner', 'loop_graph'),
     ('ehs_pso_tuner', 'sim_loop'), ('ehs_pso_tuner', 'bridge_loop')]
@@ -148,9 +180,22 @@ def _documented_executables() -> set[tuple[str, str]]:
     return found
 
 
-def test_every_documented_and_every_old_executable_is_installed() -> None:
-    wanted = _documented_executables() | set(OLD_EXECUTABLES)
+def _declared_executables() -> set[tuple[str, str]]:
+    """(package, executable) of every console script the packages' setup.py declare."""
+    out = set()
+    for setup_py in ROOT.glob('ehs_*/setup.py'):
+        for name in re.findall(r"'(\w+) = [\w.]+:\w+'", setup_py.read_text()):
+            out.add((setup_py.parent.name, name))
+    return out
+
+
+def test_every_documented_executable_is_installed_and_no_alias_is_declared() -> None:
+    wanted = _documented_executables()
     assert len(wanted) >= 12
     missing = sorted(f'{pkg}/{exe}' for pkg, exe in wanted
                      if not (ROOT / 'install' / pkg / 'lib' / pkg / exe).is_file())
     assert not missing, f'not installed (ros2 run would fail): {missing}'
+    declared = _declared_executables()
+    assert wanted <= declared, sorted(wanted - declared)
+    aliases = sorted(set(OLD_EXECUTABLES) & declared)
+    assert not aliases, f'old names still declared: {aliases}'

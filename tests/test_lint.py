@@ -24,3 +24,17 @@ def test_mypy_is_clean() -> None:
     out = subprocess.run([sys.executable, '-m', 'mypy', *args], cwd=ROOT, capture_output=True,
                          text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_every_ros_free_module_is_strict_under_mypy() -> None:
+    """mypy.ini's strict section names exactly the ROS-free cores of tests/test_layers.py."""
+    import configparser
+
+    from test_layers import ROS_FREE
+    ini = configparser.ConfigParser()
+    ini.read(ROOT / 'mypy.ini')
+    strict = [s for s in ini.sections()
+              if ini[s].getboolean('disallow_untyped_defs', fallback=False)]
+    assert len(strict) == 1, strict
+    named = set(strict[0].removeprefix('mypy-').split(','))
+    assert named == set(ROS_FREE), (sorted(set(ROS_FREE) - named), sorted(named - set(ROS_FREE)))

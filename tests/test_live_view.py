@@ -18,7 +18,9 @@ from ehs_episodes.bag_io import typestore
 from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, read_log, run_session
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 LAYOUT = Path(__file__).resolve().parents[1] / 'docs' / 'foxglove' / 'ehs_live.json'
 EVALUATIONS = '/ehs/tuning/evaluation'

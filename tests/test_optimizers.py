@@ -14,15 +14,9 @@ from ehs_common.parameters import ParameterError
 from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.optimizers import OPTIMIZERS, make_optimizer
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import (
-    LOG_FILE,
-    BackendOptions,
-    Candidate,
-    Outcome,
-    TuningSettings,
-    read_log,
-    run_session,
-)
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import LOG_FILE, Candidate, Outcome, read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 OPTIMUM = np.array([3000.0, 200.0, 50.0])  # inside Table 2's bounds
 SCALE = np.array([15000.0, 500.0, 100.0])
@@ -125,7 +119,7 @@ def test_a_log_from_another_optimiser_is_refused(tmp_path: Path) -> None:
     saved = json.loads(path.read_text())
     saved['optimizer'] = 'de'
     path.write_text(json.dumps(saved))
-    from ehs_pso_tuner.session import SessionError
+    from ehs_pso_tuner.session_settings import SessionError
     with pytest.raises(SessionError, match='does not match the optimiser at iteration 0'):
         run_session(tmp_path / 's', settings, lambda _s: _BowlEvaluator(None), resume=True)
     assert (tmp_path / 's' / LOG_FILE).exists()

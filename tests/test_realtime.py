@@ -101,7 +101,8 @@ def test_the_fused_loop_takes_its_gains_from_the_controllers_parameters(
     from ehs_common.model import ReducedModel
     from ehs_common.parameters import PlantParameters
     from ehs_controller.backstepping import BacksteppingController, Reference
-    from ehs_episodes.graph import EpisodeRunner, GraphProcesses
+    from ehs_episodes.graph import EpisodeRunner
+    from ehs_episodes.processes import GraphProcesses
     ns = f'/fused_{rig}'
     procs = GraphProcesses(namespace=ns, rig=rig, clock_mode='realtime', deployment='fused',
                            params_file=relaxed_watchdogs, rt_priority=RT_PRIORITY)
@@ -143,7 +144,8 @@ def test_ten_bridge_episodes_complete_under_a_flood_at_the_bridge_port(
     innovations in a row past 5 sigma declare it diverged. That is the machine's load and the
     observer's tuning, not the flood (docs/live.md)."""
     from ehs_app.fault_drills import Flood, udp_no_ports
-    from ehs_episodes.graph import EpisodeRunner, GraphProcesses, free_udp_port
+    from ehs_episodes.graph import EpisodeRunner
+    from ehs_episodes.processes import GraphProcesses, free_udp_port
     spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, period_s=2e-3, mode='kalman',
                        reference='sine:1000:300:2', noise=True)
     params = tmp_path / 'params.yaml'

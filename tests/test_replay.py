@@ -289,7 +289,7 @@ def check_session_replay(session: Path, namespace: str) -> None:
     episode's TuningEvaluation (each topic's order; DDS orders nothing across topics)."""
     from session_listener import replay_session
 
-    from ehs_pso_tuner.session import read_log
+    from ehs_pso_tuner.session_log import read_log
     entries = sorted(read_log(session), key=lambda e: e.evaluation)
     forces = [read_episode(session / e.bag).force_n for e in entries]
     played, evaluations, episodes = replay_session(
@@ -304,7 +304,8 @@ def check_session_replay(session: Path, namespace: str) -> None:
 def test_a_twin_session_replays_episode_by_episode(ros, tmp_path: Path) -> None:
     from ehs_pso_tuner.evaluators import TwinEvaluator
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+    from ehs_pso_tuner.session import run_session
+    from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
     session = tmp_path / 'twin'
     run_session(session, TuningSettings(episode=EpisodeSpec(duration_s=0.2, mode='kalman', seed=3),
                                         backend=BackendOptions(kind='twin', twin_bags=True),

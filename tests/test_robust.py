@@ -19,8 +19,10 @@ from ehs_episodes.twin import run_twin
 from ehs_pso_tuner.evaluators import TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.robust import RobustSettings
-from ehs_pso_tuner.session import BackendOptions, TuningSettings, fitness_of, read_log, run_session
+from ehs_pso_tuner.session import fitness_of, run_session
 from ehs_pso_tuner.session_check import check_session
+from ehs_pso_tuner.session_log import read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 VARY = (('bulk_modulus_pa', 0.3), ('valve_flow_gain_m3_per_s_v', 0.2))
 

@@ -9,7 +9,8 @@ from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.screening import Screen
-from ehs_pso_tuner.session import BackendOptions, OutcomeKind, TuningSettings
+from ehs_pso_tuner.session_log import OutcomeKind
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 
 def settings(tmp_path: Path, mode: str, cutoff_hz: float) -> TuningSettings:

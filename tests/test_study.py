@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from ehs_app.study import Condition, study
-from ehs_pso_tuner.session import read_log
+from ehs_pso_tuner.session_log import read_log
 
 
 def test_a_tiny_study_writes_its_tables_and_resumes(tmp_path: Path) -> None:

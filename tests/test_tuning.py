@@ -19,15 +19,9 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.distributed import graphs_on_worker
 from ehs_pso_tuner.evaluators import GraphEvaluator, TwinEvaluator
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import (
-    BackendOptions,
-    Candidate,
-    Outcome,
-    SessionLog,
-    TuningSettings,
-    read_log,
-    run_session,
-)
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import Candidate, Outcome, SessionLog, read_log
+from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = TuningSettings(episode=EpisodeSpec(duration_s=0.3, mode='kalman', noise=True, seed=2),
@@ -128,7 +122,7 @@ def _tamper(session: Path, how: str) -> None:
     elif how == 'status':
         first['status'] = 'ok, trust me'
     if how == 'session bag short':  # the session bag rewritten from all but the last line
-        from ehs_pso_tuner.session import write_session_bag
+        from ehs_pso_tuner.session_bag import write_session_bag
         log.write_text('\n'.join(lines[:-1]) + '\n')
         write_session_bag(session, TuningSettings.from_json(json.loads(
             (session / 'settings.json').read_text())))

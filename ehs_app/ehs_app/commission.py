@@ -15,17 +15,17 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ehs_app.commission_settings import CommissionSettings
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_identification.excitation import check_reference, excitation_spec, rehearse
-from ehs_identification.free_parameters import default_free
-from ehs_pso_tuner.pso import PsoSettings
+
+__all__ = ['STATE_FILE', 'STAGES', 'CommissionError', 'CommissionSettings', 'commission']
 
 STATE_FILE = 'commission.json'
 STAGES = ('excite', 'identify', 'tune', 'confirm')
@@ -33,42 +33,6 @@ STAGES = ('excite', 'identify', 'tune', 'confirm')
 
 class CommissionError(RuntimeError):
     """A stage cannot go on (the rig failed an episode, the state file disagrees)."""
-
-
-@dataclass(frozen=True)
-class CommissionSettings:
-    """What a commissioning run does (stored in commission.json)."""
-
-    graph: GraphOptions = field(default_factory=GraphOptions)
-    excitation: str = excitation_spec().reference
-    excitation_s: float = excitation_spec().duration_s
-    structure: str = 'rig'               # the model identification fits
-    free: tuple[str, ...] = ()           # () : the structure's defaults
-    episode: EpisodeSpec = field(default_factory=lambda: EpisodeSpec(mode='kalman'))
-    pso: PsoSettings = field(default_factory=lambda: PsoSettings(particles=5, iterations=50))
-    namespace: str = ''                  # the rig's graph runs under it ('' : the root)
-
-    def free_names(self) -> tuple[str, ...]:
-        """The parameters to fit."""
-        return self.free or default_free(self.structure)
-
-    def to_json(self) -> dict[str, Any]:
-        """JSON-able, for commission.json."""
-        d = dataclasses.asdict(self)
-        d['episode'] = self.episode.as_dict()
-        return d
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> CommissionSettings:
-        """Back from :meth:`to_json`."""
-        ep = dict(d['episode'])
-        ep['gains'] = Gains(*ep['gains'])
-        pso = dict(d['pso'])
-        pso['lower'], pso['upper'] = tuple(pso['lower']), tuple(pso['upper'])
-        return cls(graph=GraphOptions(**d['graph']), excitation=d['excitation'],
-                   excitation_s=d['excitation_s'], structure=d['structure'],
-                   free=tuple(d['free']), episode=EpisodeSpec(**ep), pso=PsoSettings(**pso),
-                   namespace=d.get('namespace', ''))
 
 
 Say = Callable[[str], None]
@@ -88,7 +52,8 @@ def _save(out: Path, state: dict[str, Any]) -> None:
 def _episode_on_rig(spec: EpisodeSpec, bag: Path, graph: GraphOptions,
                     namespace: str) -> EpisodeData:
     """One episode on the rig's graph, read back from its bag (raises CommissionError)."""
-    from ehs_episodes.graph import GraphError, init_ros, run_graph_episode
+    from ehs_episodes.graph import init_ros, run_graph_episode
+    from ehs_episodes.processes import GraphError
     init_ros()
     if bag.exists():  # a stage interrupted mid-episode: run it again from the start
         import shutil
@@ -172,7 +137,8 @@ def _twin_graph(s: CommissionSettings, params: str) -> GraphOptions:
 
 def _tune(out: Path, s: CommissionSettings, done: dict[str, Any], say: Say) -> dict[str, Any]:
     from ehs_pso_tuner.evaluators import TwinEvaluator
-    from ehs_pso_tuner.session import BackendOptions, TuningSettings, run_session
+    from ehs_pso_tuner.session import run_session
+    from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
     session = out / 'tuning'
     settings = TuningSettings(episode=s.episode, pso=s.pso, backend=BackendOptions(
         kind='twin', graph=_twin_graph(s, done['identify']['params'])))

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ehs_app.commission import CommissionSettings
+    from ehs_app.commission_settings import CommissionSettings
 
 
 def write_report(out: Path, s: CommissionSettings, done: dict[str, Any]) -> Path:

@@ -17,7 +17,8 @@ from typing import Any
 
 from ehs_common import topics
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
+from ehs_episodes.graph import EpisodeRunner
+from ehs_episodes.processes import GraphError, GraphProcesses
 
 ZERO_LINE = re.compile(r'valve at 0 V at monotonic ([0-9.]+) s \((.+)\)')
 VALVE_LINE = re.compile(r'valve (at 0 V|released) at monotonic ([0-9.]+) s')

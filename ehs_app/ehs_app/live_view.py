@@ -30,14 +30,9 @@ from ehs_app.replay import message_class
 from ehs_common import topics
 from ehs_common.ros_shell import DIAGNOSTICS_QOS, LATCHED_QOS, LOOP_QOS, SpinThread
 from ehs_episodes.bag_io import bag_topic, typestore
-from ehs_pso_tuner.session import (
-    EVALUATION_TOPIC,
-    EVALUATION_TYPE,
-    SETTINGS_FILE,
-    TuningSettings,
-    evaluation_cdr,
-    read_log,
-)
+from ehs_pso_tuner.session_bag import EVALUATION_TOPIC, EVALUATION_TYPE, evaluation_cdr
+from ehs_pso_tuner.session_log import read_log
+from ehs_pso_tuner.session_settings import SETTINGS_FILE, TuningSettings
 
 if TYPE_CHECKING:  # (imported where used: every ./ehs start builds the parser, which reads
     # DEFAULT_PORT here, and foxglove's import costs ~70 ms)

@@ -23,7 +23,8 @@ from ehs_app.replay import BagPlayer
 from ehs_common import topics
 from ehs_common.ros_shell import LOOP_QOS
 from ehs_episodes.bag_io import BagError, read_episode
-from ehs_episodes.graph import executable, shared_params_file
+from ehs_episodes.episode import EpisodeData
+from ehs_episodes.processes import executable, shared_params_file
 
 
 @dataclass
@@ -73,31 +74,7 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
                        namespace=namespace)
     deadline = time.monotonic() + timeout_s
     try:
-        # The observer's reset answers not_ready until its links (to us and to the player)
-        # are matched: the same handshake as before an episode.
-        last = 'its reset service never answered'
-        while True:
-            if proc.poll() is not None:
-                log.seek(0)
-                raise BagError('the observer refused its settings: '
-                               + log.read().decode(errors='replace').strip()[-400:])
-            if time.monotonic() > deadline:
-                raise BagError(f'the observer never got ready: {last}')
-            if reset.service_is_ready():
-                # A request sent before the server has matched this client's writer is lost
-                # (DDS discovery is per endpoint): give each one a few seconds, then ask again.
-                future = reset.call_async(Reset.Request(initial_force_n=0.0))
-                give_up = min(deadline, time.monotonic() + REQUEST_TIMEOUT_S)
-                while not future.done() and time.monotonic() < give_up:
-                    ex.spin_once(timeout_sec=0.05)
-                if future.done():
-                    if future.result().success:
-                        break
-                    last = future.result().message
-                else:
-                    reset.remove_pending_request(future)
-                    last = 'its reset service never answered (asked again and again)'
-            ex.spin_once(timeout_sec=0.05)
+        _wait_reset(proc, log, reset, ex, deadline)
         # Play in a thread and take the answers meanwhile, so no history queue overflows.
         playing = threading.Thread(target=player.play, daemon=True,
                                    args=(max(deadline - time.monotonic(), 0.1),))
@@ -106,8 +83,7 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
             ex.spin_once(timeout_sec=0.01)
         playing.join(1.0)
         if len(got) < n:
-            log.seek(0)
-            tail = log.read().decode(errors='replace').strip()[-300:]
+            tail = _output(log)[-300:]
             raise BagError(f'the observer answered {len(got)} of {n} samples'
                            + (f'; its output ends: {tail}' if tail else ''))
     finally:
@@ -116,7 +92,46 @@ def reestimate(bag: Path, overrides: list[str], *, namespace: str = '/reestimate
         proc.terminate()
         proc.wait(10)
         log.close()
-    x = np.array([got[k] for k in range(n)])
+    return _compared(recorded, np.array([got[k] for k in range(n)]), after_s)
+
+
+def _output(log: Any) -> str:
+    """What the observer process printed so far."""
+    log.seek(0)
+    return str(log.read().decode(errors='replace').strip())
+
+
+def _wait_reset(proc: subprocess.Popen, log: Any, reset: Any, ex: SingleThreadedExecutor,
+                deadline: float) -> None:
+    """Until the observer's reset succeeds: it answers not_ready until its links (to us and
+    to the player) are matched, the same handshake as before an episode."""
+    from ehs_interfaces.srv import Reset
+    last = 'its reset service never answered'
+    while True:
+        if proc.poll() is not None:
+            raise BagError('the observer refused its settings: ' + _output(log)[-400:])
+        if time.monotonic() > deadline:
+            raise BagError(f'the observer never got ready: {last}')
+        if reset.service_is_ready():
+            # A request sent before the server has matched this client's writer is lost
+            # (DDS discovery is per endpoint): give each one a few seconds, then ask again.
+            future = reset.call_async(Reset.Request(initial_force_n=0.0))
+            give_up = min(deadline, time.monotonic() + REQUEST_TIMEOUT_S)
+            while not future.done() and time.monotonic() < give_up:
+                ex.spin_once(timeout_sec=0.05)
+            if future.done():
+                if future.result().success:
+                    return
+                last = future.result().message
+            else:
+                reset.remove_pending_request(future)
+                last = 'its reset service never answered (asked again and again)'
+        ex.spin_once(timeout_sec=0.05)
+
+
+def _compared(recorded: EpisodeData, x: np.ndarray, after_s: float) -> Reestimate:
+    """The new estimates ``x`` (N, 3) and the recorded ones against the ground truth (or the
+    recorded states, in a bag without it), from ``after_s`` on."""
     has_truth = not np.all(np.isnan(recorded.true_x2_n_per_s))
     ref2 = recorded.true_x2_n_per_s if has_truth else recorded.x2_n_per_s
     ref3 = recorded.true_x3_n if has_truth else recorded.x3_n

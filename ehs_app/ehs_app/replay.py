@@ -27,7 +27,7 @@ from ehs_episodes.bag_io import (
     stream_records,
     typestore,
 )
-from ehs_pso_tuner.session import EVALUATION_TOPIC, EVALUATION_TYPE
+from ehs_pso_tuner.session_bag import EVALUATION_TOPIC, EVALUATION_TYPE
 
 
 @dataclass
@@ -193,7 +193,8 @@ def play_session(session: Path, *, rate: float = 1.0, topics: list[str] | None =
     subscriber. Episodes whose bag is missing or unreadable are skipped with a message;
     returns how many were played.
     """
-    from ehs_pso_tuner.session import SessionError, read_log
+    from ehs_pso_tuner.session_log import read_log
+    from ehs_pso_tuner.session_settings import SessionError
     try:
         entries = read_log(session)
     except SessionError as exc:

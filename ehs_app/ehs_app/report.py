@@ -20,7 +20,8 @@ import numpy as np
 from ehs_controller.backstepping import Gains
 from ehs_episodes.bag_io import BagError, read_episode
 from ehs_episodes.episode import EpisodeData
-from ehs_pso_tuner.session import LogEntry, SessionError, TuningSettings, read_log
+from ehs_pso_tuner.session_log import LogEntry, read_log
+from ehs_pso_tuner.session_settings import SessionError, TuningSettings
 
 PAPER: dict[str, dict[str, Any]] = {
     'measured': {'fitness': 427.76, 'gains': (13550.7, 483.54, 32.03)},

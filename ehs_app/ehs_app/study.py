@@ -27,13 +27,9 @@ from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_observer.sources import MODES
 from ehs_pso_tuner.pso import PsoSettings
-from ehs_pso_tuner.session import (
-    PENALTY,
-    BackendOptions,
-    TuningSettings,
-    read_log,
-    run_session,
-)
+from ehs_pso_tuner.session import run_session
+from ehs_pso_tuner.session_log import read_log
+from ehs_pso_tuner.session_settings import PENALTY, BackendOptions, TuningSettings
 
 SQUARE = 'square:200:1000:1'
 

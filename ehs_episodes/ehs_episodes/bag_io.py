@@ -10,7 +10,7 @@ import json
 import os
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -354,68 +354,84 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
     path = Path(path)
     if not (path / 'metadata.yaml').is_file() and not list(path.glob('*.mcap')):
         raise BagError(f'{path} is not a rosbag2 directory (no metadata.yaml)')
-    rows: dict[str, dict[int, tuple]] = {t: {} for t in _COLUMNS}
-    stamps: dict[int, int] = {}
     notes = ReadNotes()
-    wanted = {bag_topic(t): t for t in (*_COLUMNS, topics.EPISODE_STATUS)}
-    ended: list = []  # the episode's final status, if the bag has one
+    got = _read_samples(path, notes)
+    for need in (topics.MEASUREMENT, topics.REFERENCE):
+        if not got.rows[need]:
+            raise BagError(f'{path} has no {bag_topic(need)} messages')
+    return _episode_of(got, notes)
 
-    def collect(messages) -> None:  # noqa: ANN001
+
+@dataclass
+class _Samples:
+    """What a bag holds, per topic and sample index, before it is put on one grid."""
+
+    rows: dict[str, dict[int, tuple]] = field(
+        default_factory=lambda: {t: {} for t in _COLUMNS})
+    stamps: dict[int, int] = field(default_factory=dict)  # each measurement's stamp [ns]
+    ended: list = field(default_factory=list)  # the episode's final status, if the bag has one
+
+    def collect(self, messages) -> None:  # noqa: ANN001
+        """Take (topic, message) pairs; the first message of a sample wins."""
         for name, msg in messages:
             if name == topics.EPISODE_STATUS:
                 if msg.status != 0:  # RUNNING
-                    ended[:] = [msg]
+                    self.ended[:] = [msg]
                 continue
             k = int(msg.sample)
-            if k in rows[name]:
+            if k in self.rows[name]:
                 continue  # a retransmitted sample
             # (a field the bag's definition lacks, e.g. in an older bag, stays NaN)
-            rows[name][k] = tuple(getattr(msg, f, np.nan) for _c, f in _COLUMNS[name])
+            self.rows[name][k] = tuple(getattr(msg, f, np.nan) for _c, f in _COLUMNS[name])
             if name == topics.MEASUREMENT:
-                stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                self.stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
+
+def _read_samples(path: Path, notes: ReadNotes) -> _Samples:
+    """The bag's samples through its index (rosbags), or by streaming the file when it has no
+    index (a killed writer) or no metadata."""
+    wanted = {bag_topic(t): t for t in (*_COLUMNS, topics.EPISODE_STATUS)}
     error: Exception | None = BagError('no metadata.yaml')
+    got = _Samples()
     if (path / 'metadata.yaml').is_file():
         try:
-            collect(_messages_rosbags(path, wanted))
-            error = None
+            got.collect(_messages_rosbags(path, wanted))
+            return got
         except Exception as exc:  # noqa: BLE001 (rosbags raises many kinds; fall back below)
             error = exc
-            for r in rows.values():
-                r.clear()
-            stamps.clear()
-            ended.clear()
-    if error is not None:  # no index (a killed writer) or no metadata: stream the file
-        try:
-            collect(_messages_streamed(path, wanted, notes))
-        except BagError:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            raise BagError(f'cannot read {path}: {error}; streaming it failed too: '
-                           f'{exc}') from error
-        if not rows[topics.MEASUREMENT]:
-            raise BagError(f'cannot read {path}: {error}') from error
-    for need in (topics.MEASUREMENT, topics.REFERENCE):
-        if not rows[need]:
-            raise BagError(f'{path} has no {bag_topic(need)} messages')
-    n = max(rows[topics.MEASUREMENT]) + 1
+            got = _Samples()
+    try:
+        got.collect(_messages_streamed(path, wanted, notes))
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise BagError(f'cannot read {path}: {error}; streaming it failed too: '
+                       f'{exc}') from error
+    if not got.rows[topics.MEASUREMENT]:
+        raise BagError(f'cannot read {path}: {error}') from error
+    return got
+
+
+def _episode_of(got: _Samples, notes: ReadNotes) -> EpisodeData:
+    """The samples on one grid from sample 0, the complete prefix kept, with the notes."""
+    n = max(got.rows[topics.MEASUREMENT]) + 1
     data = EpisodeData.empty(n)
     data.notes.extend(notes)
     data.cut_short = notes.cut_short
-    if ended:
-        data.end = _end_code(ended[0].end)
+    if got.ended:
+        data.end = _end_code(got.ended[0].end)
         if not data.end.ok:
-            data.notes.append(f'episode ended early ({data.end.name}): {ended[0].reason}')
-    t0 = stamps.get(0, min(stamps.values()))
-    for k, s in stamps.items():
+            data.notes.append(f'episode ended early ({data.end.name}): {got.ended[0].reason}')
+    t0 = got.stamps.get(0, min(got.stamps.values()))
+    for k, s in got.stamps.items():
         data.t_s[k] = (s - t0) * 1e-9
     for name, cols in _COLUMNS.items():
-        got = rows[name]
-        for k, vals in got.items():
+        rows = got.rows[name]
+        for k, vals in rows.items():
             if k < n:
                 for (col, _f), v in zip(cols, vals, strict=True):
                     getattr(data, col)[k] = v
-        missing = n - len([k for k in got if k < n])
+        missing = n - len([k for k in rows if k < n])
         if missing:
             data.notes.append(f'{bag_topic(name)}: {missing} of {n} samples missing')
     # Samples without a measurement cannot be scored; keep the complete prefix.

@@ -1,30 +1,21 @@
-"""Start the ROS graph as processes and drive episodes through it.
+"""Drive episodes through a running ROS graph (its processes: :mod:`.processes`).
 
-Deployments: ``separate`` (one process per node, as ``ros2 run`` starts them; how a rig runs),
-``composed`` (all nodes in one process under the events executor) and ``loop`` (observer and
-controller in one process: two process hops per sample, for the realtime loop). Either way the
-same node classes, topics and bags. The rig is the simulator (``lockstep`` or ``realtime``) or
-the hardware bridge in front of a device on the UDP protocol (``rig='bridge'``: a simulated
-device process, or an external one). :class:`EpisodeRunner` is a node of its own in the
-calling process: it waits for discovery, sets gains through the controller's parameter
-service, resets the nodes, records the episode and waits for the plant to say it is over.
+:class:`EpisodeRunner` is a node of its own in the calling process: it waits for discovery,
+sets gains through the controller's parameter service, resets the nodes, records the episode
+and waits for the plant to say it is over. :func:`run_graph_episode` starts a graph, runs one
+episode and stops it.
 """
 from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
-import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import rclpy
-import yaml
-from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
@@ -38,249 +29,9 @@ from ehs_common import topics
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.ros_shell import DIAGNOSTICS_QOS, LATCHED_QOS
 from ehs_episodes.bag_io import read_episode
-from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
-from ehs_episodes.graph_options import BRIDGE_PORT, GraphOptions
-from ehs_episodes.node_parameters import dump_sections, load_checked, simulated_plant_values
-from ehs_plant_sim.rig_effects import profile_parameters
-
-NODES = {  # node name -> (package, executable)
-    topics.PLANT_NODE: ('ehs_plant_sim', 'plant_sim'),
-    topics.OBSERVER_NODE: ('ehs_observer', 'observer'),
-    topics.CONTROLLER_NODE: ('ehs_controller', 'controller'),
-    topics.RECORDER_NODE: ('ehs_episodes', 'recorder'),
-}
-
-
-class GraphError(RuntimeError):
-    """The graph could not run the episode; the message names the node or link at fault.
-
-    ``end``: the rig ended the episode (its code; ``end.candidate_caused`` says whether the
-    gains did it); None when the graph itself failed (a node died, a service timed out).
-    ``fault_latched``: the rig refuses to go on until an operator clears its safety fault.
-    """
-
-    def __init__(self, message: str, end: EpisodeEnd | None = None,
-                 fault_latched: bool = False) -> None:
-        super().__init__(message)
-        self.end = end
-        self.fault_latched = fault_latched
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: get SIGKILL when the process that started it dies (Linux).
-
-    A tuner killed with SIGKILL must not leave its graph running: a resumed session would
-    find a second plant on the same topics.
-    """
-    import ctypes
-    pr_set_pdeathsig = 1
-    ctypes.CDLL('libc.so.6', use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-
-
-def executable(package: str, name: str) -> str:
-    """Path of a node executable through the ament index, as ``ros2 run`` finds it."""
-    path = Path(get_package_prefix(package)) / 'lib' / package / name
-    if not os.access(path, os.X_OK):
-        raise GraphError(f'no executable {name} in package {package} ({path})')
-    return str(path)
-
-
-def shared_params_file() -> str:
-    """The Table 1 parameter file every node loads."""
-    return str(Path(get_package_share_directory('ehs_plant_sim')) / 'config' / 'ehs_params.yaml')
-
-
-def episode_params(spec: EpisodeSpec, plant_node: str = topics.PLANT_NODE) -> dict:
-    """``ros__parameters`` for the graph's nodes that carry this episode's options."""
-    out = {'/**': {'ros__parameters': {'period_s': spec.period_s}}}
-    for node, values in spec.node_parameters(plant_node).items():
-        out[f'/**/{node}'] = {'ros__parameters': dict(values)}
-    return out
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nobody uses now."""
-    import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
-
-
-class GraphProcesses:
-    """The node processes of one graph instance, deployed and wired as ``options`` say.
-
-    ``rig='bridge'`` starts the hardware bridge and, unless ``device`` (HOST:PORT of a rig's
-    I/O box, with its ``key_file``) is given, a simulated device process behind it (loopback
-    UDP, a fresh key in the log directory); ``clock_mode`` applies to the simulator.
-    ``params`` adds ``ros__parameters`` per node name; ``device_args`` go to ``sim_device``.
-    Options may also be given one by one: ``GraphProcesses(namespace='/a', rig='bridge')``.
-    """
-
-    def __init__(self, namespace: str = '', options: GraphOptions | None = None, *,
-                 params: dict[str, dict] | None = None, device_args: list[str] | None = None,
-                 **graph: str | int) -> None:
-        self.namespace = namespace
-        self.options = replace(options or GraphOptions(), **graph)  # type: ignore[arg-type]
-        self.params = params or {}
-        self.device_args = device_args or []
-        self.procs: dict[str, subprocess.Popen] = {}
-        self._argv: dict[str, list[str]] = {}
-        self.log_dir = Path(tempfile.mkdtemp(prefix='ehs-graph-'))
-
-    @property
-    def rig(self) -> str:
-        """sim or bridge."""
-        return self.options.rig
-
-    @property
-    def device(self) -> str:
-        """HOST:PORT of an external device ('' = a simulated one or none)."""
-        return self.options.device
-
-    @property
-    def plant_node(self) -> str:
-        """Name of the node on the rig side of the contract."""
-        return self.options.plant_node
-
-    @property
-    def realtime(self) -> bool:
-        """The rig runs on the wall clock (the bridge always does)."""
-        return self.options.realtime
-
-    @property
-    def ground_truth(self) -> bool:
-        """Only a simulator knows the true states."""
-        return self.options.ground_truth
-
-    def start(self, spec: EpisodeSpec) -> None:
-        """Start every node with the shared parameter file and this episode's options."""
-        if self.rig == 'bridge' and self.options.deployment == 'composed':
-            raise GraphError('the bridge runs as its own process: use deployment separate or loop')
-        clean_dead_segments()
-        user_file = ''
-        if self.options.params_file:
-            # Checked before any process starts (a misspelled key is refused by name), and
-            # handed to the nodes as checked: ints for real-valued parameters made floats.
-            user_file = str(self.log_dir / 'user_params.yaml')
-            Path(user_file).write_text(dump_sections(load_checked(self.options.params_file,
-                                                                  self.namespace)))
-        values = episode_params(spec, self.plant_node)
-        plant = values[f'/**/{self.plant_node}']['ros__parameters']
-        units = dict(NODES)
-        if self.rig == 'bridge':
-            units.pop(topics.PLANT_NODE)
-            units = {topics.BRIDGE_NODE: ('ehs_rig', 'rig_bridge'), **units}
-            plant.update(self._external_device() if self.device else self._start_device(spec))
-        else:
-            plant['clock_mode'] = self.options.clock_mode
-            plant.update(profile_parameters(self.options.plant))
-            # the stand-in rig's own plant, on top
-            plant.update(simulated_plant_values(self.options, self.namespace))
-        if self.realtime:
-            # The valve holds the latest command: the observer uses that one, never waits.
-            values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
-        if self.options.deployment == 'composed':
-            units = {'composed_graph': ('ehs_episodes', 'composed_graph')}
-        elif self.options.deployment == 'loop':
-            for node in (topics.OBSERVER_NODE, topics.CONTROLLER_NODE):
-                units.pop(node)
-            units['loop_graph'] = ('ehs_episodes', 'loop_graph')
-        elif self.options.deployment == 'rig_loop':
-            units = {'rig_loop': ('ehs_episodes', f'{self.rig}_loop'),
-                     topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
-        elif self.options.deployment == 'fused':
-            units = {'fused': ('ehs_episodes', f'{self.rig}_fused'),
-                     topics.RECORDER_NODE: NODES[topics.RECORDER_NODE]}
-        for node, extra in self.params.items():
-            values.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'].update(
-                extra)
-        params = self.log_dir / 'episode_params.yaml'
-        params.write_text(yaml.safe_dump(values))
-        ros_args = ['--ros-args', '--params-file', shared_params_file(),
-                    '--params-file', str(params), '--log-level', 'warn']
-        if user_file:
-            ros_args[-2:-2] = ['--params-file', user_file]
-        if self.namespace:
-            ros_args += ['-r', f'__ns:={self.namespace}']
-        for name, (pkg, exe) in units.items():
-            self._spawn(name, [executable(pkg, exe), *ros_args])
-
-    def _spawn(self, name: str, argv: list[str]) -> None:
-        env = dict(os.environ)
-        if name == topics.RECORDER_NODE:
-            # Off a realtime loop's critical path. Under normal scheduling: yield the CPU to it.
-            # Not in lockstep (the loop waits for no one, and a recorder starved behind it
-            # loses its whole backlog when it dies: 700 ms of samples, with a core busy). Under
-            # SCHED_FIFO: one priority below the loop, so that the machine's other load cannot
-            # starve it either (two busy processes left a normal-priority recorder 124 ms
-            # behind the loop, all of it lost when it was killed).
-            if self.realtime and not self.options.rt_priority:
-                env['EHS_NICE'] = '10'
-            elif self.options.rt_priority:
-                env['EHS_RT_PRIORITY'] = str(max(1, self.options.rt_priority - 1))
-        elif self.options.rt_priority and name != 'composed_graph':
-            env['EHS_RT_PRIORITY'] = str(self.options.rt_priority)
-        log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
-        self._argv[name] = argv
-        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                            start_new_session=True, env=env,
-                                            preexec_fn=_die_with_parent)
-
-    def respawn(self, name: str) -> None:
-        """Start process ``name`` again, as it was started (after it died)."""
-        old = self.procs[name]
-        if old.poll() is None:
-            raise GraphError(f'{name} is still running (pid {old.pid})')
-        self._spawn(name, self._argv[name])
-
-    def _external_device(self) -> dict:
-        host, _, port = self.device.rpartition(':')
-        if not (host and port.isdigit() and self.options.key_file):
-            raise GraphError(f'device must be HOST:PORT with a key file, got {self.device!r}')
-        return {'key_file': self.options.key_file, 'device_host': host, 'device_port': int(port),
-                'bind_port': self.options.bridge_port or BRIDGE_PORT}
-
-    def _start_device(self, spec: EpisodeSpec) -> dict:
-        """The simulated rig behind the bridge; returns the bridge's link parameters."""
-        key = self.log_dir / 'rig.key'
-        key.write_bytes(os.urandom(24).hex().encode())
-        key.chmod(0o600)
-        bridge_port, device_port = self.options.bridge_port or free_udp_port(), free_udp_port()
-        simulated_plant_values(self.options, self.namespace)  # refused before the device starts
-        self._spawn('sim_device', [
-            executable('ehs_plant_sim', 'sim_device'), '--key-file', str(key),
-            '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
-            '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
-            '--period-ms', repr(spec.period_s * 1e3), '--plant', self.options.plant,
-            *(['--params', self.options.device_params_file]
-              if self.options.device_params_file else []),
-            *self.device_args])
-        return {'key_file': str(key), 'bind_port': bridge_port, 'device_port': device_port}
-
-    def dead(self) -> dict[str, int]:
-        """Processes that have exited, with their return codes."""
-        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
-
-    def log_tail(self, name: str, lines: int = 8) -> str:
-        """The end of a process's output, for error messages."""
-        path = self.log_dir / f'{name}.log'
-        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:]) if path.exists() \
-            else ''
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """SIGINT every process, then SIGKILL what is left after ``timeout_s``."""
-        for p in self.procs.values():
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        deadline = time.monotonic() + timeout_s
-        for p in self.procs.values():
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-        clean_dead_segments()  # of those that had to be killed, and of any before them
+from ehs_episodes.graph_options import Deployment
+from ehs_episodes.processes import GraphError, GraphProcesses
 
 
 @dataclass
@@ -308,7 +59,7 @@ class EpisodeRunner(Node):
         self.plant_node = processes.plant_node if processes else topics.PLANT_NODE
         self.ground_truth = processes.ground_truth if processes else True
         # fused: the observer and the controller get the loop in-process, not by topic
-        self.fused = processes is not None and processes.options.deployment == 'fused'
+        self.fused = processes is not None and processes.options.deployment is Deployment.FUSED
         # A simulated rig's latched safety fault is cleared before the next episode (logged);
         # with clear_faults=False a latched fault stops the runner, for an operator to clear.
         self.clear_faults = clear_faults
@@ -634,15 +385,18 @@ def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
     """
     procs = GraphProcesses(namespace=namespace, **graph)
     runner = None
+    ok = False
     try:
         procs.start(spec)
         runner = EpisodeRunner(procs, namespace, clear_faults=not procs.device)
         runner.wait_ready(ready_timeout_s)
-        return runner.run_episode(spec, bag)
+        result = runner.run_episode(spec, bag)
+        ok = True
+        return result
     finally:
         if runner is not None:
             runner.close()
-        procs.stop()
+        procs.stop(ok=ok)
 
 
 def init_ros() -> None:

@@ -6,21 +6,36 @@ and the CLI's flags all take them from here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 from ehs_common import topics
 from ehs_common.parameters import ParameterError
 from ehs_plant_sim.options import CLOCK_MODES
 from ehs_plant_sim.rig_effects import PROFILES
 
-# separate: one process per node (as ros2 run starts them); composed: every node in one;
-# loop: observer and controller in one process, the rig and the recorder in their own;
-# rig_loop: the rig, observer and controller in one process, the recorder in its own;
-# fused: as rig_loop, the rig's loop thread calling the observer and the controller itself
-# (realtime only: no DDS hop in the loop).
-DEPLOYMENTS = ('separate', 'composed', 'loop', 'rig_loop', 'fused')
-# sim: the simulator node; bridge: the hardware bridge to a device on the UDP protocol (a
-# simulated device process, or a rig's I/O box).
-RIGS = ('sim', 'bridge')
+
+class Deployment(StrEnum):
+    """How the graph's nodes are put in processes (the units: ehs_episodes.processes.UNITS)."""
+
+    SEPARATE = 'separate'  # one process per node (as ros2 run starts them)
+    COMPOSED = 'composed'  # every node in one
+    LOOP = 'loop'          # observer and controller in one, the rig and the recorder in their own
+    RIG_LOOP = 'rig_loop'  # the rig, observer and controller in one, the recorder in its own
+    # as rig_loop, the rig's loop thread calling the observer and the controller itself
+    # (realtime only: no DDS hop in the loop)
+    FUSED = 'fused'
+
+
+class Rig(StrEnum):
+    """What the graph drives."""
+
+    SIM = 'sim'        # the simulator node
+    BRIDGE = 'bridge'  # the hardware bridge to a device on the UDP protocol (a simulated
+    #                    device process, or a rig's I/O box)
+
+
+DEPLOYMENTS = tuple(d.value for d in Deployment)
+RIGS = tuple(r.value for r in Rig)
 BRIDGE_PORT = 47110  # the bridge's port in front of an external device (0: any free one)
 
 
@@ -28,8 +43,8 @@ BRIDGE_PORT = 47110  # the bridge's port in front of an external device (0: any 
 class GraphOptions:
     """Where and how a graph's episodes run."""
 
-    deployment: str = DEPLOYMENTS[0]
-    rig: str = RIGS[0]
+    deployment: Deployment = Deployment.SEPARATE  # (its value, as a string, is taken too)
+    rig: Rig = Rig.SIM
     clock_mode: str = CLOCK_MODES[0]  # sim only (a bridge is realtime)
     device: str = ''       # bridge: HOST:PORT of an external device ('' = a simulated one)
     key_file: str = ''     # bridge with an external device: the shared key
@@ -42,9 +57,13 @@ class GraphOptions:
     device_params_file: str = ''
 
     def __post_init__(self) -> None:
-        for name, value, choices in (('deployment', self.deployment, DEPLOYMENTS),
-                                     ('rig', self.rig, RIGS),
-                                     ('clock_mode', self.clock_mode, CLOCK_MODES),
+        for name, kind in (('deployment', Deployment), ('rig', Rig)):
+            try:  # (from JSON and the CLI they come as strings)
+                object.__setattr__(self, name, kind(getattr(self, name)))
+            except ValueError:
+                raise ParameterError(f'{name} must be one of {", ".join(kind)}, got '
+                                     f'{getattr(self, name)!r}') from None
+        for name, value, choices in (('clock_mode', self.clock_mode, CLOCK_MODES),
                                      ('plant', self.plant, PROFILES)):
             if value not in choices:
                 raise ParameterError(f'{name} must be one of {", ".join(choices)}, got '
@@ -52,12 +71,12 @@ class GraphOptions:
         if self.plant != PROFILES[0] and self.device:
             raise ParameterError('a plant profile is for a simulated plant: an external device '
                                  'is a real one')
-        if self.device and self.rig != 'bridge':
+        if self.device and self.rig is not Rig.BRIDGE:
             raise ParameterError('a device needs rig bridge')
         if self.device_params_file and self.device:
             raise ParameterError('device_params_file is for a simulated plant: an external '
                                  'device is a real one')
-        if self.deployment == 'fused' and not self.realtime:
+        if self.deployment is Deployment.FUSED and not self.realtime:
             raise ParameterError('deployment fused is a realtime loop: use clock_mode realtime '
                                  'or rig bridge')
         if not 0 <= self.rt_priority <= 99:
@@ -68,20 +87,20 @@ class GraphOptions:
     @property
     def realtime(self) -> bool:
         """The rig runs on the wall clock (the bridge always does)."""
-        return self.rig == 'bridge' or self.clock_mode == 'realtime'
+        return self.rig is Rig.BRIDGE or self.clock_mode == 'realtime'
 
     @property
     def plant_node(self) -> str:
         """Name of the node on the rig side of the contract."""
-        return topics.BRIDGE_NODE if self.rig == 'bridge' else topics.PLANT_NODE
+        return topics.BRIDGE_NODE if self.rig is Rig.BRIDGE else topics.PLANT_NODE
 
     @property
     def ground_truth(self) -> bool:
         """Only a simulator knows the true states."""
-        return self.rig == 'sim'
+        return self.rig is Rig.SIM
 
     def describe(self) -> str:
         """One phrase for progress lines: ``separate, simulator, lockstep``."""
-        rig = ('bridge to ' + (self.device or 'a simulated device')) if self.rig == 'bridge' \
+        rig = ('bridge to ' + (self.device or 'a simulated device')) if self.rig is Rig.BRIDGE \
             else f'simulator ({self.plant} plant), {self.clock_mode}'
-        return f'{self.deployment}, {rig}'
+        return f'{self.deployment.value}, {rig}'

@@ -25,7 +25,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass
-from typing import Any
+from enum import IntEnum
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -67,14 +68,38 @@ from ehs_plant_sim.simulator import (
 )
 from ehs_rig.safety import Supervisor, command_ok, force_rate_push, within_limits
 
-# How a kernel episode ended (the kernel's codes; :func:`_finish` turns them into EpisodeEnd).
-_COMPLETED, _SAFETY_MEASUREMENT, _SAFETY_COMMAND, _SAFE_HOLD, _STROKE = range(5)
-# The kernel's word on the last sample: the reading, the law's voltage, the innovation, xp,
-# the observer's outcome.
+
+class _End(IntEnum):
+    """How a kernel episode ended (:func:`_finish` turns it into an EpisodeEnd and a note)."""
+
+    COMPLETED = 0
+    SAFETY_MEASUREMENT = 1
+    SAFETY_COMMAND = 2
+    SAFE_HOLD = 3
+    STROKE = 4
+
+
+class _Observer(IntEnum):
+    """Which state source an episode's observer runs."""
+
+    MEASURED = 0
+    KALMAN = 1
+
+
+# The kernel's word on the last sample (columns of ``last``): the reading, the law's voltage,
+# the innovation, xp, the observer's outcome.
 _LAST_F, _LAST_P1, _LAST_P2, _LAST_V, _LAST_NU, _LAST_XP, _LAST_OUTCOME = range(7)
 _N_LAST = 7
-_N_COLUMNS = len(EpisodeData.COLUMNS)
-_KALMAN = 1
+# The columns of an episode's rows: EpisodeData.COLUMNS, named here for the kernel.
+_ROW = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
+        'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n', 'applied_v', 'rig_sample')
+(_T, _FORCE, _P1, _P2, _X1, _X2, _X3, _REFERENCE, _VOLTAGE, _TRUE_F, _TRUE_X2, _TRUE_X3,
+ _APPLIED, _SAMPLE) = range(len(_ROW))
+if _ROW != EpisodeData.COLUMNS:  # (numba compiles the names above in as constants)
+    raise ImportError(f'twin_batch: the row columns {_ROW} are not EpisodeData.COLUMNS')
+_N_COLUMNS = len(_ROW)
+# The columns of the reference rows (ReferenceSignal.at): the force and its derivatives.
+_R, _R_D1, _R_D2, _R_D3 = range(4)
 # Episodes a kernel thread runs in lockstep, their plants advanced together by rk4_lanes
 # (8: the throughput of the paper plant's RK4 stops growing past it on this machine's cores).
 _LANES = 8
@@ -82,6 +107,11 @@ _LANES = 8
 # sensor delay [samples] and the valve's voltage limit [V].
 _DELAY = 4
 _VOLTAGE_LIMIT = 2
+# The converter's columns: on (1.0) or off, the force and pressure LSBs, their ranges.
+_ADC_ON, _ADC_LSB_F, _ADC_LSB_P, _ADC_RANGE_F, _ADC_RANGE_P = range(5)
+# The supervisor's columns: the reading bounds (within_limits: 5), the force rate [N per
+# sample], the command limit [V].
+_N_BOUNDS, _RATE, _COMMAND_LIMIT = 5, 5, 6
 
 
 @dataclass(frozen=True)
@@ -92,41 +122,65 @@ class BatchEpisode:
     records: GraphRecords = GraphRecords()
 
 
-class _Packed:
-    """The batch as the kernel's arrays, one row per episode (float64 unless said)."""
+class BatchInputs(NamedTuple):
+    """The kernel's inputs: one row per episode (float64 unless said), then the tables the
+    episodes index (noise and reference rows) and the samples' stamps."""
 
-    def __init__(self, count: int) -> None:
+    gains: np.ndarray        # (B, 3) k1, k2, k3
+    ctl_model: np.ndarray    # (B, N_MODEL) the controller's reduced model
+    ctl_limit: np.ndarray    # (B,) the law's voltage limit [V]
+    obs_kind: np.ndarray     # (B,) int: _Observer
+    obs_areas: np.ndarray    # (B, 2) measured states: A1, A2 [m^2]
+    deriv: np.ndarray        # (B, 4) measured states: the differentiator's coefficients
+    kal_ad: np.ndarray       # (B, 3, 3) Kalman: the discrete model
+    kal_bd: np.ndarray       # (B, 3)
+    kal_gain: np.ndarray     # (B, 3)
+    kal_model: np.ndarray    # (B, N_MODEL) the observer's reduced model
+    kal_limit: np.ndarray    # (B,) the innovation a miss exceeds [N]
+    kal_need: np.ndarray     # (B,) int: misses in a row that declare a divergence
+    coeffs: np.ndarray       # (B, N_COEFFS) the plant's packed coefficients
+    x0: np.ndarray           # (B, N_STATES) the plant at rest
+    plant_int: np.ndarray    # (B, 5) int: the LANE_* columns, then _DELAY
+    plant_f: np.ndarray      # (B, 3) LANE_DT, LANE_STROKE, _VOLTAGE_LIMIT
+    adc: np.ndarray          # (B, 5) the _ADC_* columns
+    safety_f: np.ndarray     # (B, 7) the supervisor's columns (bounds, _RATE, _COMMAND_LIMIT)
+    window: np.ndarray       # (B,) int: the force-rate window [samples]
+    initial: np.ndarray      # (B,) the force the rig rests at [N]
+    noise_index: np.ndarray  # (B,) int: the episode's row of ``noise``
+    ref_index: np.ndarray    # (B,) int: the episode's row of ``reference``
+    noise: np.ndarray        # (noises, N, 3) sensor noise per sample [N, Pa, Pa]
+    reference: np.ndarray    # (references, N, 4) the _R* columns per sample
+    t_s: np.ndarray          # (N,) each sample's stamp [s]
+
+    @classmethod
+    def zeros(cls, count: int) -> BatchInputs:
+        """Rows of zeros for ``count`` episodes (the tables empty: ``_replace`` them)."""
         z = functools.partial(np.zeros, dtype=float)
-        self.gains = z((count, 3))
-        self.ctl_model = z((count, N_MODEL))
-        self.ctl_limit = z(count)
-        self.obs_kind = np.zeros(count, dtype=np.int64)
-        self.obs_areas = z((count, 2))
-        self.deriv = z((count, 4))
-        self.kal_ad = z((count, 3, 3))
-        self.kal_bd = z((count, 3))
-        self.kal_gain = z((count, 3))
-        self.kal_model = z((count, N_MODEL))
-        self.kal_limit = z(count)
-        self.kal_need = np.zeros(count, dtype=np.int64)
-        self.coeffs = z((count, N_COEFFS))
-        self.x0 = z((count, N_STATES))
-        self.plant_int = np.zeros((count, 5), dtype=np.int64)  # the LANE_* columns, delay
-        self.plant_f = z((count, 3))                           # LANE_DT, LANE_STROKE, limit
-        self.adc = z((count, 5))                               # on, lsb F, lsb P, range F, P
-        self.safety_f = z((count, 7))                          # bounds (5), rate, cmd limit
-        self.window = np.zeros(count, dtype=np.int64)
-        self.initial = z(count)
-        self.noise_index = np.zeros(count, dtype=np.int64)
-        self.ref_index = np.zeros(count, dtype=np.int64)
+        i = functools.partial(np.zeros, dtype=np.int64)
+        return cls(gains=z((count, 3)), ctl_model=z((count, N_MODEL)), ctl_limit=z(count),
+                   obs_kind=i(count), obs_areas=z((count, 2)), deriv=z((count, 4)),
+                   kal_ad=z((count, 3, 3)), kal_bd=z((count, 3)), kal_gain=z((count, 3)),
+                   kal_model=z((count, N_MODEL)), kal_limit=z(count), kal_need=i(count),
+                   coeffs=z((count, N_COEFFS)), x0=z((count, N_STATES)),
+                   plant_int=i((count, 5)), plant_f=z((count, 3)), adc=z((count, 5)),
+                   safety_f=z((count, 7)), window=i(count), initial=z(count),
+                   noise_index=i(count), ref_index=i(count), noise=z((0, 0, 3)),
+                   reference=z((0, 0, 4)), t_s=z(0))
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """In the kernel's argument order."""
-        return (self.gains, self.ctl_model, self.ctl_limit, self.obs_kind, self.obs_areas,
-                self.deriv, self.kal_ad, self.kal_bd, self.kal_gain, self.kal_model,
-                self.kal_limit, self.kal_need, self.coeffs, self.x0, self.plant_int,
-                self.plant_f, self.adc, self.safety_f, self.window, self.initial,
-                self.noise_index, self.ref_index)
+
+class BatchOutputs(NamedTuple):
+    """What the kernel writes: each episode's rows, their count, its _End, its last word."""
+
+    rows: np.ndarray    # (B, N, _N_COLUMNS)
+    counts: np.ndarray  # (B,) int
+    ends: np.ndarray    # (B,) int: _End
+    last: np.ndarray    # (B, _N_LAST)
+
+    @classmethod
+    def zeros(cls, count: int, n: int) -> BatchOutputs:
+        """For ``count`` episodes of ``n`` samples."""
+        return cls(np.zeros((count, n, _N_COLUMNS)), np.zeros(count, dtype=np.int64),
+                   np.zeros(count, dtype=np.int64), np.zeros((count, _N_LAST)))
 
 
 def run_twin_batch(episodes: list[BatchEpisode]) -> list[EpisodeData]:
@@ -146,7 +200,7 @@ def run_twin_batch(episodes: list[BatchEpisode]) -> list[EpisodeData]:
 
 
 def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[EpisodeData]:
-    packed = _Packed(len(episodes))
+    packed = BatchInputs.zeros(len(episodes))
     noises: dict[tuple[Any, ...], int] = {}
     refs: dict[str, int] = {}
     setups = []
@@ -168,17 +222,15 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
         setups.append(setup)
         packed.noise_index[b] = noises.setdefault(setup.noise_key, len(noises))
         packed.ref_index[b] = refs.setdefault(setup.reference.spec, len(refs))
-    noise = np.stack([_noise_rows(key, n) for key in noises])
-    reference = np.stack([_reference_rows(spec, n, period_s) for spec in refs])
-    rows = np.zeros((len(episodes), n, _N_COLUMNS))
-    counts = np.zeros(len(episodes), dtype=np.int64)
-    ends = np.zeros(len(episodes), dtype=np.int64)
-    last = np.zeros((len(episodes), _N_LAST))
-    args = (*packed.arrays(), noise, reference, t_s, rows, counts, ends, last)
-    _kernel(np.array(bounds, dtype=np.int64), *args)
+    inputs = packed._replace(
+        noise=np.stack([_noise_rows(key, n) for key in noises]),
+        reference=np.stack([_reference_rows(spec, n, period_s) for spec in refs]), t_s=t_s)
+    res = BatchOutputs.zeros(len(episodes), n)
+    _kernel(np.array(bounds, dtype=np.int64), inputs, res)
     out: list[EpisodeData | None] = [None] * len(order)
     for b, setup in enumerate(setups):
-        out[order[b]] = _finish(setup, rows[b, :counts[b]], int(ends[b]), last[b])
+        out[order[b]] = _finish(setup, res.rows[b, :res.counts[b]], _End(int(res.ends[b])),
+                                res.last[b])
     return [d for d in out if d is not None]
 
 
@@ -202,7 +254,7 @@ def _template_of(e: BatchEpisode) -> tuple[dict[str, Any], _Setup]:
     return _template(e.records, dataclasses.replace(e.spec, gains=Gains(), seed=0))
 
 
-def _pack(p: _Packed, b: int, e: BatchEpisode,
+def _pack(p: BatchInputs, b: int, e: BatchEpisode,
           template: tuple[dict[str, Any], _Setup]) -> _Setup:
     """Fill row ``b``: the gains, the seed, and the rest from the episode's template."""
     spec = e.spec
@@ -229,12 +281,13 @@ def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], _Setu
         'ctl_model': ReducedModel.from_parameters(r.controller_plant).vector,
         'ctl_limit': r.controller.voltage_limit_v}
     if isinstance(source, KalmanStates):
-        row.update(obs_kind=_KALMAN, kal_ad=source.ad, kal_bd=source.bd, kal_gain=source.gain,
+        row.update(obs_kind=_Observer.KALMAN, kal_ad=source.ad, kal_bd=source.bd,
+                   kal_gain=source.gain,
                    kal_model=ReducedModel.from_parameters(r.observer_plant).vector,
                    kal_limit=source.miss_limit_n, kal_need=source.settings.divergence_samples)
     else:
         assert isinstance(source, MeasuredStates)
-        row.update(obs_kind=0, obs_areas=(r.observer_plant.area_head_m2,
+        row.update(obs_kind=_Observer.MEASURED, obs_areas=(r.observer_plant.area_head_m2,
                                           r.observer_plant.area_rod_m2),
                    deriv=source.derivative.coeffs)
     f0 = reference.initial_force_n
@@ -278,32 +331,32 @@ def _reference_rows(spec: str, n: int, period_s: float) -> np.ndarray:
                             * 1e-9) for k in range(n)])
 
 
-def _finish(setup: _Setup, rows: np.ndarray, code: int, last: np.ndarray) -> EpisodeData:
+def _finish(setup: _Setup, rows: np.ndarray, code: _End, last: np.ndarray) -> EpisodeData:
     """The episode's data, its end and the note the per-sample twin would have written."""
     arrays: dict[str, Any] = dict(zip(EpisodeData.COLUMNS, rows.T.copy(), strict=True))
     notes: list[str] = []
     end = EpisodeEnd.COMPLETED
     spec, r = setup.episode.spec, setup.episode.records
     count = len(rows)
-    if code in (_SAFETY_MEASUREMENT, _SAFETY_COMMAND):
+    if code in (_End.SAFETY_MEASUREMENT, _End.SAFETY_COMMAND):
         # The supervisor's own words: replay the readings it passed, then what it refused.
         sup = Supervisor(r.safety, spec.period_s)
         times = [sample_time_ns(k, spec.period_s) * 1e-9 for k in range(count + 1)]
         for k in range(count):
-            sup.measurement(k, float(rows[k, 1]), float(rows[k, 2]), float(rows[k, 3]),
-                            times[k])
+            sup.measurement(k, float(rows[k, _FORCE]), float(rows[k, _P1]),
+                            float(rows[k, _P2]), times[k])
         if sup.measurement(count, float(last[_LAST_F]), float(last[_LAST_P1]),
                            float(last[_LAST_P2]), times[count]):
             sup.command(float(last[_LAST_V]), times[count])
         end = safety_end(sup, notes)
-    elif code == _SAFE_HOLD:
+    elif code == _End.SAFE_HOLD:
         k = count - 1
         outcome = StateOutcome(int(last[_LAST_OUTCOME]))
-        problem = reading_problem(float(rows[k, 1]), float(rows[k, 2]),
-                                  float(rows[k, 3])) or ''
+        problem = reading_problem(float(rows[k, _FORCE]), float(rows[k, _P1]),
+                                  float(rows[k, _P2])) or ''
         notes.append(safe_hold_note(k, outcome, float(last[_LAST_NU]), problem))
         end = EpisodeEnd.SAFE_HOLD
-    elif code == _STROKE:
+    elif code == _End.STROKE:
         notes.append(str(stroke_fault(count * spec.period_s, float(last[_LAST_XP]),
                                       setup.stroke_m)))
         end = EpisodeEnd.STROKE
@@ -311,138 +364,77 @@ def _finish(setup: _Setup, rows: np.ndarray, code: int, last: np.ndarray) -> Epi
 
 
 @njit(cache=True, parallel=True)
-def _kernel(bounds: np.ndarray, gains: np.ndarray, ctl_model: np.ndarray, ctl_limit: np.ndarray,
-            obs_kind: np.ndarray, obs_areas: np.ndarray, deriv: np.ndarray, kal_ad: np.ndarray,
-            kal_bd: np.ndarray, kal_gain: np.ndarray, kal_model: np.ndarray,
-            kal_limit: np.ndarray, kal_need: np.ndarray, coeffs: np.ndarray, x0: np.ndarray,
-            plant_int: np.ndarray, plant_f: np.ndarray, adc: np.ndarray, safety_f: np.ndarray,
-            window: np.ndarray, initial: np.ndarray, noise_index: np.ndarray,
-            ref_index: np.ndarray, noise: np.ndarray, reference: np.ndarray, t_s: np.ndarray,
-            rows: np.ndarray, counts: np.ndarray, ends: np.ndarray, last: np.ndarray) -> None:
+def _kernel(bounds: np.ndarray, inp: BatchInputs, out: BatchOutputs) -> None:
     """Every episode, sample by sample in the order of ``run_twin``, block by block (block i
     the episodes from ``bounds[i]`` to ``bounds[i + 1]``, one kind of plant integrator)."""
     for block in prange(len(bounds) - 1):  # blocks of episodes, independent of each other
         b0 = bounds[block]
-        _run_lanes(b0, bounds[block + 1] - b0, gains, ctl_model, ctl_limit, obs_kind,
-                   obs_areas, deriv, kal_ad, kal_bd, kal_gain, kal_model, kal_limit, kal_need,
-                   coeffs, x0, plant_int, plant_f, adc, safety_f, window, initial, noise_index,
-                   ref_index, noise, reference, t_s, rows, counts, ends, last)
+        _run_lanes(b0, bounds[block + 1] - b0, inp, out)
 
+
+# The steps below take arrays, not the records: an array taken out of a record (a tuple) in
+# the loop costs its reference counting at each access (1.4 ms of an episode's 1.9 ms here).
 
 @njit(cache=True)
-def _run_lanes(b0: int, m: int, gains: np.ndarray, ctl_model: np.ndarray,
-               ctl_limit: np.ndarray, obs_kind: np.ndarray, obs_areas: np.ndarray,
-               deriv: np.ndarray, kal_ad: np.ndarray, kal_bd: np.ndarray, kal_gain: np.ndarray,
-               kal_model: np.ndarray, kal_limit: np.ndarray, kal_need: np.ndarray,
-               coeffs: np.ndarray, x0: np.ndarray, plant_int: np.ndarray, plant_f: np.ndarray,
-               adc: np.ndarray, safety_f: np.ndarray, window: np.ndarray, initial: np.ndarray,
-               noise_index: np.ndarray, ref_index: np.ndarray, noise: np.ndarray,
-               reference: np.ndarray, t_s: np.ndarray, rows: np.ndarray, counts: np.ndarray,
-               ends: np.ndarray, last: np.ndarray) -> None:
+def _run_lanes(b0: int, m: int, inp: BatchInputs, out: BatchOutputs) -> None:
     """Episodes b0 .. b0 + m - 1 in lockstep: each sample, every running episode measures,
     observes and commands as alone; then their plants advance together (:func:`rk4_lanes`).
     An episode that ends idles in its lane; the others go on as if it never ran."""
+    (gains, ctl_model, ctl_limit, obs_kind, obs_areas, deriv, kal_ad, kal_bd, kal_gain,
+     kal_model, kal_limit, kal_need, coeffs, x0, plant_int, plant_f, adc, safety_f, window,
+     initial, noise_index, ref_index, noise, reference, t_s) = inp
+    rows, last = out.rows, out.last
     n = len(t_s)
-    # (contiguous copies: rk4_lanes is compiled once, for the types the nodes call it with)
-    x = x0[b0:b0 + m].copy()
-    c = coeffs[b0:b0 + m].copy()
-    lane_int, lane_f = plant_int[b0:b0 + m, :4].copy(), plant_f[b0:b0 + m, :2].copy()
-    ring_size = 1 + max(window[b0:b0 + m])
-    ring_k = np.zeros((m, ring_size), dtype=np.int64)
-    ring_f = np.zeros((m, ring_size))
-    ring_n = np.zeros(m, dtype=np.int64)
-    held = np.zeros((m, 1 + max(plant_int[b0:b0 + m, _DELAY]), 3))  # the delayed readings
-    reading = np.zeros(3)
-    dstate = np.zeros((m, 4))
-    kx = np.zeros((m, 3))
-    misses = np.zeros(m, dtype=np.int64)
-    diverged = np.zeros(m, dtype=np.bool_)
-    applied = np.zeros(m)
-    heard = np.zeros(m)  # the command that answered the previous sample, as the observer heard
-    code = np.full(m, _COMPLETED, dtype=np.int64)
-    count = np.zeros(m, dtype=np.int64)
-    running = np.ones(m, dtype=np.bool_)
-    ok = np.ones(m, dtype=np.bool_)
-    scratch = np.empty((5, m, N_STATES))
-    for j in range(m):
-        f0 = initial[b0 + j]
-        dstate[j, 0], dstate[j, 1] = f0, f0
-        kx[j, 0], kx[j, 2] = f0, f0
+    (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
+     diverged, applied, heard, code, count, running, ok, scratch) = _lanes_at_rest(b0, m, inp)
     for k in range(n):
         for j in range(m):
             if not running[j]:
                 continue
             b = b0 + j
-            fx, delay = plant_int[b, LANE_FX], plant_int[b, _DELAY]
-            noise_b = noise[noise_index[b]]
-            ref_b = reference[ref_index[b]]
-            # The plant measures: sensors, noise, converter, delay.
-            sensor_outputs(x[j], c[j], fx, reading)
-            f = reading[0] + noise_b[k, 0]
-            p1 = reading[1] + noise_b[k, 1]
-            p2 = reading[2] + noise_b[k, 2]
-            if adc[b, 0] != 0.0:
-                f = adc_reading(f, adc[b, 1], -adc[b, 3], adc[b, 3])
-                p1 = adc_reading(p1, adc[b, 2], 0.0, adc[b, 4])
-                p2 = adc_reading(p2, adc[b, 2], 0.0, adc[b, 4])
-            if delay > 0:
-                slot = k % (delay + 1)
-                held[j, slot, 0], held[j, slot, 1], held[j, slot, 2] = f, p1, p2
-                oldest = max(0, k - delay) % (delay + 1)
-                f, p1, p2 = held[j, oldest, 0], held[j, oldest, 1], held[j, oldest, 2]
+            f, p1, p2 = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b],
+                                 held[j], reading, k)
             last[b, _LAST_F], last[b, _LAST_P1], last[b, _LAST_P2] = f, p1, p2
             # The supervisor checks it.
-            if not within_limits(safety_f[b, :5], f, p1, p2):
-                code[j], running[j] = _SAFETY_MEASUREMENT, False
-                continue
-            ring_n[j], moved = force_rate_push(ring_k[j, :window[b] + 1],
-                                                ring_f[j, :window[b] + 1], ring_n[j], k, f,
-                                                safety_f[b, 5])
-            if moved >= 0:
-                code[j], running[j] = _SAFETY_MEASUREMENT, False
+            if not _reading_passes(safety_f[b], ring_k[j, :window[b] + 1],
+                                   ring_f[j, :window[b] + 1], ring_n, j, k, f, p1, p2):
+                code[j], running[j] = _End.SAFETY_MEASUREMENT, False
                 continue
             tx1, tx2, tx3 = true_forces(x[j], c[j])
             # The observer's step.
-            valid = True
-            outcome = 0
-            nu = 0.0
-            e1 = e2 = e3 = 0.0
             if not reading_usable(f, p1, p2):
-                valid = False
-                outcome = 1  # StateOutcome.REJECTED
-            elif obs_kind[b] == _KALMAN:
-                nu = kalman_step(kx[j], kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], f,
-                                 heard[j] if k > 0 else 0.0)
-                misses[j] = count_misses(misses[j], nu, kal_limit[b])
-                if misses[j] >= kal_need[b]:
-                    diverged[j] = True
-                e1, e2, e3 = kx[j, 0], kx[j, 1], kx[j, 2]
-                if diverged[j]:
-                    valid = False
-                    outcome = 2  # StateOutcome.DIVERGED
+                valid, outcome, nu, x1, x2, x3 = False, StateOutcome.REJECTED.value, 0.0, 0.0, \
+                    0.0, 0.0
+            elif obs_kind[b] == _Observer.KALMAN:
+                valid, outcome, nu, x1, x2, x3 = _kalman(
+                    kx[j], kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], kal_limit[b],
+                    kal_need[b], misses, diverged, j, f, heard[j] if k > 0 else 0.0)
             else:
-                e1 = f
-                e2 = derivative_step(dstate[j], deriv[b], f)
-                e3 = net_force(p1, p2, obs_areas[b, 0], obs_areas[b, 1])
+                valid, outcome, nu = True, StateOutcome.OK.value, 0.0
+                x1, x2, x3 = _measured(dstate[j], deriv[b], obs_areas[b], f, p1, p2)
             # The controller's step: the law, or the safe hold.
-            safe_hold = not state_usable(valid, e1, e2, e3)
+            safe_hold = not state_usable(valid, x1, x2, x3)
             v = 0.0
+            ref_b = reference[ref_index[b]]
             if not safe_hold:
                 v, _u, _sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
-                                             gains[b, 2], ctl_limit[b], e1, e2, e3,
-                                             ref_b[k, 0], ref_b[k, 1], ref_b[k, 2], ref_b[k, 3])
+                                             gains[b, 2], ctl_limit[b], x1, x2, x3,
+                                             ref_b[k, _R], ref_b[k, _R_D1], ref_b[k, _R_D2],
+                                             ref_b[k, _R_D3])
             last[b, _LAST_V], last[b, _LAST_NU], last[b, _LAST_OUTCOME] = v, nu, outcome
             # The supervisor passes the command, or latches.
-            if not command_ok(v, safety_f[b, 6]):
-                code[j], running[j] = _SAFETY_COMMAND, False
+            if not command_ok(v, safety_f[b, _COMMAND_LIMIT]):
+                code[j], running[j] = _End.SAFETY_COMMAND, False
                 continue
             row = rows[b, k]
-            row[0], row[1], row[2], row[3] = t_s[k], f, p1, p2
-            row[4], row[5], row[6], row[7], row[8] = e1, e2, e3, ref_b[k, 0], v
-            row[9], row[10], row[11], row[12], row[13] = tx1, tx2, tx3, applied[j], k
+            row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[k], f, p1, p2
+            row[_X1], row[_X2], row[_X3], row[_REFERENCE], row[_VOLTAGE] = \
+                x1, x2, x3, ref_b[k, _R], v
+            row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3
+            row[_APPLIED], row[_SAMPLE] = applied[j], k
             count[j] = k + 1
             if safe_hold:
-                code[j], running[j] = _SAFE_HOLD, False
+                code[j], running[j] = _End.SAFE_HOLD, False
                 continue
             if k == n - 1:
                 running[j] = False
@@ -453,14 +445,110 @@ def _run_lanes(b0: int, m: int, gains: np.ndarray, ctl_model: np.ndarray,
             break
         # The plants of the running episodes advance one period together.
         rk4_lanes(x, applied, c, lane_int, lane_f, ok, scratch)
-        for j in range(m):
-            if running[j] and not ok[j]:
-                last[b0 + j, _LAST_XP] = x[j, 0]
-                code[j], running[j] = _STROKE, False
-            if not running[j]:
-                # An ended episode's lane idles at its start, at 0 V: its arithmetic goes on
-                # (the lanes' stages stay in step) but can never overflow.
-                x[j, :] = x0[b0 + j]
-                applied[j] = 0.0
-    counts[b0:b0 + m] = count
-    ends[b0:b0 + m] = code
+        _end_strokes(x, x0[b0:b0 + m], applied, ok, running, code, last[b0:b0 + m])
+    out.counts[b0:b0 + m] = count
+    out.ends[b0:b0 + m] = code
+
+
+@njit(cache=True, inline='always')
+def _lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
+    """The block's state at its episodes' start (lane j: episode b0 + j): the plants at rest
+    (contiguous copies: rk4_lanes is compiled once, for the types the nodes call it with)
+    and their integrator's columns, the supervisor's force-rate rings, the delayed readings,
+    the estimators at the rest force, and the lanes' command, end and progress."""
+    x = inp.x0[b0:b0 + m].copy()
+    c = inp.coeffs[b0:b0 + m].copy()
+    lane_int, lane_f = inp.plant_int[b0:b0 + m, :4].copy(), inp.plant_f[b0:b0 + m, :2].copy()
+    ring_size = 1 + max(inp.window[b0:b0 + m])
+    ring_k = np.zeros((m, ring_size), dtype=np.int64)
+    ring_f = np.zeros((m, ring_size))
+    ring_n = np.zeros(m, dtype=np.int64)
+    held = np.zeros((m, 1 + max(inp.plant_int[b0:b0 + m, _DELAY]), 3))
+    reading = np.zeros(3)
+    dstate = np.zeros((m, 4))
+    kx = np.zeros((m, 3))
+    for j in range(m):
+        f0 = inp.initial[b0 + j]
+        dstate[j, 0], dstate[j, 1] = f0, f0
+        kx[j, 0], kx[j, 2] = f0, f0
+    misses = np.zeros(m, dtype=np.int64)
+    diverged = np.zeros(m, dtype=np.bool_)
+    applied = np.zeros(m)  # the valve's drive over the coming period [V]
+    heard = np.zeros(m)  # the command that answered the previous sample, as the observer heard
+    code = np.full(m, _End.COMPLETED.value, dtype=np.int64)
+    count = np.zeros(m, dtype=np.int64)
+    running = np.ones(m, dtype=np.bool_)
+    ok = np.ones(m, dtype=np.bool_)
+    scratch = np.empty((5, m, N_STATES))
+    return (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
+            diverged, applied, heard, code, count, running, ok, scratch)
+
+
+@njit(cache=True, inline='always')
+def _measure(x: np.ndarray, c: np.ndarray, plant_int: np.ndarray, noise: np.ndarray,
+             adc: np.ndarray, held: np.ndarray, reading: np.ndarray,
+             k: int) -> tuple[float, float, float]:
+    """One plant's readings of sample k: sensors, noise, converter, delay [N, Pa, Pa]."""
+    sensor_outputs(x, c, plant_int[LANE_FX], reading)
+    f = reading[0] + noise[k, 0]
+    p1 = reading[1] + noise[k, 1]
+    p2 = reading[2] + noise[k, 2]
+    if adc[_ADC_ON] != 0.0:
+        f = adc_reading(f, adc[_ADC_LSB_F], -adc[_ADC_RANGE_F], adc[_ADC_RANGE_F])
+        p1 = adc_reading(p1, adc[_ADC_LSB_P], 0.0, adc[_ADC_RANGE_P])
+        p2 = adc_reading(p2, adc[_ADC_LSB_P], 0.0, adc[_ADC_RANGE_P])
+    delay = plant_int[_DELAY]
+    if delay > 0:
+        slot = k % (delay + 1)
+        held[slot, 0], held[slot, 1], held[slot, 2] = f, p1, p2
+        oldest = max(0, k - delay) % (delay + 1)
+        f, p1, p2 = held[oldest, 0], held[oldest, 1], held[oldest, 2]
+    return f, p1, p2
+
+
+@njit(cache=True, inline='always')
+def _reading_passes(safety: np.ndarray, ring_k: np.ndarray, ring_f: np.ndarray,
+                    ring_n: np.ndarray, j: int, k: int, f: float, p1: float, p2: float) -> bool:
+    """The supervisor's checks of a reading: its bounds, then the force rate."""
+    if not within_limits(safety[:_N_BOUNDS], f, p1, p2):
+        return False
+    ring_n[j], moved = force_rate_push(ring_k, ring_f, ring_n[j], k, f, safety[_RATE])
+    return moved < 0
+
+
+@njit(cache=True, inline='always')
+def _kalman(kx: np.ndarray, ad: np.ndarray, bd: np.ndarray, gain: np.ndarray,
+            model: np.ndarray, limit: float, need: int, misses: np.ndarray,
+            diverged: np.ndarray, j: int, f: float,
+            u: float) -> tuple[bool, int, float, float, float, float]:
+    """The Kalman observer's step on the force ``f`` [N] under the command ``u`` [V]:
+    (valid, StateOutcome, innovation [N], x1 [N], x2 [N/s], x3 [N])."""
+    nu = kalman_step(kx, ad, bd, gain, model, f, u)
+    misses[j] = count_misses(misses[j], nu, limit)
+    if misses[j] >= need:
+        diverged[j] = True
+    if diverged[j]:
+        return False, StateOutcome.DIVERGED.value, nu, kx[0], kx[1], kx[2]
+    return True, StateOutcome.OK.value, nu, kx[0], kx[1], kx[2]
+
+
+@njit(cache=True, inline='always')
+def _measured(dstate: np.ndarray, deriv: np.ndarray, areas: np.ndarray, f: float, p1: float,
+              p2: float) -> tuple[float, float, float]:
+    """Measured states: the force, its filtered derivative, the net force of the pressures."""
+    return f, derivative_step(dstate, deriv, f), net_force(p1, p2, areas[0], areas[1])
+
+
+@njit(cache=True, inline='always')
+def _end_strokes(x: np.ndarray, x0: np.ndarray, applied: np.ndarray, ok: np.ndarray,
+                 running: np.ndarray, code: np.ndarray, last: np.ndarray) -> None:
+    """After the plants advanced: an episode whose piston left its stroke ends; an ended
+    episode's lane idles at its start, at 0 V (its arithmetic goes on, the lanes' stages
+    stay in step, but can never overflow)."""
+    for j in range(len(running)):
+        if running[j] and not ok[j]:
+            last[j, _LAST_XP] = x[j, 0]
+            code[j], running[j] = _End.STROKE, False
+        if not running[j]:
+            x[j, :] = x0[j]
+            applied[j] = 0.0

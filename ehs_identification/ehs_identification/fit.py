@@ -47,7 +47,8 @@ from ehs_identification.free_parameters import (
 from ehs_identification.recordings import Recording
 from ehs_plant_sim.dynamics import (
     N_STATES,
-    effect_flags,
+    Integrator,
+    integrator_of,
     pack_coefficients,
     simulate_commands,
 )
@@ -129,17 +130,17 @@ class Identification:
 
 @njit(cache=True, parallel=True)
 def _simulate_segments(x0s: np.ndarray, volts: np.ndarray, readings: np.ndarray,
-                       starts: np.ndarray, lengths: np.ndarray, c: np.ndarray, lag: bool,
-                       orifice: bool, dt: float, steps: int, stroke: float, fx: int,
-                       limit: float, nudge: int, gain: float, out: np.ndarray) -> np.ndarray:
+                       starts: np.ndarray, lengths: np.ndarray, c: np.ndarray,
+                       integ: Integrator, nudge: int, gain: float,
+                       out: np.ndarray) -> np.ndarray:
     """Every segment from its start state under its slice of the command (one per thread),
     the readings pulling it during its warm-up; returns the samples each simulated (fewer
     than its length if it left the stroke)."""
     done = np.zeros(len(starts), dtype=np.int64)
     for i in prange(len(starts)):
         a, n = starts[i], lengths[i]
-        done[i] = simulate_commands(x0s[i], volts[a:a + n], c, lag, orifice, dt, steps, stroke,
-                                    fx, limit, out[a:a + n], readings[a:a + n], nudge, gain)
+        done[i] = simulate_commands(x0s[i], volts[a:a + n], c, integ, out[a:a + n],
+                                    readings[a:a + n], nudge, gain)
     return done
 
 
@@ -167,13 +168,10 @@ class _Problem:
         s = dataclasses.replace(s, period_s=self.period_s,
                                 max_substep_s=self.max_substep_s or s.max_substep_s)
         c = pack_coefficients(p, s, e)
-        steps = s.substeps()
         x0s = self.start_states(p.spring_stiffness_n_per_m)
         out = np.zeros_like(self.outputs)
         done = _simulate_segments(x0s, self.volts, self.outputs, self.starts, self.lengths, c,
-                                  s.valve_lag, s.orifice_valve, self.period_s / steps, steps,
-                                  p.stroke_m, effect_flags(e), s.voltage_limit_v, self.warmup,
-                                  self.nudge_gain, out)
+                                  integrator_of(p, s, e), self.warmup, self.nudge_gain, out)
         return out, done
 
     def start_states(self, ks: float) -> np.ndarray:
@@ -256,10 +254,12 @@ def _problem(recordings: Sequence[Recording], settings: FitSettings,
     segment_of = np.zeros(offset, dtype=int)
     for i, (a, length) in enumerate(zip(starts, lengths, strict=True)):
         segment_of[a:a + length] = i
-    return _Problem(np.vstack(outs), np.concatenate(volts), np.array(starts),
-                    np.array(lengths), np.vstack(smooth), np.concatenate(rate),
-                    np.concatenate(scored), period, warm, settings.nudge_gain, segment_of,
-                    settings.max_substep_s, np.concatenate(measured))
+    return _Problem(outputs=np.vstack(outs), volts=np.concatenate(volts),
+                    starts=np.array(starts), lengths=np.array(lengths),
+                    smooth=np.vstack(smooth), rate=np.concatenate(rate),
+                    scored=np.concatenate(scored), period_s=period, warmup=warm,
+                    nudge_gain=settings.nudge_gain, segment_of=segment_of,
+                    max_substep_s=settings.max_substep_s, measured=np.concatenate(measured))
 
 
 def _nrmse(err: np.ndarray, outputs: np.ndarray, keep: np.ndarray) -> dict[str, float]:
@@ -292,116 +292,171 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     names = check_free(free, records)
     if not recordings:
         raise MissingData('no recordings to fit')
-    say = progress or (lambda _m: None)
-    start = start_values(names, records)
-    bound = math.log(settings.bound_factor)
-    evaluations = 0
+    f = _Fit(records, names, settings, progress or (lambda _m: None))
+    delay = settings.delay_samples if settings.delay_samples >= 0 else f.best_delay(recordings)
+    prob = _problem(recordings, settings, delay)
+    f.say(f'fitting {len(names)} parameters to {int(prob.scored.sum())} samples x 3 channels '
+          f'({len(prob.starts)} segments of {settings.segment_s:g} s), loop delay {delay} '
+          'samples')
+    first = f.scout(f.scouting_part(prob)) if settings.scout_starts else np.zeros(len(names))
+    theta, jac, weights = f.fit(prob, first, 'fit:')
+    final = apply_theta(records, names, f.start, theta)
+    err_all = prob.errors(final)
+    _refuse_the_insensitive(names, jac)
+    estimates, blocks = f.intervals(prob, first, weights, theta)
+    _refuse_the_vague(estimates, settings)
+    nrmse = _nrmse(err_all, prob.outputs, prob.scored)
+    notes = (*(n for r in recordings for n in r.notes), *f.bound_notes(theta),
+             *_misfit_notes(prob, nrmse))
+    # The identified model carries the loop delay as the simulator's sensor delay (a delay
+    # of whole samples acts the same anywhere in the loop): predict() and the twin use it.
+    final = final._replace(effects=dataclasses.replace(final.effects,
+                                                       sensor_delay_samples=delay))
+    return Identification(tuple(estimates), final, nrmse, blocks, delay, f.evaluations,
+                          time.perf_counter() - t0, int(prob.scored.sum()), notes)
 
-    def errors_at_records(part: _Problem, th: np.ndarray) -> np.ndarray:
-        nonlocal evaluations
-        evaluations += 1
+
+def _noise_weights(part: _Problem) -> np.ndarray:
+    """1 / each channel's noise level, so that force [N] and pressures [Pa] count alike."""
+    spread = np.std(part.outputs[part.scored], axis=0)
+    return np.asarray(1.0 / np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))
+
+
+class _Fit:
+    """One identification's stages over the free parameters theta = ln(value / start), and
+    the count of the simulations they ran."""
+
+    def __init__(self, records: PlantRecords, names: Sequence[str], settings: FitSettings,
+                 say: Callable[[str], None]) -> None:
+        self.records, self.names, self.settings, self.say = records, names, settings, say
+        self.start = start_values(names, records)
+        self.bound = math.log(settings.bound_factor)
+        self.evaluations = 0
+
+    def errors_at(self, part: _Problem, th: np.ndarray) -> np.ndarray:
+        """The simulation errors with the parameters at ``th`` (one simulation counted)."""
+        self.evaluations += 1
         try:
-            recs = apply_theta(records, names, start, th)
+            recs = apply_theta(self.records, self.names, self.start, th)
         except ParameterError:  # outside a record's own bounds: as a failed simulation
             return np.full_like(part.outputs, np.nan)
         return part.errors(recs)
 
-    def fit(part: _Problem, theta: np.ndarray, label: str,
+    def fit(self, part: _Problem, theta: np.ndarray, label: str,
             weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Least squares on ``part``: (theta, the last Jacobian, the last weights). Without
         ``weights``, two passes: the noise weights, then 1 / each channel's residual RMS (the
         maximum-likelihood weights for Gaussian errors of unknown level); with, one pass."""
         keep = part.scored
         passes = (1, 2) if weights is None else (2,)
-        w = noise_weights(part) if weights is None else weights
-        jac = np.zeros((0, len(names)))
+        w = _noise_weights(part) if weights is None else weights
+        jac = np.zeros((0, len(self.names)))
         for npass in passes:
             result = least_squares(
-                lambda th, ww=w: _weighted(errors_at_records(part, th), keep, ww), theta,
-                bounds=(-bound, bound), method='trf', x_scale='jac', diff_step=1e-4,
-                ftol=settings.ftol, max_nfev=settings.max_evaluations // npass)
+                lambda th, ww=w: _weighted(self.errors_at(part, th), keep, ww), theta,
+                bounds=(-self.bound, self.bound), method='trf', x_scale='jac',
+                diff_step=1e-4, ftol=self.settings.ftol,
+                max_nfev=self.settings.max_evaluations // npass)
             theta, jac = result.x, result.jac
-            rms = np.sqrt(np.nanmean(errors_at_records(part, theta)[keep] ** 2, axis=0))
+            rms = np.sqrt(np.nanmean(self.errors_at(part, theta)[keep] ** 2, axis=0))
             w = 1.0 / np.maximum(rms, 1e-300)
-            say(f'{label} {evaluations} simulations, residual RMS force {rms[0]:.3g} N, '
-                f'P1 {rms[1]:.4g} Pa, P2 {rms[2]:.4g} Pa')
+            self.say(f'{label} {self.evaluations} simulations, residual RMS force '
+                     f'{rms[0]:.3g} N, P1 {rms[1]:.4g} Pa, P2 {rms[2]:.4g} Pa')
         return theta, jac, w
 
-    def noise_weights(part: _Problem) -> np.ndarray:
-        """1 / each channel's noise level, so that force [N] and pressures [Pa] count alike."""
-        spread = np.std(part.outputs[part.scored], axis=0)
-        return np.asarray(1.0 / np.maximum(part.noise_level(), 1e-9 * spread + 1e-300))
-
-    def short_fit(part: _Problem, th0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+    def short_fit(self, part: _Problem, th0: np.ndarray,
+                  w: np.ndarray) -> tuple[np.ndarray, float]:
         """A few coarse steps from ``th0``: (theta, cost)."""
-        r = least_squares(lambda th: _weighted(errors_at_records(part, th), part.scored, w),
-                          th0, bounds=(-bound, bound), method='trf', x_scale='jac',
-                          diff_step=1e-4, ftol=1e-3, max_nfev=4 * (len(names) + 1))
+        r = least_squares(lambda th: _weighted(self.errors_at(part, th), part.scored, w),
+                          th0, bounds=(-self.bound, self.bound), method='trf',
+                          x_scale='jac', diff_step=1e-4, ftol=1e-3,
+                          max_nfev=4 * (len(self.names) + 1))
         return r.x, float(r.cost)
 
-    def scout(part: _Problem) -> np.ndarray:
+    def scout(self, part: _Problem) -> np.ndarray:
         """The best of short fits from the start and from spread starts (a Latin hypercube
         within a factor ``scout_factor`` of it): the cost has local minima where two
         high-frequency parameters trade off (spool frequency and bulk modulus)."""
-        w = noise_weights(part)
-        spread = math.log(settings.scout_factor)
-        cube = qmc.LatinHypercube(d=len(names), seed=0).random(settings.scout_starts)
-        best, best_cost = np.zeros(len(names)), math.inf
-        for i, th0 in enumerate([np.zeros(len(names)), *(spread * (2.0 * cube - 1.0))]):
-            th, cost = short_fit(part, th0, w)
+        s, d = self.settings, len(self.names)
+        w = _noise_weights(part)
+        spread = math.log(s.scout_factor)
+        cube = qmc.LatinHypercube(d=d, seed=0).random(s.scout_starts)
+        best, best_cost = np.zeros(d), math.inf
+        for i, th0 in enumerate([np.zeros(d), *(spread * (2.0 * cube - 1.0))]):
+            th, cost = self.short_fit(part, th0, w)
             if cost < best_cost:
                 best, best_cost = th, cost
-            say(f'scouting start {i + 1} of {settings.scout_starts + 1}: cost {2 * cost:.4g} '
-                f'({evaluations} simulations)')
+            self.say(f'scouting start {i + 1} of {s.scout_starts + 1}: cost {2 * cost:.4g} '
+                     f'({self.evaluations} simulations)')
         return best
 
-    def scouting_part(part: _Problem) -> _Problem:
+    def scouting_part(self, part: _Problem) -> _Problem:
         """The segments the choices are made on (:attr:`FitSettings.scout_segments`)."""
-        n, k = len(part.starts), settings.scout_segments
+        n, k = len(part.starts), self.settings.scout_segments
         if not 0 < k < n:
             return part
         return part.subset(np.unique(np.linspace(0, n - 1, k).round().astype(int)))
 
-    delay = settings.delay_samples
-    if delay < 0:  # the delay whose short fit from the start ends lowest
+    def best_delay(self, recordings: Sequence[Recording]) -> int:
+        """The loop delay whose short fit from the start ends lowest [samples]."""
         costs = []
         for d in range(MAX_DELAY_SAMPLES + 1):
-            part = scouting_part(_problem(recordings, settings, d))
-            costs.append(short_fit(part, np.zeros(len(names)), noise_weights(part))[1])
-            say(f'loop delay {d} samples: cost {2 * costs[-1]:.4g} ({evaluations} simulations)')
-        delay = int(np.argmin(costs))
-    prob = _problem(recordings, settings, delay)
-    say(f'fitting {len(names)} parameters to {int(prob.scored.sum())} samples x 3 channels '
-        f'({len(prob.starts)} segments of {settings.segment_s:g} s), loop delay {delay} '
-        'samples')
-    first = scout(scouting_part(prob)) if settings.scout_starts else np.zeros(len(names))
-    theta, jac, weights = fit(prob, first, 'fit:')
-    final = apply_theta(records, names, start, theta)
-    err_all = prob.errors(final)
+            part = self.scouting_part(_problem(recordings, self.settings, d))
+            costs.append(self.short_fit(part, np.zeros(len(self.names)),
+                                        _noise_weights(part))[1])
+            self.say(f'loop delay {d} samples: cost {2 * costs[-1]:.4g} '
+                     f'({self.evaluations} simulations)')
+        return int(np.argmin(costs))
+
+    def intervals(self, prob: _Problem, first: np.ndarray, weights: np.ndarray,
+                  theta: np.ndarray) -> tuple[list[Estimate], int]:
+        """The estimates with their 95 % intervals from batch means, and the block count.
+
+        The same fit, from the same start, on disjoint blocks of segments, each block
+        simulating only its own. The cost of a chattering, frictional plant is rugged at
+        small scales, and its curvature (J^T J) promises far more than the data hold;
+        independent fits on parts of the data show what they do hold."""
+        groups = np.array_split(np.arange(len(prob.starts)),
+                                min(self.settings.blocks, len(prob.starts)))
+        if len(groups) < 2:
+            raise MissingData('the recordings make one segment: record longer than '
+                              f'{2 * self.settings.segment_s:g} s (or shorten segment_s) for '
+                              'intervals')
+        blocks = [self.fit(prob.subset(g), first, f'interval block {i + 1} of {len(groups)}:',
+                           weights)[0] for i, g in enumerate(groups)]
+        spread = np.std(np.array(blocks), axis=0, ddof=1) / math.sqrt(len(groups))
+        quantile = float(student_t.ppf(0.975, len(groups) - 1))
+        estimates = []
+        for n, s0, sd in zip(self.names, self.start, spread, strict=True):
+            value, low, high = relative_factor(n, self.names, self.start, theta, quantile * sd,
+                                               self.records)
+            estimates.append(Estimate(n, float(s0), value, low, high,
+                                      (high - low) / (2.0 * quantile * value) if value > 0
+                                      else math.inf))
+        return estimates, len(groups)
+
+    def bound_notes(self, theta: np.ndarray) -> tuple[str, ...]:
+        """A note naming the parameters that ended at the fit's bound (if any)."""
+        hit = [n for n, t in zip(self.names, theta, strict=True)
+               if abs(abs(t) - self.bound) < 1e-3]
+        if not hit:
+            return ()
+        return (f'at the fit bound (x{self.settings.bound_factor:g} of the start; its interval '
+                f'means nothing): {", ".join(hit)}',)
+
+
+def _refuse_the_insensitive(names: Sequence[str], jac: np.ndarray) -> None:
+    """NotIdentifiable for the parameters the readings do not depend on."""
     col = np.linalg.norm(jac, axis=0)
     dead = [n for n, c in zip(names, col, strict=True) if not c > 1e-9 * max(col.max(), 1e-300)]
     if dead:
         raise NotIdentifiable(f'the data cannot determine {", ".join(dead)}: the recordings '
                               'do not depend on it (not excited; free fewer parameters or '
                               'record an excitation that reaches it)', dead)
-    # The intervals from batch means: the same fit, from the same start, on disjoint blocks
-    # of segments, each block simulating only its own. The cost of a chattering, frictional
-    # plant is rugged at small scales, and its curvature (J^T J) promises far more than the
-    # data hold; independent fits on parts of the data show what they do hold.
-    groups = np.array_split(np.arange(len(prob.starts)), min(settings.blocks, len(prob.starts)))
-    if len(groups) < 2:
-        raise MissingData('the recordings make one segment: record longer than '
-                          f'{2 * settings.segment_s:g} s (or shorten segment_s) for intervals')
-    blocks = [fit(prob.subset(g), first, f'interval block {i + 1} of {len(groups)}:',
-                  weights)[0] for i, g in enumerate(groups)]
-    spread = np.std(np.array(blocks), axis=0, ddof=1) / math.sqrt(len(groups))
-    quantile = float(student_t.ppf(0.975, len(groups) - 1))
-    estimates = []
-    for n, s0, sd in zip(names, start, spread, strict=True):
-        value, low, high = relative_factor(n, names, start, theta, quantile * sd, records)
-        estimates.append(Estimate(n, float(s0), value, low, high,
-                                  (high - low) / (2.0 * quantile * value) if value > 0
-                                  else math.inf))
+
+
+def _refuse_the_vague(estimates: list[Estimate], settings: FitSettings) -> None:
+    """NotIdentifiable for the estimates known worse than ``max_relative_std``."""
     vague = [e for e in estimates if not e.relative_std <= settings.max_relative_std]
     if vague:
         raise NotIdentifiable(
@@ -409,25 +464,17 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
                 f'{e.name} (+/-{100 * e.relative_std:.0f} % at 1 sigma)' for e in vague)
             + f': limit {100 * settings.max_relative_std:.0f} %; free fewer or excite longer '
             'or wider', [e.name for e in vague])
-    notes = tuple(n for r in recordings for n in r.notes)
-    hit = [n for n, t in zip(names, theta, strict=True) if abs(abs(t) - bound) < 1e-3]
-    if hit:
-        notes += (f'at the fit bound (x{settings.bound_factor:g} of the start; its interval '
-                  f'means nothing): {", ".join(hit)}',)
-    nrmse = _nrmse(err_all, prob.outputs, prob.scored)
+
+
+def _misfit_notes(prob: _Problem, nrmse: dict[str, float]) -> tuple[str, ...]:
+    """A note when the force residual is far above the data's noise floor."""
     floor = float(prob.noise_level()[0] / np.std(prob.outputs[prob.scored, 0]))
-    if nrmse['force'] > 3.0 * floor:
-        notes += (f'the model does not explain the readings: force NRMSE '
-                  f'{100 * nrmse["force"]:.0f} % against a noise floor of {100 * floor:.0f} % '
-                  '(a structure that lacks an effect, or a recorded command that is not what '
-                  'the valve got, as over a realtime link that misses deadlines)',)
-    # The identified model carries the loop delay as the simulator's sensor delay (a delay
-    # of whole samples acts the same anywhere in the loop): predict() and the twin use it.
-    final = final._replace(effects=dataclasses.replace(final.effects,
-                                                       sensor_delay_samples=delay))
-    return Identification(tuple(estimates), final, nrmse, len(groups), delay,
-                          evaluations,
-                          time.perf_counter() - t0, int(prob.scored.sum()), notes)
+    if nrmse['force'] <= 3.0 * floor:
+        return ()
+    return (f'the model does not explain the readings: force NRMSE '
+            f'{100 * nrmse["force"]:.0f} % against a noise floor of {100 * floor:.0f} % '
+            '(a structure that lacks an effect, or a recorded command that is not what '
+            'the valve got, as over a realtime link that misses deadlines)',)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ period then needs ~20-50 steps: far too many for interpreted Python in the loop.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -333,6 +334,28 @@ def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: b
     return bool(ok[0])
 
 
+class Integrator(NamedTuple):
+    """How the compiled kernels integrate one plant over a period (one record, not nine
+    arguments; numba takes it as a tuple)."""
+
+    lag: bool                # first-order valve lag
+    orifice: bool            # orifice flow law
+    dt_s: float              # RK4 step [s]
+    steps: int               # RK4 steps a period
+    stroke_m: float          # the piston's stroke: leaving +/- it ends the run [m]
+    effects: int             # FX_* bits of the rig effects on
+    voltage_limit_v: float   # the valve's command limit [V]
+
+
+def integrator_of(p: PlantParameters, s: SimulationSettings,
+                  e: RigEffects = PAPER) -> Integrator:
+    """The plant's :class:`Integrator` at the settings' period and step."""
+    steps = s.substeps()
+    return Integrator(bool(s.valve_lag), bool(s.orifice_valve), float(s.period_s / steps),
+                      int(steps), float(p.stroke_m), int(effect_flags(e)),
+                      float(s.voltage_limit_v))
+
+
 def rest_state(p: PlantParameters, s: SimulationSettings, force_n: float) -> np.ndarray:
     """The rig at rest holding ``force_n``: xp = F/ks, vp = 0, P1*A1 - P2*A2 = F, P2 given;
     the valve at 0 V and the sensors reading the rest values."""
@@ -359,13 +382,12 @@ def true_forces(x: np.ndarray, c: np.ndarray) -> tuple[float, float, float]:
 
 
 @njit(cache=True)
-def simulate_commands(x0: np.ndarray, volts: np.ndarray, c: np.ndarray, lag: bool,
-                      orifice: bool, dt: float, steps: int, stroke_m: float, fx: int,
-                      limit_v: float, out: np.ndarray, readings: np.ndarray,
-                      nudge_samples: int = 0, nudge_gain: float = 0.0) -> int:
+def simulate_commands(x0: np.ndarray, volts: np.ndarray, c: np.ndarray, integ: Integrator,
+                      out: np.ndarray, readings: np.ndarray, nudge_samples: int = 0,
+                      nudge_gain: float = 0.0) -> int:
     """Run the plant from ``x0`` under a recorded command, sample by sample, as the simulator
     does: ``out[k]`` gets the readings of sample k, then ``volts[k]`` (saturated at +/-
-    ``limit_v``) is held for one period of ``steps`` RK4 steps of ``dt`` [s].
+    ``integ.voltage_limit_v``) is held for one period of ``integ.steps`` RK4 steps.
 
     For the first ``nudge_samples`` samples the recorded ``readings`` (N, 3) pull the state
     toward them (position and both pressures, true and sensed, by ``nudge_gain`` of each
@@ -375,6 +397,8 @@ def simulate_commands(x0: np.ndarray, volts: np.ndarray, c: np.ndarray, lag: boo
     stroke or a state diverged (the rows after it are left as they were).
     """
     x = x0.copy()
+    fx = integ.effects
+    limit_v = integ.voltage_limit_v
     sensors = (fx & FX_SENSORS) != 0
     for k in range(len(volts)):
         row = out[k]
@@ -394,6 +418,7 @@ def simulate_commands(x0: np.ndarray, volts: np.ndarray, c: np.ndarray, lag: boo
         if not math.isfinite(v):
             v = 0.0
         v = min(max(v, -limit_v), limit_v)
-        if not rk4_advance(x, v, c, lag, orifice, dt, steps, stroke_m, fx):
+        if not rk4_advance(x, v, c, integ.lag, integ.orifice, integ.dt_s, integ.steps,
+                           integ.stroke_m, fx):
             return k + 1
     return len(volts)

@@ -22,7 +22,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ehs_pso_tuner.session import Candidate, Outcome, TuningSettings
+from ehs_pso_tuner.session_log import Candidate, Outcome
+from ehs_pso_tuner.session_settings import TuningSettings
 
 # One evaluator per settings per worker process: records are built once, not per task.
 _EVALUATORS: dict[str, Any] = {}

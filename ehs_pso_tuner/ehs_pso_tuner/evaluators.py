@@ -9,20 +9,14 @@ from pathlib import Path
 
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
-from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses
+from ehs_episodes.graph import EpisodeRunner
 from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.processes import GraphError, GraphProcesses
 from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 from ehs_pso_tuner.screening import Screen
-from ehs_pso_tuner.session import (
-    Candidate,
-    Evaluator,
-    Outcome,
-    OutcomeKind,
-    ScenarioScore,
-    Scored,
-    TuningSettings,
-    fitness_of,
-)
+from ehs_pso_tuner.session import Scored, fitness_of
+from ehs_pso_tuner.session_log import Candidate, Outcome, OutcomeKind, ScenarioScore
+from ehs_pso_tuner.session_settings import TuningSettings
 
 MAX_RETRIES = 2  # fresh graph instances tried for one episode before it gets the penalty
 
@@ -82,7 +76,8 @@ class TwinEvaluator:
                 continue
             scores = [ScenarioScore(self.scenarios[i][0].index, f, status, bag)
                       for (f, status, _kind), bag, i in scored]
-            failed = [s for s in scores if s.status != 'ok']
+            failed = [s for s, ((_f, _status, kind), _bag, _i) in zip(scores, scored, strict=True)
+                      if kind is not OutcomeKind.SCORED]
             status = 'ok' if not failed else (f'penalty: {len(failed)} of {len(scores)} '
                                               f'scenarios, first {failed[0].status}')
             done(c, Outcome(self.settings.robust.aggregate([s.fitness for s in scores]), status,
@@ -191,12 +186,3 @@ class GraphEvaluator:
     def close(self) -> None:
         """Stop the instance."""
         self.graph.stop()
-
-
-def evaluator_for(settings: TuningSettings) -> Callable[[TuningSettings], Evaluator]:
-    """The evaluator a session's backend asks for: Dask workers (``workers`` > 1 or a
-    ``cluster``), else one graph instance here, else the in-process twin."""
-    if settings.backend.distributed:
-        from ehs_pso_tuner.distributed import DaskEvaluator
-        return DaskEvaluator
-    return GraphEvaluator if settings.backend.kind == 'graph' else TwinEvaluator

@@ -11,11 +11,12 @@ from __future__ import annotations
 import dataclasses
 
 from ehs_controller.backstepping import Gains
+from ehs_episodes.graph_options import Rig
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_checks import TwinMargins, twin_hazards
 from ehs_plant_sim.options import CLOCK_MODES
-from ehs_pso_tuner.session import TuningSettings
+from ehs_pso_tuner.session_settings import TuningSettings
 
 # A candidate may come to 90 % of the force limit and keep the command on the valve's limits in
 # a fifth of its samples (the pressures are left to the rig's supervisor).
@@ -31,7 +32,7 @@ class Screen:
         self.margins = margins
         graph = settings.backend.graph
         self.records = GraphRecords.for_graph(dataclasses.replace(
-            graph, rig='sim', device='', key_file='', clock_mode=CLOCK_MODES[0],
+            graph, rig=Rig.SIM, device='', key_file='', clock_mode=CLOCK_MODES[0],
             device_params_file=settings.backend.screen_params))
 
     def reason(self, gains: Gains) -> str:

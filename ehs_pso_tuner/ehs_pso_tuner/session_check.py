@@ -24,17 +24,10 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.bag_io import BagError, episode_options, read_episode, typestore
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_pso_tuner.robust import Scenario
-from ehs_pso_tuner.session import (
-    EVALUATION_TOPIC,
-    SETTINGS_FILE,
-    LogEntry,
-    OutcomeKind,
-    ScenarioScore,
-    SessionError,
-    TuningSettings,
-    fitness_of,
-    read_log,
-)
+from ehs_pso_tuner.session import fitness_of
+from ehs_pso_tuner.session_bag import EVALUATION_TOPIC
+from ehs_pso_tuner.session_log import LogEntry, OutcomeKind, ScenarioScore, read_log
+from ehs_pso_tuner.session_settings import SETTINGS_FILE, SessionError, TuningSettings
 
 
 @dataclass

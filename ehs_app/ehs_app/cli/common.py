@@ -14,7 +14,7 @@ from typing import TextIO
 from ehs_common.metrics import EpisodeMetrics
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph_options import BRIDGE_PORT, DEPLOYMENTS, RIGS, GraphOptions
+from ehs_episodes.graph_options import BRIDGE_PORT, DEPLOYMENTS, RIGS, Deployment, GraphOptions, Rig
 from ehs_observer.sources import MODES
 from ehs_plant_sim.options import CLOCK_MODES
 from ehs_plant_sim.rig_effects import PROFILES
@@ -129,7 +129,8 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
 
 def graph_options(a: argparse.Namespace) -> GraphOptions:
     clock = 'realtime' if a.rig == 'bridge' else a.clock
-    return GraphOptions(deployment='composed' if a.composed else a.deployment, rig=a.rig,
+    return GraphOptions(deployment=Deployment.COMPOSED if a.composed else Deployment(a.deployment),
+                        rig=Rig(a.rig),
                         clock_mode=clock, device=a.device, key_file=a.key_file,
                         bridge_port=a.bridge_port, rt_priority=a.rt_priority,
                         params_file=str(Path(a.params_file).resolve()) if a.params_file else '',

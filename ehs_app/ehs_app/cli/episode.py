@@ -60,7 +60,8 @@ def run_and_report(spec: EpisodeSpec, a: argparse.Namespace, kind: str = 'episod
             data = read_episode(a.bag)  # print what the bag holds, as for the graph
             where = f'twin, bag: {a.bag}'
     else:
-        from ehs_episodes.graph import GraphError, init_ros, run_graph_episode
+        from ehs_episodes.graph import init_ros, run_graph_episode
+        from ehs_episodes.processes import GraphError
         bag = Path(a.bag) if a.bag else default_bag(kind)
         init_ros()
         graph = graph_options(a)

@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_reproduce(a: argparse.Namespace) -> int:
     """The paper's experiment end to end (tune both modes, confirm on the graph, report)."""
     from ehs_app.reproduce import reproduce
-    from ehs_pso_tuner.session import SessionError
+    from ehs_pso_tuner.session_settings import SessionError
     out = Path(a.out) if a.out else default_bag('reproduce')
     try:
         path = reproduce(out, graph=a.graph, iterations=a.iterations, workers=a.workers,

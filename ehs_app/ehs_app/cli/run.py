@@ -17,7 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_run(a: argparse.Namespace) -> int:
     """Start one node the way ``ros2 run`` does, through the ament index."""
-    from ehs_episodes.graph import GraphError, executable
+    from ehs_episodes.processes import GraphError, executable
     try:
         path = executable(a.package, a.executable)
     except (GraphError, Exception) as exc:  # noqa: BLE001 (PackageNotFoundError too)

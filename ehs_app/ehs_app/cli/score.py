@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_score(a: argparse.Namespace) -> int:
     """Recompute fitness from bags; for a session, check every logged fitness against its bag."""
     from ehs_episodes.bag_io import BagError, read_episode
-    from ehs_pso_tuner.session import SETTINGS_FILE
+    from ehs_pso_tuner.session_settings import SETTINGS_FILE
 
     path = Path(a.path)
     if (path / SETTINGS_FILE).exists():

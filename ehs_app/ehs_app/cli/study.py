@@ -22,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_study(a: argparse.Namespace) -> int:
     """Run the study and print where its tables are."""
     from ehs_app.study import CONDITIONS, Condition, study
-    from ehs_pso_tuner.session import SessionError
+    from ehs_pso_tuner.session_settings import SessionError
     conditions: tuple[Condition, ...] = CONDITIONS
     if a.only:
         try:

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import math
 import sys
 from collections.abc import Callable
@@ -23,7 +21,7 @@ from ehs_pso_tuner.optimizers import OPTIMIZERS
 from ehs_pso_tuner.robust import RobustSettings
 
 if TYPE_CHECKING:
-    from ehs_pso_tuner.session import TuningSettings
+    from ehs_pso_tuner.session_settings import TuningSettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -110,7 +108,7 @@ def _robust(a: argparse.Namespace) -> RobustSettings:
 def tune_settings(a: argparse.Namespace) -> TuningSettings:
     """The session's settings from the flags (ParameterError with the reason)."""
     from ehs_pso_tuner.pso import PsoSettings
-    from ehs_pso_tuner.session import BackendOptions, TuningSettings
+    from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
     lo = tuple(float(v) for v in a.lower.split(','))
     hi = tuple(float(v) for v in a.upper.split(','))
     return TuningSettings(
@@ -126,13 +124,8 @@ def tune_settings(a: argparse.Namespace) -> TuningSettings:
 
 def cmd_tune(a: argparse.Namespace) -> int:
     """A PSO tuning session on the graph (or the twin); every episode recorded and scored."""
-    from ehs_pso_tuner.session import (
-        SETTINGS_FILE,
-        Evaluator,
-        SessionError,
-        TuningSettings,
-        run_session,
-    )
+    from ehs_pso_tuner.session import Evaluator, run_session
+    from ehs_pso_tuner.session_settings import SessionError
 
     if a.resume and a.session:
         print('error: give the session either with --session or as --resume SESSION',
@@ -143,26 +136,25 @@ def cmd_tune(a: argparse.Namespace) -> int:
         load_checked(a.params_file)
     session = Path(a.resume or a.session or default_bag('session'))
     settings = tune_settings(a)
-    from ehs_pso_tuner.evaluators import evaluator_for
-    factory: Callable[[TuningSettings], Evaluator] = evaluator_for(settings)
-    if settings.backend.kind == 'graph' and not settings.backend.distributed:
+    from ehs_pso_tuner.backends import evaluator_for
+    from ehs_pso_tuner.session_settings import resumed_settings, saved_settings
+    try:  # what runs: on resume, the session's own merge of the saved and these settings
+        runs = resumed_settings(saved_settings(session), settings) if a.resume else settings
+    except SessionError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    factory: Callable[[TuningSettings], Evaluator] = evaluator_for(runs)
+    if runs.backend.kind == 'graph' and not runs.backend.distributed:
         from ehs_episodes.graph import init_ros
         init_ros()  # (a Dask worker starts rclpy in its own ROS domain)
-    saved = session / SETTINGS_FILE
-    backend = settings.backend
-    if a.resume and saved.exists():  # the rig of a resumed session is the saved one
-        was = TuningSettings.from_json(json.loads(saved.read_text())).backend.graph
-        backend = dataclasses.replace(backend, graph=dataclasses.replace(
-            backend.graph, rig=was.rig, clock_mode=was.clock_mode, plant=was.plant,
-            device=backend.graph.device or was.device))
-    how = backend.describe()
+    how = runs.backend.describe()
     print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
           flush=True)
     try:
         r = run_session(session, settings, factory, resume=bool(a.resume),
                         progress=progress_printer())
     except Interrupted as exc:
-        from ehs_pso_tuner.session import read_log
+        from ehs_pso_tuner.session_log import read_log
         print(f'\ninterrupted ({exc}): the graph is stopped; session {session} kept with '
               f'{len(read_log(session))} evaluations; continue it with: ./ehs tune --resume '
               f'{session}', file=sys.stderr)
@@ -180,7 +172,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
     print(f'evaluations    {r.evaluations} ({r.new_evaluations} in this run, {r.penalties} '
           f'penalised), {r.iterations} iterations')
     if settings.backend.screen_params:
-        from ehs_pso_tuner.session import OutcomeKind, read_log
+        from ehs_pso_tuner.session_log import OutcomeKind, read_log
         held = sum(e.kind == OutcomeKind.SCREENED.value for e in read_log(session))
         print(f'screened       {held} candidates held back (the identified twin predicted a '
               'trip or chatter)')

@@ -55,7 +55,8 @@ def cmd_up(a: argparse.Namespace) -> int:
     """Start the graph, run the loop, report once a second, stop everything on the way out."""
     from ehs_interfaces.msg import EpisodeStatus
 
-    from ehs_episodes.graph import EpisodeRunner, GraphError, GraphProcesses, init_ros
+    from ehs_episodes.graph import EpisodeRunner, init_ros
+    from ehs_episodes.processes import GraphError, GraphProcesses
     duration = a.duration
     spec = episode_spec(argparse.Namespace(**{**vars(a), 'duration': duration or 1.0}))
     graph = graph_options(a)

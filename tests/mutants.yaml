@@ -3,7 +3,7 @@
 # tests/test_mutant_catalogue.py checks every line before is still in its file.
 - name: log-line-two-writes
   area: session log
-  file: ehs_pso_tuner/ehs_pso_tuner/session.py
+  file: ehs_pso_tuner/ehs_pso_tuner/session_log.py
   before: '        if os.write(self._fd, line) != len(line):  # a regular file takes it whole, or fails'
   after: '        if os.write(self._fd, line[:9]) + os.write(self._fd, line[9:]) != len(line):  # a regular
     file takes it whole, or fails'
@@ -330,8 +330,8 @@
 - name: bag-stamp-nanoseconds
   area: bags
   file: ehs_episodes/ehs_episodes/bag_io.py
-  before: '                stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec'
-  after: '                stamps[k] = msg.header.stamp.sec * 1_000_000_000'
+  before: '                self.stamps[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec'
+  after: '                self.stamps[k] = msg.header.stamp.sec * 1_000_000_000'
   effect: sample stamps lose their sub-second part
   tests:
   - tests/test_replay.py::test_the_bag_reads_back_the_twins_samples_times_and_metrics
@@ -355,8 +355,8 @@
 - name: fit-interval-50-percent
   area: identification
   file: ehs_identification/ehs_identification/fit.py
-  before: '    quantile = float(student_t.ppf(0.975, len(groups) - 1))'
-  after: '    quantile = float(student_t.ppf(0.75, len(groups) - 1))'
+  before: '        quantile = float(student_t.ppf(0.975, len(groups) - 1))'
+  after: '        quantile = float(student_t.ppf(0.75, len(groups) - 1))'
   effect: 'the fit''s 95 % intervals are 50 % intervals: the truth falls outside them'
   tests:
   - tests/test_identification.py::test_a_hidden_rig_with_noise
@@ -453,8 +453,32 @@
 - name: reproduce-confirms-default-gains
   area: reproduce
   file: ehs_app/ehs_app/reproduce.py
-  before: '            spec = replace(settings.spec(Gains(*r.best_gains)), reference=reference)'
-  after: '            spec = replace(settings.spec(Gains()), reference=reference)'
+  before: '            c = _confirm(replace(settings.spec(Gains(*r.best_gains)), reference=reference),'
+  after: '            c = _confirm(replace(settings.spec(Gains()), reference=reference),'
   effect: reproduce confirms Table 2's default gains over the graph, not the tuned ones
   tests:
   - tests/test_cli.py::test_reproduce_end_to_end_writes_table3_and_every_figure
+- name: realtime-plant-halves-the-held-command
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/plant_node.py
+  before: '            self.sim.advance(0.0 if stale else self._held_v)'
+  after: '            self.sim.advance(0.0 if stale else 0.5 * self._held_v)'
+  effect: in realtime the simulated valve gets half the command the controller sent
+  tests:
+  - tests/test_realtime.py::test_a_realtime_episode_records_what_its_steps_make_of_each_sample[sim-loop]
+- name: batch-truth-columns-swapped
+  area: twin
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '            row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3'
+  after: '            row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx3, tx2'
+  effect: the batched twin records the true net force as the force rate and back
+  tests:
+  - tests/test_twin_batch.py::test_modes_plants_references_and_seeds_in_one_batch
+- name: resume-takes-the-saved-deployment
+  area: session checks
+  file: ehs_pso_tuner/ehs_pso_tuner/session_settings.py
+  before: '    graph = dataclasses.replace(was, deployment=n.deployment, **where)'
+  after: '    graph = dataclasses.replace(was, **where)'
+  effect: a resumed session ignores the deployment asked for on its command line
+  tests:
+  - tests/test_tuning.py

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -73,10 +74,14 @@ def _drill(victim: str, tmp_path: Path, params: str) -> tuple:
     try:
         drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / 'bag',
                                  timeout_s=SPEC.duration_s + 3.0)
-        return drill, dict(runner.diagnostics.get(procs.plant_node, {}))
+        rig_diagnostics = dict(runner.diagnostics.get(procs.plant_node, {}))
     finally:
         runner.close()
         procs.stop()
+    # A process died: its graph's logs stay for whoever must find out why.
+    assert (procs.log_dir / f'{victim}.log').exists()
+    shutil.rmtree(procs.log_dir)
+    return drill, rig_diagnostics
 
 
 @pytest.mark.parametrize('victim', list(VICTIMS))

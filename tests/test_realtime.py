@@ -129,6 +129,7 @@ def test_the_fused_loop_takes_its_gains_from_the_controllers_parameters(
     finally:
         runner.close()
         procs.stop()
+    assert not procs.log_dir.exists()  # a graph that ended well leaves no logs behind
 
 
 def test_ten_bridge_episodes_complete_under_a_flood_at_the_bridge_port(

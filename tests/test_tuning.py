@@ -321,3 +321,28 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
                            str(session)], capture_output=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert _results(session) == _results(whole)
+
+
+def test_a_resumed_session_keeps_what_decides_its_result_and_takes_how_to_run() -> None:
+    """The one merge the CLI describes and the session runs: the saved episode, fitness,
+    swarm, rig, clock and plant; this run's backend, deployment and where the device is."""
+    import dataclasses
+
+    from ehs_episodes.graph_options import Deployment, GraphOptions, Rig
+    from ehs_pso_tuner.session_settings import resumed_settings
+    saved = TuningSettings(episode=EpisodeSpec(duration_s=0.5, mode='kalman'),
+                           pso=PsoSettings(particles=5, iterations=3, seed=4), fitness='iae',
+                           backend=BackendOptions(kind='graph', graph=GraphOptions(
+                               rig=Rig.BRIDGE, device='10.0.0.2:47111', key_file='/k',
+                               plant='paper')))
+    now = TuningSettings(episode=EpisodeSpec(duration_s=2.0), pso=PsoSettings(particles=7),
+                         backend=BackendOptions(kind='graph', workers=1, graph=GraphOptions(
+                             deployment='loop', rig='bridge', key_file='/other',
+                             rt_priority=20)))
+    r = resumed_settings(saved, now)
+    assert (r.episode, r.pso, r.fitness) == (saved.episode, saved.pso, saved.fitness)
+    g = r.backend.graph
+    assert (g.rig, g.device, g.plant) == (Rig.BRIDGE, '10.0.0.2:47111', 'paper')
+    assert (g.deployment, g.key_file, g.rt_priority) == (Deployment.LOOP, '/other', 20)
+    assert r.backend == dataclasses.replace(now.backend, graph=g)
+    assert resumed_settings(saved, r) == r  # merging again changes nothing

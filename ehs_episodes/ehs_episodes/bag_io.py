@@ -10,9 +10,11 @@ import json
 import os
 import struct
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -371,7 +373,7 @@ class _Samples:
     stamps: dict[int, int] = field(default_factory=dict)  # each measurement's stamp [ns]
     ended: list = field(default_factory=list)  # the episode's final status, if the bag has one
 
-    def collect(self, messages) -> None:  # noqa: ANN001
+    def collect(self, messages: Iterable[tuple[str, Any]]) -> None:
         """Take (topic, message) pairs; the first message of a sample wins."""
         for name, msg in messages:
             if name == topics.EPISODE_STATUS:

@@ -21,6 +21,7 @@ from ehs_interfaces.msg import EpisodeStatus
 from ehs_interfaces.srv import Reset, StartEpisode, StartRecording, StopRecording
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.client import Client
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
@@ -124,7 +125,7 @@ class EpisodeRunner(Node):
             raise GraphError(f'node process {name} exited with code {code}:\n'
                              f'{self.processes.log_tail(name)}')
 
-    def _spin_until(self, done, timeout_s: float, what: str) -> None:  # noqa: ANN001
+    def _spin_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while not done():
             self._check_alive()
@@ -132,7 +133,7 @@ class EpisodeRunner(Node):
                 raise GraphError(f'timed out after {timeout_s:g} s waiting for {what}')
             self._executor.spin_once(timeout_sec=0.02)
 
-    def _call(self, client, request, timeout_s: float = 10.0):  # noqa: ANN001, ANN202
+    def _call(self, client: Client, request: Any, timeout_s: float = 10.0) -> Any:
         future = client.call_async(request)
         self._spin_until(future.done, timeout_s, f'an answer from {client.srv_name}')
         return future.result()
@@ -165,8 +166,7 @@ class EpisodeRunner(Node):
                     raise GraphError(f'timed out after {timeout_s:g} s waiting for '
                                      f'{client.srv_name} to answer (its node {node} is '
                                      f'{"" if seen else "not "}in the ROS graph)')
-                self._spin_until(lambda c=client: c.service_is_ready(), left,
-                                 f'the service {client.srv_name}')
+                self._spin_until(client.service_is_ready, left, f'the service {client.srv_name}')
                 future = client.call_async(request)
                 try:
                     self._spin_until(future.done, min(1.0, left), client.srv_name)
@@ -302,7 +302,8 @@ class EpisodeRunner(Node):
             raise GraphError(f'{self._plant_reset.srv_name} refused to reset: {res.message}')
         self._call_until_ready(self._plant_reset, request, 'reset')
 
-    def _call_until_ready(self, client, request, what: str, timeout_s: float = 30.0):  # noqa: ANN001, ANN202
+    def _call_until_ready(self, client: Client, request: Any, what: str,
+                          timeout_s: float = 30.0) -> Any:
         """Call until the node stops answering not_ready (its links are matched)."""
         deadline = time.monotonic() + timeout_s
         while True:

@@ -388,8 +388,8 @@
 - name: protocol-age-unchecked
   area: rig protocol
   file: ehs_rig/ehs_rig/rig_protocol.py
-  before: '        if (delay - self._offset_ns) * 1e-9 > self.max_age_s:'
-  after: '        if (delay - self._offset_ns) * 1e-9 > 1e9 * self.max_age_s:'
+  before: '        if (delay - offset) * 1e-9 > self.max_age_s:'
+  after: '        if (delay - offset) * 1e-9 > 1e9 * self.max_age_s:'
   effect: a late packet is acted on
   tests:
   - tests/test_safety.py::test_lost_out_of_order_and_late_packets
@@ -482,3 +482,11 @@
   effect: a resumed session ignores the deployment asked for on its command line
   tests:
   - tests/test_tuning.py
+- name: clock-offset-all-time-minimum
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: OFFSET_WINDOW_S = 1.0
+  after: OFFSET_WINDOW_S = 1.0e9
+  effect: a device whose clock runs slow has every packet dropped as late after a few seconds
+  tests:
+  - tests/test_safety.py::test_a_device_clock_300_ppm_off_runs_an_hour_with_no_packet_late

@@ -83,6 +83,9 @@ def test_the_shared_episode_and_graph_options_reach_their_records(command: str,
         str(device)]))
     assert (composed.deployment, composed.clock_mode, composed.plant,
             composed.device_params_file) == ('composed', 'realtime', 'rig', str(device))
+    drifting = graph_options(build_parser().parse_args([
+        command, '--rig', 'bridge', '--device-clock-ppm', '-250']))
+    assert drifting.device_clock_ppm == -250.0
 
 
 def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:

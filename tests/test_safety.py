@@ -154,6 +154,30 @@ def test_lost_out_of_order_and_late_packets() -> None:
     assert f.counters.late == 1 and f.counters.accepted == 2
 
 
+@pytest.mark.parametrize('ppm', [300.0, -300.0])
+def test_a_device_clock_300_ppm_off_runs_an_hour_with_no_packet_late(ppm: float) -> None:
+    """The clock offset follows the drift: an hour of measurements (one every 10 ms; the
+    filter does not care how often) from a device whose crystal is 300 ppm off, each with up
+    to 0.3 ms of link jitter, and the bridge's max age of one 1 ms period: none is late; a
+    packet 2 ms later than the rest still is. (With the all-time minimum delay, as before:
+    the slow clock's packets late from 2.5 s on, 35 697 of the first 36 000.)"""
+    import random
+    f = rp.PacketFilter(KEY, PEER, max_age_s=1e-3)
+    sender = rp.Sender(KEY, sequence=0)
+    jitter = random.Random(1)
+    step_ns = 10_000_000
+    n = 3600 * 100
+    for k in range(n):
+        host_ns = k * step_ns
+        stamp = round(host_ns * (1.0 + ppm * 1e-6))
+        arrival = host_ns + 50_000 + jitter.randrange(300_000)
+        assert f.accept(sender.packet(rp.MEASUREMENT, stamp, k), PEER, arrival) is not None, k
+    assert f.counters.accepted == n and f.counters.late == 0
+    host_ns = n * step_ns
+    late = sender.packet(rp.MEASUREMENT, round(host_ns * (1.0 + ppm * 1e-6)), n)
+    assert f.accept(late, PEER, host_ns + 2_400_000) is None and f.counters.late == 1
+
+
 def test_keys_and_addresses_are_checked(tmp_path: Path) -> None:
     with pytest.raises(rp.ProtocolError, match='does not exist'):
         rp.load_key(tmp_path / 'none')

@@ -55,6 +55,8 @@ class GraphOptions:
     # the simulated plant's own file (the simulator node's, or the simulated device's behind a
     # bridge): a stand-in rig whose plant differs from the model the other nodes hold
     device_params_file: str = ''
+    # the simulated device's clock runs this many ppm fast (negative: slow) of the host's
+    device_clock_ppm: float = 0.0
 
     def __post_init__(self) -> None:
         for name, kind in (('deployment', Deployment), ('rig', Rig)):
@@ -73,6 +75,12 @@ class GraphOptions:
                                  'is a real one')
         if self.device and self.rig is not Rig.BRIDGE:
             raise ParameterError('a device needs rig bridge')
+        if self.device_clock_ppm and (self.device or self.rig is not Rig.BRIDGE):
+            raise ParameterError('device_clock_ppm is for the simulated device behind the '
+                                 'bridge')
+        if not abs(self.device_clock_ppm) <= 1e4:
+            raise ParameterError(f'device_clock_ppm must be within +/-10000, got '
+                                 f'{self.device_clock_ppm}')
         if self.device_params_file and self.device:
             raise ParameterError('device_params_file is for a simulated plant: an external '
                                  'device is a real one')

@@ -251,6 +251,7 @@ class GraphProcesses:
             '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
             '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
             '--period-ms', repr(spec.period_s * 1e3), '--plant', self.options.plant,
+            '--clock-ppm', repr(self.options.device_clock_ppm),
             *(['--params', self.options.device_params_file]
               if self.options.device_params_file else []),
             *self.device_args])

@@ -48,12 +48,15 @@ class SimulatedDevice:
                  params: PlantParameters | None = None,
                  settings: SimulationSettings | None = None,
                  impairments: Impairments = Impairments(),
-                 effects: RigEffects = PAPER) -> None:
+                 effects: RigEffects = PAPER, clock_ppm: float = 0.0) -> None:
         self.sim = PlantSimulator(params or PlantParameters(), settings or SimulationSettings(),
                                   effects)
         self.period_s = self.sim.settings.period_s
         self.watchdog_s = watchdog_s
         self.impairments = impairments
+        # The device's own clock runs this many parts per million fast (negative: slow) of the
+        # host's: what it stamps and dates packets with, as a crystal off its nominal does.
+        self.clock_ppm = clock_ppm
         self._bridge = rp.check_endpoint(*bridge, 'bridge')
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(rp.check_endpoint(*bind, 'device'))
@@ -133,7 +136,7 @@ class SimulatedDevice:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a connected path
-            p = self._filter.accept(data, source, round(now_s * 1e9))
+            p = self._filter.accept(data, source, self._stamp_ns(now_s))
             if p is None:
                 continue
             if p.kind == rp.COMMAND:
@@ -154,6 +157,10 @@ class SimulatedDevice:
                 self._command_v = self.voltage_v = 0.0
                 self._reset_done = True
 
+    def _stamp_ns(self, now_s: float) -> int:
+        """``now_s`` [s] on the device's own clock [ns]."""
+        return round(now_s * 1e9 * (1.0 + self.clock_ppm * 1e-6))
+
     def _zeroed(self, now_s: float, reason: str) -> None:
         self.zero_events.append((now_s, reason))
         if self.on_zero is not None:
@@ -162,7 +169,7 @@ class SimulatedDevice:
     def _send_measurement(self, now_s: float, force: float, p1: float, p2: float,
                           flags: int) -> None:
         imp, k = self.impairments, self.sample
-        stamp = round(now_s * 1e9)  # the tick's time: the caller's clock decides (tests inject it)
+        stamp = self._stamp_ns(now_s)  # the tick's time: the caller's clock (tests inject it)
         if imp.late_every and k % imp.late_every == 0:
             stamp -= int(5 * self.period_s * 1e9)
         data = self._sender.packet(rp.MEASUREMENT, stamp, k, force, p1, p2, self.voltage_v,
@@ -205,6 +212,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
     ap.add_argument('--plant', choices=PROFILES, default=PROFILES[0],
                     help='plant profile: paper (eqs 1-5) or rig (the rig effects on)')
+    ap.add_argument('--clock-ppm', type=float, default=0.0,
+                    help="the device's clock runs this many ppm fast (negative: slow) of the "
+                    "host's, as an I/O box's crystal off its nominal")
     ap.add_argument('--params', default='',
                     help="a ros__parameters YAML: the plant_sim node's values on top of the "
                     "profile (a stand-in rig that differs from the nodes' model)")
@@ -218,7 +228,8 @@ def main(argv: list[str] | None = None) -> None:
                               args.watchdog_ms * 1e-3, params=plant.plant,
                               settings=validated(dataclasses.replace(
                                   plant.simulation, period_s=args.period_ms * 1e-3,
-                                  noise=args.noise, seed=args.seed)), effects=plant.effects)
+                                  noise=args.noise, seed=args.seed)), effects=plant.effects,
+                              clock_ppm=args.clock_ppm)
     except (rp.ProtocolError, OSError, ValueError) as exc:  # ParameterError is a ValueError
         raise SystemExit(f'error: {exc}') from None
     dev.sim.reset(args.initial_force)

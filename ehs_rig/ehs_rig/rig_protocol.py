@@ -27,7 +27,8 @@ A receiver (:class:`PacketFilter`) drops and counts: packets from any address bu
 configured peer, malformed ones, ones without a MAC (88-byte datagrams), forged ones (wrong
 MAC), copies of a sequence number seen within the last 64 (duplicates), older ones (replays),
 out-of-order ones (an older sequence arriving after a newer: stale, never passed on) and late
-ones (older than ``max_age_s`` by the sender's clock, offset-corrected). Gaps count as lost.
+ones (older than ``max_age_s`` by the sender's clock, offset-corrected: :class:`ClockOffset`
+follows a sender's clock that drifts from ours). Gaps count as lost.
 Senders number from their wall clock in microseconds, so a restarted peer carries on above
 its old numbers (a jump of more than 0.1 s of numbering counts as a restart, not as losses).
 Pure Python (hmac, struct), no rclpy.
@@ -39,6 +40,7 @@ import hmac
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -56,6 +58,10 @@ PACKET_SIZE = BODY_SIZE + MAC_SIZE  # 120
 WINDOW = 64                       # sequence numbers remembered for duplicate detection
 RESTART_GAP = 100_000            # a jump this large is a restarted peer (0.1 s of numbering)
 MIN_KEY_BYTES = 16
+# The sender's clock offset is the quickest delivery seen over this window: long enough to
+# hold a quick packet at any load, short enough that a crystal 300 ppm off moves it by only
+# 0.3 ms meanwhile (a max_age of one 1 ms period keeps 0.7 ms for the link's jitter).
+OFFSET_WINDOW_S = 1.0
 
 # The default addresses on loopback: the bridge and a simulated device on one machine.
 DEVICE_ADDRESS = ('127.0.0.1', 47111)
@@ -126,6 +132,37 @@ class LinkCounters:
                 + self.unauthenticated + self.malformed + self.wrong_source)
 
 
+class ClockOffset:
+    """The offset of a sender's clock from ours: the smallest delay (arrival minus the
+    sender's stamp) over the last :data:`OFFSET_WINDOW_S` of arrivals [ns].
+
+    The all-time minimum would never move again once a quick packet set it, so a sender
+    whose clock runs slow (a crystal 50 ppm off drifts 1 ms in 20 s) would soon have every
+    packet taken for late; the windowed minimum follows the drift either way. A sliding-window
+    minimum over a monotone deque (amortised O(1)): written here, as no kept library offers a
+    streaming one.
+    """
+
+    def __init__(self, window_ns: int = round(OFFSET_WINDOW_S * 1e9)) -> None:
+        self.window_ns = window_ns
+        self._candidates: deque[tuple[int, int]] = deque()  # (arrival, delay), delays rising
+
+    def add(self, arrival_ns: int, delay_ns: int) -> int:
+        """Take one arrival; returns the offset now [ns]."""
+        c = self._candidates
+        while c and c[-1][1] >= delay_ns:
+            c.pop()
+        c.append((arrival_ns, delay_ns))
+        while c[0][0] < arrival_ns - self.window_ns:
+            c.popleft()
+        return c[0][1]
+
+    @property
+    def ns(self) -> float:
+        """The offset [ns] (inf before the first arrival)."""
+        return self._candidates[0][1] if self._candidates else math.inf
+
+
 @dataclass
 class PacketFilter:
     """Authenticates and orders the packets from one peer; only fresh ones pass."""
@@ -136,7 +173,7 @@ class PacketFilter:
     counters: LinkCounters = field(default_factory=LinkCounters)
     _highest: int = -1
     _seen: int = 0          # bit i set: sequence _highest - i was received
-    _offset_ns: float = math.inf  # min(arrival - sender stamp): the sender clock's offset
+    _offset: ClockOffset = field(default_factory=ClockOffset)  # the sender clock's offset
     # The last packet dropped as late: its flags still tell the receiver something (a
     # device's reset acknowledgement must not be lost because the bridge read it late).
     last_late: Packet | None = None
@@ -163,11 +200,11 @@ class PacketFilter:
             return None
         if not self._in_order(seq):
             return None
-        # The sender's clock is offset from ours by at least the smallest delay seen so far.
+        # The sender's clock is offset from ours by the quickest delivery seen lately.
         delay = now_ns - stamp
-        self._offset_ns = min(self._offset_ns, delay)
+        offset = self._offset.add(now_ns, delay)
         packet = Packet(kind, flags, seq, stamp, ref, a, b, cc, d)
-        if (delay - self._offset_ns) * 1e-9 > self.max_age_s:
+        if (delay - offset) * 1e-9 > self.max_age_s:
             c.late += 1
             self.last_late = packet  # authentic and in order, only too old to act on
             return None
@@ -176,7 +213,7 @@ class PacketFilter:
 
     def age_s(self, packet: Packet, now_ns: int) -> float:
         """How long ``packet`` took beyond the quickest delivery seen from this peer [s]."""
-        return max(0.0, (now_ns - packet.timestamp_ns - self._offset_ns) * 1e-9)
+        return max(0.0, (now_ns - packet.timestamp_ns - self._offset.ns) * 1e-9)
 
     def _in_order(self, seq: int) -> bool:
         c = self.counters

@@ -125,6 +125,9 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
                    help='the simulated plant\'s own ros__parameters file (the simulator\'s, or '
                    'the simulated device\'s behind --rig bridge), on top of --params: a '
                    'stand-in rig whose plant differs from the model the other nodes hold')
+    p.add_argument('--device-clock-ppm', type=float, default=g.device_clock_ppm,
+                   help='--rig bridge with the simulated device: its clock runs this many ppm '
+                   'fast (negative: slow) of the host\'s, as an I/O box\'s crystal may')
 
 
 def graph_options(a: argparse.Namespace) -> GraphOptions:
@@ -135,7 +138,7 @@ def graph_options(a: argparse.Namespace) -> GraphOptions:
                         bridge_port=a.bridge_port, rt_priority=a.rt_priority,
                         params_file=str(Path(a.params_file).resolve()) if a.params_file else '',
                         plant=a.plant, device_params_file=str(Path(a.device_params_file).resolve())
-                        if a.device_params_file else '')
+                        if a.device_params_file else '', device_clock_ppm=a.device_clock_ppm)
 
 
 class Interrupted(KeyboardInterrupt):

@@ -29,55 +29,103 @@ LAYERS: dict[str, int] = {
     'ehs_app': 6,          # the CLI and the workflows: report, reproduce, replay, drills
 }
 
-# The pure cores: no rclpy, directly or through the ehs modules they import.
+# The modules that import no ROS package at their top level (the CLI's commands start ROS
+# inside their functions): no rclpy, directly or through the ehs modules they import; and
+# every one of them strict under mypy (mypy.ini, checked by tests/test_lint.py).
 ROS_FREE = [
-    'ehs_common.parameters',
-    'ehs_common.topics',
+    'ehs_app',
+    'ehs_app.cli',
+    'ehs_app.cli.__main__',
+    'ehs_app.cli.bag',
+    'ehs_app.cli.commission',
+    'ehs_app.cli.common',
+    'ehs_app.cli.episode',
+    'ehs_app.cli.excite',
+    'ehs_app.cli.identify',
+    'ehs_app.cli.params',
+    'ehs_app.cli.reestimate',
+    'ehs_app.cli.replay',
+    'ehs_app.cli.report',
+    'ehs_app.cli.reproduce',
+    'ehs_app.cli.ros',
+    'ehs_app.cli.run',
+    'ehs_app.cli.score',
+    'ehs_app.cli.study',
+    'ehs_app.cli.tune',
+    'ehs_app.cli.up',
+    'ehs_app.cli.view',
+    'ehs_app.commission',
+    'ehs_app.commission_report',
+    'ehs_app.commission_settings',
+    'ehs_app.compile_cache',
+    'ehs_app.report',
+    'ehs_app.reproduce',
+    'ehs_app.study',
+    'ehs_common',
+    'ehs_common.metrics',
     'ehs_common.model',
     'ehs_common.outcomes',
-    'ehs_common.metrics',
-    'ehs_common.scheduling',
     'ehs_common.parameter_files',
+    'ehs_common.parameters',
+    'ehs_common.scheduling',
+    'ehs_common.topics',
+    'ehs_controller',
     'ehs_controller.backstepping',
-    'ehs_controller.reference',
-    'ehs_controller.options',
     'ehs_controller.command_step',
-    'ehs_observer.state_step',
+    'ehs_controller.options',
+    'ehs_controller.reference',
+    'ehs_episodes',
+    'ehs_episodes.bag_info',
+    'ehs_episodes.bag_io',
+    'ehs_episodes.dds_shm',
+    'ehs_episodes.episode',
+    'ehs_episodes.graph_options',
+    'ehs_episodes.node_parameters',
+    'ehs_episodes.plots',
+    'ehs_episodes.twin',
+    'ehs_episodes.twin_bag',
+    'ehs_episodes.twin_batch',
+    'ehs_episodes.twin_checks',
+    'ehs_identification',
+    'ehs_identification.errors',
+    'ehs_identification.excitation',
+    'ehs_identification.fit',
+    'ehs_identification.free_parameters',
+    'ehs_identification.parameter_out',
+    'ehs_identification.plots',
+    'ehs_identification.recordings',
+    'ehs_identification.run',
+    'ehs_identification.stand_in',
+    'ehs_observer',
+    'ehs_observer.differentiator',
     'ehs_observer.kalman',
     'ehs_observer.measured',
-    'ehs_observer.differentiator',
-    'ehs_observer.sources',
     'ehs_observer.options',
-    'ehs_rig.safety',
-    'ehs_rig.rig_protocol',
-    'ehs_rig.rig_driver',
-    'ehs_rig.options',
+    'ehs_observer.sources',
+    'ehs_observer.state_step',
+    'ehs_plant_sim',
     'ehs_plant_sim.dynamics',
-    'ehs_plant_sim.simulator',
     'ehs_plant_sim.options',
-    'ehs_plant_sim.rig_effects',
     'ehs_plant_sim.plant_file',
-    'ehs_episodes.graph_options',
-    'ehs_episodes.episode',
-    'ehs_episodes.twin',
-    'ehs_episodes.node_parameters',
-    'ehs_episodes.twin_checks',
-    'ehs_episodes.twin_batch',
-    'ehs_app.compile_cache',
-    'ehs_pso_tuner.pso',
-    'ehs_pso_tuner.session',
-    'ehs_pso_tuner.screening',
+    'ehs_plant_sim.rig_effects',
+    'ehs_plant_sim.sim_device',
+    'ehs_plant_sim.simulator',
+    'ehs_pso_tuner',
+    'ehs_pso_tuner.distributed',
     'ehs_pso_tuner.optimizers',
+    'ehs_pso_tuner.pso',
     'ehs_pso_tuner.robust',
-    'ehs_identification.errors',
-    'ehs_identification.free_parameters',
-    'ehs_identification.recordings',
-    'ehs_identification.fit',
-    'ehs_identification.excitation',
-    'ehs_identification.parameter_out',
-    'ehs_identification.stand_in',
-    'ehs_identification.run',
-    'ehs_app.commission_settings',
+    'ehs_pso_tuner.screening',
+    'ehs_pso_tuner.session',
+    'ehs_pso_tuner.session_bag',
+    'ehs_pso_tuner.session_check',
+    'ehs_pso_tuner.session_log',
+    'ehs_pso_tuner.session_settings',
+    'ehs_rig',
+    'ehs_rig.options',
+    'ehs_rig.rig_driver',
+    'ehs_rig.rig_protocol',
+    'ehs_rig.safety',
 ]
 
 
@@ -156,6 +204,31 @@ def test_the_cores_import_no_rclpy(module: str) -> None:
         for name in _imports(current, MODULES[current], top_level_only=True):
             assert not name.startswith('rclpy'), f'{module} imports rclpy through {current}'
             todo.extend(n for n in (name, name.rpartition('.')[0]) if n in MODULES)
+
+
+ROS_PACKAGES = ('rclpy', 'ehs_interfaces', 'rcl_interfaces', 'std_msgs', 'std_srvs',
+                'diagnostic_msgs', 'rosgraph_msgs', 'builtin_interfaces', 'ament_index_python')
+
+
+def _imports_ros(module: str) -> bool:
+    """Whether ``module`` imports a ROS package at its top level, itself or through ours."""
+    seen, todo = set(), [module]
+    while todo:
+        current = todo.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        for name in _imports(current, MODULES[current], top_level_only=True):
+            if name.split('.')[0] in ROS_PACKAGES:
+                return True
+            todo.extend(n for n in (name, name.rpartition('.')[0]) if n in MODULES)
+    return False
+
+
+def test_every_ros_free_module_is_listed() -> None:
+    """ROS_FREE holds every module that is (so mypy.ini's strict list does too)."""
+    unlisted = sorted(m for m in MODULES if m not in ROS_FREE and not _imports_ros(m))
+    assert not unlisted, f'add to ROS_FREE (and so to mypy strict): {unlisted}'
 
 
 def test_the_layer_test_catches_an_upward_import(tmp_path: Path) -> None:

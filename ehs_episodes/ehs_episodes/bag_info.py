@@ -10,6 +10,7 @@ import datetime
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -38,7 +39,7 @@ class BagInfo:
     topics: list[TopicInfo]
     cut_short: bool
     log_time_offset_ns: int = 0   # log time minus header stamp (simulated-time episodes)
-    episode: dict | None = None   # the episode options it was recorded with
+    episode: dict[str, Any] | None = None   # the episode options it was recorded with
     notes: list[str] = field(default_factory=list)
 
     @property

@@ -10,7 +10,7 @@ import json
 import os
 import struct
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -54,7 +54,7 @@ def _msg_dir() -> Path:
 def typestore() -> Typestore:
     """Jazzy's standard types plus ehs_interfaces, registered from the .msg text."""
     ts = get_typestore(Stores.ROS2_JAZZY)
-    add: dict = {}
+    add: dict[str, Any] = {}
     for path in sorted(_msg_dir().glob('*.msg')):
         add.update(get_types_from_msg(path.read_text(), f'ehs_interfaces/msg/{path.stem}'))
     ts.register(add)
@@ -75,7 +75,7 @@ def cdr_stamp_ns(data: bytes | memoryview) -> int:
     """
     fmt = '<iI' if data[1] == 1 else '>iI'
     sec, nsec = struct.unpack_from(fmt, data, 4)
-    return sec * 1_000_000_000 + nsec
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 # The QoS each topic is published with (ehs_common.ros_shell), as recorded in the bag so
@@ -144,8 +144,8 @@ class EpisodeBagWriter:
     that even a bag cut short says what it recorded. ``metadata.yaml`` is written on close.
     """
 
-    def __init__(self, path: str | os.PathLike, namespace: str = '',
-                 episode: dict | None = None, chunk_bytes: int = CHUNK_BYTES) -> None:
+    def __init__(self, path: str | os.PathLike[str], namespace: str = '',
+                 episode: dict[str, Any] | None = None, chunk_bytes: int = CHUNK_BYTES) -> None:
         from mcap.writer import CompressionType, Writer
         self.path = Path(path)
         if self.path.exists():
@@ -201,7 +201,7 @@ class EpisodeBagWriter:
         self.custom_data['ehs.log_time_offset_ns'] = str(self.log_time_offset_ns or 0)
         self._mcap.add_metadata('ehs.time', {
             'log_time_offset_ns': self.custom_data['ehs.log_time_offset_ns']})
-        self._mcap.finish()
+        self._mcap.finish()  # type: ignore[no-untyped-call]  # (mcap's writer is untyped)
         self._file.close()
         total = sum(self.counts.values())
         start = self._t_min if total else 0
@@ -229,7 +229,7 @@ class EpisodeBagWriter:
         tmp.replace(self.path / 'metadata.yaml')
 
 
-def episode_options(path: str | os.PathLike) -> dict | None:
+def episode_options(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The episode options a bag was recorded with (``ehs.episode``), or None.
 
     From metadata.yaml, else from the MCAP metadata record (a bag cut short has no
@@ -245,7 +245,7 @@ def episode_options(path: str | os.PathLike) -> dict | None:
     try:
         for rec in mcap_records(path, []):
             if isinstance(rec, Metadata) and 'ehs.episode' in rec.metadata:
-                return json.loads(rec.metadata['ehs.episode'])
+                return dict(json.loads(rec.metadata['ehs.episode']))
     except BagError:  # no .mcap file
         return None
     return None
@@ -265,7 +265,7 @@ _COLUMNS = {
 }
 
 
-def _messages_rosbags(path: Path, wanted: dict[str, str]):  # noqa: ANN202 (generator)
+def _messages_rosbags(path: Path, wanted: dict[str, str]) -> Iterator[tuple[str, Any]]:
     """(graph topic, message) of a complete bag, through rosbags and the bag's own index."""
     with AnyReader([path], default_typestore=typestore()) as reader:
         conns = [c for c in reader.connections if c.topic in wanted]
@@ -279,7 +279,7 @@ class ReadNotes(list[str]):
     cut_short = False
 
 
-def mcap_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
+def mcap_records(path: Path, notes: list[str]) -> Iterator[Any]:
     """Every record of the bag's MCAP file, in file order, through mcap's stream reader: a bag
     cut short (no summary, a torn last chunk) gives every record before the tear, and a note
     says it was cut short (``notes.cut_short`` for :class:`ReadNotes`). Raises BagError
@@ -298,8 +298,8 @@ def mcap_records(path: Path, notes: list[str]):  # noqa: ANN201 (generator)
                 notes.cut_short = True
 
 
-def stream_records(path: Path, notes: list[str],  # noqa: ANN201 (generator)
-                   schemas_out: dict[str, str] | None = None):
+def stream_records(path: Path, notes: list[str], schemas_out: dict[str, str] | None = None
+                   ) -> Iterator[tuple[str, str, int, bytes]]:
     """(topic, msgtype, log time [ns], CDR bytes) of every message, in file order.
 
     For a bag cut short (no summary, a torn last chunk): mcap's stream reader walks the
@@ -321,7 +321,8 @@ def stream_records(path: Path, notes: list[str],  # noqa: ANN201 (generator)
             yield topic, msgtype, rec.log_time, rec.data
 
 
-def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  # noqa: ANN202
+def _messages_streamed(path: Path, wanted: dict[str, str],
+                       notes: list[str]) -> Iterator[tuple[str, Any]]:
     """(graph topic, message) of a bag cut short, through :func:`stream_records`."""
     # The bag's own definitions, as rosbags' AnyReader uses them for complete bags: a bag
     # recorded before a message gained a field reads as it was written.
@@ -330,7 +331,7 @@ def _messages_streamed(path: Path, wanted: dict[str, str], notes: list[str]):  #
     for topic, msgtype, _t, data in stream_records(path, notes, defs):
         if len(defs) != known:
             known = len(defs)
-            own: dict = {}
+            own: dict[str, Any] = {}
             for name, text in defs.items():
                 own.update(get_types_from_msg(text, name))
             ts = get_typestore(Stores.EMPTY)
@@ -346,7 +347,7 @@ def _end_code(value: int) -> EpisodeEnd:
         raise BagError(f'episode status with an unknown end code {value}') from None
 
 
-def read_episode(path: str | os.PathLike) -> EpisodeData:
+def read_episode(path: str | os.PathLike[str]) -> EpisodeData:
     """Read an episode bag into per-sample arrays (first message per sample index wins).
 
     Raises :class:`BagError` if the path is not a readable bag or lacks the measurement or
@@ -368,10 +369,10 @@ def read_episode(path: str | os.PathLike) -> EpisodeData:
 class _Samples:
     """What a bag holds, per topic and sample index, before it is put on one grid."""
 
-    rows: dict[str, dict[int, tuple]] = field(
+    rows: dict[str, dict[int, tuple[Any, ...]]] = field(
         default_factory=lambda: {t: {} for t in _COLUMNS})
     stamps: dict[int, int] = field(default_factory=dict)  # each measurement's stamp [ns]
-    ended: list = field(default_factory=list)  # the episode's final status, if the bag has one
+    ended: list[Any] = field(default_factory=list)  # the episode's final status, if any
 
     def collect(self, messages: Iterable[tuple[str, Any]]) -> None:
         """Take (topic, message) pairs; the first message of a sample wins."""

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,8 @@ class SessionCheck:
     wall_s: float = 0.0
 
 
-def _options_problems(e: LogEntry, options: dict | None, s: TuningSettings) -> list[str]:
+def _options_problems(e: LogEntry, options: dict[str, Any] | None,
+                      s: TuningSettings) -> list[str]:
     if options is None:
         return ['the bag records no episode options (gains, reference, ...)']
     out = []
@@ -56,7 +58,7 @@ def _options_problems(e: LogEntry, options: dict | None, s: TuningSettings) -> l
     return out
 
 
-def _log_bag(session: Path) -> list:
+def _log_bag(session: Path) -> list[Any]:
     """The TuningEvaluation messages of the session bag, in order (raises BagError)."""
     from rosbags.highlevel import AnyReader
     path = session / 'log'

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, raise_interrupted)
     signal.signal(signal.SIGTERM, raise_interrupted)
     try:
-        return args.func(args)
+        return int(args.func(args))
     except ParameterError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2

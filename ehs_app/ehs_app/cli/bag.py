@@ -5,7 +5,7 @@ import argparse
 import sys
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     b = sub.add_parser('bag', help='bag tools (like ros2 bag): info')
     verbs = b.add_subparsers(dest='verb', required=True)

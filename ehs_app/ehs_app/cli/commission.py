@@ -15,7 +15,7 @@ from ehs_app.cli.common import (
 )
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     from ehs_episodes.episode import EpisodeSpec
     from ehs_identification.excitation import excitation_spec

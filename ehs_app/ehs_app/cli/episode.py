@@ -21,7 +21,7 @@ from ehs_app.cli.common import (
 from ehs_episodes.episode import EpisodeSpec
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     e = sub.add_parser('episode', help='run one step episode and print its metrics')
     add_episode_options(e)

@@ -13,7 +13,7 @@ from ehs_app.cli.common import (
 )
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     from ehs_identification.excitation import excitation_spec
     e = sub.add_parser(

@@ -7,7 +7,7 @@ import sys
 from ehs_plant_sim.rig_effects import PROFILES
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     i = sub.add_parser(
         'identify', help='fit plant parameters to recorded episodes; writes a --params file',

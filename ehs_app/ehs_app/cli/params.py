@@ -9,7 +9,7 @@ import numpy as np
 from ehs_common.parameters import PERIOD_S
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     d = sub.add_parser('design', help='print the observer design for a parameter file')
     d.add_argument('--params', help='a ros__parameters YAML (default: Table 1)')

@@ -8,7 +8,7 @@ from pathlib import Path
 from ehs_observer.sources import MODES
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     re_ = sub.add_parser('reestimate', help='replay an episode into an observer with other '
                          'settings and compare its estimates')

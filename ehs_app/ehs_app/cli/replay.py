@@ -10,7 +10,7 @@ import numpy as np
 from ehs_app.cli.common import Interrupted
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     pl = sub.add_parser('replay', help="play a bag back on its topics (like ros2 bag play --clock)")
     pl.add_argument('bag')
@@ -65,4 +65,4 @@ def cmd_replay(a: argparse.Namespace) -> int:
     except Interrupted as exc:
         return exc.exit_code
     finally:
-        player.destroy_node()
+        player.destroy_node()  # type: ignore[no-untyped-call]  # (rclpy's Node is untyped)

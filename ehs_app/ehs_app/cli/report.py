@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     rp = sub.add_parser('report', help="a session's figures (the paper's Figs 5-10) and report")
     rp.add_argument('session')

@@ -9,7 +9,7 @@ from ehs_app.cli.common import default_bag, progress_printer
 from ehs_app.reproduce import REPRODUCE_PROFILES
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     rr = sub.add_parser('reproduce', help="the paper's experiment: tune both modes, report")
     rr.add_argument('--graph', action='store_true',

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the three commands and their verbs (ros2's argument shapes)."""
     node = sub.add_parser('node', help='nodes of the running graph (like ros2 node)')
     verbs = node.add_subparsers(dest='verb', required=True)

@@ -6,7 +6,7 @@ import os
 import sys
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     r = sub.add_parser('run', help='start one node: ehs run PACKAGE EXECUTABLE [--ros-args ...]')
     r.add_argument('package')

@@ -8,7 +8,7 @@ from pathlib import Path
 from ehs_app.cli.common import format_metrics
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     sc = sub.add_parser('score', help='recompute fitness from a bag or a whole session')
     sc.add_argument('path')

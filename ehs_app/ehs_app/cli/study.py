@@ -8,7 +8,7 @@ from pathlib import Path
 from ehs_app.cli.common import default_bag, progress_printer
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     s = sub.add_parser('study', help="the paper's PSO across plant, period, noise, derivative "
                        'and episode length, and gain transfer paper <-> rig (docs/fidelity.md)')

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from ehs_pso_tuner.session_settings import TuningSettings
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     t = sub.add_parser('tune', help='a tuning session (graph by default, --twin in-process)')
     add_episode_options(t)

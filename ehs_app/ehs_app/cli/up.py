@@ -20,7 +20,7 @@ from ehs_app.cli.common import add_episode_options, add_graph_options, episode_s
 from ehs_episodes.episode import EpisodeSpec
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     u = sub.add_parser('up', help='bring a whole graph up and run its loop (continuously by '
                        'default) until Ctrl-C; like ros2 launch')

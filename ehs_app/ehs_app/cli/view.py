@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command's arguments."""
     from ehs_app.live_view import DEFAULT_PORT
     v = sub.add_parser('view', help='serve the live graph to Foxglove (WebSocket, like '

@@ -9,11 +9,6 @@ import pytest
 # other runs (a domain from the pid, unless the caller chose one).
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 80))
-# Under pytest-xdist every worker inherits the controller's domain: each takes one of its own,
-# 100 apart (a test's Dask workers and second tuner take domains a few above their worker's).
-if (_worker := os.environ.get('PYTEST_XDIST_WORKER', '')).startswith('gw'):
-    os.environ['ROS_DOMAIN_ID'] = str((int(os.environ['ROS_DOMAIN_ID'])
-                                       + 100 * int(_worker[2:])) % 230)
 
 # (imported only now: the DDS settings above come first)
 from ehs_episodes.dds_shm import clean_dead_segments
@@ -64,10 +59,6 @@ def _dropped_nodes_released(request):
 # tests; elsewhere a test that takes the ``ros`` or ``nodes`` fixture gets its module's ROS tier
 # (``node`` unless listed) and every other test is ``pure``.
 TIERS = ('pure', 'node', 'graph')
-# Tests paced by the wall clock (realtime loops, drills, the live graph) run one after the
-# other on one xdist worker (``--dist loadgroup``), beside the rest on the other: two of them
-# at once would be each other's load.
-WALL_CLOCK_MODULES = {'test_realtime', 'test_faults', 'test_commission', 'test_live'}
 WHOLE_MODULE_TIER = {'test_cli': 'graph', 'test_faults': 'graph', 'test_graph': 'graph',
                      'test_interrupt': 'graph', 'test_realtime': 'graph', 'test_bridge': 'node',
                      'test_nodes': 'node'}
@@ -76,8 +67,6 @@ ROS_TIER = {'test_replay': 'graph', 'test_tuning': 'graph'}  # their ROS tests s
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if item.module.__name__.rpartition('.')[2] in WALL_CLOCK_MODULES:  # type: ignore[attr-defined]
-            item.add_marker(pytest.mark.xdist_group('wall_clock'))
         if any(item.get_closest_marker(t) for t in TIERS):
             continue
         module = item.module.__name__.rpartition('.')[2]  # type: ignore[attr-defined]

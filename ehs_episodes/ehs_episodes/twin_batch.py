@@ -372,8 +372,9 @@ def _kernel(bounds: np.ndarray, inp: BatchInputs, out: BatchOutputs) -> None:
         _run_lanes(b0, bounds[block + 1] - b0, inp, out)
 
 
-# The steps below take arrays, not the records: an array taken out of a record (a tuple) in
-# the loop costs its reference counting at each access (1.4 ms of an episode's 1.9 ms here).
+# The steps below take arrays, not the records: with the lanes' state kept in a record and
+# the record handed to the inlined steps, the paper plant's batch took 3.4-3.6 ms an episode
+# instead of 1.9 (measured with bench/twin_rtf.py; the records are unpacked once per block).
 
 @njit(cache=True)
 def _run_lanes(b0: int, m: int, inp: BatchInputs, out: BatchOutputs) -> None:

@@ -192,26 +192,13 @@ def test_package_xml_declares_what_the_code_imports(package: str) -> None:
     assert not missing, f'{package}/package.xml lacks exec_depend on {missing}'
 
 
-@pytest.mark.parametrize('module', ROS_FREE)
-def test_the_cores_import_no_rclpy(module: str) -> None:
-    assert module in MODULES, f'{module} is gone: update ROS_FREE'
-    seen, todo = set(), [module]
-    while todo:
-        current = todo.pop()
-        if current in seen:
-            continue
-        seen.add(current)
-        for name in _imports(current, MODULES[current], top_level_only=True):
-            assert not name.startswith('rclpy'), f'{module} imports rclpy through {current}'
-            todo.extend(n for n in (name, name.rpartition('.')[0]) if n in MODULES)
-
-
 ROS_PACKAGES = ('rclpy', 'ehs_interfaces', 'rcl_interfaces', 'std_msgs', 'std_srvs',
                 'diagnostic_msgs', 'rosgraph_msgs', 'builtin_interfaces', 'ament_index_python')
 
 
-def _imports_ros(module: str) -> bool:
-    """Whether ``module`` imports a ROS package at its top level, itself or through ours."""
+def _ros_import(module: str) -> tuple[str, str] | None:
+    """(our module, the ROS name it imports) of the first top-level import of a ROS package
+    that ``module`` makes, itself or through the ehs modules it imports; None if it makes none."""
     seen, todo = set(), [module]
     while todo:
         current = todo.pop()
@@ -220,14 +207,21 @@ def _imports_ros(module: str) -> bool:
         seen.add(current)
         for name in _imports(current, MODULES[current], top_level_only=True):
             if name.split('.')[0] in ROS_PACKAGES:
-                return True
+                return current, name
             todo.extend(n for n in (name, name.rpartition('.')[0]) if n in MODULES)
-    return False
+    return None
+
+
+@pytest.mark.parametrize('module', ROS_FREE)
+def test_the_cores_import_no_rclpy(module: str) -> None:
+    assert module in MODULES, f'{module} is gone: update ROS_FREE'
+    found = _ros_import(module)
+    assert found is None, f'{module} imports {found[1]} through {found[0]}'
 
 
 def test_every_ros_free_module_is_listed() -> None:
     """ROS_FREE holds every module that is (so mypy.ini's strict list does too)."""
-    unlisted = sorted(m for m in MODULES if m not in ROS_FREE and not _imports_ros(m))
+    unlisted = sorted(m for m in MODULES if m not in ROS_FREE and _ros_import(m) is None)
     assert not unlisted, f'add to ROS_FREE (and so to mypy strict): {unlisted}'
 
 

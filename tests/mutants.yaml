@@ -490,3 +490,27 @@
   effect: a device whose clock runs slow has every packet dropped as late after a few seconds
   tests:
   - tests/test_safety.py::test_a_device_clock_300_ppm_off_runs_an_hour_with_no_packet_late
+- name: device-valve-state-never-found
+  area: fault drills
+  file: ehs_app/ehs_app/fault_drills.py
+  before: '    held = [st for t, st in states if t <= t_s]'
+  after: '    held = [st for t, st in states if t < 0]'
+  effect: a drill never sees that the valve was already at 0 V when it struck
+  tests:
+  - tests/test_faults.py::test_the_device_log_says_what_the_valve_held_at_each_moment
+- name: graph-logs-removed-always
+  area: graph
+  file: ehs_episodes/ehs_episodes/processes.py
+  before: '        if ok and not died and not killed:'
+  after: '        if ok:'
+  effect: a graph whose node died leaves no logs to find out why
+  tests:
+  - tests/test_faults.py::test_a_killed_node_puts_the_valve_at_zero_by_the_path_it_names[observer]
+- name: device-clock-ppm-dropped
+  area: cli
+  file: ehs_app/ehs_app/cli/common.py
+  before: '                        if a.device_params_file else '''', device_clock_ppm=a.device_clock_ppm)'
+  after: '                        if a.device_params_file else '''', device_clock_ppm=0.0)'
+  effect: '--device-clock-ppm is ignored, the simulated device keeps the host''s clock'
+  tests:
+  - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records

@@ -84,6 +84,20 @@ def _drill(victim: str, tmp_path: Path, params: str) -> tuple:
     return drill, rig_diagnostics
 
 
+@pytest.mark.pure
+def test_the_device_log_says_what_the_valve_held_at_each_moment(tmp_path: Path) -> None:
+    """What the drills read off the simulated device's log: the last 0 V or release at or
+    before a moment, '' before the first."""
+    log = tmp_path / 'sim_device.log'
+    log.write_text('simulated device on ...\n'
+                   'valve at 0 V at monotonic 10.000000 s (device watchdog)\n'
+                   'valve released at monotonic 10.500000 s (released: commands again)\n'
+                   'valve at 0 V at monotonic 12.000000 s (bridge safe hold)\n')
+    assert [device_valve_at(log, t) for t in (9.0, 10.0, 10.4, 10.5, 11.9, 12.0, 99.0)] == \
+        ['', 'at 0 V', 'at 0 V', 'released', 'released', 'at 0 V', 'at 0 V']
+    assert device_zero_events(log) == [(10.0, 'device watchdog'), (12.0, 'bridge safe hold')]
+
+
 @pytest.mark.parametrize('victim', list(VICTIMS))
 def test_a_killed_node_puts_the_valve_at_zero_by_the_path_it_names(ros, tmp_path: Path,
                                                                    rig_params, victim: str

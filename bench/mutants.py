@@ -68,7 +68,7 @@ def run_mutant(m: Mutant, keep: bool) -> tuple[str, float, str]:
         env['EHS_ROOT'] = str(checkout)
         log = tmp / 'pytest.log'
         with log.open('wb') as out:
-            rc = subprocess.run([sys.executable, '-m', 'pytest', '-x', '-q', '-p',
+            rc = subprocess.run([sys.executable, '-m', 'pytest', '-n', '0', '-x', '-q', '-p',
                                  'no:cacheprovider', *m.tests], cwd=checkout, env=env,
                                 stdout=out, stderr=subprocess.STDOUT).returncode
         tail = log.read_text(errors='replace').strip().splitlines()[-1:]

@@ -6,9 +6,12 @@ import os
 import pytest
 
 # Before any rclpy import creates a participant: keep discovery on this machine and away from
-# other runs (a domain from the pid, unless the caller chose one).
+# other runs (a domain from the pid, unless the caller chose one). pytest-xdist's workers
+# inherit the controller's domain: each moves to one of its own beside it (gw0 +1, gw1 +2).
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 80))
+if (_worker := os.environ.get('PYTEST_XDIST_WORKER', '')).startswith('gw'):
+    os.environ['ROS_DOMAIN_ID'] = str(int(os.environ['ROS_DOMAIN_ID']) + 1 + int(_worker[2:]))
 
 # (imported only now: the DDS settings above come first)
 from ehs_episodes.dds_shm import clean_dead_segments

@@ -469,8 +469,8 @@
 - name: batch-truth-columns-swapped
   area: twin
   file: ehs_episodes/ehs_episodes/twin_batch.py
-  before: '            row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3'
-  after: '            row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx3, tx2'
+  before: '        row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3'
+  after: '        row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx3, tx2'
   effect: the batched twin records the true net force as the force rate and back
   tests:
   - tests/test_twin_batch.py::test_modes_plants_references_and_seeds_in_one_batch
@@ -514,3 +514,51 @@
   effect: '--device-clock-ppm is ignored, the simulated device keeps the host''s clock'
   tests:
   - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
+- name: rt-loop-reads-one-slot
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '            gains[0, :] = params[seq % 2]'
+  after: '            gains[0, :] = params[0]'
+  effect: the realtime loop takes every gain set from slot 0 of the double buffer
+  tests:
+  - tests/test_rt_loop.py::test_a_gain_set_lands_whole_at_one_sample
+- name: rt-loop-ring-never-full
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '            if head - ctl[Word.TAIL] < size:'
+  after: '            if True:'
+  effect: the realtime loop overwrites rows nobody has taken instead of counting drops
+  tests:
+  - tests/test_rt_loop.py::test_a_full_ring_counts_its_drops_and_the_loop_goes_on
+- name: rt-loop-watchdog-doubled
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '        if wake - last_wake > watchdog_ns:'
+  after: '        if wake - last_wake > 2 * watchdog_ns:'
+  effect: the realtime loop's watchdog allows twice the silence it is set to
+  tests:
+  - tests/test_rt_loop.py::test_a_late_wake_up_trips_the_watchdog_and_0_v_at_once
+- name: rt-loop-end-keeps-the-valve
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '    valve[0] = 0.0  # whatever ended the episode: in the period it was seen'
+  after: '    pass'
+  effect: an episode the supervisor ends leaves the valve at its last command
+  tests:
+  - tests/test_rt_loop.py::test_a_fault_in_each_stage_puts_0_v_on_the_valve_in_its_period
+- name: rt-loop-stop-ignored
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '        if ctl[Word.STOP] != 0:'
+  after: '        if ctl[Word.STOP] > 1:'
+  effect: the realtime loop ignores a stop and runs the episode to its end
+  tests:
+  - tests/test_rt_loop.py::test_a_stop_ends_the_episode_at_a_sample_boundary_with_0_v
+- name: rt-loop-holds-the-gil
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '@njit(cache=True, nogil=True)'
+  after: '@njit(cache=True)'
+  effect: the realtime loop holds the interpreter lock for its whole episode
+  tests:
+  - tests/test_rt_loop.py::test_the_loop_runs_a_whole_episode_while_python_holds_the_gil

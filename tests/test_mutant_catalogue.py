@@ -11,7 +11,8 @@ from mutant_catalogue import CATALOGUE, CatalogueError, Mutant, load_catalogue
 ROOT = Path(__file__).resolve().parents[1]
 AREAS = {'metrics', 'reference', 'law', 'kalman', 'measured', 'supervisor', 'watchdog', 'pso',
          'optimizers', 'robust', 'score', 'session log', 'bags', 'replay', 'parameters',
-         'parameter files', 'identification', 'screening', 'rig protocol', 'plant'}
+         'parameter files', 'identification', 'screening', 'rig protocol', 'plant',
+         'realtime loop'}
 
 pytestmark = pytest.mark.pure
 

@@ -11,8 +11,9 @@ import time
 
 
 def main() -> None:
-    """Run one short episode of each kind (both modes, both plants, batched and not), and
-    predict each with identification's segment simulator (it needs >= 100 samples)."""
+    """Run one short episode of each kind (both modes, both plants, batched and not, and one
+    in the realtime loop's core), and predict each with identification's segment simulator
+    (it needs >= 100 samples)."""
     t0 = time.monotonic()
     from ehs_episodes.episode import EpisodeSpec
     from ehs_episodes.graph_options import GraphOptions
@@ -32,6 +33,15 @@ def main() -> None:
         predict(recordings.from_episode(data, e.spec.period_s),
                 PlantRecords(r.plant, r.simulation, r.effects))
     run_twin_batch(episodes)
+    # the realtime loop's core, on an injected clock (no waiting)
+    import numpy as np
+
+    from ehs_episodes.rt_loop import RealtimeLoop
+    spec = episodes[0].spec
+    loop = RealtimeLoop(episodes[0], wake_ns=np.arange(spec.samples, dtype=np.int64) * 10**6)
+    loop.start()
+    loop.go()
+    loop.join()
     print(f'numba cache ready ({time.monotonic() - t0:.1f} s)')
 
 

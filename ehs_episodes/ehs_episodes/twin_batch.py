@@ -69,14 +69,17 @@ from ehs_plant_sim.simulator import (
 from ehs_rig.safety import Supervisor, command_ok, force_rate_push, within_limits
 
 
-class _End(IntEnum):
-    """How a kernel episode ended (:func:`_finish` turns it into an EpisodeEnd and a note)."""
+class End(IntEnum):
+    """How a kernel episode ended (:func:`finish` turns it into an EpisodeEnd and a note).
+    The realtime loop (:mod:`ehs_episodes.rt_loop`) ends two ways more of its own."""
 
     COMPLETED = 0
     SAFETY_MEASUREMENT = 1
     SAFETY_COMMAND = 2
     SAFE_HOLD = 3
     STROKE = 4
+    STOPPED = 5   # the realtime loop: stopped from outside (an operator, the episode runner)
+    WATCHDOG = 6  # the realtime loop: woke later than the measurement watchdog allows
 
 
 class _Observer(IntEnum):
@@ -169,11 +172,11 @@ class BatchInputs(NamedTuple):
 
 
 class BatchOutputs(NamedTuple):
-    """What the kernel writes: each episode's rows, their count, its _End, its last word."""
+    """What the kernel writes: each episode's rows, their count, its End, its last word."""
 
     rows: np.ndarray    # (B, N, _N_COLUMNS)
     counts: np.ndarray  # (B,) int
-    ends: np.ndarray    # (B,) int: _End
+    ends: np.ndarray    # (B,) int: End
     last: np.ndarray    # (B, _N_LAST)
 
     @classmethod
@@ -200,6 +203,21 @@ def run_twin_batch(episodes: list[BatchEpisode]) -> list[EpisodeData]:
 
 
 def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[EpisodeData]:
+    inputs, setups, order, bounds = pack(episodes, n, period_s)
+    res = BatchOutputs.zeros(len(episodes), n)
+    _kernel(np.array(bounds, dtype=np.int64), inputs, res)
+    out: list[EpisodeData | None] = [None] * len(order)
+    for b, setup in enumerate(setups):
+        out[order[b]] = finish(setup, res.rows[b, :res.counts[b]], End(int(res.ends[b])),
+                               res.last[b])
+    return [d for d in out if d is not None]
+
+
+def pack(episodes: list[BatchEpisode], n: int,
+         period_s: float) -> tuple[BatchInputs, list[EpisodeSetup], list[int], list[int]]:
+    """The kernel's inputs for episodes of ``n`` samples at ``period_s`` [s]: the inputs (row
+    b: episode ``order[b]``), what :func:`finish` needs of each row, the order, and the
+    blocks' bounds (block i: rows ``bounds[i]`` to ``bounds[i + 1]``)."""
     packed = BatchInputs.zeros(len(episodes))
     noises: dict[tuple[Any, ...], int] = {}
     refs: dict[str, int] = {}
@@ -225,13 +243,7 @@ def _run_group(episodes: list[BatchEpisode], n: int, period_s: float) -> list[Ep
     inputs = packed._replace(
         noise=np.stack([_noise_rows(key, n) for key in noises]),
         reference=np.stack([_reference_rows(spec, n, period_s) for spec in refs]), t_s=t_s)
-    res = BatchOutputs.zeros(len(episodes), n)
-    _kernel(np.array(bounds, dtype=np.int64), inputs, res)
-    out: list[EpisodeData | None] = [None] * len(order)
-    for b, setup in enumerate(setups):
-        out[order[b]] = _finish(setup, res.rows[b, :res.counts[b]], _End(int(res.ends[b])),
-                                res.last[b])
-    return [d for d in out if d is not None]
+    return inputs, setups, order, bounds
 
 
 def _integrator(row: dict[str, Any]) -> tuple[int, ...]:
@@ -240,8 +252,8 @@ def _integrator(row: dict[str, Any]) -> tuple[int, ...]:
 
 
 @dataclass(frozen=True)
-class _Setup:
-    """What :func:`_finish` needs to word an episode's end as the per-sample twin does."""
+class EpisodeSetup:
+    """What :func:`finish` needs to word an episode's end as the per-sample twin does."""
 
     episode: BatchEpisode
     reference: ReferenceSignal
@@ -249,13 +261,13 @@ class _Setup:
     stroke_m: float
 
 
-def _template_of(e: BatchEpisode) -> tuple[dict[str, Any], _Setup]:
+def _template_of(e: BatchEpisode) -> tuple[dict[str, Any], EpisodeSetup]:
     """The episode's :func:`_template`: its row but for its gains and seed."""
     return _template(e.records, dataclasses.replace(e.spec, gains=Gains(), seed=0))
 
 
 def _pack(p: BatchInputs, b: int, e: BatchEpisode,
-          template: tuple[dict[str, Any], _Setup]) -> _Setup:
+          template: tuple[dict[str, Any], EpisodeSetup]) -> EpisodeSetup:
     """Fill row ``b``: the gains, the seed, and the rest from the episode's template."""
     spec = e.spec
     row, setup = template
@@ -268,7 +280,7 @@ def _pack(p: BatchInputs, b: int, e: BatchEpisode,
 
 
 @functools.lru_cache(maxsize=256)
-def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], _Setup]:
+def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], EpisodeSetup]:
     """An episode's row but for its gains and seed, from the same objects :func:`run_twin`
     builds (kept: the scenarios of a session repeat for every candidate)."""
     settings = spec.simulation(r.simulation)
@@ -307,7 +319,7 @@ def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], _Setu
         window=supervisor.window_samples)
     noise_key = (settings.seed, settings.force_noise_std_n, settings.pressure_noise_std_pa,
                  settings.noise, plant.noise_pole)
-    return row, _Setup(BatchEpisode(spec, r), reference, noise_key, r.plant.stroke_m)
+    return row, EpisodeSetup(BatchEpisode(spec, r), reference, noise_key, r.plant.stroke_m)
 
 
 def _columns(values: dict[int, Any]) -> tuple[Any, ...]:
@@ -331,14 +343,14 @@ def _reference_rows(spec: str, n: int, period_s: float) -> np.ndarray:
                             * 1e-9) for k in range(n)])
 
 
-def _finish(setup: _Setup, rows: np.ndarray, code: _End, last: np.ndarray) -> EpisodeData:
+def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray) -> EpisodeData:
     """The episode's data, its end and the note the per-sample twin would have written."""
     arrays: dict[str, Any] = dict(zip(EpisodeData.COLUMNS, rows.T.copy(), strict=True))
     notes: list[str] = []
     end = EpisodeEnd.COMPLETED
     spec, r = setup.episode.spec, setup.episode.records
     count = len(rows)
-    if code in (_End.SAFETY_MEASUREMENT, _End.SAFETY_COMMAND):
+    if code in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND):
         # The supervisor's own words: replay the readings it passed, then what it refused.
         sup = Supervisor(r.safety, spec.period_s)
         times = [sample_time_ns(k, spec.period_s) * 1e-9 for k in range(count + 1)]
@@ -349,14 +361,14 @@ def _finish(setup: _Setup, rows: np.ndarray, code: _End, last: np.ndarray) -> Ep
                            float(last[_LAST_P2]), times[count]):
             sup.command(float(last[_LAST_V]), times[count])
         end = safety_end(sup, notes)
-    elif code == _End.SAFE_HOLD:
+    elif code == End.SAFE_HOLD:
         k = count - 1
         outcome = StateOutcome(int(last[_LAST_OUTCOME]))
         problem = reading_problem(float(rows[k, _FORCE]), float(rows[k, _P1]),
                                   float(rows[k, _P2])) or ''
         notes.append(safe_hold_note(k, outcome, float(last[_LAST_NU]), problem))
         end = EpisodeEnd.SAFE_HOLD
-    elif code == _End.STROKE:
+    elif code == End.STROKE:
         notes.append(str(stroke_fault(count * spec.period_s, float(last[_LAST_XP]),
                                       setup.stroke_m)))
         end = EpisodeEnd.STROKE
@@ -372,87 +384,101 @@ def _kernel(bounds: np.ndarray, inp: BatchInputs, out: BatchOutputs) -> None:
         _run_lanes(b0, bounds[block + 1] - b0, inp, out)
 
 
-# The steps below take arrays, not the records: with the lanes' state kept in a record and
-# the record handed to the inlined steps, the paper plant's batch took 3.4-3.6 ms an episode
-# instead of 1.9 (measured with bench/twin_rtf.py; the records are unpacked once per block).
-
 @njit(cache=True)
 def _run_lanes(b0: int, m: int, inp: BatchInputs, out: BatchOutputs) -> None:
     """Episodes b0 .. b0 + m - 1 in lockstep: each sample, every running episode measures,
     observes and commands as alone; then their plants advance together (:func:`rk4_lanes`).
     An episode that ends idles in its lane; the others go on as if it never ran."""
-    (gains, ctl_model, ctl_limit, obs_kind, obs_areas, deriv, kal_ad, kal_bd, kal_gain,
-     kal_model, kal_limit, kal_need, coeffs, x0, plant_int, plant_f, adc, safety_f, window,
-     initial, noise_index, ref_index, noise, reference, t_s) = inp
-    rows, last = out.rows, out.last
-    n = len(t_s)
-    (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
-     diverged, applied, heard, code, count, running, ok, scratch) = _lanes_at_rest(b0, m, inp)
-    for k in range(n):
-        for j in range(m):
-            if not running[j]:
-                continue
-            b = b0 + j
-            f, p1, p2 = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b],
-                                 held[j], reading, k)
-            last[b, _LAST_F], last[b, _LAST_P1], last[b, _LAST_P2] = f, p1, p2
-            # The supervisor checks it.
-            if not _reading_passes(safety_f[b], ring_k[j, :window[b] + 1],
-                                   ring_f[j, :window[b] + 1], ring_n, j, k, f, p1, p2):
-                code[j], running[j] = _End.SAFETY_MEASUREMENT, False
-                continue
-            tx1, tx2, tx3 = true_forces(x[j], c[j])
-            # The observer's step.
-            if not reading_usable(f, p1, p2):
-                valid, outcome, nu, x1, x2, x3 = False, StateOutcome.REJECTED.value, 0.0, 0.0, \
-                    0.0, 0.0
-            elif obs_kind[b] == _Observer.KALMAN:
-                valid, outcome, nu, x1, x2, x3 = _kalman(
-                    kx[j], kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], kal_limit[b],
-                    kal_need[b], misses, diverged, j, f, heard[j] if k > 0 else 0.0)
-            else:
-                valid, outcome, nu = True, StateOutcome.OK.value, 0.0
-                x1, x2, x3 = _measured(dstate[j], deriv[b], obs_areas[b], f, p1, p2)
-            # The controller's step: the law, or the safe hold.
-            safe_hold = not state_usable(valid, x1, x2, x3)
-            v = 0.0
-            ref_b = reference[ref_index[b]]
-            if not safe_hold:
-                v, _u, _sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
-                                             gains[b, 2], ctl_limit[b], x1, x2, x3,
-                                             ref_b[k, _R], ref_b[k, _R_D1], ref_b[k, _R_D2],
-                                             ref_b[k, _R_D3])
-            last[b, _LAST_V], last[b, _LAST_NU], last[b, _LAST_OUTCOME] = v, nu, outcome
-            # The supervisor passes the command, or latches.
-            if not command_ok(v, safety_f[b, _COMMAND_LIMIT]):
-                code[j], running[j] = _End.SAFETY_COMMAND, False
-                continue
-            row = rows[b, k]
-            row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[k], f, p1, p2
-            row[_X1], row[_X2], row[_X3], row[_REFERENCE], row[_VOLTAGE] = \
-                x1, x2, x3, ref_b[k, _R], v
-            row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3
-            row[_APPLIED], row[_SAMPLE] = applied[j], k
-            count[j] = k + 1
-            if safe_hold:
-                code[j], running[j] = _End.SAFE_HOLD, False
-                continue
-            if k == n - 1:
-                running[j] = False
-                continue
-            heard[j] = heard_command(v)
-            applied[j] = saturate_command(v, plant_f[b, _VOLTAGE_LIMIT])
-        if not running.any():
+    lanes = lanes_at_rest(b0, m, inp)
+    for k in range(len(inp.t_s)):
+        if not lanes_sample(k, b0, inp, out.rows, out.last, inp.gains, lanes):
             break
-        # The plants of the running episodes advance one period together.
-        rk4_lanes(x, applied, c, lane_int, lane_f, ok, scratch)
-        _end_strokes(x, x0[b0:b0 + m], applied, ok, running, code, last[b0:b0 + m])
+    count, code = lanes[16], lanes[15]
     out.counts[b0:b0 + m] = count
     out.ends[b0:b0 + m] = code
 
 
+# (The sample unpacks the records and the lanes' tuple each time it is inlined: measured with
+# bench/twin_rtf.py against unpacking once per block, the paper plant's batch on one thread
+# took 2.08 ms an episode against 2.00, min of 5; on two threads the same 1.47 ms.)
 @njit(cache=True, inline='always')
-def _lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
+def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.ndarray,
+                 gains: np.ndarray, lanes: tuple[Any, ...]) -> bool:
+    """Sample k of the block's episodes (lane j: episode b0 + j; ``lanes`` from
+    :func:`lanes_at_rest`): each running one measures, its supervisor checks, its observer
+    and its law answer, its supervisor passes the command; then the plants advance one period
+    together. Row k of an episode goes to ``rows[b, k % len(rows[b])]`` (the realtime loop
+    keeps one), its gains are ``gains[b]``. False when no episode runs on."""
+    (_gains, ctl_model, ctl_limit, obs_kind, obs_areas, deriv, kal_ad, kal_bd, kal_gain,
+     kal_model, kal_limit, kal_need, coeffs, x0, plant_int, plant_f, adc, safety_f, window,
+     initial, noise_index, ref_index, noise, reference, t_s) = inp
+    (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
+     diverged, applied, heard, code, count, running, ok, scratch) = lanes
+    n = len(t_s)
+    m = len(running)
+    for j in range(m):
+        if not running[j]:
+            continue
+        b = b0 + j
+        f, p1, p2 = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b],
+                             held[j], reading, k)
+        last[b, _LAST_F], last[b, _LAST_P1], last[b, _LAST_P2] = f, p1, p2
+        # The supervisor checks it.
+        if not _reading_passes(safety_f[b], ring_k[j, :window[b] + 1],
+                               ring_f[j, :window[b] + 1], ring_n, j, k, f, p1, p2):
+            code[j], running[j] = End.SAFETY_MEASUREMENT, False
+            continue
+        tx1, tx2, tx3 = true_forces(x[j], c[j])
+        # The observer's step.
+        if not reading_usable(f, p1, p2):
+            valid, outcome, nu, x1, x2, x3 = False, StateOutcome.REJECTED.value, 0.0, 0.0, \
+                0.0, 0.0
+        elif obs_kind[b] == _Observer.KALMAN:
+            valid, outcome, nu, x1, x2, x3 = _kalman(
+                kx[j], kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], kal_limit[b],
+                kal_need[b], misses, diverged, j, f, heard[j] if k > 0 else 0.0)
+        else:
+            valid, outcome, nu = True, StateOutcome.OK.value, 0.0
+            x1, x2, x3 = _measured(dstate[j], deriv[b], obs_areas[b], f, p1, p2)
+        # The controller's step: the law, or the safe hold.
+        safe_hold = not state_usable(valid, x1, x2, x3)
+        v = 0.0
+        ref_b = reference[ref_index[b]]
+        if not safe_hold:
+            v, _u, _sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
+                                         gains[b, 2], ctl_limit[b], x1, x2, x3,
+                                         ref_b[k, _R], ref_b[k, _R_D1], ref_b[k, _R_D2],
+                                         ref_b[k, _R_D3])
+        last[b, _LAST_V], last[b, _LAST_NU], last[b, _LAST_OUTCOME] = v, nu, outcome
+        # The supervisor passes the command, or latches.
+        if not command_ok(v, safety_f[b, _COMMAND_LIMIT]):
+            code[j], running[j] = End.SAFETY_COMMAND, False
+            continue
+        row = rows[b, k % rows.shape[1]]
+        row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[k], f, p1, p2
+        row[_X1], row[_X2], row[_X3], row[_REFERENCE], row[_VOLTAGE] = \
+            x1, x2, x3, ref_b[k, _R], v
+        row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3
+        row[_APPLIED], row[_SAMPLE] = applied[j], k
+        count[j] = k + 1
+        if safe_hold:
+            code[j], running[j] = End.SAFE_HOLD, False
+            continue
+        if k == n - 1:
+            running[j] = False
+            continue
+        heard[j] = heard_command(v)
+        applied[j] = saturate_command(v, plant_f[b, _VOLTAGE_LIMIT])
+    if not running.any():
+        return False
+    # The plants of the running episodes advance one period together.
+    rk4_lanes(x, applied, c, lane_int, lane_f, ok, scratch)
+    _end_strokes(x, x0[b0:b0 + m], applied, ok, running, code, last[b0:b0 + m])
+    return bool(running.any())
+
+
+@njit(cache=True, inline='always')
+def lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
     """The block's state at its episodes' start (lane j: episode b0 + j): the plants at rest
     (contiguous copies: rk4_lanes is compiled once, for the types the nodes call it with)
     and their integrator's columns, the supervisor's force-rate rings, the delayed readings,
@@ -476,7 +502,7 @@ def _lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
     diverged = np.zeros(m, dtype=np.bool_)
     applied = np.zeros(m)  # the valve's drive over the coming period [V]
     heard = np.zeros(m)  # the command that answered the previous sample, as the observer heard
-    code = np.full(m, _End.COMPLETED.value, dtype=np.int64)
+    code = np.full(m, End.COMPLETED.value, dtype=np.int64)
     count = np.zeros(m, dtype=np.int64)
     running = np.ones(m, dtype=np.bool_)
     ok = np.ones(m, dtype=np.bool_)
@@ -549,7 +575,7 @@ def _end_strokes(x: np.ndarray, x0: np.ndarray, applied: np.ndarray, ok: np.ndar
     for j in range(len(running)):
         if running[j] and not ok[j]:
             last[j, _LAST_XP] = x[j, 0]
-            code[j], running[j] = _End.STROKE, False
+            code[j], running[j] = End.STROKE, False
         if not running[j]:
             x[j, :] = x0[j]
             applied[j] = 0.0

@@ -1,0 +1,86 @@
+"""The operating system's clock calls as compiled code makes them (no GIL, no rclpy).
+
+:func:`clock_gettime`, :func:`clock_nanosleep` and :func:`futex_wake` are numba intrinsics:
+each is a direct call to the C library's symbol, resolved when the compiled function loads,
+so the realtime loop sleeps, reads the clock and wakes a waiter without the interpreter, and
+numba can cache the code (a ctypes function object in its globals would stop the cache).
+Written by hand because numba exposes none of these calls. Linux on x86-64 (the futex
+syscall's number); the constants are those of <time.h>, <sys/mman.h> and <linux/futex.h>.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import platform
+from typing import Any
+
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils as _cgutils
+from numba.extending import intrinsic
+
+CLOCK_MONOTONIC = 1
+TIMER_ABSTIME = 1
+MCL_CURRENT, MCL_FUTURE = 1, 2
+NS_PER_S = 1_000_000_000
+SYS_FUTEX = {'x86_64': 202, 'aarch64': 98}.get(platform.machine(), -1)
+FUTEX_WAIT, FUTEX_WAKE = 0, 1
+
+_cg: Any = _cgutils  # (numba's code generation helpers carry no annotations)
+_I8P = ir.IntType(8).as_pointer()
+_I32 = ir.IntType(32)
+_I64 = ir.IntType(64)
+
+
+def _data(context: Any, builder: Any, ty: Any, value: Any) -> Any:
+    """The address of an array's first element as ``i8*``."""
+    return builder.bitcast(context.make_array(ty)(context, builder, value).data, _I8P)
+
+
+def _clock_gettime(typingctx: Any, clock: Any, ts: Any) -> Any:
+    """``clock_gettime(clock, ts)``; ``ts``: int64[2], seconds and nanoseconds."""
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        fn = _cg.get_or_insert_function(builder.module, ir.FunctionType(_I32, [_I32, _I8P]),
+                                        'clock_gettime')
+        return builder.call(fn, [args[0], _data(context, builder, sig.args[1], args[1])])
+    return types.int32(types.int32, ts), codegen
+
+
+def _clock_nanosleep(typingctx: Any, clock: Any, flags: Any, ts: Any) -> Any:
+    """``clock_nanosleep(clock, flags, ts, NULL)``; 0, or the error (EINTR: a signal)."""
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        fn = _cg.get_or_insert_function(
+            builder.module, ir.FunctionType(_I32, [_I32, _I32, _I8P, _I8P]), 'clock_nanosleep')
+        return builder.call(fn, [args[0], args[1], _data(context, builder, sig.args[2], args[2]),
+                                 ir.Constant(_I8P, None)])
+    return types.int32(types.int32, types.int32, ts), codegen
+
+
+def _futex_wake(typingctx: Any, words: Any, index: Any) -> Any:
+    """Wake every thread in FUTEX_WAIT on the (low 32 bits of the) int64 ``words[index]``."""
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        fn = _cg.get_or_insert_function(
+            builder.module, ir.FunctionType(_I64, [_I64], var_arg=True), 'syscall')
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        word = builder.bitcast(_cg.get_item_pointer(context, builder, sig.args[0], ary,
+                                                    [args[1]]), _I8P)
+        return builder.call(fn, [ir.Constant(_I64, SYS_FUTEX), word,
+                                 ir.Constant(_I32, FUTEX_WAKE), ir.Constant(_I32, 2**31 - 1)])
+    return types.int64(words, types.intp), codegen
+
+
+# (typed Any: mypy would take the typing context for the first argument of each call)
+clock_gettime: Any = intrinsic(_clock_gettime)
+clock_nanosleep: Any = intrinsic(_clock_nanosleep)
+futex_wake: Any = intrinsic(_futex_wake)
+
+_libc = ctypes.CDLL(ctypes.util.find_library('c') or None, use_errno=True)
+
+
+def lock_memory() -> str | None:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page of this process is paged out under the
+    loop; or why not (RLIMIT_MEMLOCK too small, no CAP_IPC_LOCK)."""
+    if _libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+        return None
+    return f'mlockall refused ({os.strerror(ctypes.get_errno())}): pages may be paged out'

@@ -1,0 +1,329 @@
+"""The realtime loop's core: one thread that never takes the GIL, the batched twin's sample.
+
+:func:`run_loop` is compiled with ``nogil=True``: once called, its thread runs without the
+interpreter until the episode ends, so no Python thread of the process (the executor, a
+publisher, the live view, a tuner) can make a period late. Each period it sleeps to the
+deadline (``clock_nanosleep``, absolute, CLOCK_MONOTONIC, through :mod:`ehs_common.rt_os`),
+checks the silence since the last wake-up (the supervisor's measurement watchdog), takes a
+parameter set if one is waiting, then runs :func:`~ehs_episodes.twin_batch.lanes_sample` on a
+one-lane block, the very code of the batched twin: the readings, the supervisor's checks, the
+observer's step, the law, the command check, the valve, the plant's period. One
+implementation of each step, so the loop's numbers are the twin's to the last bit when no
+deadline is missed.
+
+Python is on the far side of two lock-free structures, as ros2_control's RealtimeBuffer and
+RealtimePublisher keep it:
+
+- **samples out**: a single-producer single-consumer ring (:class:`SampleRing`); the loop
+  writes a row, then advances the head; a full ring counts a drop and never waits.
+- **parameters in**: a double buffer of gain sets (:meth:`RealtimeLoop.set_gains`); Python
+  writes the slot the loop is not reading, then publishes its sequence number; the loop takes
+  the whole set at a sample boundary and acknowledges it; Python writes the next set only
+  after the acknowledgement. A set lands whole at one sample, never half.
+
+The ring's head and the sequence word are published after their data with an opaque call
+between (a ctypes call the compiler cannot see into, so it cannot move the stores across it);
+x86-64 keeps stores in order. (On a weakly ordered CPU, aarch64, a store fence would be
+needed there.) No rclpy.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numba import njit
+
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.rt_os import (
+    CLOCK_MONOTONIC,
+    NS_PER_S,
+    TIMER_ABSTIME,
+    clock_gettime,
+    clock_nanosleep,
+    futex_wake,
+    lock_memory,
+)
+from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeData
+from ehs_episodes.twin_batch import (
+    BatchEpisode,
+    BatchInputs,
+    BatchOutputs,
+    End,
+    EpisodeSetup,
+    finish,
+    lanes_at_rest,
+    lanes_sample,
+    pack,
+)
+
+
+class Word(IntEnum):
+    """The words of the control block shared by the loop and Python (int64 each)."""
+
+    GO = 0           # Python: 1 starts the loop (it waits for it without the GIL)
+    STOP = 1         # Python: 1 ends the episode at the next sample boundary (STOPPED)
+    DONE = 2         # loop: 1 once it has ended (END and COUNT are final then; a FUTEX_WAKE
+    #                  on it follows)
+    END = 3          # loop: how it ended (twin_batch.End)
+    COUNT = 4        # loop: samples completed
+    HEAD = 5         # loop: rows written to the ring so far
+    TAIL = 6         # Python: rows taken from the ring so far
+    DROPS = 7        # loop: rows the full ring could not take
+    PARAM_SEQ = 8    # Python: the number of the parameter set waiting (slot SEQ % 2)
+    PARAM_ACK = 9    # loop: the number of the set it took
+    ZERO_SAMPLE = 10  # loop: the sample at which the episode ended and the valve went to 0 V
+    ZERO_NS = 11     # loop: when [ns, CLOCK_MONOTONIC or the injected clock] it did
+    MISSES = 12      # loop: periods whose valve write came later than one period after the
+    #                  deadline
+    LATE_NS = 13     # loop: the latest valve write after its deadline [ns]
+    READY = 14       # loop: 1 once it is in compiled code, waiting for GO
+
+
+N_WORDS = len(Word)
+# The ring's columns: the episode's row (EpisodeData.COLUMNS), then the sample's deadline,
+# its wake-up and its valve write [ns], the parameter set in use and its gains.
+RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3')
+N_ROW = len(EpisodeData.COLUMNS)
+N_RING = N_ROW + len(RING_EXTRA)
+_DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = range(N_ROW, N_ROW + 5)
+
+
+@njit(cache=True, inline='always')
+def _now_ns(ts: np.ndarray) -> int:
+    """CLOCK_MONOTONIC [ns]; also an opaque call: no store moves across it."""
+    clock_gettime(CLOCK_MONOTONIC, ts)
+    return int(ts[0] * NS_PER_S + ts[1])
+
+
+@njit(cache=True, inline='always')
+def _sleep_until(ts: np.ndarray, t_ns: int) -> None:
+    """Sleep to the absolute CLOCK_MONOTONIC time ``t_ns`` [ns] (no GIL: compiled code)."""
+    ts[0], ts[1] = t_ns // NS_PER_S, t_ns % NS_PER_S
+    while clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ts) != 0:
+        pass  # EINTR: a signal; sleep on to the same deadline
+
+
+@njit(cache=True, nogil=True)
+def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.ndarray,
+             ring: np.ndarray, valve: np.ndarray, period_ns: int, watchdog_ns: int,
+             wake_ns: np.ndarray) -> None:
+    """One realtime episode (``inp``: a one-episode :class:`BatchInputs`), sample by sample
+    at ``period_ns``, until its end; the words of ``ctl`` as :class:`Word` says.
+
+    ``valve[0]`` is the valve's command [V] as written each period (0 V from the sample the
+    episode ended at). A wake-up more than ``watchdog_ns`` after the previous one ends the
+    episode (End.WATCHDOG). ``wake_ns``: the injected clock (each sample's wake-up [ns]) of a
+    test; empty, the loop sleeps on CLOCK_MONOTONIC.
+    """
+    ts = np.zeros(2, dtype=np.int64)
+    lanes = lanes_at_rest(0, 1, inp)
+    applied, code, count = lanes[13], lanes[15], lanes[16]
+    gains = inp.gains.copy()  # the set in use (row 0), replaced whole at a sample boundary
+    injected = len(wake_ns) > 0
+    ctl[Word.READY] = 1
+    while ctl[Word.GO] == 0:
+        _sleep_until(ts, _now_ns(ts) + 100_000)
+    size = len(ring)
+    t0 = wake_ns[0] if injected else _now_ns(ts)
+    last_wake = t0
+    end = End.COMPLETED.value
+    k_end = 0
+    for k in range(len(inp.t_s)):
+        k_end = k
+        deadline = t0 + k * period_ns
+        if injected:
+            wake = wake_ns[k]
+        else:
+            if k > 0:
+                _sleep_until(ts, deadline)
+            wake = _now_ns(ts)
+        if ctl[Word.STOP] != 0:
+            end = End.STOPPED.value
+            break
+        if wake - last_wake > watchdog_ns:
+            end = End.WATCHDOG.value
+            break
+        last_wake = wake
+        seq = ctl[Word.PARAM_SEQ]
+        if seq != ctl[Word.PARAM_ACK]:
+            _now_ns(ts)  # (the set's numbers are read after its sequence word)
+            gains[0, :] = params[seq % 2]
+            ctl[Word.PARAM_ACK] = seq
+        going = lanes_sample(k, 0, inp, out.rows, out.last, gains, lanes)
+        valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
+        done = wake if injected else _now_ns(ts)
+        late = done - deadline
+        if late > period_ns:
+            ctl[Word.MISSES] += 1
+        ctl[Word.LATE_NS] = max(ctl[Word.LATE_NS], late)
+        if count[0] == k + 1:  # the sample made a row: out with it, unless the ring is full
+            head = ctl[Word.HEAD]
+            if head - ctl[Word.TAIL] < size:
+                r = ring[head % size]
+                r[:N_ROW] = out.rows[0, 0]
+                r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ] = deadline, wake, done, seq
+                r[_K1:_K1 + 3] = gains[0]
+                _now_ns(ts)  # (the row is written before the head says so)
+                ctl[Word.HEAD] = head + 1
+            else:
+                ctl[Word.DROPS] += 1
+        if not going:
+            end = code[0]
+            break
+    valve[0] = 0.0  # whatever ended the episode: in the period it was seen
+    applied[0] = 0.0
+    ctl[Word.ZERO_SAMPLE] = k_end
+    ctl[Word.ZERO_NS] = wake_ns[k_end] if injected else _now_ns(ts)
+    ctl[Word.END] = end
+    ctl[Word.COUNT] = count[0]
+    _now_ns(ts)  # (the words above before DONE)
+    ctl[Word.DONE] = 1
+    futex_wake(ctl, Word.DONE)  # (a thread may wait on DONE in FUTEX_WAIT)
+
+
+class SchedulingRefused(RuntimeError):
+    """The loop thread's realtime scheduling, CPU pinning or memory lock was refused."""
+
+
+@dataclass(frozen=True)
+class LoopScheduling:
+    """How the loop thread runs: SCHED_FIFO priority (0: normal), CPU (-1: any), mlockall."""
+
+    rt_priority: int = 0
+    cpu: int = -1
+    lock_memory: bool = True
+
+
+class RealtimeLoop:
+    """One realtime episode on a thread of its own (:func:`run_loop`); Python's side.
+
+    ``ring_rows``: the sample ring's size (a full ring drops rows, counted, never waits).
+    ``watchdog_periods``: the silence that ends the episode (the supervisor's measurement
+    watchdog). ``wake_ns``: an injected clock for tests (see :func:`run_loop`).
+    """
+
+    def __init__(self, episode: BatchEpisode, ring_rows: int = 8192,
+                 wake_ns: np.ndarray | None = None) -> None:
+        spec = episode.spec
+        self.inputs, setups, _order, _bounds = pack([episode], spec.samples, spec.period_s)
+        self.setup: EpisodeSetup = setups[0]
+        self.period_ns = round(spec.period_s * NS_PER_S)
+        safety = episode.records.safety
+        self.watchdog_ns = safety.measurement_timeout_periods * self.period_ns
+        self.out = BatchOutputs.zeros(1, 1)  # one row: the loop keeps the current sample's
+        self.ctl = np.zeros(N_WORDS, dtype=np.int64)
+        self.params = np.zeros((2, 3))
+        self.ring = np.zeros((ring_rows, N_RING))
+        self.valve = np.zeros(1)
+        self._wake = np.zeros(0, dtype=np.int64) if wake_ns is None else wake_ns
+        self._rows: list[np.ndarray] = []
+        self._thread: threading.Thread | None = None
+        self.warnings: list[str] = []
+
+    def start(self, scheduling: LoopScheduling = LoopScheduling()) -> None:
+        """Start the loop thread: it sets its scheduling, enters the compiled loop and waits
+        there for :meth:`go` (returns once it does: from then on it needs no GIL)."""
+        def body() -> None:
+            self.warnings = _schedule_this_thread(scheduling)
+            run_loop(self.inputs, self.out, self.ctl, self.params, self.ring, self.valve,
+                     self.period_ns, self.watchdog_ns, self._wake)
+
+        self._thread = threading.Thread(target=body, name='rt-loop', daemon=True)
+        self._thread.start()
+        while not self.ctl[Word.READY] and self._thread.is_alive():
+            time.sleep(1e-4)
+        if not self.ctl[Word.READY]:
+            raise RuntimeError('the realtime loop thread ended before it was ready')
+
+    def go(self) -> None:
+        """The episode's first sample now."""
+        self.ctl[Word.GO] = 1
+
+    def stop(self) -> None:
+        """End the episode at the next sample boundary (End.STOPPED), valve at 0 V."""
+        self.ctl[Word.STOP] = 1
+
+    def join(self, timeout_s: float | None = None) -> bool:
+        """Wait for the loop's end; True if it ended."""
+        assert self._thread is not None
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    @property
+    def done(self) -> bool:
+        """The loop has ended (its words are final)."""
+        return bool(self.ctl[Word.DONE])
+
+    def set_gains(self, gains: Gains, timeout_s: float = 5.0) -> int:
+        """Hand the loop a gain set, taken whole at its next sample boundary; returns the set's
+        number (``param_seq`` in the rows that use it). Waits for the previous set's
+        acknowledgement first (the slot it would write may still be read before that)."""
+        ctl = self.ctl
+        seq = int(ctl[Word.PARAM_SEQ])
+        give_up = time.monotonic() + timeout_s
+        while ctl[Word.PARAM_ACK] != seq and not self.done:
+            if time.monotonic() > give_up:
+                raise TimeoutError(f'the realtime loop took no parameter set in {timeout_s:g} s')
+            time.sleep(1e-4)
+        self.params[(seq + 1) % 2] = (gains.k1, gains.k2, gains.k3)
+        ctl[Word.PARAM_SEQ] = seq + 1  # (after the slot: one aligned int64 store)
+        return seq + 1
+
+    def take(self) -> np.ndarray:
+        """The rows the loop wrote since the last call (copies; the ring's slots freed)."""
+        ctl, size = self.ctl, len(self.ring)
+        head, tail = int(ctl[Word.HEAD]), int(ctl[Word.TAIL])
+        index = np.arange(tail, head) % size
+        rows = self.ring[index].copy()
+        ctl[Word.TAIL] = head  # (after the copy)
+        self._rows.append(rows)
+        return rows
+
+    def taken(self) -> np.ndarray:
+        """Every row taken so far, and what is left in the ring (the ring's columns)."""
+        self.take()
+        return np.concatenate(self._rows)
+
+    def result(self) -> EpisodeData:
+        """The episode as the twin reports it (its rows from every :meth:`take`, its end and
+        note); call after the loop ended, with no row dropped."""
+        rows = self.taken()
+        if self.ctl[Word.DROPS]:
+            raise RuntimeError(f'{int(self.ctl[Word.DROPS])} rows dropped by the full ring')
+        end = End(int(self.ctl[Word.END]))
+        data = finish(self.setup, rows[:, :N_ROW], end if end <= End.STROKE else
+                      End.COMPLETED, self.out.last[0])
+        k = int(self.ctl[Word.ZERO_SAMPLE])
+        if end == End.WATCHDOG:
+            data.end = EpisodeEnd.WATCHDOG
+            data.notes.append(f'safety: no measurement for more than '
+                              f'{self.watchdog_ns * 1e-6:.1f} ms before sample {k} (the loop '
+                              'woke late): valve held at 0 V')
+        elif end == End.STOPPED:
+            data.notes.append(f'stopped at sample {k}: valve at 0 V')
+        return data
+
+
+def _schedule_this_thread(s: LoopScheduling) -> list[str]:
+    """The calling thread's scheduling (Linux: pid 0 is the calling thread); one line per
+    refusal (the loop runs on, unprivileged)."""
+    warnings = []
+    if s.rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.rt_priority))
+        except OSError as exc:
+            warnings.append(f'SCHED_FIFO {s.rt_priority} refused ({exc.strerror}): the loop '
+                            'runs at normal priority (see docs/live.md: rtprio limits)')
+    if s.cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {s.cpu})
+        except OSError as exc:
+            warnings.append(f'pinning to CPU {s.cpu} refused ({exc.strerror})')
+    if s.lock_memory and (why := lock_memory()):
+        warnings.append(why)
+    return warnings

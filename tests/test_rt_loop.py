@@ -1,0 +1,200 @@
+"""The realtime loop's compiled core (ehs_episodes.rt_loop): the twin's numbers, a fault's 0 V
+within its period, the full ring, a parameter set landing whole, and no GIL.
+
+The clock is injected (each sample's wake-up given), so what is judged is which sample did
+what, never how fast the machine is.
+"""
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.parameters import replace_validated
+from ehs_common.rt_os import FUTEX_WAIT, SYS_FUTEX
+from ehs_controller.backstepping import Gains
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_episodes.graph_options import GraphOptions
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.rt_loop import N_ROW, RING_EXTRA, RealtimeLoop, Word
+from ehs_episodes.twin import run_twin
+from ehs_episodes.twin_batch import BatchEpisode
+
+pytestmark = pytest.mark.pure
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = GraphRecords()
+RIG = GraphRecords.for_graph(GraphOptions(plant='rig'))
+PERIOD_NS = 1_000_000
+SEQ, K1 = N_ROW + RING_EXTRA.index('param_seq'), N_ROW + RING_EXTRA.index('k1')
+
+
+def _on_time(spec: EpisodeSpec) -> np.ndarray:
+    """An injected clock: every sample wakes at its deadline."""
+    return np.arange(spec.samples, dtype=np.int64) * PERIOD_NS + 5_000_000_000
+
+
+def _run(episode: BatchEpisode, wake_ns: np.ndarray | None = None,
+         ring_rows: int = 8192) -> RealtimeLoop:
+    loop = RealtimeLoop(episode, ring_rows=ring_rows,
+                        wake_ns=_on_time(episode.spec) if wake_ns is None else wake_ns)
+    loop.start()
+    loop.go()
+    assert loop.join(60.0)
+    return loop
+
+
+@pytest.mark.parametrize('records', [PAPER, RIG], ids=['paper', 'rig'])
+@pytest.mark.parametrize('mode', ['measured', 'kalman'])
+def test_the_loop_gives_the_twins_numbers(records: GraphRecords, mode: str) -> None:
+    """Sample by sample, every column equal to the per-sample twin's, to the last bit."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=mode, duration_s=0.4, seed=3,
+                       reference='square:200:1000:5')
+    got = _run(BatchEpisode(spec, records)).result()
+    want = run_twin(spec, records)
+    for column in EpisodeData.COLUMNS:
+        np.testing.assert_array_equal(getattr(got, column), getattr(want, column),
+                                      err_msg=column)
+    assert (got.end, got.notes) == (want.end, want.notes)
+
+
+def _changed(**sections: dict) -> GraphRecords:
+    return dataclasses.replace(RIG, **{name: replace_validated(getattr(RIG, name), **values)
+                                       for name, values in sections.items()})
+
+
+@pytest.mark.parametrize('records, gains, mode, end', [
+    (_changed(safety={'force_limit_n': 1005.0}), Gains(12494.0, 500.0, 100.0), 'measured',
+     EpisodeEnd.SAFETY_LIMIT),                         # the supervisor's reading check
+    (_changed(safety={'command_limit_v': 2.0}), Gains(12494.0, 500.0, 100.0), 'measured',
+     EpisodeEnd.SAFETY_LIMIT),                         # the supervisor's command check
+    (RIG, Gains(8732.4, 47.1, 43.3), 'kalman', EpisodeEnd.SAFE_HOLD),  # the observer's
+    (_changed(plant={'stroke_m': 0.004}, safety={'force_limit_n': 1e6,
+                                                 'force_rate_limit_n_per_s': 1e9}),
+     Gains(12494.0, 500.0, 100.0), 'measured', EpisodeEnd.STROKE),    # the plant's
+], ids=['reading', 'command', 'observer', 'stroke'])
+def test_a_fault_in_each_stage_puts_0_v_on_the_valve_in_its_period(
+        records: GraphRecords, gains: Gains, mode: str, end: EpisodeEnd) -> None:
+    """The twin's end and note, and the valve at 0 V at the sample it ended, at that
+    sample's own wake-up (the injected clock: no time passes within a period)."""
+    spec = EpisodeSpec(gains=gains, mode=mode, duration_s=1.0, seed=1)
+    loop = _run(BatchEpisode(spec, records))
+    got, want = loop.result(), run_twin(spec, records)
+    assert (got.end, got.notes, len(got)) == (end, want.notes, len(want))
+    k = int(loop.ctl[Word.ZERO_SAMPLE])  # its row made (a safe hold, the stroke) or not
+    assert k == len(want) - (end is not EpisodeEnd.SAFETY_LIMIT) < spec.samples - 1
+    assert loop.valve[0] == 0.0 and loop.ctl[Word.ZERO_NS] == _on_time(spec)[k]
+
+
+def test_a_late_wake_up_trips_the_watchdog_and_0_v_at_once() -> None:
+    """A wake-up 25 periods after the last (the watchdog allows 20): the episode ends at that
+    sample, WATCHDOG, valve at 0 V at that wake-up; the samples before it are the twin's."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.2)
+    wake = _on_time(spec)
+    wake[120:] += 24 * PERIOD_NS
+    loop = _run(BatchEpisode(spec, RIG), wake)
+    got = loop.result()
+    assert got.end is EpisodeEnd.WATCHDOG and len(got) == 120, got.notes
+    assert 'no measurement' in got.notes[0]
+    assert (loop.valve[0], loop.ctl[Word.ZERO_SAMPLE], loop.ctl[Word.ZERO_NS]) == \
+        (0.0, 120, wake[120])
+    np.testing.assert_array_equal(got.force_n, run_twin(spec, RIG).force_n[:120])
+    wake[120:] -= 5 * PERIOD_NS  # 20 periods: allowed
+    assert _run(BatchEpisode(spec, RIG), wake).result().end is EpisodeEnd.COMPLETED
+
+
+def test_a_stop_ends_the_episode_at_a_sample_boundary_with_0_v() -> None:
+    """Stopped from Python while it runs on its own clock: STOPPED, the valve at 0 V, the
+    rows before the stop the twin's."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=5.0)
+    loop = RealtimeLoop(BatchEpisode(spec, PAPER))
+    loop.start()
+    loop.go()
+    while loop.ctl[Word.HEAD] < 50:
+        loop.join(1e-3)
+    loop.stop()
+    assert loop.join(60.0)
+    got = loop.result()
+    k = int(loop.ctl[Word.ZERO_SAMPLE])
+    assert 50 <= k == len(got) < spec.samples and loop.valve[0] == 0.0
+    assert got.end is EpisodeEnd.COMPLETED and got.notes == [f'stopped at sample {k}: valve '
+                                                              'at 0 V']
+    np.testing.assert_array_equal(got.voltage_v, run_twin(spec, PAPER).voltage_v[:k])
+
+
+def test_a_full_ring_counts_its_drops_and_the_loop_goes_on() -> None:
+    """Nobody takes the rows: the first 64 stay, the rest are counted as dropped, and the
+    episode runs to its end (its last sample the twin's)."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.3)
+    loop = _run(BatchEpisode(spec, PAPER), ring_rows=64)
+    assert (loop.ctl[Word.COUNT], loop.ctl[Word.HEAD], loop.ctl[Word.DROPS]) == \
+        (spec.samples, 64, spec.samples - 64)
+    rows = loop.take()
+    want = run_twin(spec, PAPER)
+    np.testing.assert_array_equal(rows[:, 1], want.force_n[:64])
+    assert loop.out.last[0, 0] == want.force_n[-1]
+    with pytest.raises(RuntimeError, match='dropped'):
+        loop.result()
+
+
+def test_a_gain_set_lands_whole_at_one_sample() -> None:
+    """Sets handed over while the loop runs (on its own clock): every row ran the set its
+    sequence number names, all three gains of it, and the numbers only grow."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.6)
+    loop = RealtimeLoop(BatchEpisode(spec, PAPER))
+    loop.start()
+    loop.go()
+    sets = {0: (2000.0, 500.0, 100.0)}
+    i = 0
+    while not loop.done:
+        i += 1
+        g = Gains(2000.0 + i, 500.0 + 2 * i, 100.0 + 3 * i)
+        try:
+            sets[loop.set_gains(g)] = (g.k1, g.k2, g.k3)
+        except TimeoutError:
+            break  # (the episode ended while the set waited)
+    assert loop.join(60.0)
+    rows = loop.take()
+    seq = rows[:, SEQ].astype(int)
+    assert len(set(seq)) > 2, 'the loop took no set'
+    assert np.all(np.diff(seq) >= 0)
+    for s, gains in zip(seq, rows[:, K1:K1 + 3], strict=True):
+        assert tuple(gains) == sets[s]
+
+
+def hold_the_gil_while_the_loop_runs() -> None:
+    """Start the loop, then hold the GIL in one C call (FUTEX_WAIT on the loop's DONE word,
+    through ctypes.PyDLL, which keeps the GIL) until the loop wakes this thread: exit 0 if
+    the loop finished its episode meanwhile, 1 if not."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.5)
+    loop = RealtimeLoop(BatchEpisode(spec, PAPER), wake_ns=_on_time(spec))
+    loop.start()
+    syscall = ctypes.PyDLL(None, use_errno=True).syscall
+    syscall.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
+                        ctypes.c_void_p]
+    timeout = (ctypes.c_long * 2)(30, 0)  # [s, ns]
+    done = loop.ctl.ctypes.data + Word.DONE * 8
+    loop.go()
+    syscall(SYS_FUTEX, done, FUTEX_WAIT, 0, ctypes.addressof(timeout))
+    finished_while_held = bool(loop.ctl[Word.DONE])
+    assert loop.join(60.0) and loop.result().end is EpisodeEnd.COMPLETED
+    sys.exit(0 if finished_while_held else 1)
+
+
+def test_the_loop_runs_a_whole_episode_while_python_holds_the_gil() -> None:
+    """No Python runs anywhere in the process while the loop does its episode. In a process
+    of its own: a loop that needed the GIL would hang it for good (even pytest's timeout
+    needs the GIL), so the test judges the exit status under a timeout from outside."""
+    try:
+        out = subprocess.run([sys.executable, '-c', 'import tests.test_rt_loop as t; '
+                              't.hold_the_gil_while_the_loop_runs()'], cwd=ROOT,
+                             capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail('the loop never ran while another thread held the GIL (hung 120 s)')
+    assert out.returncode == 0, out.stderr[-2000:]

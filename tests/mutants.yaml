@@ -517,11 +517,19 @@
 - name: rt-loop-reads-one-slot
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
-  before: '            gains[0, :] = params[seq % 2]'
-  after: '            gains[0, :] = params[0]'
-  effect: the realtime loop takes every gain set from slot 0 of the double buffer
+  before: '            p = params[seq % 2]'
+  after: '            p = params[0]'
+  effect: the realtime loop takes every parameter set from slot 0 of the double buffer
   tests:
   - tests/test_rt_loop.py::test_a_gain_set_lands_whole_at_one_sample
+- name: rt-loop-command-limit-not-taken
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '            inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]'
+  after: '            pass'
+  effect: a parameter set's command limit never reaches the loop's supervisor
+  tests:
+  - tests/test_rt_loop.py::test_a_limit_changes_with_its_set_and_a_bad_set_is_refused_whole
 - name: rt-loop-ring-never-full
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
@@ -562,3 +570,11 @@
   effect: the realtime loop holds the interpreter lock for its whole episode
   tests:
   - tests/test_rt_loop.py::test_the_loop_runs_a_whole_episode_while_python_holds_the_gil
+- name: rt-loop-allocates-per-sample
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '                r[_K1:_K1 + 3] = gains[0]'
+  after: '                r[_K1:_K1 + 3] = gains[0].copy()'
+  effect: the realtime loop allocates an array every sample
+  tests:
+  - tests/test_rt_loop.py::test_the_loop_allocates_nothing_once_it_is_ready

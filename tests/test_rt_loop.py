@@ -22,7 +22,7 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
-from ehs_episodes.rt_loop import N_ROW, RING_EXTRA, RealtimeLoop, Word
+from ehs_episodes.rt_loop import N_ROW, RING_EXTRA, LoopParameters, RealtimeLoop, Word
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode
 
@@ -109,6 +109,49 @@ def test_a_late_wake_up_trips_the_watchdog_and_0_v_at_once() -> None:
     assert _run(BatchEpisode(spec, RIG), wake).result().end is EpisodeEnd.COMPLETED
 
 
+def test_a_limit_changes_with_its_set_and_a_bad_set_is_refused_whole() -> None:
+    """A set whose command limit the law's output exceeds: the supervisor ends the episode at
+    the first sample of that set; a set with one value out of its range changes nothing."""
+    spec = EpisodeSpec(gains=Gains(12494.0, 500.0, 100.0), duration_s=5.0)
+    loop = RealtimeLoop(BatchEpisode(spec, PAPER))
+    loop.start()
+    start = loop.parameters()
+    assert (start.voltage_limit_v, start.command_limit_v) == (10.0, 10.0)
+    with pytest.raises(ValueError, match='k2.*command_limit_v'):
+        loop.set_parameters(LoopParameters(Gains(1.0, -1.0, 1.0), 5.0, -1.0))
+    assert loop.ctl[Word.PARAM_SEQ] == 0
+    loop.go()
+    while loop.ctl[Word.HEAD] < 20:
+        loop.join(1e-3)
+    seq = loop.set_parameters(dataclasses.replace(start, command_limit_v=1e-3))
+    assert loop.join(60.0)
+    got = loop.result()
+    k = int(loop.ctl[Word.ZERO_SAMPLE])
+    assert got.end is EpisodeEnd.SAFETY_LIMIT and 'valve command' in got.notes[0]
+    assert 20 <= k == len(got) < spec.samples
+    assert set(loop.taken()[:, SEQ]) == {0} and loop.ctl[Word.PARAM_ACK] == seq
+
+
+@pytest.mark.parametrize('mode', ['measured', 'kalman'])
+def test_the_loop_allocates_nothing_once_it_is_ready(mode: str) -> None:
+    """numba's runtime counts every allocation it makes: none from the loop's READY (its
+    state allocated before) to its end, over a whole episode."""
+    from numba.core.runtime import _nrt_python, rtsys
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=mode, duration_s=0.5)
+    loop = RealtimeLoop(BatchEpisode(spec, RIG), wake_ns=_on_time(spec))
+    _nrt_python.memsys_enable_stats()
+    try:
+        loop.start()
+        before = rtsys.get_allocation_stats()
+        loop.go()
+        assert loop.join(60.0)
+        after = rtsys.get_allocation_stats()
+    finally:
+        _nrt_python.memsys_disable_stats()
+    assert loop.ctl[Word.COUNT] == spec.samples
+    assert (after.alloc - before.alloc, after.mi_alloc - before.mi_alloc) == (0, 0)
+
+
 def test_a_stop_ends_the_episode_at_a_sample_boundary_with_0_v() -> None:
     """Stopped from Python while it runs on its own clock: STOPPED, the valve at 0 V, the
     rows before the stop the twin's."""
@@ -151,12 +194,13 @@ def test_a_gain_set_lands_whole_at_one_sample() -> None:
     loop.start()
     loop.go()
     sets = {0: (2000.0, 500.0, 100.0)}
+    start = loop.parameters()
     i = 0
     while not loop.done:
         i += 1
         g = Gains(2000.0 + i, 500.0 + 2 * i, 100.0 + 3 * i)
         try:
-            sets[loop.set_gains(g)] = (g.k1, g.k2, g.k3)
+            sets[loop.set_parameters(dataclasses.replace(start, gains=g))] = (g.k1, g.k2, g.k3)
         except TimeoutError:
             break  # (the episode ended while the set waited)
     assert loop.join(60.0)

@@ -16,7 +16,8 @@ RealtimePublisher keep it:
 
 - **samples out**: a single-producer single-consumer ring (:class:`SampleRing`); the loop
   writes a row, then advances the head; a full ring counts a drop and never waits.
-- **parameters in**: a double buffer of gain sets (:meth:`RealtimeLoop.set_gains`); Python
+- **parameters in**: a double buffer of parameter sets (:class:`LoopParameters`: the gains,
+  the law's and the supervisor's voltage limits; :meth:`RealtimeLoop.set_parameters`); Python
   writes the slot the loop is not reading, then publishes its sequence number; the loop takes
   the whole set at a sample boundary and acknowledges it; Python writes the next set only
   after the acknowledgement. A set lands whole at one sample, never half.
@@ -28,6 +29,7 @@ needed there.) No rclpy.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 import time
@@ -38,6 +40,7 @@ import numpy as np
 from numba import njit
 
 from ehs_common.outcomes import EpisodeEnd
+from ehs_common.parameters import problems
 from ehs_common.rt_os import (
     CLOCK_MONOTONIC,
     NS_PER_S,
@@ -48,8 +51,10 @@ from ehs_common.rt_os import (
     lock_memory,
 )
 from ehs_controller.backstepping import Gains
+from ehs_controller.options import ControllerOptions
 from ehs_episodes.episode import EpisodeData
 from ehs_episodes.twin_batch import (
+    COMMAND_LIMIT,
     BatchEpisode,
     BatchInputs,
     BatchOutputs,
@@ -60,6 +65,7 @@ from ehs_episodes.twin_batch import (
     lanes_sample,
     pack,
 )
+from ehs_rig.safety import SafetyLimits
 
 
 class Word(IntEnum):
@@ -86,11 +92,36 @@ class Word(IntEnum):
 
 N_WORDS = len(Word)
 # The ring's columns: the episode's row (EpisodeData.COLUMNS), then the sample's deadline,
-# its wake-up and its valve write [ns], the parameter set in use and its gains.
+# its wake-up and its valve write [ns], the number of the parameter set in use and its gains.
 RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3')
 N_ROW = len(EpisodeData.COLUMNS)
 N_RING = N_ROW + len(RING_EXTRA)
 _DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = range(N_ROW, N_ROW + 5)
+# A parameter set's columns: k1, k2, k3, the law's voltage limit [V], the supervisor's.
+_P_GAINS, _P_VOLTAGE_LIMIT, _P_COMMAND_LIMIT = 0, 3, 4
+_N_PARAMS = 5
+
+
+@dataclass(frozen=True)
+class LoopParameters:
+    """What changes at runtime, as one set: the gains, the law's output limit [V] and the
+    supervisor's command limit [V] (a command beyond it latches a fault)."""
+
+    gains: Gains
+    voltage_limit_v: float
+    command_limit_v: float
+
+    def problems(self) -> list[str]:
+        """Why the loop must refuse the set (empty: take it), by the ranges the nodes declare
+        (the gains' record, ControllerOptions.voltage_limit_v, SafetyLimits.command_limit_v)."""
+        return [*problems(self.gains),
+                *_out_of_range(ControllerOptions, 'voltage_limit_v', self.voltage_limit_v),
+                *_out_of_range(SafetyLimits, 'command_limit_v', self.command_limit_v)]
+
+    def vector(self) -> tuple[float, ...]:
+        """The set's columns (_P_*)."""
+        g = self.gains
+        return (g.k1, g.k2, g.k3, self.voltage_limit_v, self.command_limit_v)
 
 
 @njit(cache=True, inline='always')
@@ -123,7 +154,9 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
     ts = np.zeros(2, dtype=np.int64)
     lanes = lanes_at_rest(0, 1, inp)
     applied, code, count = lanes[13], lanes[15], lanes[16]
-    gains = inp.gains.copy()  # the set in use (row 0), replaced whole at a sample boundary
+    # The set in use, replaced whole at a sample boundary: the gains here, the limits in the
+    # loop's own copy of the inputs (RealtimeLoop packs them for this episode alone).
+    gains = inp.gains.copy()
     injected = len(wake_ns) > 0
     ctl[Word.READY] = 1
     while ctl[Word.GO] == 0:
@@ -152,7 +185,10 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
         seq = ctl[Word.PARAM_SEQ]
         if seq != ctl[Word.PARAM_ACK]:
             _now_ns(ts)  # (the set's numbers are read after its sequence word)
-            gains[0, :] = params[seq % 2]
+            p = params[seq % 2]
+            gains[0, :] = p[_P_GAINS:_P_GAINS + 3]
+            inp.ctl_limit[0] = p[_P_VOLTAGE_LIMIT]
+            inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]
             ctl[Word.PARAM_ACK] = seq
         going = lanes_sample(k, 0, inp, out.rows, out.last, gains, lanes)
         valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
@@ -186,8 +222,11 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
     futex_wake(ctl, Word.DONE)  # (a thread may wait on DONE in FUTEX_WAIT)
 
 
-class SchedulingRefused(RuntimeError):
-    """The loop thread's realtime scheduling, CPU pinning or memory lock was refused."""
+def _out_of_range(record: type, name: str, value: float) -> list[str]:
+    """The field's own bound on ``value`` (its declared range), as a reason, if it fails."""
+    bound = {f.name: f for f in dataclasses.fields(record)}[name].metadata['bound']
+    reason = bound.check(name, value)
+    return [reason] if reason else []
 
 
 @dataclass(frozen=True)
@@ -217,7 +256,7 @@ class RealtimeLoop:
         self.watchdog_ns = safety.measurement_timeout_periods * self.period_ns
         self.out = BatchOutputs.zeros(1, 1)  # one row: the loop keeps the current sample's
         self.ctl = np.zeros(N_WORDS, dtype=np.int64)
-        self.params = np.zeros((2, 3))
+        self.params = np.zeros((2, _N_PARAMS))
         self.ring = np.zeros((ring_rows, N_RING))
         self.valve = np.zeros(1)
         self._wake = np.zeros(0, dtype=np.int64) if wake_ns is None else wake_ns
@@ -259,10 +298,13 @@ class RealtimeLoop:
         """The loop has ended (its words are final)."""
         return bool(self.ctl[Word.DONE])
 
-    def set_gains(self, gains: Gains, timeout_s: float = 5.0) -> int:
-        """Hand the loop a gain set, taken whole at its next sample boundary; returns the set's
-        number (``param_seq`` in the rows that use it). Waits for the previous set's
-        acknowledgement first (the slot it would write may still be read before that)."""
+    def set_parameters(self, p: LoopParameters, timeout_s: float = 5.0) -> int:
+        """Hand the loop a parameter set, taken whole at its next sample boundary; returns the
+        set's number (``param_seq`` in the rows that use it). Refused whole (ValueError, every
+        reason) when a value is out of range. Waits for the previous set's acknowledgement
+        first (the slot it would write may still be read before that)."""
+        if why := p.problems():
+            raise ValueError('parameter set refused: ' + '; '.join(why))
         ctl = self.ctl
         seq = int(ctl[Word.PARAM_SEQ])
         give_up = time.monotonic() + timeout_s
@@ -270,9 +312,15 @@ class RealtimeLoop:
             if time.monotonic() > give_up:
                 raise TimeoutError(f'the realtime loop took no parameter set in {timeout_s:g} s')
             time.sleep(1e-4)
-        self.params[(seq + 1) % 2] = (gains.k1, gains.k2, gains.k3)
+        self.params[(seq + 1) % 2] = p.vector()
         ctl[Word.PARAM_SEQ] = seq + 1  # (after the slot: one aligned int64 store)
         return seq + 1
+
+    def parameters(self) -> LoopParameters:
+        """The set the episode started with (from its packed inputs)."""
+        g = self.inputs.gains[0]
+        return LoopParameters(Gains(*map(float, g)), float(self.inputs.ctl_limit[0]),
+                              float(self.inputs.safety_f[0, COMMAND_LIMIT]))
 
     def take(self) -> np.ndarray:
         """The rows the loop wrote since the last call (copies; the ring's slots freed)."""
@@ -296,8 +344,14 @@ class RealtimeLoop:
         if self.ctl[Word.DROPS]:
             raise RuntimeError(f'{int(self.ctl[Word.DROPS])} rows dropped by the full ring')
         end = End(int(self.ctl[Word.END]))
-        data = finish(self.setup, rows[:, :N_ROW], end if end <= End.STROKE else
-                      End.COMPLETED, self.out.last[0])
+        # The supervisor's words come from replaying it, with the command limit it ended at.
+        e = self.setup.episode
+        limit = float(self.inputs.safety_f[0, COMMAND_LIMIT])
+        records = dataclasses.replace(e.records, safety=dataclasses.replace(
+            e.records.safety, command_limit_v=limit))
+        setup = dataclasses.replace(self.setup, episode=BatchEpisode(e.spec, records))
+        data = finish(setup, rows[:, :N_ROW], end if end <= End.STROKE else End.COMPLETED,
+                      self.out.last[0])
         k = int(self.ctl[Word.ZERO_SAMPLE])
         if end == End.WATCHDOG:
             data.end = EpisodeEnd.WATCHDOG

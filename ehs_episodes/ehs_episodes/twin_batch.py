@@ -114,7 +114,7 @@ _VOLTAGE_LIMIT = 2
 _ADC_ON, _ADC_LSB_F, _ADC_LSB_P, _ADC_RANGE_F, _ADC_RANGE_P = range(5)
 # The supervisor's columns: the reading bounds (within_limits: 5), the force rate [N per
 # sample], the command limit [V].
-_N_BOUNDS, _RATE, _COMMAND_LIMIT = 5, 5, 6
+_N_BOUNDS, _RATE, COMMAND_LIMIT = 5, 5, 6
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,7 @@ class BatchInputs(NamedTuple):
     plant_int: np.ndarray    # (B, 5) int: the LANE_* columns, then _DELAY
     plant_f: np.ndarray      # (B, 3) LANE_DT, LANE_STROKE, _VOLTAGE_LIMIT
     adc: np.ndarray          # (B, 5) the _ADC_* columns
-    safety_f: np.ndarray     # (B, 7) the supervisor's columns (bounds, _RATE, _COMMAND_LIMIT)
+    safety_f: np.ndarray     # (B, 7) the supervisor's columns (bounds, _RATE, COMMAND_LIMIT)
     window: np.ndarray       # (B,) int: the force-rate window [samples]
     initial: np.ndarray      # (B,) the force the rig rests at [N]
     noise_index: np.ndarray  # (B,) int: the episode's row of ``noise``
@@ -451,7 +451,7 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
                                          ref_b[k, _R_D3])
         last[b, _LAST_V], last[b, _LAST_NU], last[b, _LAST_OUTCOME] = v, nu, outcome
         # The supervisor passes the command, or latches.
-        if not command_ok(v, safety_f[b, _COMMAND_LIMIT]):
+        if not command_ok(v, safety_f[b, COMMAND_LIMIT]):
             code[j], running[j] = End.SAFETY_COMMAND, False
             continue
         row = rows[b, k % rows.shape[1]]

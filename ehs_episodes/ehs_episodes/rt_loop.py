@@ -55,6 +55,9 @@ from ehs_controller.options import ControllerOptions
 from ehs_episodes.episode import EpisodeData
 from ehs_episodes.twin_batch import (
     COMMAND_LIMIT,
+    LANES_APPLIED,
+    LANES_CODE,
+    LANES_COUNT,
     BatchEpisode,
     BatchInputs,
     BatchOutputs,
@@ -153,7 +156,7 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
     """
     ts = np.zeros(2, dtype=np.int64)
     lanes = lanes_at_rest(0, 1, inp)
-    applied, code, count = lanes[13], lanes[15], lanes[16]
+    applied, code, count = lanes[LANES_APPLIED], lanes[LANES_CODE], lanes[LANES_COUNT]
     # The set in use, replaced whole at a sample boundary: the gains here, the limits in the
     # loop's own copy of the inputs (RealtimeLoop packs them for this episode alone).
     gains = inp.gains.copy()

@@ -16,7 +16,8 @@ The kernel runs blocks of 8 episodes in lockstep, their plants advanced together
 :func:`~ehs_plant_sim.dynamics.rk4_lanes` (each lane's arithmetic that of the lane alone, so
 the block never changes a result), and the blocks with numba's ``prange`` (one thread per
 core; blocks are independent, so neither the thread count nor the batch's order changes a
-result). An episode that ends early gets
+result). The realtime loop (:mod:`ehs_episodes.rt_loop`) runs the same sample,
+:func:`lanes_sample`, on a one-lane block at each deadline. An episode that ends early gets
 its note from the supervisor's, the observer's or the plant's own words, re-derived from its
 samples. No rclpy.
 """
@@ -393,7 +394,7 @@ def _run_lanes(b0: int, m: int, inp: BatchInputs, out: BatchOutputs) -> None:
     for k in range(len(inp.t_s)):
         if not lanes_sample(k, b0, inp, out.rows, out.last, inp.gains, lanes):
             break
-    count, code = lanes[16], lanes[15]
+    count, code = lanes[LANES_COUNT], lanes[LANES_CODE]
     out.counts[b0:b0 + m] = count
     out.ends[b0:b0 + m] = code
 
@@ -475,6 +476,10 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
     rk4_lanes(x, applied, c, lane_int, lane_f, ok, scratch)
     _end_strokes(x, x0[b0:b0 + m], applied, ok, running, code, last[b0:b0 + m])
     return bool(running.any())
+
+
+# Where lanes_at_rest's tuple keeps the lanes' valve drive [V], End and samples completed.
+LANES_APPLIED, LANES_CODE, LANES_COUNT = 13, 15, 16
 
 
 @njit(cache=True, inline='always')

@@ -149,5 +149,18 @@ class Interrupted(KeyboardInterrupt):
         self.exit_code = 128 + signum
 
 
+_signals_seen: list[int] = []  # every SIGINT/SIGTERM this process has taken
+
+
 def raise_interrupted(signum: int, _frame: object) -> None:
+    _signals_seen.append(signum)
     raise Interrupted(signum)
+
+
+def interrupted_inside(exc: BaseException) -> Interrupted | None:
+    """The interruption that a binding turned into ``exc``, if a signal came: pybind11 (rclpy)
+    reports an exception raised while it converts a call's argument as its own RuntimeError
+    ("Unable to convert call argument"), so Ctrl-C at that instant arrives as that error."""
+    if isinstance(exc, Interrupted):
+        return exc
+    return Interrupted(_signals_seen[-1]) if _signals_seen else None

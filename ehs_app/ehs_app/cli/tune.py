@@ -15,6 +15,7 @@ from ehs_app.cli.common import (
     default_bag,
     episode_spec,
     graph_options,
+    interrupted_inside,
     progress_printer,
 )
 from ehs_pso_tuner.optimizers import OPTIMIZERS
@@ -151,8 +152,13 @@ def cmd_tune(a: argparse.Namespace) -> int:
     print(f'{"resuming" if a.resume else "tuning"} session {session} ({how})', file=sys.stderr,
           flush=True)
     try:
-        r = run_session(session, settings, factory, resume=bool(a.resume),
-                        progress=progress_printer())
+        try:
+            r = run_session(session, settings, factory, resume=bool(a.resume),
+                            progress=progress_printer())
+        except RuntimeError as exc:  # (a signal a binding turned into its own error?)
+            if (stop := interrupted_inside(exc)) is not None:
+                raise stop from exc
+            raise
     except Interrupted as exc:
         from ehs_pso_tuner.session_log import read_log
         print(f'\ninterrupted ({exc}): the graph is stopped; session {session} kept with '

@@ -245,8 +245,9 @@ class RealtimeLoop:
     """One realtime episode on a thread of its own (:func:`run_loop`); Python's side.
 
     ``ring_rows``: the sample ring's size (a full ring drops rows, counted, never waits).
-    ``watchdog_periods``: the silence that ends the episode (the supervisor's measurement
-    watchdog). ``wake_ns``: an injected clock for tests (see :func:`run_loop`).
+    The silence that ends the episode is the records' ``safety.measurement_timeout_periods``
+    (the supervisor's measurement watchdog). ``wake_ns``: an injected clock for tests (see
+    :func:`run_loop`).
     """
 
     def __init__(self, episode: BatchEpisode, ring_rows: int = 8192,
@@ -267,11 +268,15 @@ class RealtimeLoop:
         self._thread: threading.Thread | None = None
         self.warnings: list[str] = []
 
-    def start(self, scheduling: LoopScheduling = LoopScheduling()) -> None:
+    def start(self, scheduling: LoopScheduling | None = None) -> None:
         """Start the loop thread: it sets its scheduling, enters the compiled loop and waits
-        there for :meth:`go` (returns once it does: from then on it needs no GIL)."""
+        there for :meth:`go` (returns once it does: from then on it needs no GIL). Without a
+        scheduling: normal priority and no ``mlockall`` (its MCL_FUTURE would lock every later
+        page of the calling process: a test's, the compile cache's)."""
+        chosen = scheduling or LoopScheduling(lock_memory=False)
+
         def body() -> None:
-            self.warnings = _schedule_this_thread(scheduling)
+            self.warnings = _schedule_this_thread(chosen)
             run_loop(self.inputs, self.out, self.ctl, self.params, self.ring, self.valve,
                      self.period_ns, self.watchdog_ns, self._wake)
 

@@ -578,3 +578,11 @@
   effect: the realtime loop allocates an array every sample
   tests:
   - tests/test_rt_loop.py::test_the_loop_allocates_nothing_once_it_is_ready
+- name: rt-loop-watchdog-end-completed
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '        end = EpisodeEnd.WATCHDOG'
+  after: '        end = EpisodeEnd.COMPLETED'
+  effect: a realtime episode the watchdog ended reads as completed
+  tests:
+  - tests/test_rt_loop.py::test_a_late_wake_up_trips_the_watchdog_and_0_v_at_once

@@ -39,7 +39,6 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import problems
 from ehs_common.rt_os import (
     CLOCK_MONOTONIC,
@@ -358,17 +357,7 @@ class RealtimeLoop:
         records = dataclasses.replace(e.records, safety=dataclasses.replace(
             e.records.safety, command_limit_v=limit))
         setup = dataclasses.replace(self.setup, episode=BatchEpisode(e.spec, records))
-        data = finish(setup, rows[:, :N_ROW], end if end <= End.STROKE else End.COMPLETED,
-                      self.out.last[0])
-        k = int(self.ctl[Word.ZERO_SAMPLE])
-        if end == End.WATCHDOG:
-            data.end = EpisodeEnd.WATCHDOG
-            data.notes.append(f'safety: no measurement for more than '
-                              f'{self.watchdog_ns * 1e-6:.1f} ms before sample {k} (the loop '
-                              'woke late): valve held at 0 V')
-        elif end == End.STOPPED:
-            data.notes.append(f'stopped at sample {k}: valve at 0 V')
-        return data
+        return finish(setup, rows[:, :N_ROW], end, self.out.last[0])
 
 
 def _schedule_this_thread(s: LoopScheduling) -> list[str]:

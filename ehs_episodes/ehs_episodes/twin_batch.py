@@ -373,6 +373,13 @@ def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray) -
         notes.append(str(stroke_fault(count * spec.period_s, float(last[_LAST_XP]),
                                       setup.stroke_m)))
         end = EpisodeEnd.STROKE
+    elif code == End.WATCHDOG:  # (the realtime loop: no row at the sample it woke late for)
+        limit_ms = r.safety.measurement_timeout_periods * spec.period_s * 1e3
+        notes.append(f'safety: no measurement for more than {limit_ms:.1f} ms before sample '
+                     f'{count} (the loop woke late): valve held at 0 V')
+        end = EpisodeEnd.WATCHDOG
+    elif code == End.STOPPED:
+        notes.append(f'stopped at sample {count}: valve at 0 V')
     return EpisodeData(**arrays, notes=notes, end=end)
 
 

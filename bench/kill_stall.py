@@ -7,7 +7,11 @@ run it) with the rig's watchdogs at 1 s, so that a stall is measured, not cut sh
 runner does not watch the processes, so the episode goes on after the kill. Episodes alternate
 kill / no kill; after a kill a new recorder is started. The rig's own figures of each episode
 (the latency from measurement to command, its maximum, the periods past 20 periods) are
-compared. Run: ./ehs bench kill_stall [--episodes 10] [--transports default,UDPv4]
+compared. ``--deployments separate,compiled`` runs the same with the compiled loop
+(``--deployment compiled``: the loop's own figures from each deadline, which the publisher
+thread, the one that talks to the dead recorder, cannot delay).
+Run: ./ehs bench kill_stall [--episodes 10] [--transports default,UDPv4]
+     [--deployments separate,compiled]
 """
 from __future__ import annotations
 
@@ -31,15 +35,17 @@ KILL_AT_SAMPLE = 400
 SLOW = {'safety.command_timeout_periods': 500, 'safety.measurement_timeout_periods': 500}
 
 
-def run(transport: str, episodes: int, out: Path) -> dict[bool, list[dict[str, float]]]:
+def run(transport: str, episodes: int, out: Path,
+        deployment: str = 'separate') -> dict[bool, list[dict[str, float]]]:
     """Episodes with and without a recorder kill; the rig's latency figures of each."""
     if transport == 'default':
         os.environ.pop('FASTDDS_BUILTIN_TRANSPORTS', None)
     else:
         os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = transport  # the node processes inherit it
-    ns = f'/stall_{transport.lower()}'
+    ns = f'/stall_{transport.lower()}_{deployment}'
     procs, runner = start_realtime_graph(ns, SPEC, watch_processes=False,
-                                         params={topics.PLANT_NODE: SLOW})
+                                         params={topics.PLANT_NODE: SLOW},
+                                         deployment=deployment)
     got: dict[bool, list[dict[str, float]]] = {True: [], False: []}
     try:
         for i in range(2 * episodes):
@@ -61,7 +67,8 @@ def run(transport: str, episodes: int, out: Path) -> dict[bool, list[dict[str, f
             rig = runner.diagnostics.get(procs.plant_node, {})
             got[kill].append({'failed': failed, **{
                 k: float(rig[k]) for k in
-                ('latency_p99_ms', 'latency_max_ms', 'latency_over_20_periods') if k in rig}})
+                ('latency_p99_ms', 'latency_max_ms', 'latency_over_20_periods',
+                 'deadline_latency_max_ms') if k in rig}})
             if kill:
                 if watch is not None and not watch.fired:  # ended before the kill sample
                     got[kill][-1]['failed'] = 1.0
@@ -80,22 +87,28 @@ def main() -> None:
     ap.add_argument('--episodes', type=int, default=10, help='of each kind, per transport')
     ap.add_argument('--transports', default='default,UDPv4',
                     help='FASTDDS_BUILTIN_TRANSPORTS of the nodes (default: shared memory + UDP)')
+    ap.add_argument('--deployments', default='separate',
+                    help='graph deployments to run (separate, compiled, ...)')
     a = ap.parse_args()
     init_ros()
     print(f'realtime loop at {SPEC.period_s * 1e3:g} ms, normal scheduling, recorder killed at '
           f'sample {KILL_AT_SAMPLE} in every second episode ({a.episodes} of each):')
     with tempfile.TemporaryDirectory(prefix='ehs-stall-') as tmp:
-        for transport in a.transports.split(','):
-            got = run(transport, a.episodes, Path(tmp))
+        for transport, deployment in ((t, d) for d in a.deployments.split(',')
+                                      for t in a.transports.split(',')):
+            got = run(transport, a.episodes, Path(tmp), deployment)
             for kill in (False, True):
                 rows = got[kill]
                 worst = [r.get('latency_max_ms', float('nan')) for r in rows]
                 stalls = sum(r.get('latency_over_20_periods', 0) for r in rows)
                 failed = sum(r['failed'] for r in rows)
-                print(f'  {transport:8s} {"kill" if kill else "none":5s}: max latency median '
+                print(f'  {deployment:9s} {transport:8s} {"kill" if kill else "none":5s}: '
+                      f'max latency median '
                       f'{statistics.median(worst):7.1f} ms, worst {max(worst):7.1f} ms; p99 '
                       f'median {statistics.median(r["latency_p99_ms"] for r in rows):6.2f} ms; '
-                      f'periods past 20: {stalls:.0f}; episodes failed: {failed:.0f}', flush=True)
+                      f'periods past 20: {stalls:.0f}; from each deadline, worst '
+                      f'{max(r.get("deadline_latency_max_ms", float("nan")) for r in rows):6.2f}'
+                      f' ms; episodes failed: {failed:.0f}', flush=True)
 
 
 if __name__ == '__main__':

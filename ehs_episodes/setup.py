@@ -25,6 +25,7 @@ setup(
             'bridge_loop = ehs_episodes.composed:bridge_loop_main',
             'sim_fused = ehs_episodes.composed:sim_fused_main',
             'bridge_fused = ehs_episodes.composed:bridge_fused_main',
+            'sim_compiled = ehs_episodes.compiled:sim_compiled_main',
         ],
     },
 )

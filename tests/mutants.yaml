@@ -437,8 +437,8 @@
 - name: graph-bridge-port-dropped
   area: cli
   file: ehs_app/ehs_app/cli/common.py
-  before: '                        bridge_port=a.bridge_port, rt_priority=a.rt_priority,'
-  after: '                        bridge_port=0, rt_priority=a.rt_priority,'
+  before: '                        bridge_port=a.bridge_port, rt_priority=a.rt_priority, rt_cpu=a.rt_cpu,'
+  after: '                        bridge_port=0, rt_priority=a.rt_priority, rt_cpu=a.rt_cpu,'
   effect: '--bridge-port is ignored: the bridge binds a port of its own choosing'
   tests:
   - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
@@ -517,16 +517,16 @@
 - name: rt-loop-reads-one-slot
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
-  before: '            p = params[seq % 2]'
-  after: '            p = params[0]'
+  before: '        p = params[seq % 2]'
+  after: '        p = params[0]'
   effect: the realtime loop takes every parameter set from slot 0 of the double buffer
   tests:
   - tests/test_rt_loop.py::test_a_gain_set_lands_whole_at_one_sample
 - name: rt-loop-command-limit-not-taken
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
-  before: '            inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]'
-  after: '            pass'
+  before: '        inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]'
+  after: '        pass'
   effect: a parameter set's command limit never reaches the loop's supervisor
   tests:
   - tests/test_rt_loop.py::test_a_limit_changes_with_its_set_and_a_bad_set_is_refused_whole
@@ -573,8 +573,8 @@
 - name: rt-loop-allocates-per-sample
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
-  before: '                r[_K1:_K1 + 3] = gains[0]'
-  after: '                r[_K1:_K1 + 3] = gains[0].copy()'
+  before: '    r[_K1:_K1 + 3] = gains'
+  after: '    r[_K1:_K1 + 3] = gains.copy()'
   effect: the realtime loop allocates an array every sample
   tests:
   - tests/test_rt_loop.py::test_the_loop_allocates_nothing_once_it_is_ready
@@ -586,3 +586,67 @@
   effect: a realtime episode the watchdog ended reads as completed
   tests:
   - tests/test_rt_loop.py::test_a_late_wake_up_trips_the_watchdog_and_0_v_at_once
+- name: compiled-gains-never-sent
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '        if loop is None or loop.done or self._controller is None:'
+  after: '        if True:'
+  effect: the compiled loop never gets the gains the controller's parameters change to mid-episode
+  tests:
+  - tests/test_compiled.py::test_gains_set_mid_episode_land_whole_at_one_sample
+- name: compiled-guard-open
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '        if loop is None or loop.done or not self._compiled:'
+  after: '        if True:'
+  effect: a reference change mid-episode is accepted by the controller but never reaches the compiled loop
+  tests:
+  - tests/test_compiled.py::test_gains_set_mid_episode_land_whole_at_one_sample
+- name: compiled-applied-is-the-command
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: "            m.valve_applied_v = float(r[_COL['applied_v']])"
+  after: "            m.valve_applied_v = float(r[_COL['voltage_v']])"
+  effect: the compiled loop's measurement reports this sample's command as the voltage the valve held before it
+  tests:
+  - tests/test_compiled.py::test_a_compiled_episode_is_the_twins_to_the_last_bit
+- name: compiled-rest-of-the-template
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '        loop.inputs.x0[0] = self.sim.x'
+  after: '        pass'
+  effect: the compiled loop's plant starts at the reference's first force, not where the reset put it
+  tests:
+  - tests/test_compiled.py::test_the_loop_starts_from_the_rest_the_reset_made
+- name: compiled-observer-start-of-the-template
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '        loop.inputs.initial[0] = self._initial_force_n'
+  after: '        pass'
+  effect: the compiled loop's observer starts at the reference's first force, not the reset's
+  tests:
+  - tests/test_compiled.py::test_the_loop_starts_from_the_rest_the_reset_made
+- name: compiled-cpu-dropped
+  area: cli
+  file: ehs_app/ehs_app/cli/common.py
+  before: '                        bridge_port=a.bridge_port, rt_priority=a.rt_priority, rt_cpu=a.rt_cpu,'
+  after: '                        bridge_port=a.bridge_port, rt_priority=a.rt_priority,'
+  effect: '--cpu is ignored: the compiled loop thread runs on any CPU'
+  tests:
+  - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
+- name: compiled-short-slice-never-asked
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '    if s.rt_priority == 0 and s.short_slice_ns and (why := request_short_slice(s.short_slice_ns)):'
+  after: '    if False:'
+  effect: under normal scheduling the loop thread keeps the fair scheduler's default slice
+  tests:
+  - tests/test_rt_loop.py::test_under_normal_scheduling_the_loop_thread_asks_for_a_short_slice
+- name: compiled-not-the-realtime-default
+  area: cli
+  file: ehs_app/ehs_app/cli/common.py
+  before: '        return Deployment(a.realtime_deployment)'
+  after: '        return GraphOptions().deployment'
+  effect: a realtime episode on the simulator runs one process per node unless --deployment compiled is given
+  tests:
+  - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records

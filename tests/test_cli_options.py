@@ -86,6 +86,16 @@ def test_the_shared_episode_and_graph_options_reach_their_records(command: str,
     drifting = graph_options(build_parser().parse_args([
         command, '--rig', 'bridge', '--device-clock-ppm', '-250']))
     assert drifting.device_clock_ppm == -250.0
+    pinned = graph_options(build_parser().parse_args([
+        command, '--deployment', 'compiled', '--clock', 'realtime', '--cpu', '1']))
+    assert (pinned.deployment, pinned.rt_cpu) == ('compiled', 1)
+    # The default: the compiled loop for the simulator's realtime episodes (not for up's
+    # continuous ones), one process per node otherwise.
+    defaults = {clock: graph_options(build_parser().parse_args([command, *clock.split()]))
+                for clock in ('', '--clock realtime', '--rig bridge')}
+    assert {c: g.deployment for c, g in defaults.items()} == {
+        '': 'separate', '--clock realtime': 'separate' if command == 'up' else 'compiled',
+        '--rig bridge': 'separate'}
 
 
 def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:
@@ -109,3 +119,20 @@ def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:
         ('step:1000', 'square:200:1000:1'), 8)
     b = s.backend
     assert (b.kind, b.twin_bags, b.workers, b.cluster) == ('twin', True, 2, 'tcp://127.0.0.1:8786')
+
+
+@pytest.mark.parametrize('options, field', [
+    (dict(deployment='compiled'), 'deployment'),  # lockstep
+    (dict(deployment='compiled', rig='bridge'), 'deployment'),
+    (dict(deployment='fused', clock_mode='realtime', rt_cpu=0), 'rt_cpu'),
+    (dict(deployment='compiled', clock_mode='realtime', rt_cpu=4096), 'rt_cpu'),
+])
+def test_a_compiled_loop_the_machine_cannot_run_is_refused_by_name(options: dict,
+                                                                    field: str) -> None:
+    """The compiled deployment runs realtime episodes on the simulator, its CPU one of this
+    machine's: anything else is refused before a process starts, naming the setting."""
+    from ehs_common.parameters import ParameterError
+    from ehs_episodes.graph_options import GraphOptions
+    with pytest.raises(ParameterError, match=field):
+        GraphOptions(**options)
+    GraphOptions(deployment='compiled', clock_mode='realtime', rt_cpu=0)  # and this runs

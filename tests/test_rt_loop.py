@@ -10,6 +10,7 @@ import ctypes
 import dataclasses
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,14 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
-from ehs_episodes.rt_loop import N_ROW, RING_EXTRA, LoopParameters, RealtimeLoop, Word
+from ehs_episodes.rt_loop import (
+    N_ROW,
+    RING_EXTRA,
+    LoopParameters,
+    LoopScheduling,
+    RealtimeLoop,
+    Word,
+)
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode
 
@@ -90,6 +98,13 @@ def test_a_fault_in_each_stage_puts_0_v_on_the_valve_in_its_period(
     k = int(loop.ctl[Word.ZERO_SAMPLE])  # its row made (a safe hold, the stroke) or not
     assert k == len(want) - (end is not EpisodeEnd.SAFETY_LIMIT) < spec.samples - 1
     assert loop.valve[0] == 0.0 and loop.ctl[Word.ZERO_NS] == _on_time(spec)[k]
+    # The supervisor's fault as the per-sample one latched it (a node latches it by its kind).
+    fault = loop.fault()
+    if end is EpisodeEnd.SAFETY_LIMIT:
+        assert fault is not None and fault.kind in ('force', 'command')
+        assert want.notes == [f'safety: {fault.reason}']
+    else:
+        assert fault is None
 
 
 def test_a_late_wake_up_trips_the_watchdog_and_0_v_at_once() -> None:
@@ -242,3 +257,29 @@ def test_the_loop_runs_a_whole_episode_while_python_holds_the_gil() -> None:
     except subprocess.TimeoutExpired:
         pytest.fail('the loop never ran while another thread held the GIL (hung 120 s)')
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def _slice_ns(tid: int) -> int | None:
+    """The fair scheduler's slice of thread ``tid`` of this process [ns] (None: not shown)."""
+    for line in Path(f'/proc/self/task/{tid}/sched').read_text().splitlines():
+        if line.startswith('se.slice'):
+            return int(line.split(':')[1])
+    return None
+
+
+def test_under_normal_scheduling_the_loop_thread_asks_for_a_short_slice() -> None:
+    """The loop thread's slice is LoopScheduling's (0.1 ms), the calling thread's the default:
+    so that under normal scheduling its wake-up preempts a thread on a longer slice."""
+    spec = EpisodeSpec(duration_s=0.01)
+    loop = RealtimeLoop(BatchEpisode(spec, PAPER), wake_ns=_on_time(spec))
+    loop.start()  # (the thread waits in compiled code for go())
+    try:
+        assert loop._thread is not None and loop._thread.native_id is not None
+        got = _slice_ns(loop._thread.native_id)
+        if got is None:
+            pytest.skip('this kernel does not show se.slice in /proc')
+        assert got == LoopScheduling().short_slice_ns != _slice_ns(threading.get_native_id())
+        assert loop.warnings == []
+    finally:
+        loop.go()
+        assert loop.join(60.0)

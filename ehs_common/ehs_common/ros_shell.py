@@ -97,6 +97,9 @@ class RecordParameters:
         self._doubles = {prefix + f.name for f in dataclasses.fields(record)
                          if type(getattr(record, f.name)) is float}
         self.on_change = on_change
+        # A runtime change may also be refused by whoever runs the loop: (candidate, current)
+        # -> the reason, or None (a compiled loop that cannot take it mid-episode, say).
+        self.guard: Callable[[Any, Any], str | None] | None = None
         values = {}
         # rclpy keeps the --ros-args / YAML overrides privately and applies them inside
         # declare_parameter; an integer one for a double is converted here and declared
@@ -147,6 +150,8 @@ class RecordParameters:
         if candidate is None:
             return SetParametersResult(successful=True)
         reasons = self._problems(candidate)
+        if not reasons and self.guard is not None and (why := self.guard(candidate, self.value)):
+            reasons.append(why)
         if reasons:
             return SetParametersResult(successful=False, reason='; '.join(reasons))
         self._pending = candidate

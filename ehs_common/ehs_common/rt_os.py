@@ -84,3 +84,30 @@ def lock_memory() -> str | None:
     if _libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
         return None
     return f'mlockall refused ({os.strerror(ctypes.get_errno())}): pages may be paged out'
+
+
+# sched_setattr(2): not wrapped by Python's os module (which has sched_setscheduler only).
+SYS_SCHED_SETATTR = {'x86_64': 314, 'aarch64': 274}.get(platform.machine(), -1)
+SCHED_OTHER = 0
+
+
+class _SchedAttr(ctypes.Structure):
+    """struct sched_attr, its first version (SCHED_ATTR_SIZE_VER0, 48 bytes)."""
+
+    _fields_ = [('size', ctypes.c_uint32), ('sched_policy', ctypes.c_uint32),
+                ('sched_flags', ctypes.c_uint64), ('sched_nice', ctypes.c_int32),
+                ('sched_priority', ctypes.c_uint32), ('sched_runtime', ctypes.c_uint64),
+                ('sched_deadline', ctypes.c_uint64), ('sched_period', ctypes.c_uint64)]
+
+
+def request_short_slice(slice_ns: int) -> str | None:
+    """Ask the fair scheduler (EEVDF, Linux >= 6.12) for a slice of ``slice_ns`` [ns] for the
+    calling thread under normal scheduling: a thread with a shorter slice than the running one
+    preempts it when it wakes, instead of waiting for the rest of that one's slice (0.75-3 ms).
+    No privilege needed. Or why not (an older kernel takes the value and ignores it)."""
+    attr = _SchedAttr(size=ctypes.sizeof(_SchedAttr), sched_policy=SCHED_OTHER,
+                      sched_runtime=slice_ns)
+    if SYS_SCHED_SETATTR >= 0 and _libc.syscall(SYS_SCHED_SETATTR, 0, ctypes.byref(attr),
+                                                0) == 0:
+        return None
+    return f'a short scheduler slice was refused ({os.strerror(ctypes.get_errno())})'

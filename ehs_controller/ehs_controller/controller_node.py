@@ -17,6 +17,7 @@ import contextlib
 import math
 import sys
 import threading
+from collections.abc import Callable
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -24,6 +25,7 @@ from ehs_interfaces.msg import Reference as ReferenceMsg
 from ehs_interfaces.msg import State, ValveCommand
 from ehs_interfaces.srv import Reset
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 
 from ehs_common import topics
 from ehs_common.model import ReducedModel
@@ -49,6 +51,8 @@ class ControllerNode(Node):
     def __init__(self, fused: bool = False, **kwargs: Any) -> None:
         super().__init__(topics.CONTROLLER_NODE, **kwargs)
         self.fused = fused
+        # Called after the gains or the options changed (a compiled loop takes them then).
+        self.on_loop_change: Callable[[], None] | None = None
         # The fused loop's thread runs the law: a new reference waits for its sample.
         self.loop_lock: contextlib.AbstractContextManager[Any] = threading.RLock()
         self._plant = RecordParameters(self, PlantParameters())
@@ -74,6 +78,21 @@ class ControllerNode(Node):
         self.counts = {'repeated': 0, 'gain_changes': 0}
         self._diag = Diagnostics(self, self._diag_values)
 
+    def records(self) -> tuple[PlantParameters, Gains, ControllerOptions]:
+        """What the node holds now: its plant model, its gains, its options."""
+        return self._plant.value, self._gains.value, self._opts.value
+
+    @property
+    def loop_publishers(self) -> tuple[Publisher, Publisher]:
+        """Its publishers of valve commands and of the reference (a compiled loop publishes
+        its samples' here)."""
+        return self._pub_cmd, self._pub_ref
+
+    def guard(self, why: Callable[[Any, Any], str | None]) -> None:
+        """Let ``why(candidate, current)`` refuse a runtime change of any of its records."""
+        for r in (self._plant, self._gains, self._opts):
+            r.guard = why
+
     def _diag_values(self) -> dict:
         g = self.step.law.gains
         return {**self.step.counts, **self.counts, 'k1': g.k1, 'k2': g.k2, 'k3': g.k3,
@@ -82,10 +101,14 @@ class ControllerNode(Node):
     def _set_gains(self, gains: Gains) -> None:
         self.step.law.set_gains(gains)
         self.counts['gain_changes'] += 1
+        if self.on_loop_change is not None:
+            self.on_loop_change()
 
     def _set_reference(self, opts: ControllerOptions) -> None:
         with self.loop_lock:
             self.step.reference = ReferenceSignal.parse(opts.reference)
+        if self.on_loop_change is not None:
+            self.on_loop_change()
 
     def _on_reset(self, req: Reset.Request, res: Reset.Response) -> Reset.Response:
         if not math.isfinite(req.initial_force_n):

@@ -60,7 +60,8 @@ class EpisodeRunner(Node):
         self.plant_node = processes.plant_node if processes else topics.PLANT_NODE
         self.ground_truth = processes.ground_truth if processes else True
         # fused: the observer and the controller get the loop in-process, not by topic
-        self.fused = processes is not None and processes.options.deployment is Deployment.FUSED
+        self.fused = processes is not None and processes.options.deployment in (
+            Deployment.FUSED, Deployment.COMPILED)
         # A simulated rig's latched safety fault is cleared before the next episode (logged);
         # with clear_faults=False a latched fault stops the runner, for an operator to clear.
         self.clear_faults = clear_faults
@@ -341,7 +342,8 @@ class EpisodeRunner(Node):
         if self.processes is not None and (dead := self.processes.dead()):
             who = ', '.join(f'{n} (exit code {c})' for n, c in dead.items())
             return f'episode failed: {reason}; silent node: {who} exited'
-        if self.diagnostics.get(self.plant_node, {}).get('deployment') == 'fused':
+        if self.diagnostics.get(self.plant_node, {}).get('deployment') in ('fused',
+                                                                           'compiled'):
             # One thread runs the rig, the observer and the controller: no node can fall
             # silent alone, and the rig's reason names the stage that was late.
             return f'episode failed: {reason}'

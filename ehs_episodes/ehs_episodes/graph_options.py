@@ -5,6 +5,7 @@ and the CLI's flags all take them from here.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -24,6 +25,9 @@ class Deployment(StrEnum):
     # as rig_loop, the rig's loop thread calling the observer and the controller itself
     # (realtime only: no DDS hop in the loop)
     FUSED = 'fused'
+    # as fused, each realtime sample in the compiled loop off the GIL (ehs_episodes.compiled;
+    # the simulator only, realtime only)
+    COMPILED = 'compiled'
 
 
 class Rig(StrEnum):
@@ -50,6 +54,7 @@ class GraphOptions:
     key_file: str = ''     # bridge with an external device: the shared key
     bridge_port: int = 0   # bridge: UDP port it binds to (0: BRIDGE_PORT / any free one)
     rt_priority: int = 0   # SCHED_FIFO priority of the rig and loop processes (0: off)
+    rt_cpu: int = -1       # deployment compiled: the CPU its loop thread is pinned to (-1: any)
     params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
     plant: str = PROFILES[0]  # the simulated plant's profile, paper | rig (the twin's too)
     # the simulated plant's own file (the simulator node's, or the simulated device's behind a
@@ -87,6 +92,17 @@ class GraphOptions:
         if self.deployment is Deployment.FUSED and not self.realtime:
             raise ParameterError('deployment fused is a realtime loop: use clock_mode realtime '
                                  'or rig bridge')
+        if self.deployment is Deployment.COMPILED and (self.rig is Rig.BRIDGE
+                                                       or not self.realtime):
+            raise ParameterError('deployment compiled runs realtime episodes on the simulator '
+                                 '(the bridge\'s link is not in the compiled loop yet): use '
+                                 'clock_mode realtime with rig sim, or deployment fused')
+        if self.rt_cpu != -1 and self.deployment is not Deployment.COMPILED:
+            raise ParameterError('rt_cpu pins the compiled loop\'s thread: use deployment '
+                                 'compiled')
+        if not -1 <= self.rt_cpu < (os.cpu_count() or 1):
+            raise ParameterError(f'rt_cpu must be -1 (any) or a CPU of this machine, 0 to '
+                                 f'{(os.cpu_count() or 1) - 1}, got {self.rt_cpu}')
         if not 0 <= self.rt_priority <= 99:
             raise ParameterError(f'rt_priority must be 0 (off) to 99, got {self.rt_priority}')
         if not 0 <= self.bridge_port <= 65535:

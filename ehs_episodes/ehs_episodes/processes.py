@@ -46,6 +46,8 @@ UNITS: dict[Deployment, tuple[tuple[str, str, str], ...]] = {
                           (topics.RECORDER_NODE, 'ehs_episodes', 'recorder')),
     Deployment.FUSED: (('fused', 'ehs_episodes', '{rig}_fused'),
                        (topics.RECORDER_NODE, 'ehs_episodes', 'recorder')),
+    Deployment.COMPILED: (('compiled', 'ehs_episodes', '{rig}_compiled'),
+                          (topics.RECORDER_NODE, 'ehs_episodes', 'recorder')),
 }
 RIG_NODES = {Rig.SIM: (topics.PLANT_NODE, 'ehs_plant_sim', 'plant_sim'),
              Rig.BRIDGE: (topics.BRIDGE_NODE, 'ehs_rig', 'rig_bridge')}
@@ -219,6 +221,8 @@ class GraphProcesses:
                 env['EHS_RT_PRIORITY'] = str(max(1, self.options.rt_priority - 1))
         elif self.options.rt_priority and name != COMPOSED_UNIT:
             env['EHS_RT_PRIORITY'] = str(self.options.rt_priority)
+        if self.options.rt_cpu >= 0 and name != topics.RECORDER_NODE:
+            env['EHS_RT_CPU'] = str(self.options.rt_cpu)
         log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
         self._argv[name] = argv
         self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,

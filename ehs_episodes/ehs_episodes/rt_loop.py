@@ -48,6 +48,7 @@ from ehs_common.rt_os import (
     clock_nanosleep,
     futex_wake,
     lock_memory,
+    request_short_slice,
 )
 from ehs_controller.backstepping import Gains
 from ehs_controller.options import ControllerOptions
@@ -57,6 +58,11 @@ from ehs_episodes.twin_batch import (
     LANES_APPLIED,
     LANES_CODE,
     LANES_COUNT,
+    LAST_NU,
+    LAST_OUTCOME,
+    LAST_SATURATED,
+    LAST_U,
+    LAST_VALID,
     BatchEpisode,
     BatchInputs,
     BatchOutputs,
@@ -66,8 +72,9 @@ from ehs_episodes.twin_batch import (
     lanes_at_rest,
     lanes_sample,
     pack,
+    replay_supervisor,
 )
-from ehs_rig.safety import SafetyLimits
+from ehs_rig.safety import Fault, SafetyLimits
 
 
 class Word(IntEnum):
@@ -94,11 +101,20 @@ class Word(IntEnum):
 
 N_WORDS = len(Word)
 # The ring's columns: the episode's row (EpisodeData.COLUMNS), then the sample's deadline,
-# its wake-up and its valve write [ns], the number of the parameter set in use and its gains.
-RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3')
+# its wake-up and its valve write [ns], the number of the parameter set in use and its gains;
+# the plant's true piston position [m], velocity [m/s], pressures [Pa] and effective valve
+# voltage [V] at the reading; the observer's innovation [N], outcome (StateOutcome) and
+# validity; the law's u [V] and whether it saturated (what the nodes' messages carry).
+RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3',
+              'xp_m', 'vp_m_per_s', 'true_p1_pa', 'true_p2_pa', 'true_valve_v',
+              'innovation_n', 'outcome', 'valid', 'u_v', 'saturated')
 N_ROW = len(EpisodeData.COLUMNS)
 N_RING = N_ROW + len(RING_EXTRA)
-_DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = range(N_ROW, N_ROW + 5)
+RING = {name: i for i, name in enumerate((*EpisodeData.COLUMNS, *RING_EXTRA))}
+_DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = (RING[c] for c in ('deadline_ns', 'wake_ns', 'valve_ns',
+                                                         'param_seq', 'k1'))
+_TRUTH, _NU = RING['xp_m'], RING['innovation_n']
+_N_TRUTH = 5  # the plant's first states: xp, vp, P1, P2, the valve's (dynamics.N_STATES)
 # A parameter set's columns: k1, k2, k3, the law's voltage limit [V], the supervisor's.
 _P_GAINS, _P_VOLTAGE_LIMIT, _P_COMMAND_LIMIT = 0, 3, 4
 _N_PARAMS = 5
@@ -141,6 +157,35 @@ def _sleep_until(ts: np.ndarray, t_ns: int) -> None:
         pass  # EINTR: a signal; sleep on to the same deadline
 
 
+@njit(cache=True, inline='always')
+def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.ndarray) -> None:
+    """A ring row of the sample just run: its episode row, its gains, the plant's truth at
+    the reading and the observer's and the law's words (RING_EXTRA); the times are the
+    caller's."""
+    r[:N_ROW] = out.rows[0, 0]
+    r[_K1:_K1 + 3] = gains
+    r[_TRUTH:_TRUTH + _N_TRUTH] = truth
+    last = out.last[0]
+    r[_NU], r[_NU + 1], r[_NU + 2] = last[LAST_NU], last[LAST_OUTCOME], last[LAST_VALID]
+    r[_NU + 3], r[_NU + 4] = last[LAST_U], last[LAST_SATURATED]
+
+
+@njit(cache=True, inline='always')
+def _take_parameters(ctl: np.ndarray, params: np.ndarray, gains: np.ndarray, inp: BatchInputs,
+                     ts: np.ndarray) -> int:
+    """The parameter set waiting, if one is, into the loop's gains and limits, acknowledged;
+    returns the number of the set in use."""
+    seq = ctl[Word.PARAM_SEQ]
+    if seq != ctl[Word.PARAM_ACK]:
+        _now_ns(ts)  # (the set's numbers are read after its sequence word)
+        p = params[seq % 2]
+        gains[0, :] = p[_P_GAINS:_P_GAINS + 3]
+        inp.ctl_limit[0] = p[_P_VOLTAGE_LIMIT]
+        inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]
+        ctl[Word.PARAM_ACK] = seq
+    return int(seq)
+
+
 @njit(cache=True, nogil=True)
 def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.ndarray,
              ring: np.ndarray, valve: np.ndarray, period_ns: int, watchdog_ns: int,
@@ -156,6 +201,8 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
     ts = np.zeros(2, dtype=np.int64)
     lanes = lanes_at_rest(0, 1, inp)
     applied, code, count = lanes[LANES_APPLIED], lanes[LANES_CODE], lanes[LANES_COUNT]
+    plant = lanes[0][0]  # the lane's plant states (the true ones, for the ground truth)
+    truth = np.zeros(_N_TRUTH)
     # The set in use, replaced whole at a sample boundary: the gains here, the limits in the
     # loop's own copy of the inputs (RealtimeLoop packs them for this episode alone).
     gains = inp.gains.copy()
@@ -184,14 +231,8 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
             end = End.WATCHDOG.value
             break
         last_wake = wake
-        seq = ctl[Word.PARAM_SEQ]
-        if seq != ctl[Word.PARAM_ACK]:
-            _now_ns(ts)  # (the set's numbers are read after its sequence word)
-            p = params[seq % 2]
-            gains[0, :] = p[_P_GAINS:_P_GAINS + 3]
-            inp.ctl_limit[0] = p[_P_VOLTAGE_LIMIT]
-            inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]
-            ctl[Word.PARAM_ACK] = seq
+        seq = _take_parameters(ctl, params, gains, inp, ts)
+        truth[:] = plant[:_N_TRUTH]  # (the sample advances the plant to the next one)
         going = lanes_sample(k, 0, inp, out.rows, out.last, gains, lanes)
         valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
         done = wake if injected else _now_ns(ts)
@@ -203,9 +244,8 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
             head = ctl[Word.HEAD]
             if head - ctl[Word.TAIL] < size:
                 r = ring[head % size]
-                r[:N_ROW] = out.rows[0, 0]
+                _fill_row(r, out, truth, gains[0])
                 r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ] = deadline, wake, done, seq
-                r[_K1:_K1 + 3] = gains[0]
                 _now_ns(ts)  # (the row is written before the head says so)
                 ctl[Word.HEAD] = head + 1
             else:
@@ -238,6 +278,9 @@ class LoopScheduling:
     rt_priority: int = 0
     cpu: int = -1
     lock_memory: bool = True
+    # Under normal scheduling: the fair scheduler's slice asked for [ns] (0: the default), so
+    # that the loop's wake-up preempts a thread with a longer one (rt_os.request_short_slice).
+    short_slice_ns: int = 100_000
 
 
 class RealtimeLoop:
@@ -350,20 +393,37 @@ class RealtimeLoop:
         rows = self.taken()
         if self.ctl[Word.DROPS]:
             raise RuntimeError(f'{int(self.ctl[Word.DROPS])} rows dropped by the full ring')
-        end = End(int(self.ctl[Word.END]))
-        # The supervisor's words come from replaying it, with the command limit it ended at.
+        return finish(self._final_setup(), rows[:, :N_ROW], self.end, self.out.last[0])
+
+    @property
+    def end(self) -> End:
+        """How the loop ended (once :attr:`done`)."""
+        return End(int(self.ctl[Word.END]))
+
+    def fault(self) -> Fault | None:
+        """After an end on a safety fault (End.SAFETY_*), the supervisor's fault as it would
+        have latched it (replayed from the rows taken); None after any other end."""
+        if self.end not in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND):
+            return None
+        rows = self.taken()[:, :N_ROW]
+        return replay_supervisor(self._final_setup(), rows, self.out.last[0]).fault
+
+    def _final_setup(self) -> EpisodeSetup:
+        """The episode as it ended: with the command limit of the last set taken (the
+        supervisor's words are replayed with it)."""
         e = self.setup.episode
         limit = float(self.inputs.safety_f[0, COMMAND_LIMIT])
         records = dataclasses.replace(e.records, safety=dataclasses.replace(
             e.records.safety, command_limit_v=limit))
-        setup = dataclasses.replace(self.setup, episode=BatchEpisode(e.spec, records))
-        return finish(setup, rows[:, :N_ROW], end, self.out.last[0])
+        return dataclasses.replace(self.setup, episode=BatchEpisode(e.spec, records))
 
 
 def _schedule_this_thread(s: LoopScheduling) -> list[str]:
     """The calling thread's scheduling (Linux: pid 0 is the calling thread); one line per
     refusal (the loop runs on, unprivileged)."""
     warnings = []
+    if s.rt_priority == 0 and s.short_slice_ns and (why := request_short_slice(s.short_slice_ns)):
+        warnings.append(why)
     if s.rt_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.rt_priority))

@@ -91,9 +91,11 @@ class _Observer(IntEnum):
 
 
 # The kernel's word on the last sample (columns of ``last``): the reading, the law's voltage,
-# the innovation, xp, the observer's outcome.
-_LAST_F, _LAST_P1, _LAST_P2, _LAST_V, _LAST_NU, _LAST_XP, _LAST_OUTCOME = range(7)
-_N_LAST = 7
+# the innovation, xp, the observer's outcome, its state's validity, the law's u and whether it
+# saturated (the realtime loop publishes the last four with each sample).
+(LAST_F, LAST_P1, LAST_P2, LAST_V, LAST_NU, LAST_XP, LAST_OUTCOME, LAST_VALID, LAST_U,
+ LAST_SATURATED) = range(10)
+N_LAST = 10
 # The columns of an episode's rows: EpisodeData.COLUMNS, named here for the kernel.
 _ROW = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
         'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n', 'applied_v', 'rig_sample')
@@ -178,13 +180,13 @@ class BatchOutputs(NamedTuple):
     rows: np.ndarray    # (B, N, _N_COLUMNS)
     counts: np.ndarray  # (B,) int
     ends: np.ndarray    # (B,) int: End
-    last: np.ndarray    # (B, _N_LAST)
+    last: np.ndarray    # (B, N_LAST)
 
     @classmethod
     def zeros(cls, count: int, n: int) -> BatchOutputs:
         """For ``count`` episodes of ``n`` samples."""
         return cls(np.zeros((count, n, _N_COLUMNS)), np.zeros(count, dtype=np.int64),
-                   np.zeros(count, dtype=np.int64), np.zeros((count, _N_LAST)))
+                   np.zeros(count, dtype=np.int64), np.zeros((count, N_LAST)))
 
 
 def run_twin_batch(episodes: list[BatchEpisode]) -> list[EpisodeData]:
@@ -344,6 +346,22 @@ def _reference_rows(spec: str, n: int, period_s: float) -> np.ndarray:
                             * 1e-9) for k in range(n)])
 
 
+def replay_supervisor(setup: EpisodeSetup, rows: np.ndarray, last: np.ndarray) -> Supervisor:
+    """The supervisor of an episode that ended on a safety fault (End.SAFETY_*), in its own
+    words: the readings it passed replayed, then what it refused; its fault is latched."""
+    spec, r = setup.episode.spec, setup.episode.records
+    count = len(rows)
+    sup = Supervisor(r.safety, spec.period_s)
+    times = [sample_time_ns(k, spec.period_s) * 1e-9 for k in range(count + 1)]
+    for k in range(count):
+        sup.measurement(k, float(rows[k, _FORCE]), float(rows[k, _P1]), float(rows[k, _P2]),
+                        times[k])
+    if sup.measurement(count, float(last[LAST_F]), float(last[LAST_P1]), float(last[LAST_P2]),
+                       times[count]):
+        sup.command(float(last[LAST_V]), times[count])
+    return sup
+
+
 def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray) -> EpisodeData:
     """The episode's data, its end and the note the per-sample twin would have written."""
     arrays: dict[str, Any] = dict(zip(EpisodeData.COLUMNS, rows.T.copy(), strict=True))
@@ -352,25 +370,16 @@ def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray) -
     spec, r = setup.episode.spec, setup.episode.records
     count = len(rows)
     if code in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND):
-        # The supervisor's own words: replay the readings it passed, then what it refused.
-        sup = Supervisor(r.safety, spec.period_s)
-        times = [sample_time_ns(k, spec.period_s) * 1e-9 for k in range(count + 1)]
-        for k in range(count):
-            sup.measurement(k, float(rows[k, _FORCE]), float(rows[k, _P1]),
-                            float(rows[k, _P2]), times[k])
-        if sup.measurement(count, float(last[_LAST_F]), float(last[_LAST_P1]),
-                           float(last[_LAST_P2]), times[count]):
-            sup.command(float(last[_LAST_V]), times[count])
-        end = safety_end(sup, notes)
+        end = safety_end(replay_supervisor(setup, rows, last), notes)
     elif code == End.SAFE_HOLD:
         k = count - 1
-        outcome = StateOutcome(int(last[_LAST_OUTCOME]))
+        outcome = StateOutcome(int(last[LAST_OUTCOME]))
         problem = reading_problem(float(rows[k, _FORCE]), float(rows[k, _P1]),
                                   float(rows[k, _P2])) or ''
-        notes.append(safe_hold_note(k, outcome, float(last[_LAST_NU]), problem))
+        notes.append(safe_hold_note(k, outcome, float(last[LAST_NU]), problem))
         end = EpisodeEnd.SAFE_HOLD
     elif code == End.STROKE:
-        notes.append(str(stroke_fault(count * spec.period_s, float(last[_LAST_XP]),
+        notes.append(str(stroke_fault(count * spec.period_s, float(last[LAST_XP]),
                                       setup.stroke_m)))
         end = EpisodeEnd.STROKE
     elif code == End.WATCHDOG:  # (the realtime loop: no row at the sample it woke late for)
@@ -430,7 +439,7 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
         b = b0 + j
         f, p1, p2 = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b],
                              held[j], reading, k)
-        last[b, _LAST_F], last[b, _LAST_P1], last[b, _LAST_P2] = f, p1, p2
+        last[b, LAST_F], last[b, LAST_P1], last[b, LAST_P2] = f, p1, p2
         # The supervisor checks it.
         if not _reading_passes(safety_f[b], ring_k[j, :window[b] + 1],
                                ring_f[j, :window[b] + 1], ring_n, j, k, f, p1, p2):
@@ -450,14 +459,15 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
             x1, x2, x3 = _measured(dstate[j], deriv[b], obs_areas[b], f, p1, p2)
         # The controller's step: the law, or the safe hold.
         safe_hold = not state_usable(valid, x1, x2, x3)
-        v = 0.0
+        v, u, sat = 0.0, 0.0, False
         ref_b = reference[ref_index[b]]
         if not safe_hold:
-            v, _u, _sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
+            v, u, sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
                                          gains[b, 2], ctl_limit[b], x1, x2, x3,
                                          ref_b[k, _R], ref_b[k, _R_D1], ref_b[k, _R_D2],
                                          ref_b[k, _R_D3])
-        last[b, _LAST_V], last[b, _LAST_NU], last[b, _LAST_OUTCOME] = v, nu, outcome
+        last[b, LAST_V], last[b, LAST_NU], last[b, LAST_OUTCOME] = v, nu, outcome
+        last[b, LAST_VALID], last[b, LAST_U], last[b, LAST_SATURATED] = valid, u, sat
         # The supervisor passes the command, or latches.
         if not command_ok(v, safety_f[b, COMMAND_LIMIT]):
             code[j], running[j] = End.SAFETY_COMMAND, False
@@ -586,7 +596,7 @@ def _end_strokes(x: np.ndarray, x0: np.ndarray, applied: np.ndarray, ok: np.ndar
     stay in step, but can never overflow)."""
     for j in range(len(running)):
         if running[j] and not ok[j]:
-            last[j, _LAST_XP] = x[j, 0]
+            last[j, LAST_XP] = x[j, 0]
             code[j], running[j] = End.STROKE, False
         if not running[j]:
             x[j, :] = x0[j]

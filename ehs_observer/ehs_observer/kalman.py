@@ -198,6 +198,11 @@ class KalmanStates:
         self.misses = 0
         self.diverged = False
 
+    @property
+    def variance(self) -> tuple[float, float, float]:
+        """The steady-state posterior variances of x1, x2, x3 [N^2, (N/s)^2, N^2]."""
+        return self._var
+
     def reset(self, initial_force_n: float) -> None:
         """The rig at rest at ``initial_force_n``: x = [F, 0, F]."""
         self.start_from(initial_force_n, 0.0, initial_force_n)

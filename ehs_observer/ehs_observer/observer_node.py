@@ -27,6 +27,7 @@ import contextlib
 import math
 import sys
 import threading
+from collections.abc import Callable
 from typing import Any
 
 # (the designs import scipy.signal lazily; the node loads it here, before its process freezes
@@ -36,6 +37,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Measurement, State, ValveCommand
 from ehs_interfaces.srv import Reset
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 
 from ehs_common import topics
 from ehs_common.parameters import ParameterError, PlantParameters
@@ -123,6 +125,20 @@ class ObserverNode(Node):
     def _command_input(self) -> str:
         # Fused, the loop applies each command before the next sample: the latest is the one.
         return 'latest' if self.fused else self._opts.value.command_input
+
+    def records(self) -> tuple[PlantParameters, KalmanSettings, ObserverOptions]:
+        """What the node holds now: its plant model, its Kalman settings, its options."""
+        return self._plant.value, self._kalman.value, self._opts.value
+
+    @property
+    def state_publisher(self) -> Publisher:
+        """Its publisher of states (a compiled loop publishes its samples' states here)."""
+        return self._pub
+
+    def guard(self, why: Callable[[Any, Any], str | None]) -> None:
+        """Let ``why(candidate, current)`` refuse a runtime change of any of its records."""
+        for r in (self._plant, self._kalman, self._opts):
+            r.guard = why
 
     def _make_source(self) -> StateSource:
         o = self._opts.value

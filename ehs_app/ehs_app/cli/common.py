@@ -93,13 +93,19 @@ def progress_printer(stream: TextIO = sys.stderr) -> Callable[[int, int, float, 
     return show
 
 
-def add_graph_options(p: argparse.ArgumentParser) -> None:
+def add_graph_options(p: argparse.ArgumentParser, continuous: bool = False) -> None:
+    """The graph's options; ``continuous``: the command runs continuous episodes (``up``),
+    which the compiled loop cannot, so that its realtime default stays separate."""
     g = GraphOptions()  # the one source of the defaults
+    p.set_defaults(realtime_deployment=g.deployment if continuous else Deployment.COMPILED)
+    default = (f'{g.deployment.value}' if continuous else
+               f'{Deployment.COMPILED.value} for a realtime simulator, else {g.deployment.value}')
     p.add_argument('--deployment', choices=DEPLOYMENTS,
-                   default=g.deployment, help='one process per node; all in one; observer + '
+                   default=None, help='one process per node; all in one; observer + '
                    'controller in one; rig + observer + controller in one; fused: those three '
                    "with the rig's loop thread calling the other two (realtime; no DDS hop in "
-                   'the loop) (default %(default)s)')
+                   'the loop); compiled: those three, each realtime sample in compiled code '
+                   f'off the GIL (the simulator; docs/live.md) (default {default})')
     p.add_argument('--composed', action='store_true', help='same as --deployment composed')
     p.add_argument('--plant', choices=PROFILES, default=g.plant,
                    help="the simulated plant: paper (eqs 1-5, Table 1) or rig (valve orifice "
@@ -117,7 +123,10 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
                    help=f'UDP port the bridge binds to (default: {BRIDGE_PORT} with --device, '
                    'else any free one), on its bind_host: 127.0.0.1 unless a --params file sets it')
     p.add_argument('--rt-priority', type=int, default=0,
-                   help='SCHED_FIFO priority of the loop processes, 1..99 (default off)')
+                   help='SCHED_FIFO priority of the loop processes, 1..99 (default off; '
+                   'deployment compiled: its loop thread alone)')
+    p.add_argument('--cpu', dest='rt_cpu', type=int, default=g.rt_cpu,
+                   help='deployment compiled: pin its loop thread to this CPU (default: any)')
     p.add_argument('--params', dest='params_file', default='',
                    help='a ros__parameters YAML for the nodes, loaded last (e.g. the rig\'s '
                    'safety.* limits)')
@@ -132,13 +141,25 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
 
 def graph_options(a: argparse.Namespace) -> GraphOptions:
     clock = 'realtime' if a.rig == 'bridge' else a.clock
-    return GraphOptions(deployment=Deployment.COMPOSED if a.composed else Deployment(a.deployment),
+    return GraphOptions(deployment=_deployment(a, clock),
                         rig=Rig(a.rig),
                         clock_mode=clock, device=a.device, key_file=a.key_file,
-                        bridge_port=a.bridge_port, rt_priority=a.rt_priority,
+                        bridge_port=a.bridge_port, rt_priority=a.rt_priority, rt_cpu=a.rt_cpu,
                         params_file=str(Path(a.params_file).resolve()) if a.params_file else '',
                         plant=a.plant, device_params_file=str(Path(a.device_params_file).resolve())
                         if a.device_params_file else '', device_clock_ppm=a.device_clock_ppm)
+
+
+def _deployment(a: argparse.Namespace, clock: str) -> Deployment:
+    """--deployment, --composed, or the default: the compiled loop for the simulator's
+    realtime episodes (a rig's PC runs more than the loop), one process per node otherwise."""
+    if a.composed:
+        return Deployment.COMPOSED
+    if a.deployment is not None:
+        return Deployment(a.deployment)
+    if a.rig == Rig.SIM.value and clock == 'realtime':
+        return Deployment(a.realtime_deployment)
+    return GraphOptions().deployment
 
 
 class Interrupted(KeyboardInterrupt):

@@ -1,0 +1,391 @@
+"""The compiled deployment: a realtime episode's every sample in the compiled loop, off the GIL.
+
+The process holds the fused deployment's three nodes (the simulator, the observer, the
+controller: the same names, parameters, services, topics and QoS). What differs is who runs
+a realtime episode's samples. At the start the rig node hands the episode, built from its own
+records and the observer's and the controller's as they hold them then, to a
+:class:`~ehs_episodes.rt_loop.RealtimeLoop`: its thread sleeps to each deadline and runs the
+batched twin's sample (the supervisor's checks, the observer, the law, the valve, the plant)
+without ever taking the GIL, so that nothing else this process does (the executor, the
+publisher, a parameter service, the garbage collector) can make a period late. The loop's
+numbers are the twin's (:func:`~ehs_episodes.twin.run_twin`) to the last bit, late periods or
+not: the simulated plant advances one period a sample whatever the wall clock did, and only the
+measurement watchdog (a wake-up later than ``safety.measurement_timeout_periods``) ends an
+episode because of the machine.
+
+A publisher thread at normal priority takes the loop's rows from its ring every
+:data:`PUBLISH_PERIOD_S` and publishes each sample's measurement, clock, ground truth, state,
+command and reference from the nodes' own publishers, stamped with the sample's deadline on the
+ROS clock; it feeds the rig's latency figures (wake-up to valve write, deadline to valve write)
+from the loop's own timestamps. A full ring counts drops, never waits (``ring_drops`` in the
+diagnostics).
+
+While an episode runs, the controller's gains and ``voltage_limit_v`` go to the loop as one
+set, taken at a sample boundary (the rows say which set each sample used); every other change
+(reference, mode, physics, limits) is refused with the reason: the loop's tables were built
+for the episode. Continuous episodes and a start without a reset are refused (the loop starts
+from the rest the reset made and runs a known number of samples). Lockstep episodes run as in
+the fused deployment. The bridge's link is not in the compiled loop yet: realtime on the
+simulator only.
+
+The loop thread alone runs at ``EHS_RT_PRIORITY`` (SCHED_FIFO; the rest of the process at
+normal priority), pinned to ``EHS_RT_CPU`` if set, with ``mlockall`` when it is realtime.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from ehs_interfaces.msg import EpisodeStatus, State, ValveCommand
+from ehs_interfaces.msg import Reference as ReferenceMsg
+from ehs_interfaces.srv import StartEpisode
+from rclpy.node import Node
+
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.ros_shell import run_nodes, set_stamp, set_time
+from ehs_controller.backstepping import Gains
+from ehs_controller.controller_node import ControllerNode
+from ehs_controller.options import ControllerOptions
+from ehs_episodes.composed import _Fused
+from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.rt_loop import RING, LoopParameters, LoopScheduling, RealtimeLoop, Word
+from ehs_episodes.twin_batch import BatchEpisode, End
+from ehs_observer.kalman import KalmanStates
+from ehs_observer.observer_node import ObserverNode
+from ehs_observer.sources import make_source
+from ehs_observer.state_step import StateOutcome
+from ehs_plant_sim.plant_node import PlantNode
+from ehs_rig.safety import SIM_STAGES
+
+PUBLISH_PERIOD_S = 0.005  # how often the publisher thread empties the ring [s]
+PUBLISHER_NICE = 10  # the publisher thread's nice value (as the recorder's process)
+RING_ROWS = 8192  # the ring's rows: 8 s of samples at 1 kHz before a stalled publisher drops
+_COL = RING  # the ring's columns by name
+
+
+class CompiledPlantNode(PlantNode):
+    """The simulator whose realtime episodes run in the compiled loop (see the module)."""
+
+    def __init__(self, scheduling: LoopScheduling | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.scheduling = scheduling or LoopScheduling(lock_memory=False)
+        self._loop: RealtimeLoop | None = None
+        self._observer: ObserverNode | None = None
+        self._controller: ControllerNode | None = None
+        self._initial_force_n = 0.0
+        self._loop_words: dict[str, Any] = {}
+        self._drops = 0
+        self._publisher: threading.Thread | None = None
+        for r in (self._params, self._sim_params, self._limits, self._opts, self._profile,
+                  self._effects):
+            r.guard = self._refuse_mid_episode
+
+    def attach(self, observer: ObserverNode, controller: ControllerNode) -> None:
+        """The process's observer and controller: their records make each episode; lockstep
+        episodes call their steps (the fused deployment's loop)."""
+        self._observer, self._controller = observer, controller
+        observer.loop_lock = controller.loop_lock = self.loop_lock
+        self.fuse(_Fused(observer, controller), SIM_STAGES)
+        observer.guard(self._refuse_mid_episode)
+        controller.guard(self._refuse_mid_episode)
+        controller.on_loop_change = self._send_parameters
+        self._warm_up()
+
+    # -- start and end ------------------------------------------------------------------
+    @property
+    def _compiled(self) -> bool:
+        return self._realtime and self._observer is not None
+
+    def _on_start(self, req: StartEpisode.Request,
+                  res: StartEpisode.Response) -> StartEpisode.Response:
+        if self._publisher is not None:  # the last episode's rows all out before a new one's
+            self._publisher.join(2.0)
+        if self._compiled and not self._running:
+            why = None
+            period = self._sim_params.value.period_s
+            if req.duration_s == 0:
+                why = ('a continuous episode cannot run in the compiled loop (it runs a known '
+                       'number of samples): give a duration, or use deployment fused')
+            elif math.isfinite(req.duration_s) and 0 < req.duration_s < 0.5 * period:
+                why = f'duration {req.duration_s:g} s is shorter than one period'
+            elif not self._fresh:
+                why = 'the compiled loop starts from rest: reset the rig first'
+            if why:
+                res.success, res.message = False, why
+                return res
+        return super()._on_start(req, res)
+
+    def _reset_rig(self, initial_force_n: float) -> str | None:
+        self._initial_force_n = initial_force_n
+        return super()._reset_rig(initial_force_n)
+
+    def _begin(self) -> None:
+        if not self._compiled:
+            super()._begin()
+            return
+        self._fresh = False
+        loop = RealtimeLoop(BatchEpisode(self._episode_spec(), self._records()), RING_ROWS)
+        # The rest the reset made (the twin starts at the reference's first force; a reset
+        # may ask for another).
+        loop.inputs.x0[0] = self.sim.x
+        loop.inputs.initial[0] = self._initial_force_n
+        self._loop, self._drops = loop, 0
+        self._episode_id += 1
+        self.supervisor.arm(self._now())
+        loop.start(self.scheduling)  # (returns once its thread is in compiled code)
+        for warning in loop.warnings:
+            self.get_logger().warning(warning)
+        # The ROS clock is the system clock; the loop's stamps are CLOCK_MONOTONIC.
+        offset_ns = time.time_ns() - time.monotonic_ns()
+        loop.go()
+        self._publisher = threading.Thread(target=self._publish_rows, args=(loop, offset_ns),
+                                           daemon=True, name='rt-publisher')
+        self._publisher.start()
+
+    def _finish(self, status: int, reason: str, end: EpisodeEnd = EpisodeEnd.COMPLETED) -> None:
+        loop = self._loop
+        if loop is not None and not loop.done:  # stopped from outside: 0 V at the next sample
+            loop.stop()
+            loop.join(1.0)
+        super()._finish(status, reason, end)
+
+    def destroy_node(self) -> None:
+        """Stop the loop first (the valve at 0 V)."""
+        if self._loop is not None and not self._loop.done:
+            self._loop.stop()
+            self._loop.join(1.0)
+        super().destroy_node()
+
+    def _episode_spec(self) -> EpisodeSpec:
+        """The episode the nodes' parameters describe now."""
+        assert self._observer is not None and self._controller is not None
+        _, gains, ctl = self._controller.records()
+        _, _, obs = self._observer.records()
+        sim = self._sim_params.value
+        return EpisodeSpec(gains=gains, reference=ctl.reference,
+                           duration_s=(self._samples - 1) * sim.period_s, period_s=sim.period_s,
+                           noise=sim.noise, seed=sim.seed, mode=obs.mode,
+                           derivative_cutoff_hz=obs.derivative_cutoff_hz)
+
+    def _records(self) -> GraphRecords:
+        """What each of the three nodes holds now."""
+        assert self._observer is not None and self._controller is not None
+        obs_plant, kalman, obs = self._observer.records()
+        ctl_plant, _, ctl = self._controller.records()
+        return GraphRecords(plant=self._params.value, simulation=self._sim_params.value,
+                            effects=self._effects.value, safety=self._limits.value,
+                            observer_plant=obs_plant, kalman=kalman, observer=obs,
+                            controller_plant=ctl_plant, controller=ctl)
+
+    def _warm_up(self) -> None:
+        """Run a two-sample episode on an injected clock: the loop's compiled code is loaded
+        now, not at the first episode's start."""
+        spec = EpisodeSpec(duration_s=self._sim_params.value.period_s,
+                           period_s=self._sim_params.value.period_s, noise=False)
+        loop = RealtimeLoop(BatchEpisode(spec, self._records()), 4,
+                            wake_ns=np.arange(spec.samples, dtype=np.int64))
+        loop.start()
+        loop.go()
+        loop.join()
+
+    # -- runtime changes ----------------------------------------------------------------
+    def _refuse_mid_episode(self, candidate: Any, current: Any) -> str | None:
+        """Why a change cannot be taken now: the compiled loop runs an episode built from it."""
+        loop = self._loop
+        if loop is None or loop.done or not self._compiled:
+            return None
+        if isinstance(candidate, Gains):
+            return None
+        if isinstance(candidate, ControllerOptions) and dataclasses.replace(
+                candidate, voltage_limit_v=current.voltage_limit_v) == current:
+            return None
+        return ('the compiled loop runs an episode built from this setting: change it between '
+                'episodes (mid-episode only the gains and voltage_limit_v change)')
+
+    def _send_parameters(self) -> None:
+        """The controller's gains or limit changed: to the loop as one set, if it runs."""
+        loop = self._loop
+        if loop is None or loop.done or self._controller is None:
+            return
+        _, gains, ctl = self._controller.records()
+        try:
+            loop.set_parameters(LoopParameters(gains, ctl.voltage_limit_v,
+                                               self._limits.value.command_limit_v))
+        except TimeoutError as exc:  # (the loop ended meanwhile, or is stuck: say so)
+            self.get_logger().error(str(exc))
+
+    # -- the publisher thread -----------------------------------------------------------
+    def _publish_rows(self, loop: RealtimeLoop, offset_ns: int) -> None:
+        """Publish the loop's samples as they come, then end the episode as the loop did."""
+        # Below the loop thread when both are under normal scheduling: the kernel then
+        # preempts this thread, not the loop's, at the loop's wake-up (a Linux thread's nice
+        # value is its own).
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PUBLISHER_NICE)
+        source = self._state_source()
+        while True:
+            done = loop.done
+            rows = loop.take()
+            if len(rows):
+                self._publish(loop, rows, offset_ns, source)
+            if done:
+                break
+            time.sleep(PUBLISH_PERIOD_S)
+        with self._lock:
+            self._drops = int(loop.ctl[Word.DROPS])
+            self._loop_words = {
+                'loop_misses': int(loop.ctl[Word.MISSES]),
+                'loop_max_late_ms': f'{loop.ctl[Word.LATE_NS] * 1e-6:.4g}',
+                'ring_drops': self._drops, 'loop_warnings': '; '.join(loop.warnings)}
+            self._episode_samples = int(loop.ctl[Word.COUNT])
+            if self._loop is loop and self._running:
+                self._ended(loop)
+
+    def _state_source(self) -> tuple[bool, tuple[float, float, float]]:
+        """(estimated, variance) of the states the loop's observer makes."""
+        assert self._observer is not None
+        obs_plant, kalman, obs = self._observer.records()
+        period = self._sim_params.value.period_s
+        source = make_source(obs.mode, obs_plant, period, obs.derivative_cutoff_hz, kalman)
+        if isinstance(source, KalmanStates):
+            return True, source.variance
+        return False, (0.0, 0.0, 0.0)
+
+    def _publish(self, loop: RealtimeLoop, rows: np.ndarray, offset_ns: int,
+                 source: tuple[bool, tuple[float, float, float]]) -> None:
+        """Each row's messages, as the fused nodes publish them, and its latency figures."""
+        assert self._observer is not None and self._controller is not None
+        estimated, variance = source
+        pub_state = self._observer.state_publisher
+        pub_cmd, pub_ref = self._controller.loop_publishers
+        m, clock, g = self._msg, self._clock_msg, self._truth
+        st, cmd, ref = State(), ValveCommand(), ReferenceMsg()
+        truth = self._opts.value.publish_ground_truth
+        reference = loop.inputs.reference[loop.inputs.ref_index[0]]
+        t_ns = 0
+        for r in rows:
+            k = int(r[_COL['rig_sample']])
+            t_ns = int(r[_COL['deadline_ns']]) + offset_ns
+            set_stamp(m.header, t_ns)
+            m.sample, m.rig_sample = k, k
+            m.force_n, m.p1_pa, m.p2_pa = (float(r[_COL[c]]) for c in ('force_n', 'p1_pa',
+                                                                        'p2_pa'))
+            m.valve_applied_v = float(r[_COL['applied_v']])
+            self._pub_meas.publish(m)
+            set_time(clock.clock, t_ns)
+            self._pub_clock.publish(clock)
+            if truth:
+                set_stamp(g.header, t_ns)
+                g.sample = k
+                (g.xp_m, g.vp_m_per_s, g.p1_pa, g.p2_pa, g.valve_voltage_v) = (
+                    float(r[_COL[c]]) for c in ('xp_m', 'vp_m_per_s', 'true_p1_pa',
+                                                'true_p2_pa', 'true_valve_v'))
+                g.x1_force_n, g.x2_force_rate_n_per_s, g.x3_net_force_n = (
+                    float(r[_COL[c]]) for c in ('true_force_n', 'true_x2_n_per_s',
+                                                'true_x3_n'))
+                self._pub_truth.publish(g)
+            valid = bool(r[_COL['valid']])
+            rejected = int(r[_COL['outcome']]) == StateOutcome.REJECTED
+            st.header, st.sample, st.valid = m.header, k, valid
+            st.x1_force_n, st.x2_force_rate_n_per_s, st.x3_net_force_n = (
+                float(r[_COL[c]]) for c in ('x1_n', 'x2_n_per_s', 'x3_n'))
+            st.estimated = estimated and not rejected
+            st.innovation_n = float(r[_COL['innovation_n']])
+            st.variance = list(variance) if st.estimated else [0.0, 0.0, 0.0]
+            pub_state.publish(st)
+            cmd.header, cmd.sample = m.header, k
+            cmd.voltage_v, cmd.u_v = float(r[_COL['voltage_v']]), float(r[_COL['u_v']])
+            cmd.saturated = bool(r[_COL['saturated']])
+            cmd.safe_hold = not (valid and all(math.isfinite(x) for x in (
+                st.x1_force_n, st.x2_force_rate_n_per_s, st.x3_net_force_n)))
+            pub_cmd.publish(cmd)
+            ref.header, ref.sample = m.header, k
+            ref.force_n = float(r[_COL['reference_n']])
+            (ref.force_rate_n_per_s, ref.force_accel_n_per_s2,
+             ref.force_jerk_n_per_s3) = (float(v) for v in reference[k, 1:4])
+            pub_ref.publish(ref)
+            wake, valve = r[_COL['wake_ns']] * 1e-9, r[_COL['valve_ns']] * 1e-9
+            self.latency.sent(k, wake)
+            self.latency.answered(k, valve)
+            self.deadline.sent(k, r[_COL['deadline_ns']] * 1e-9)
+            self.deadline.answered(k, valve)
+            self._held_v, self._held_sample = float(r[_COL['applied_v']]), k
+            self.counts['samples_published'] += 1
+            self.counts['commands_applied'] += 1
+        self._diag.stamp_ns = t_ns
+
+    def _ended(self, loop: RealtimeLoop) -> None:
+        """The loop ended the episode itself: the rig ends it the same way (a safety end
+        latches the supervisor's fault, as the other deployments' rig does)."""
+        end = loop.end
+        drops = f'; {self._drops} samples not published (the ring was full)' if self._drops \
+            else ''
+        if end is End.COMPLETED:
+            self._finish(EpisodeStatus.COMPLETED, drops.lstrip('; '))
+            return
+        if end in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND, End.WATCHDOG):
+            fault = loop.fault()
+            if fault is not None:
+                self.supervisor.trip(fault.kind, fault.reason, self._now())
+            else:
+                self.supervisor.counts['watchdog_trips'] += 1
+                self.supervisor.trip('measurement_watchdog', _note(loop)
+                                     .removeprefix('safety: '), self._now())
+            self._fault_detected()
+            return
+        data = loop.result() if not self._drops else None
+        note = data.notes[0] if data is not None and data.notes else _note(loop)
+        self._finish(EpisodeStatus.FAILED, note + drops, data.end if data is not None else
+                     {End.SAFE_HOLD: EpisodeEnd.SAFE_HOLD, End.STROKE: EpisodeEnd.STROKE}.get(
+                         end, EpisodeEnd.ABORTED))
+
+    def _diag_values(self) -> dict:
+        values = super()._diag_values()
+        if self._compiled:
+            values['deployment'] = 'compiled'
+            values.update(self._loop_words)
+        return values
+
+
+def _note(loop: RealtimeLoop) -> str:
+    """The loop's end in words (finish's note), from the rows it published."""
+    try:
+        data = loop.result()
+    except RuntimeError as exc:  # rows dropped: the end's code alone
+        return f'the compiled loop ended ({loop.end.name}); {exc}'
+    return data.notes[0] if data.notes else f'the compiled loop ended ({loop.end.name})'
+
+
+def loop_scheduling() -> LoopScheduling:
+    """The loop thread's scheduling from the environment the launcher sets, taken out of it:
+    ``EHS_RT_PRIORITY`` (SCHED_FIFO for the loop thread alone, with mlockall) and
+    ``EHS_RT_CPU`` (its CPU); the process's other threads stay at normal priority."""
+    try:
+        priority = int(os.environ.pop('EHS_RT_PRIORITY', '0'))
+        cpu = int(os.environ.pop('EHS_RT_CPU', '-1'))
+    except ValueError as exc:
+        raise SystemExit(f'error: EHS_RT_PRIORITY/EHS_RT_CPU must be integers: {exc}') from None
+    return LoopScheduling(rt_priority=priority, cpu=cpu, lock_memory=priority > 0)
+
+
+def _attach(nodes: list[Node]) -> None:
+    rig, observer, controller = nodes
+    assert isinstance(rig, CompiledPlantNode) and isinstance(observer, ObserverNode) \
+        and isinstance(controller, ControllerNode)
+    rig.attach(observer, controller)
+
+
+def sim_compiled_main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_episodes sim_compiled`` (simulator, compiled loop)."""
+    scheduling = loop_scheduling()
+    sys.exit(run_nodes([lambda: CompiledPlantNode(scheduling=scheduling),
+                        lambda: ObserverNode(fused=True), lambda: ControllerNode(fused=True)],
+                       args, wire=_attach))

@@ -1,0 +1,170 @@
+"""The compiled deployment end to end: realtime episodes whose every sample runs in the
+compiled loop, recorded through the nodes' topics, equal to the twin to the last bit; the
+controller's gains taken at runtime at one sample boundary; what the loop cannot take refused."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ehs_common import topics
+from ehs_common.model import ReducedModel
+from ehs_common.outcomes import EpisodeEnd
+from ehs_common.parameters import PlantParameters
+from ehs_controller.backstepping import BacksteppingController, Gains, Reference
+from ehs_episodes.bag_io import read_episode
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
+from ehs_episodes.graph import EpisodeRunner, GraphError
+from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.processes import GraphProcesses
+from ehs_episodes.twin import run_twin
+
+pytestmark = pytest.mark.graph
+
+RT_PRIORITY = 20  # the loop thread's; the rest of its process stays at normal priority
+# 1 kHz, noise on: the loop's numbers do not depend on its timing (the simulated plant
+# advances one period a sample), so any episode it completes is the twin's.
+SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=0.5, period_s=1e-3,
+                   mode='kalman', reference='step:1000', noise=True, seed=3)
+
+
+@pytest.fixture(scope='module')
+def graph(ros, tmp_path_factory):
+    """One compiled graph for the module (its start-up is most of a test's time). Watchdogs
+    of 1 s: what ends an episode on a loaded machine is a wake-up that late, and what is tested
+    here is the loop's arithmetic and its parameters, not the machine."""
+    watchdogs = tmp_path_factory.mktemp('compiled') / 'watchdogs.yaml'
+    watchdogs.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': 1000, 'measurement_timeout_periods': 1000}}}}))
+    ns = '/compiled'
+    procs = GraphProcesses(namespace=ns, rig='sim', clock_mode='realtime',
+                           deployment='compiled', params_file=str(watchdogs),
+                           rt_priority=RT_PRIORITY)
+    procs.start(SPEC)
+    runner = EpisodeRunner(procs, ns)
+    try:
+        runner.wait_ready(120.0)
+        yield runner, GraphRecords.from_file(str(watchdogs))
+    finally:
+        runner.close()
+        procs.stop()
+
+
+def _assert_equal(got: EpisodeData, want: EpisodeData) -> None:
+    assert len(got) == len(want)
+    for c in EpisodeData.COLUMNS:
+        np.testing.assert_array_equal(getattr(got, c), getattr(want, c), err_msg=c)
+
+
+@pytest.mark.parametrize('mode, gains', [('kalman', Gains(2681.0, 500.0, 100.0)),
+                                         ('measured', Gains(1500.0, 300.0, 60.0))])
+def test_a_compiled_episode_is_the_twins_to_the_last_bit(graph, tmp_path: Path, mode: str,
+                                                          gains: Gains) -> None:
+    """Each recorded column (the measurement, the state, the command, the reference, the
+    truth, the valve's drive, the stamps) equals run_twin's for the same options and records,
+    on one graph, episode after episode; the rig reports the loop's own deadline figures."""
+    runner, records = graph
+    spec = EpisodeSpec(gains=gains, duration_s=SPEC.duration_s, period_s=SPEC.period_s,
+                       mode=mode, reference=SPEC.reference, noise=True, seed=SPEC.seed)
+    res = runner.run_episode(spec, tmp_path / 'bag')
+    want = run_twin(spec, records)
+    assert want.end.ok
+    _assert_equal(res.data, want)
+    assert res.rig['deployment'] == 'compiled'
+    assert int(res.rig['deadline_periods']) == spec.samples == int(res.rig['periods'])
+    assert int(res.rig['ring_drops']) == 0
+
+
+def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -> None:
+    """The controller's gains, set while the compiled loop runs, reach it as one set at a
+    sample boundary: every recorded command is the law's for its state with the old gains up
+    to one sample and with the new ones from it (never a mix). A reference change mid-episode
+    is refused (the loop's tables were built for the episode), and the episode goes on."""
+    runner, _ = graph
+    old, new = Gains(2681.0, 500.0, 100.0), Gains(1800.0, 350.0, 70.0)
+    spec = EpisodeSpec(gains=old, duration_s=1.0, period_s=SPEC.period_s, mode='kalman',
+                       reference=SPEC.reference, noise=True)
+    refused: list[Exception] = []
+
+    def change(_samples: int) -> None:
+        runner.set_gains(new.k1, new.k2, new.k3)
+        try:
+            runner.set_node_parameters(topics.CONTROLLER_NODE, {'reference': 'step:500'},
+                                       'reference step:500')
+        except GraphError as exc:
+            refused.append(exc)
+
+    res = runner.run_episode(spec, tmp_path / 'bag', on_started=change)
+    d = res.data
+    assert d.end.ok and len(d) == spec.samples
+    assert len(refused) == 1
+    assert np.all(d.reference_n[-10:] == 1000.0)  # the reference stayed
+    model = ReducedModel.from_parameters(PlantParameters())
+
+    def law(g: Gains) -> np.ndarray:
+        c = BacksteppingController(model, g)
+        return np.array([c.compute(x1, x2, x3, Reference(r)).voltage_v for x1, x2, x3, r in
+                         zip(d.x1_n, d.x2_n_per_s, d.x3_n, d.reference_n, strict=True)])
+
+    by_old, by_new = d.voltage_v == law(old), d.voltage_v == law(new)
+    switch = int(np.argmin(by_old))  # the first sample the old gains did not make
+    assert 0 < switch < len(d) - 10, switch
+    assert by_old[:switch].all() and by_new[switch:].all()
+
+
+def test_the_loop_starts_from_the_rest_the_reset_made(graph, tmp_path: Path) -> None:
+    """The runner's reset force, not the reference's first one, is where the loop's plant and
+    its observer start (as in every other deployment): at 300 N the plant's truth at sample 0
+    is 300 N and the Kalman estimate starts there."""
+    runner, _ = graph
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.1, period_s=SPEC.period_s, mode='kalman',
+                       reference=SPEC.reference, noise=False)
+    d = runner.run_episode(spec, tmp_path / 'bag', initial_force_n=300.0).data
+    assert d.true_force_n[0] == pytest.approx(300.0, abs=1e-6)
+    assert d.x1_n[0] == pytest.approx(300.0, abs=1e-3)
+
+
+def test_a_diverging_candidate_ends_in_a_safe_hold_at_the_twins_sample(graph,
+                                                                        tmp_path: Path) -> None:
+    """Gains that make the Kalman observer diverge: the loop holds 0 V and ends the episode
+    as a safe hold (a result of the gains) at the sample the twin does, its bag the twin's."""
+    runner, records = graph
+    spec = EpisodeSpec(gains=Gains(8000.0, 50.0, 100.0), duration_s=0.5, period_s=SPEC.period_s,
+                       mode='kalman', reference=SPEC.reference, seed=SPEC.seed)
+    want = run_twin(spec, records)
+    assert want.end is EpisodeEnd.SAFE_HOLD and 0 < len(want) < spec.samples
+    with pytest.raises(GraphError) as err:
+        runner.run_episode(spec, tmp_path / 'held')
+    assert err.value.end is EpisodeEnd.SAFE_HOLD
+    _assert_equal(read_episode(tmp_path / 'held'), want)
+
+
+def test_a_safety_limit_ends_the_episode_as_in_the_twin_and_latches(ros, tmp_path: Path) -> None:
+    """A force limit below the step: the loop's supervisor ends the episode at the twin's
+    sample, and the rig latches the fault by its kind, as the other deployments' rig does."""
+    limits = tmp_path / 'limits.yaml'
+    limits.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'force_limit_n': 800.0, 'command_timeout_periods': 1000,
+        'measurement_timeout_periods': 1000}}}}))
+    records = GraphRecords.from_file(str(limits))
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, period_s=SPEC.period_s, mode='kalman',
+                       reference=SPEC.reference, seed=SPEC.seed)
+    want = run_twin(spec, records)
+    assert want.end is EpisodeEnd.SAFETY_LIMIT and 0 < len(want) < spec.samples
+    ns = '/compiled_limit'
+    procs = GraphProcesses(namespace=ns, rig='sim', clock_mode='realtime',
+                           deployment='compiled', params_file=str(limits))
+    procs.start(spec)
+    runner = EpisodeRunner(procs, ns)
+    try:
+        runner.wait_ready(120.0)
+        with pytest.raises(GraphError) as err:
+            runner.run_episode(spec, tmp_path / 'limited')
+        assert err.value.end is EpisodeEnd.SAFETY_LIMIT
+        assert runner.diagnostics[topics.PLANT_NODE]['fault'] == 'force'
+        _assert_equal(read_episode(tmp_path / 'limited'), want)
+    finally:
+        runner.close()
+        procs.stop()

@@ -11,11 +11,12 @@ compared. ``--deployments separate,compiled`` runs the same with the compiled lo
 (``--deployment compiled``: the loop's own figures from each deadline, which the publisher
 thread, the one that talks to the dead recorder, cannot delay).
 Run: ./ehs bench kill_stall [--episodes 10] [--transports default,UDPv4]
-     [--deployments separate,compiled]
+     [--deployments separate,compiled] [--rt-priority 0]
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import statistics
@@ -32,11 +33,12 @@ from ehs_episodes.processes import GraphError
 SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, period_s=2e-3,
                    mode='kalman')
 KILL_AT_SAMPLE = 400
+nan = math.nan
 SLOW = {'safety.command_timeout_periods': 500, 'safety.measurement_timeout_periods': 500}
 
 
-def run(transport: str, episodes: int, out: Path,
-        deployment: str = 'separate') -> dict[bool, list[dict[str, float]]]:
+def run(transport: str, episodes: int, out: Path, deployment: str = 'separate',
+        rt_priority: int = 0) -> dict[bool, list[dict[str, float]]]:
     """Episodes with and without a recorder kill; the rig's latency figures of each."""
     if transport == 'default':
         os.environ.pop('FASTDDS_BUILTIN_TRANSPORTS', None)
@@ -45,7 +47,7 @@ def run(transport: str, episodes: int, out: Path,
     ns = f'/stall_{transport.lower()}_{deployment}'
     procs, runner = start_realtime_graph(ns, SPEC, watch_processes=False,
                                          params={topics.PLANT_NODE: SLOW},
-                                         deployment=deployment)
+                                         deployment=deployment, rt_priority=rt_priority)
     got: dict[bool, list[dict[str, float]]] = {True: [], False: []}
     try:
         for i in range(2 * episodes):
@@ -61,6 +63,8 @@ def run(transport: str, episodes: int, out: Path,
             except GraphError as exc:
                 # The dead recorder's bag cannot close; anything else is a failed episode.
                 failed = 0.0 if exc.end is None and kill else 1.0
+                if failed:
+                    print(f'    episode {i} failed: {str(exc).splitlines()[0]}', flush=True)
             finally:
                 if watch is not None:
                     watch.close()
@@ -89,14 +93,17 @@ def main() -> None:
                     help='FASTDDS_BUILTIN_TRANSPORTS of the nodes (default: shared memory + UDP)')
     ap.add_argument('--deployments', default='separate',
                     help='graph deployments to run (separate, compiled, ...)')
+    ap.add_argument('--rt-priority', type=int, default=0,
+                    help='SCHED_FIFO priority of the loop (default 0: normal scheduling)')
     a = ap.parse_args()
     init_ros()
-    print(f'realtime loop at {SPEC.period_s * 1e3:g} ms, normal scheduling, recorder killed at '
+    sched = f'SCHED_FIFO {a.rt_priority}' if a.rt_priority else 'normal scheduling'
+    print(f'realtime loop at {SPEC.period_s * 1e3:g} ms, {sched}, recorder killed at '
           f'sample {KILL_AT_SAMPLE} in every second episode ({a.episodes} of each):')
     with tempfile.TemporaryDirectory(prefix='ehs-stall-') as tmp:
         for transport, deployment in ((t, d) for d in a.deployments.split(',')
                                       for t in a.transports.split(',')):
-            got = run(transport, a.episodes, Path(tmp), deployment)
+            got = run(transport, a.episodes, Path(tmp), deployment, a.rt_priority)
             for kill in (False, True):
                 rows = got[kill]
                 worst = [r.get('latency_max_ms', float('nan')) for r in rows]
@@ -105,7 +112,8 @@ def main() -> None:
                 print(f'  {deployment:9s} {transport:8s} {"kill" if kill else "none":5s}: '
                       f'max latency median '
                       f'{statistics.median(worst):7.1f} ms, worst {max(worst):7.1f} ms; p99 '
-                      f'median {statistics.median(r["latency_p99_ms"] for r in rows):6.2f} ms; '
+                      f'median {statistics.median(r.get("latency_p99_ms", nan) for r in rows):6.2f}'
+                      ' ms; '
                       f'periods past 20: {stalls:.0f}; from each deadline, worst '
                       f'{max(r.get("deadline_latency_max_ms", float("nan")) for r in rows):6.2f}'
                       f' ms; episodes failed: {failed:.0f}', flush=True)

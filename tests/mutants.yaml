@@ -650,3 +650,11 @@
   effect: a realtime episode on the simulator runs one process per node unless --deployment compiled is given
   tests:
   - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
+- name: compiled-whole-process-fifo
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: "        priority = int(os.environ.pop('EHS_RT_PRIORITY', '0'))"
+  after: "        priority = int(os.environ.get('EHS_RT_PRIORITY', '0'))"
+  effect: every thread of the compiled process runs under SCHED_FIFO, the executor and the publisher with the loop
+  tests:
+  - tests/test_compiled.py::test_a_compiled_episode_is_the_twins_to_the_last_bit

@@ -52,6 +52,18 @@ def graph(ros, tmp_path_factory):
         procs.stop()
 
 
+SCHED_FIFO = 1  # (sched(7); a thread's policy is field 41 of its /proc stat)
+
+
+def _policies(pid: int) -> list[int]:
+    """The scheduling policy of each thread of process ``pid``."""
+    out = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        stat = (task / 'stat').read_text()
+        out.append(int(stat[stat.rindex(')') + 2:].split()[38]))
+    return out
+
+
 def _assert_equal(got: EpisodeData, want: EpisodeData) -> None:
     assert len(got) == len(want)
     for c in EpisodeData.COLUMNS:
@@ -68,10 +80,15 @@ def test_a_compiled_episode_is_the_twins_to_the_last_bit(graph, tmp_path: Path, 
     runner, records = graph
     spec = EpisodeSpec(gains=gains, duration_s=SPEC.duration_s, period_s=SPEC.period_s,
                        mode=mode, reference=SPEC.reference, noise=True, seed=SPEC.seed)
-    res = runner.run_episode(spec, tmp_path / 'bag')
+    policies: list[list[int]] = []
+    pid = runner.processes.procs['compiled'].pid
+    res = runner.run_episode(spec, tmp_path / 'bag',
+                             on_started=lambda _n: policies.append(_policies(pid)))
     want = run_twin(spec, records)
     assert want.end.ok
     _assert_equal(res.data, want)
+    # The loop thread alone under SCHED_FIFO (the executor, the publisher, DDS: normal).
+    assert sorted(policies[0]).count(SCHED_FIFO) == 1 < len(policies[0]), policies
     assert res.rig['deployment'] == 'compiled'
     assert int(res.rig['deadline_periods']) == spec.samples == int(res.rig['periods'])
     assert int(res.rig['ring_drops']) == 0

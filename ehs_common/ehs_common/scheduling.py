@@ -13,9 +13,16 @@ def apply_process_priority() -> str | None:
     """
     try:
         if (prio := int(os.environ.get('EHS_RT_PRIORITY', '0'))) > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            fifo_this_thread(prio)
         if (nice := int(os.environ.get('EHS_NICE', '0'))) != 0:
             os.nice(nice)
     except (OSError, ValueError) as exc:
         return f'scheduling from EHS_RT_PRIORITY/EHS_NICE refused: {exc}'
     return None
+
+
+def fifo_this_thread(priority: int) -> None:
+    """SCHED_FIFO at ``priority`` (1..99) for the calling thread (Linux: pid 0 is the calling
+    thread; threads it starts later inherit it). Raises OSError when refused (no CAP_SYS_NICE,
+    no rtprio limit)."""
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))

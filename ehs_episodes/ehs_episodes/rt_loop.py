@@ -50,6 +50,7 @@ from ehs_common.rt_os import (
     lock_memory,
     request_short_slice,
 )
+from ehs_common.scheduling import fifo_this_thread
 from ehs_controller.backstepping import Gains
 from ehs_controller.options import ControllerOptions
 from ehs_episodes.episode import EpisodeData
@@ -426,7 +427,7 @@ def _schedule_this_thread(s: LoopScheduling) -> list[str]:
         warnings.append(why)
     if s.rt_priority > 0:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.rt_priority))
+            fifo_this_thread(s.rt_priority)
         except OSError as exc:
             warnings.append(f'SCHED_FIFO {s.rt_priority} refused ({exc.strerror}): the loop '
                             'runs at normal priority (see docs/live.md: rtprio limits)')

@@ -87,8 +87,11 @@ def test_a_compiled_episode_is_the_twins_to_the_last_bit(graph, tmp_path: Path, 
     want = run_twin(spec, records)
     assert want.end.ok
     _assert_equal(res.data, want)
-    # The loop thread alone under SCHED_FIFO (the executor, the publisher, DDS: normal).
-    assert sorted(policies[0]).count(SCHED_FIFO) == 1 < len(policies[0]), policies
+    # The loop thread alone under SCHED_FIFO (the executor, the publisher, DDS: normal); on a
+    # machine that refuses it, none, and the rig says why.
+    refused = res.rig['loop_warnings']
+    assert policies[0].count(SCHED_FIFO) == (0 if refused else 1) < len(policies[0]), \
+        (policies, refused)
     assert res.rig['deployment'] == 'compiled'
     assert int(res.rig['deadline_periods']) == spec.samples == int(res.rig['periods'])
     assert int(res.rig['ring_drops']) == 0

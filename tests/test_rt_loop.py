@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import platform
+import re
 import subprocess
 import sys
 import threading
@@ -276,8 +278,9 @@ def test_under_normal_scheduling_the_loop_thread_asks_for_a_short_slice() -> Non
     try:
         assert loop._thread is not None and loop._thread.native_id is not None
         got = _slice_ns(loop._thread.native_id)
-        if got is None:
-            pytest.skip('this kernel does not show se.slice in /proc')
+        release = tuple(int(v) for v in re.findall(r'\d+', platform.release())[:2])
+        if got is None or release < (6, 12):  # (a fair task's own slice came with 6.12)
+            pytest.skip(f'kernel {platform.release()}: no slice of its own for a fair task')
         assert got == LoopScheduling().short_slice_ns != _slice_ns(threading.get_native_id())
         assert loop.warnings == []
     finally:

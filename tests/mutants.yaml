@@ -658,3 +658,27 @@
   effect: every thread of the compiled process runs under SCHED_FIFO, the executor and the publisher with the loop
   tests:
   - tests/test_compiled.py::test_a_compiled_episode_is_the_twins_to_the_last_bit
+- name: compiled-safe-hold-never-said
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '            cmd.safe_hold = not state_usable(valid, st.x1_force_n, st.x2_force_rate_n_per_s,'
+  after: '            cmd.safe_hold = False and not state_usable(valid, st.x1_force_n, st.x2_force_rate_n_per_s,'
+  effect: the compiled deployment's valve commands never say which one was the safe hold
+  tests:
+  - tests/test_compiled.py::test_a_diverging_candidate_ends_in_a_safe_hold_at_the_twins_sample
+- name: rt-loop-fault-never-replayed
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '        if self.end not in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND):'
+  after: '        if True:'
+  effect: a node cannot latch the fault the compiled loop's supervisor ended an episode on
+  tests:
+  - tests/test_rt_loop.py::test_a_fault_in_each_stage_puts_0_v_on_the_valve_in_its_period
+- name: compiled-cpu-any-deployment
+  area: cli
+  file: ehs_episodes/ehs_episodes/graph_options.py
+  before: '        if self.rt_cpu != -1 and self.deployment is not Deployment.COMPILED:'
+  after: '        if False:'
+  effect: --cpu is taken silently by a deployment that pins no thread
+  tests:
+  - tests/test_cli_options.py::test_a_compiled_loop_the_machine_cannot_run_is_refused_by_name

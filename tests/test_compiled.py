@@ -14,7 +14,7 @@ from ehs_common.model import ReducedModel
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import PlantParameters
 from ehs_controller.backstepping import BacksteppingController, Gains, Reference
-from ehs_episodes.bag_io import read_episode
+from ehs_episodes.bag_io import bag_topic, read_episode, typestore
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, GraphError
 from ehs_episodes.node_parameters import GraphRecords
@@ -159,6 +159,13 @@ def test_a_diverging_candidate_ends_in_a_safe_hold_at_the_twins_sample(graph,
         runner.run_episode(spec, tmp_path / 'held')
     assert err.value.end is EpisodeEnd.SAFE_HOLD
     _assert_equal(read_episode(tmp_path / 'held'), want)
+    # The recorded commands say which one was the hold: the last, and only it.
+    from rosbags.highlevel import AnyReader
+    with AnyReader([tmp_path / 'held'], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == bag_topic(topics.VALVE_COMMAND)]
+        held = [m.sample for m in (reader.deserialize(raw, c.msgtype) for c, _t, raw in
+                                   reader.messages(connections=conns)) if m.safe_hold]
+    assert held == [len(want) - 1]
 
 
 def test_a_safety_limit_ends_the_episode_as_in_the_twin_and_latches(ros, tmp_path: Path) -> None:

@@ -51,6 +51,7 @@ from rclpy.node import Node
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.ros_shell import run_nodes, set_stamp, set_time
 from ehs_controller.backstepping import Gains
+from ehs_controller.command_step import state_usable
 from ehs_controller.controller_node import ControllerNode
 from ehs_controller.options import ControllerOptions
 from ehs_episodes.composed import _Fused
@@ -60,7 +61,6 @@ from ehs_episodes.rt_loop import RING, LoopParameters, LoopScheduling, RealtimeL
 from ehs_episodes.twin_batch import BatchEpisode, End
 from ehs_observer.kalman import KalmanStates
 from ehs_observer.observer_node import ObserverNode
-from ehs_observer.sources import make_source
 from ehs_observer.state_step import StateOutcome
 from ehs_plant_sim.plant_node import PlantNode
 from ehs_rig.safety import SIM_STAGES
@@ -250,11 +250,10 @@ class CompiledPlantNode(PlantNode):
                 self._ended(loop)
 
     def _state_source(self) -> tuple[bool, tuple[float, float, float]]:
-        """(estimated, variance) of the states the loop's observer makes."""
+        """(estimated, variance) of the states the loop's observer makes: the observer
+        node's own source's (built from the same records the episode was)."""
         assert self._observer is not None
-        obs_plant, kalman, obs = self._observer.records()
-        period = self._sim_params.value.period_s
-        source = make_source(obs.mode, obs_plant, period, obs.derivative_cutoff_hz, kalman)
+        source = self._observer.step.source
         if isinstance(source, KalmanStates):
             return True, source.variance
         return False, (0.0, 0.0, 0.0)
@@ -304,8 +303,8 @@ class CompiledPlantNode(PlantNode):
             cmd.header, cmd.sample = m.header, k
             cmd.voltage_v, cmd.u_v = float(r[_COL['voltage_v']]), float(r[_COL['u_v']])
             cmd.saturated = bool(r[_COL['saturated']])
-            cmd.safe_hold = not (valid and all(math.isfinite(x) for x in (
-                st.x1_force_n, st.x2_force_rate_n_per_s, st.x3_net_force_n)))
+            cmd.safe_hold = not state_usable(valid, st.x1_force_n, st.x2_force_rate_n_per_s,
+                                             st.x3_net_force_n)
             pub_cmd.publish(cmd)
             ref.header, ref.sample = m.header, k
             ref.force_n = float(r[_COL['reference_n']])

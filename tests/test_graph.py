@@ -257,3 +257,28 @@ def test_the_rig_plant_in_the_graph_is_the_rig_plant_of_the_twin(ros, tmp_path: 
     assert res.rig.get('plant_profile') == 'rig'
     paper = _twin(spec)
     assert np.max(np.abs(paper.force_n - twin.force_n)) > 10.0
+
+
+@pytest.mark.pure
+def test_free_ports_come_from_the_domains_slice_above_the_kernels_own(monkeypatch) -> None:
+    """A chosen bridge port is never one the kernel hands a socket by itself, each ROS domain
+    has its own ports, successive calls differ and a port in use is passed over."""
+    import socket
+
+    from ehs_episodes import processes
+    lo, hi = (int(v) for v in Path('/proc/sys/net/ipv4/ip_local_port_range').read_text().split())
+    chosen: dict[int, list[int]] = {}
+    for domain in (0, 11, 12, 232):
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+        chosen[domain] = [processes.free_udp_port() for _ in range(3)]
+    ports = [p for ps in chosen.values() for p in ps]
+    assert len(set(ports)) == len(ports), chosen
+    assert all(not lo <= p <= hi and p < 65536 for p in ports), (chosen, lo, hi)
+    assert max(chosen[11]) < min(chosen[12]), chosen
+    # Held by another socket: no call in two rounds of the slice hands it out.
+    monkeypatch.setenv('ROS_DOMAIN_ID', '11')
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(('127.0.0.1', processes.free_udp_port()))
+        again = {processes.free_udp_port() for _ in range(2 * processes.PORTS_PER_DOMAIN)}
+        assert held.getsockname()[1] not in again
+        assert len(again) == processes.PORTS_PER_DOMAIN - 1

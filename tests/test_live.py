@@ -48,16 +48,22 @@ def _served_as_recorded(client: FoxgloveClient, bag: Path) -> None:
         assert not wrong, (topic, wrong[:3], served[wrong[0]], recorded[topic][wrong[0]])
 
 
-def _rig(timeout_s: float = 60.0, **want: str) -> dict[str, str]:
-    """The rig's diagnostics once they show ``want`` (key: value), or fail after timeout."""
+def _rig(diag: ros_tools.DiagnosticsView, timeout_s: float = 60.0,
+         **want: str) -> dict[str, str]:
+    """The rig's diagnostics once they show ``want`` (key: value), or fail after timeout.
+
+    One subscription for the whole test: a fresh one per look would spend its window on
+    discovery, and on a loaded machine might hear nothing within it."""
     deadline = time.monotonic() + timeout_s
     values: dict[str, str] = {}
     while time.monotonic() < deadline:
-        st = ros_tools.diagnostics_snapshot(1.2).get(f'{NS}/plant_sim')
+        diag.refresh_topics()
+        st = diag.latest.get(f'{NS}/plant_sim')
         if st is not None:
             values = {kv.key: kv.value for kv in st.values}
             if all(values.get(k) == v for k, v in want.items()):
                 return values
+        time.sleep(0.05)  # (a poll interval; the condition decides)
     raise AssertionError(f'the rig never showed {want}: {values}')
 
 
@@ -73,8 +79,9 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
          '--deployment', 'fused', '--period', '0.002', '--rt-priority', '20', '--params',
          str(params), '--mode', 'kalman', '--gains', '2681,500,100'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    diag = ros_tools.DiagnosticsView()
     try:
-        first = int(_rig(120.0, running='True')['samples_published'])
+        first = int(_rig(diag, 120.0, running='True')['samples_published'])
         # A gain set the ROS way reaches the in-process controller of the fused loop.
         assert main(['param', 'set', f'{NS}/controller', 'k1', '3000']) == 0
         assert ros_tools.param_get(f'{NS}/controller', ['k1']) == {'k1': 3000.0}
@@ -103,12 +110,12 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
         finally:
             client.close()
             live.close()
-        stopped = int(_rig(30.0, running='False')['samples_published'])
+        stopped = int(_rig(diag, 30.0, running='False')['samples_published'])
         assert stopped > first
         assert main(['service', 'call', f'{NS}/ehs/plant/start_episode',
                      '{duration_s: 0}']) == 0
         assert 'continuous' in capfd.readouterr().out
-        assert int(_rig(30.0, running='True')['samples_published']) >= stopped
+        assert int(_rig(diag, 30.0, running='True')['samples_published']) >= stopped
         # A snapshot shows the nodes discovered by its end: on a loaded machine the loop's
         # process may be discovered after the recorder's, so ask again until it is.
         deadline = time.monotonic() + 60.0
@@ -119,6 +126,7 @@ def test_up_record_set_stop_start_and_ctrl_c(ros, tmp_path: Path,
             view = capfd.readouterr().out
         assert 'k1: 3000.0' in view
     finally:
+        diag.close()
         os.killpg(up.pid, signal.SIGINT)  # Ctrl-C
         out, _ = up.communicate(timeout=60)
         print(out)  # (shown when the test fails)

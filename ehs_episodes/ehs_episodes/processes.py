@@ -8,6 +8,7 @@ protocol (a simulated device process, or an external one).
 """
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import signal
@@ -110,12 +111,33 @@ def episode_params(spec: EpisodeSpec, plant_node: str = topics.PLANT_NODE) -> di
     return out
 
 
+# Ports the kernel never hands out by itself (above Linux's default ephemeral range,
+# /proc/sys/net/ipv4/ip_local_port_range), split into one slice per ROS domain: a port chosen
+# here and released before its process binds it (a bridge about to start, or to be resumed
+# after a kill) cannot be taken meanwhile by any socket's automatic port, nor by a graph of
+# another domain choosing its own (two test workers, two sessions side by side).
+UNCLAIMED_PORTS = (61000, 65536)
+DOMAINS = 233  # ROS_DOMAIN_ID 0-232 (Fast DDS's own limit on Linux)
+PORTS_PER_DOMAIN = (UNCLAIMED_PORTS[1] - UNCLAIMED_PORTS[0]) // DOMAINS
+_handed_out = itertools.count()
+
+
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nobody uses now."""
+    """A UDP port on 127.0.0.1 that nobody uses now, from this ROS domain's slice of the
+    ports the kernel never picks itself; successive calls go round the slice."""
     import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
+    domain = int(os.environ.get('ROS_DOMAIN_ID') or 0) % DOMAINS
+    first = UNCLAIMED_PORTS[0] + domain * PORTS_PER_DOMAIN
+    for _ in range(PORTS_PER_DOMAIN):
+        port = first + next(_handed_out) % PORTS_PER_DOMAIN
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(('127.0.0.1', port))
+            except OSError:
+                continue  # in use: the next one
+            return port
+    raise OSError(f'no free UDP port in {first}-{first + PORTS_PER_DOMAIN - 1} '
+                  f'(ROS domain {domain}\'s slice)')
 
 
 class GraphProcesses:

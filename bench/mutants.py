@@ -46,6 +46,16 @@ def package_roots(checkout: Path) -> list[str]:
     return sorted(str(p) for p in checkout.glob('ehs_*') if (p / p.name / '__init__.py').exists())
 
 
+def build_c_device(source: Path, build: Path, prefix: Path) -> bool:
+    """Configure, build and install the C device library of ``source`` into ``prefix``."""
+    for cmd in (['cmake', '-S', str(source), '-B', str(build),
+                 f'-DCMAKE_INSTALL_PREFIX={prefix}'],
+                ['cmake', '--build', str(build)], ['cmake', '--install', str(build)]):
+        if subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode:
+            return False
+    return True
+
+
 def run_mutant(m: Mutant, keep: bool) -> tuple[str, float, str]:
     """(outcome, seconds, detail) of one mutant."""
     t0 = time.monotonic()
@@ -63,6 +73,12 @@ def run_mutant(m: Mutant, keep: bool) -> tuple[str, float, str]:
             for f in checkout.rglob('*.nb[ic]'):
                 f.unlink()
         env = dict(os.environ)
+        if target.suffix in ('.c', '.h'):  # the C device: built from the copy, found first
+            prefix = tmp / 'install'
+            if not build_c_device(checkout / 'ehs_device', tmp / 'build', prefix / 'ehs_device'):
+                return 'error', time.monotonic() - t0, 'the mutated C library did not build'
+            env['COLCON_PREFIX_PATH'] = os.pathsep.join([str(prefix),
+                                                         env.get('COLCON_PREFIX_PATH', '')])
         env['PYTHONPATH'] = os.pathsep.join([*package_roots(checkout),
                                              env.get('PYTHONPATH', '')])
         env['EHS_ROOT'] = str(checkout)

@@ -9,6 +9,7 @@
 
   <exec_depend>ehs_common</exec_depend>
   <exec_depend>ehs_rig</exec_depend>
+  <exec_depend>ehs_device</exec_depend>
   <exec_depend>ehs_interfaces</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

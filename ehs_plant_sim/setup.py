@@ -21,7 +21,7 @@ setup(
     entry_points={
         'console_scripts': [
             'plant_sim = ehs_plant_sim.plant_node:main',
-            'sim_device = ehs_plant_sim.sim_device:main',
+            'sim_device = ehs_plant_sim.device_main:main',
         ],
     },
 )

@@ -509,8 +509,8 @@
 - name: device-clock-ppm-dropped
   area: cli
   file: ehs_app/ehs_app/cli/common.py
-  before: '                        if a.device_params_file else '''', device_clock_ppm=a.device_clock_ppm)'
-  after: '                        if a.device_params_file else '''', device_clock_ppm=0.0)'
+  before: '                        if a.device_params_file else '''', device_clock_ppm=a.device_clock_ppm,'
+  after: '                        if a.device_params_file else '''', device_clock_ppm=0.0,'
   effect: '--device-clock-ppm is ignored, the simulated device keeps the host''s clock'
   tests:
   - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
@@ -682,3 +682,99 @@
   effect: --cpu is taken silently by a deployment that pins no thread
   tests:
   - tests/test_cli_options.py::test_a_compiled_loop_the_machine_cannot_run_is_refused_by_name
+- name: c-sha256-constant
+  area: C device
+  file: ehs_device/src/sha256.c
+  before: '    0x428a2f98u, 0x71374491u, 0xb5c0fbcfu, 0xe9b5dba5u, 0x3956c25bu, 0x59f111f1u, 0x923f82a4u,'
+  after: '    0x428a2f98u, 0x71374491u, 0xb5c0fbcfu, 0xe9b5dba5u, 0x3956c25bu, 0x59f111f1u, 0x923f82a5u,'
+  effect: every MAC the box computes is wrong; the bridge drops all its packets as forged
+  tests:
+  - tests/test_device_c.py::test_hmac_sha256_is_pythons_for_every_padding_case
+- name: c-sha256-padding-boundary
+  area: C device
+  file: ehs_device/src/sha256.c
+  before: '    if (s->used > EHS_SHA256_BLOCK - 8u) {  /* no room for the length: one more block */'
+  after: '    if (s->used > EHS_SHA256_BLOCK - 9u) {  /* no room for the length: one more block */'
+  effect: a message of 55 bytes modulo 64 hashes wrong (an empty block too many)
+  tests:
+  - tests/test_device_c.py::test_hmac_sha256_is_pythons_for_every_padding_case
+- name: c-pack-flags-high-byte
+  area: C device
+  file: ehs_device/src/device.c
+  before: '    out[7] = (uint8_t)(p->flags >> 8);'
+  after: '    out[7] = 0;'
+  effect: a flag above bit 7 never reaches the bridge
+  tests:
+  - tests/test_device_c.py::test_every_packet_kind_packs_to_the_same_bytes_in_c_and_python
+- name: c-mac-never-compared
+  area: C device
+  file: ehs_device/src/device.c
+  before: '    return diff == 0;'
+  after: '    return diff == 0 || 1;'
+  effect: the box obeys forged commands
+  tests:
+  - tests/test_device_c.py::test_the_c_receiver_gives_the_bridges_verdict_on_every_kind_of_bad_packet
+- name: c-duplicate-taken-for-out-of-order
+  area: C device
+  file: ehs_device/src/device.c
+  before: '    if (f->seen >> back & 1u) return EHS_DUPLICATED;'
+  after: '    if (f->seen >> back & 2u) return EHS_DUPLICATED;'
+  effect: a duplicated command is counted as out of order (and the lost count goes wrong)
+  tests:
+  - tests/test_device_c.py::test_the_c_receiver_gives_the_bridges_verdict_on_every_kind_of_bad_packet
+- name: c-late-never-dropped
+  area: C device
+  file: ehs_device/src/device.c
+  before: '                if ((uint64_t)(delay - offset) > max_age_ns) o = EHS_LATE;'
+  after: '                if ((uint64_t)(delay - offset) > max_age_ns * 2u) o = EHS_LATE;'
+  effect: a command 0.6 s old is obeyed
+  tests:
+  - tests/test_device_c.py::test_the_c_receiver_gives_the_bridges_verdict_on_every_kind_of_bad_packet
+- name: c-command-not-clamped
+  area: C device
+  file: ehs_device/src/device.c
+  before: '        if (v > c->voltage_limit_v) v = c->voltage_limit_v;'
+  after: '        if (v > c->voltage_limit_v * 10.0) v = c->voltage_limit_v;'
+  effect: the box drives the valve beyond its rating when a command asks it to
+  tests:
+  - tests/test_device_c.py::test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte
+- name: c-watchdog-one-period-late
+  area: C device
+  file: ehs_device/src/device.c
+  before: '    int safe = !d->have_command || (int64_t)(now - d->last_command_ns) > (int64_t)d->config.watchdog_ns;'
+  after: '    int safe = !d->have_command || (int64_t)(now - d->last_command_ns) > (int64_t)d->config.watchdog_ns + 1000000;'
+  effect: a lost link holds the last voltage one period longer than the stated watchdog
+  tests:
+  - tests/test_device_c.py::test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte
+- name: c-reset-done-never-set
+  area: C device
+  file: ehs_device/src/device.c
+  before: '            d->reset_done = 1;'
+  after: '            d->reset_done = 0;'
+  effect: the bridge never sees the RESET acknowledged and the episode never starts
+  tests:
+  - tests/test_device_c.py::test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte
+- name: c-posix-wrong-key-accepted
+  area: C device
+  file: ehs_device/examples/posix_device.c
+  before: '    if (st.st_mode & 077) return -2;'
+  after: '    if (st.st_mode & 0) return -2;'
+  effect: the example box takes a key file others can read
+  tests:
+  - tests/test_device_c.py::test_the_posix_example_device_refuses_a_key_others_can_read
+- name: device-impl-dropped
+  area: cli
+  file: ehs_app/ehs_app/cli/common.py
+  before: '                        device_impl=a.device_impl)'
+  after: '                        device_impl=''python'')'
+  effect: '--device-impl c is ignored, the bridge talks to the Python device'
+  tests:
+  - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
+- name: device-impl-not-passed-to-the-device
+  area: graph
+  file: ehs_episodes/ehs_episodes/processes.py
+  before: '            ''--impl'', self.options.device_impl,'
+  after: '            ''--impl'', ''python'','
+  effect: the graph starts the Python device whatever device_impl says
+  tests:
+  - tests/test_device_c.py::test_a_bridge_episode_runs_against_the_c_device

@@ -84,8 +84,8 @@ def test_the_shared_episode_and_graph_options_reach_their_records(command: str,
     assert (composed.deployment, composed.clock_mode, composed.plant,
             composed.device_params_file) == ('composed', 'realtime', 'rig', str(device))
     drifting = graph_options(build_parser().parse_args([
-        command, '--rig', 'bridge', '--device-clock-ppm', '-250']))
-    assert drifting.device_clock_ppm == -250.0
+        command, '--rig', 'bridge', '--device-clock-ppm', '-250', '--device-impl', 'c']))
+    assert (drifting.device_clock_ppm, drifting.device_impl) == (-250.0, 'c')
     pinned = graph_options(build_parser().parse_args([
         command, '--deployment', 'compiled', '--clock', 'realtime', '--cpu', '1']))
     assert (pinned.deployment, pinned.rt_cpu) == ('compiled', 1)
@@ -126,6 +126,9 @@ def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:
     (dict(deployment='compiled', rig='bridge'), 'deployment'),
     (dict(deployment='fused', clock_mode='realtime', rt_cpu=0), 'rt_cpu'),
     (dict(deployment='compiled', clock_mode='realtime', rt_cpu=4096), 'rt_cpu'),
+    (dict(device_impl='c'), 'device_impl'),  # no device behind a simulator
+    (dict(rig='bridge', device='127.0.0.1:9', key_file='k', device_impl='c'), 'device_impl'),
+    (dict(rig='bridge', device_impl='rust'), 'device_impl'),
 ])
 def test_a_compiled_loop_the_machine_cannot_run_is_refused_by_name(options: dict,
                                                                     field: str) -> None:

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Lower layers first; a package may import its own modules and any package of a lower layer.
 LAYERS: dict[str, int] = {
     'ehs_interfaces': 0,   # messages and services
+    'ehs_device': 0,       # the I/O box's side of the protocol, C99 (no Python; ctypes loads it)
     'ehs_common': 1,       # parameter records, topics, reduced model, outcomes, ROS shell helpers
     'ehs_controller': 2,   # the control law and its node
     'ehs_observer': 2,     # the state sources and their node
@@ -106,6 +107,8 @@ ROS_FREE = [
     'ehs_observer.sources',
     'ehs_observer.state_step',
     'ehs_plant_sim',
+    'ehs_plant_sim.c_device',
+    'ehs_plant_sim.device_main',
     'ehs_plant_sim.dynamics',
     'ehs_plant_sim.options',
     'ehs_plant_sim.plant_file',

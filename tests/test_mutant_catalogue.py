@@ -3,6 +3,7 @@ exists, and it covers the areas a reviewer would break (./ehs bench mutants runs
 from __future__ import annotations
 
 import re
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -12,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 AREAS = {'metrics', 'reference', 'law', 'kalman', 'measured', 'supervisor', 'watchdog', 'pso',
          'optimizers', 'robust', 'score', 'session log', 'bags', 'replay', 'parameters',
          'parameter files', 'identification', 'screening', 'rig protocol', 'plant',
-         'realtime loop'}
+         'realtime loop', 'C device'}
 
 pytestmark = pytest.mark.pure
 
@@ -22,8 +23,15 @@ def test_every_mutant_applies_to_one_line_and_names_tests_that_exist() -> None:
     assert len(mutants) >= 40
     assert AREAS <= {m.area for m in mutants}, AREAS - {m.area for m in mutants}
     for m in mutants:
-        # (valid Python once applied: a mutant breaks behaviour, not the import)
-        compile(m.apply((ROOT / m.file).read_text()), m.file, 'exec')
+        # (valid once applied: a mutant breaks behaviour, not the import or the build)
+        mutated = m.apply((ROOT / m.file).read_text())
+        if m.file.endswith('.c'):
+            out = subprocess.run(['cc', '-std=c99', '-fsyntax-only', '-I',
+                                  str(ROOT / 'ehs_device' / 'include'), '-x', 'c', '-'],
+                                 input=mutated, capture_output=True, text=True)
+            assert out.returncode == 0, (m.name, out.stderr)
+        else:
+            compile(mutated, m.file, 'exec')
         for node in m.tests:
             path, _, func = node.partition('::')
             assert (ROOT / path).is_file(), f'{m.name}: no {path}'

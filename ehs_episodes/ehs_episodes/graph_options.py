@@ -11,6 +11,7 @@ from enum import StrEnum
 
 from ehs_common import topics
 from ehs_common.parameters import ParameterError
+from ehs_plant_sim.c_device import IMPLEMENTATIONS as DEVICE_IMPLEMENTATIONS
 from ehs_plant_sim.options import CLOCK_MODES
 from ehs_plant_sim.rig_effects import PROFILES
 
@@ -62,6 +63,8 @@ class GraphOptions:
     device_params_file: str = ''
     # the simulated device's clock runs this many ppm fast (negative: slow) of the host's
     device_clock_ppm: float = 0.0
+    # the simulated device's protocol side: python, or c (the C99 library of ehs_device)
+    device_impl: str = DEVICE_IMPLEMENTATIONS[0]
 
     def __post_init__(self) -> None:
         for name, kind in (('deployment', Deployment), ('rig', Rig)):
@@ -83,6 +86,12 @@ class GraphOptions:
         if self.device_clock_ppm and (self.device or self.rig is not Rig.BRIDGE):
             raise ParameterError('device_clock_ppm is for the simulated device behind the '
                                  'bridge')
+        if self.device_impl not in DEVICE_IMPLEMENTATIONS:
+            raise ParameterError(f'device_impl must be one of {", ".join(DEVICE_IMPLEMENTATIONS)}'
+                                 f', got {self.device_impl!r}')
+        if self.device_impl != DEVICE_IMPLEMENTATIONS[0] and (self.device or
+                                                              self.rig is not Rig.BRIDGE):
+            raise ParameterError('device_impl is for the simulated device behind the bridge')
         if not abs(self.device_clock_ppm) <= 1e4:
             raise ParameterError(f'device_clock_ppm must be within +/-10000, got '
                                  f'{self.device_clock_ppm}')

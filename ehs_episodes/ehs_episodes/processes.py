@@ -278,6 +278,7 @@ class GraphProcesses:
             '--seed', str(spec.seed), '--noise' if spec.noise else '--no-noise',
             '--period-ms', repr(spec.period_s * 1e3), '--plant', self.options.plant,
             '--clock-ppm', repr(self.options.device_clock_ppm),
+            '--impl', self.options.device_impl,
             *(['--params', self.options.device_params_file]
               if self.options.device_params_file else []),
             *self.device_args])

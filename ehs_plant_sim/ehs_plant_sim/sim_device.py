@@ -6,13 +6,11 @@ hold, applied from the next period). Its own watchdog puts the valve at 0 V when
 comes for ``watchdog_s``: that is what holds the valve when the bridge process dies.
 For tests it can impair its own stream (drop, duplicate, swap, delay packets). No rclpy.
 
-Run it alone: ``python -m ehs_plant_sim.sim_device --key-file KEY`` (``--help`` for more).
+Run it alone: ``ros2 run ehs_plant_sim sim_device --key-file KEY`` (``--help`` for more; the
+command line is ``ehs_plant_sim.device_main``, which also runs the C device).
 """
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import gc
 import math
 import socket
 import threading
@@ -20,10 +18,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ehs_common.parameters import PlantParameters, SimulationSettings, validated
-from ehs_common.scheduling import apply_process_priority
-from ehs_plant_sim.plant_file import plant_records_from_file
-from ehs_plant_sim.rig_effects import PAPER, PROFILES, RigEffects
+from ehs_common.parameters import PlantParameters, SimulationSettings
+from ehs_plant_sim.rig_effects import PAPER, RigEffects
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
 from ehs_rig import rig_protocol as rp
 
@@ -191,64 +187,3 @@ class SimulatedDevice:
             self._sock.sendto(data, self._bridge)
         except OSError:
             pass  # nobody listens yet: a UDP box keeps sending regardless
-
-
-def _endpoint(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(':')
-    return host, int(port)
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Entry point: ``ros2 run ehs_plant_sim sim_device --key-file KEY``."""
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--key-file', required=True, help='shared HMAC key (chmod 600)')
-    ap.add_argument('--bind', default='%s:%d' % DEVICE_ADDRESS, help='device address HOST:PORT')
-    ap.add_argument('--bridge', default='%s:%d' % BRIDGE_ADDRESS, help='bridge address HOST:PORT')
-    ap.add_argument('--watchdog-ms', type=float, default=20.0,
-                    help='0 V after this long without a command [ms]')
-    ap.add_argument('--period-ms', type=float, default=1.0, help='sample period [ms]')
-    ap.add_argument('--noise', action=argparse.BooleanOptionalAction, default=True)
-    ap.add_argument('--seed', type=int, default=0)
-    ap.add_argument('--initial-force', type=float, default=0.0, help='[N]')
-    ap.add_argument('--plant', choices=PROFILES, default=PROFILES[0],
-                    help='plant profile: paper (eqs 1-5) or rig (the rig effects on)')
-    ap.add_argument('--clock-ppm', type=float, default=0.0,
-                    help="the device's clock runs this many ppm fast (negative: slow) of the "
-                    "host's, as an I/O box's crystal off its nominal")
-    ap.add_argument('--params', default='',
-                    help="a ros__parameters YAML: the plant_sim node's values on top of the "
-                    "profile (a stand-in rig that differs from the nodes' model)")
-    args = ap.parse_args(argv)
-    if refused := apply_process_priority():
-        print(f'warning: {refused}', flush=True)
-    try:
-        plant = plant_records_from_file(args.params, args.plant)
-        key = rp.load_key(args.key_file)
-        dev = SimulatedDevice(key, _endpoint(args.bind), _endpoint(args.bridge),
-                              args.watchdog_ms * 1e-3, params=plant.plant,
-                              settings=validated(dataclasses.replace(
-                                  plant.simulation, period_s=args.period_ms * 1e-3,
-                                  noise=args.noise, seed=args.seed)), effects=plant.effects,
-                              clock_ppm=args.clock_ppm)
-    except (rp.ProtocolError, OSError, ValueError) as exc:  # ParameterError is a ValueError
-        raise SystemExit(f'error: {exc}') from None
-    dev.sim.reset(args.initial_force)
-    # CLOCK_MONOTONIC is one clock for every process: tests compare these with kill times.
-    dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})',
-                                       flush=True)
-    dev.on_release = lambda t: print(f'valve released at monotonic {t:.6f} s (released: '
-                                     'commands again)', flush=True)
-    print(f'simulated device on {args.bind}, bridge {args.bridge}, watchdog '
-          f'{args.watchdog_ms:g} ms', flush=True)
-    gc.collect()
-    gc.freeze()  # no full collection over the start-up objects in the middle of a period
-    try:
-        dev.run()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        dev.close()
-
-
-if __name__ == '__main__':
-    main()

@@ -16,6 +16,7 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import BRIDGE_PORT, DEPLOYMENTS, RIGS, Deployment, GraphOptions, Rig
 from ehs_observer.sources import MODES
+from ehs_plant_sim.c_device import IMPLEMENTATIONS as DEVICE_IMPLEMENTATIONS
 from ehs_plant_sim.options import CLOCK_MODES
 from ehs_plant_sim.rig_effects import PROFILES
 
@@ -137,6 +138,10 @@ def add_graph_options(p: argparse.ArgumentParser, continuous: bool = False) -> N
     p.add_argument('--device-clock-ppm', type=float, default=g.device_clock_ppm,
                    help='--rig bridge with the simulated device: its clock runs this many ppm '
                    'fast (negative: slow) of the host\'s, as an I/O box\'s crystal may')
+    p.add_argument('--device-impl', choices=DEVICE_IMPLEMENTATIONS, default=g.device_impl,
+                   help='--rig bridge with the simulated device: its protocol side in python, '
+                   'or c (the C99 library an I/O box links, ehs_device/; the plant answers '
+                   'its hooks)')
 
 
 def graph_options(a: argparse.Namespace) -> GraphOptions:
@@ -147,7 +152,8 @@ def graph_options(a: argparse.Namespace) -> GraphOptions:
                         bridge_port=a.bridge_port, rt_priority=a.rt_priority, rt_cpu=a.rt_cpu,
                         params_file=str(Path(a.params_file).resolve()) if a.params_file else '',
                         plant=a.plant, device_params_file=str(Path(a.device_params_file).resolve())
-                        if a.device_params_file else '', device_clock_ppm=a.device_clock_ppm)
+                        if a.device_params_file else '', device_clock_ppm=a.device_clock_ppm,
+                        device_impl=a.device_impl)
 
 
 def _deployment(a: argparse.Namespace, clock: str) -> Deployment:

@@ -749,9 +749,9 @@
 - name: c-reset-done-never-set
   area: C device
   file: ehs_device/src/device.c
-  before: '            d->reset_done = 1;'
-  after: '            d->reset_done = 0;'
-  effect: the bridge never sees the RESET acknowledged and the episode never starts
+  before: '        } else if (d->hooks.rest(d->hooks.ctx, p.a) == 0) {'
+  after: '        } else if (d->hooks.rest(d->hooks.ctx, p.a) == 0 && 0) {'
+  effect: the box never obeys a RESET, so never acknowledges one, and no episode starts
   tests:
   - tests/test_device_c.py::test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte
 - name: c-posix-wrong-key-accepted
@@ -765,8 +765,8 @@
 - name: device-impl-dropped
   area: cli
   file: ehs_app/ehs_app/cli/common.py
-  before: '                        device_impl=a.device_impl)'
-  after: '                        device_impl=''python'')'
+  before: '                        device_impl=a.device_impl,'
+  after: '                        device_impl=''python'','
   effect: '--device-impl c is ignored, the bridge talks to the Python device'
   tests:
   - tests/test_cli_options.py::test_the_shared_episode_and_graph_options_reach_their_records
@@ -778,3 +778,75 @@
   effect: the graph starts the Python device whatever device_impl says
   tests:
   - tests/test_device_c.py::test_a_bridge_episode_runs_against_the_c_device
+- name: bridge-reset-never-retried
+  area: rig protocol
+  file: ehs_rig/ehs_rig/bridge_node.py
+  before: '                self.driver.retry_reset()'
+  after: '                pass'
+  effect: a lost RESET leaves the episode waiting until the runner gives up
+  tests:
+  - tests/test_bridge.py::test_a_lost_reset_is_sent_again_as_the_same_request_until_acknowledged
+- name: bridge-any-reset-done-counts
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_driver.py
+  before: '                p.ack == self._reset[0]'
+  after: '                p.ack >= 0'
+  effect: a late acknowledgement of an older RESET lets samples through before the rig rests
+  tests:
+  - tests/test_bridge.py::test_a_lost_reset_is_sent_again_as_the_same_request_until_acknowledged
+- name: bridge-restarted-device-never-taken
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '            self._highest = -1'
+  after: '            pass'
+  effect: a box without a clock that restarted is taken for a replay until the bridge restarts
+  tests:
+  - tests/test_bridge.py::test_a_restarted_device_numbering_from_zero_is_taken_once_it_acknowledges_the_reset
+- name: bridge-old-numbering-taken-after-restart
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '            self._retired = max(self._retired, self._highest)'
+  after: '            pass'
+  effect: one old packet replayed after a clockless box restarted is taken for another restart, and every packet of the box is a replay from then on
+  tests:
+  - tests/test_bridge.py::test_a_restarted_device_numbering_from_zero_is_taken_once_it_acknowledges_the_reset
+- name: bridge-unacknowledged-reset-starts
+  area: rig protocol
+  file: ehs_rig/ehs_rig/bridge_node.py
+  before: '        if self._awaiting_reset and \'
+  after: '        if False and \'
+  effect: an episode starts on a rig that never acknowledged its RESET, and waits for samples that never come
+  tests:
+  - tests/test_bridge.py::test_a_reset_never_acknowledged_refuses_the_start_naming_it
+- name: python-device-obeys-reset-retries
+  area: rig protocol
+  file: ehs_plant_sim/ehs_plant_sim/sim_device.py
+  before: '                if p.ref == 0 or p.ref != self._last_reset:'
+  after: '                if True:'
+  effect: a retried RESET moves the rig again after the episode began
+  tests:
+  - tests/test_device_c.py::test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte
+- name: c-device-obeys-reset-retries
+  area: C device
+  file: ehs_device/src/device.c
+  before: '        if (p.ref != 0 && p.ref == d->last_reset) {'
+  after: '        if (0) {'
+  effect: a retried RESET moves the rig again after the episode began
+  tests:
+  - tests/test_device_c.py::test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte
+- name: rt-rights-not-checked
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/processes.py
+  before: '        check_realtime_rights(self.options)'
+  after: '        pass'
+  effect: a loop the OS refuses SCHED_FIFO runs at normal priority with only a warning
+  tests:
+  - tests/test_cli_options.py::test_a_refused_rt_priority_stops_the_graph_before_it_starts_unless_allowed
+- name: rt-rights-allow-ignored
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/processes.py
+  before: '    if prio and not options.allow_normal_scheduling and (why := fifo_refusal(prio)):'
+  after: '    if prio and (why := fifo_refusal(prio)):'
+  effect: --allow-normal-scheduling does not let the user go on
+  tests:
+  - tests/test_cli_options.py::test_a_refused_rt_priority_stops_the_graph_before_it_starts_unless_allowed

@@ -24,9 +24,8 @@ KEY = b'a-shared-key-of-32-bytes-length!'
 
 
 def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
+    from ehs_episodes.processes import free_udp_port
+    return free_udp_port()
 
 
 @pytest.fixture
@@ -71,11 +70,18 @@ class Device:
         self.k = 0
 
     def measurement(self, force: float = 100.0, stamp_ns: int | None = None, flags: int = 0,
-                    key: bytes = KEY) -> bytes:
+                    key: bytes = KEY, ack: int = 0) -> bytes:
         self.k += 1
         sender = self.sender if key == KEY else rp.Sender(key)
         return sender.packet(rp.MEASUREMENT, self.clock.ns() if stamp_ns is None
-                             else stamp_ns, self.k, force, 1e6, 1e6, 0.0, flags)
+                             else stamp_ns, self.k, force, 1e6, 1e6, 0.0, flags, ack)
+
+    def resets(self, ex: SingleThreadedExecutor, count: int = 1) -> list[rp.Packet]:
+        """The RESETs the bridge sent, once ``count`` of them have come (spinning meanwhile)."""
+        got: list[rp.Packet] = []
+        _spin_until(ex, lambda: len(got.__iadd__(
+            [p for p in self.commands() if p.kind == rp.RESET])) >= count)
+        return got
 
     def send(self, data: bytes) -> None:
         self.sock.sendto(data, self.bridge)
@@ -199,12 +205,123 @@ def test_a_reset_acknowledgement_read_late_still_counts(context, key_file) -> No
         dev.send(dev.measurement())  # heard: the link's clock offset is learnt here
         _spin_until(ex, lambda: link.accepted == 1)
         assert node._reset_rig(0.0) is None
+        (reset,) = dev.resets(ex)
         assert node._on_start(StartEpisode.Request(duration_s=1.0),
                               StartEpisode.Response()).success
-        dev.send(dev.measurement(force=5.0, flags=rp.RESET_DONE, stamp_ns=clock.ns() - 10**7))
+        dev.send(dev.measurement(force=5.0, flags=rp.RESET_DONE, stamp_ns=clock.ns() - 10**7,
+                                 ack=reset.ref))
         dev.send(dev.measurement(force=6.0))
         _spin_until(ex, lambda: len(got) == 1)
         assert link.late == 1 and [m.force_n for m in got] == [6.0]
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        dev.sock.close()
+
+
+def test_a_lost_reset_is_sent_again_as_the_same_request_until_acknowledged(context,
+                                                                           key_file) -> None:
+    """The device missed the RESET (or its acknowledgement was lost): every reset_retry_s of
+    the bridge's clock it comes again, the same number each time; an acknowledgement of an
+    older RESET does not count; the right one lets the episode's samples through and ends
+    the retries."""
+    bridge_port, device_port = _free_port(), _free_port()
+    clock = ManualClock()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port)
+    probe, ex, got, _status, _ = rig_probe(context, node, answer_v=1.0)
+    try:
+        dev.send(dev.measurement())
+        _spin_until(ex, lambda: node.driver.link.accepted == 1)
+        assert node._reset_rig(0.0) is None
+        (first,) = dev.resets(ex)
+        assert first.ref and first.a == 0.0
+        step = node._opts.value.reset_retry_s * 1.01
+        for n in (1, 2):  # lost: each retry_s of the bridge's clock, the same request again
+            clock.advance(step)
+            node._heartbeat()  # (the timer's callback, on the injected clock)
+            (again,) = dev.resets(ex)
+            assert (again.ref, node.counts['reset_retries']) == (first.ref, n)
+        assert node._on_start(StartEpisode.Request(duration_s=1.0),
+                              StartEpisode.Response()).success
+        dev.send(dev.measurement(force=4.0, flags=rp.RESET_DONE, ack=first.ref - 1))  # older
+        dev.send(dev.measurement(force=5.0, flags=rp.RESET_DONE, ack=first.ref))
+        dev.send(dev.measurement(force=6.0))
+        _spin_until(ex, lambda: len(got) == 2)
+        assert [m.force_n for m in got] == [5.0, 6.0]
+        clock.advance(step)  # acknowledged: no more
+        node._heartbeat()
+        assert node.counts['reset_retries'] == 2
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        dev.sock.close()
+
+
+def test_a_restarted_device_numbering_from_zero_is_taken_once_it_acknowledges_the_reset(
+        context, key_file) -> None:
+    """A box without a clock restarts and numbers from 1: its packets are replays to the
+    bridge, until one acknowledges the RESET the bridge awaits; from then on its numbering is
+    the device's (a restart, counted), and an old packet replayed is still refused: a replay,
+    as its number belongs to the numbering left behind (were it taken for the device's next
+    restart, the device's own packets would all be replays after it)."""
+    bridge_port, device_port = _free_port(), _free_port()
+    clock = ManualClock()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port)
+    probe, ex, got, _status, _ = rig_probe(context, node, answer_v=1.0)
+    link = node.driver.link
+    try:
+        old = dev.measurement()
+        dev.send(old)
+        _spin_until(ex, lambda: link.accepted == 1)
+        dev.sender = rp.Sender(KEY, sequence=0)  # restarted without a clock
+        dev.send(dev.measurement())
+        _spin_until(ex, lambda: link.replayed == 1)
+        assert node._reset_rig(0.0) is None
+        (reset,) = dev.resets(ex)
+        assert node._on_start(StartEpisode.Request(duration_s=1.0),
+                              StartEpisode.Response()).success
+        dev.send(dev.measurement(force=4.0, flags=rp.RESET_DONE, ack=reset.ref + 1))  # not it
+        dev.send(dev.measurement(force=5.0, flags=rp.RESET_DONE, ack=reset.ref))
+        dev.send(dev.measurement(force=6.0))
+        dev.send(old)
+        dev.send(dev.measurement(force=7.0))
+        _spin_until(ex, lambda: len(got) == 3 and link.replayed == 3)
+        assert [m.force_n for m in got] == [5.0, 6.0, 7.0]
+        assert link.restarts == 1
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        dev.sock.close()
+
+
+def test_a_reset_never_acknowledged_refuses_the_start_naming_it(context, key_file) -> None:
+    bridge_port, device_port = _free_port(), _free_port()
+    clock = ManualClock()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port)
+    probe, ex, _got, _status, _ = rig_probe(context, node, answer_v=1.0)
+    try:
+        dev.send(dev.measurement())
+        _spin_until(ex, lambda: node.driver.link.accepted == 1)
+        o = node._opts.value
+        t0, step, n = clock(), o.reset_retry_s * 1.01, 0
+        assert node._reset_rig(0.0) is None
+        while clock() - t0 + step <= o.reset_timeout_s:
+            clock.advance(step)
+            node._heartbeat()  # (the timer's callback, on the injected clock)
+            n += 1
+            assert node.counts['reset_retries'] == n
+        clock.advance(step)  # past the deadline: no more
+        node._heartbeat()
+        assert node.counts['reset_retries'] == n == int(o.reset_timeout_s / step)
+        res = node._on_start(StartEpisode.Request(duration_s=1.0), StartEpisode.Response())
+        assert not res.success and 'never acknowledged the RESET' in res.message, res.message
+        # A new reset starts over.
+        assert node._reset_rig(0.0) is None
+        assert node._on_start(StartEpisode.Request(duration_s=1.0),
+                              StartEpisode.Response()).success
     finally:
         node.destroy_node()
         probe.destroy_node()

@@ -1,6 +1,7 @@
 """The command line: every command parses, bad input is an error message, not a traceback."""
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -173,3 +174,23 @@ def test_design_takes_its_linearisation_operating_force_and_period() -> None:
               '0.002')
     assert out.returncode == 0, out.stderr
     assert 'linearisation exact at x1 = 800 N' in out.stdout and 'T = 2 ms' in out.stdout
+
+
+def test_an_rt_priority_the_os_refuses_is_an_error_naming_the_fix(tmp_path: Path) -> None:
+    """Without realtime rights (here: root without CAP_SYS_NICE, rtprio limit 0), asking for
+    SCHED_FIFO stops the command before a process starts, with the way out in one line."""
+    import shutil
+    drop = ['setpriv', '--inh-caps=-sys_nice', '--bounding-set=-sys_nice']
+    if os.geteuid() != 0 or not shutil.which('setpriv'):
+        from ehs_common.scheduling import fifo_refusal
+        if fifo_refusal(20) is None:
+            pytest.skip('this user has realtime rights and cannot drop them')
+        drop = []
+    out = subprocess.run([*drop, sys.executable, '-m', 'ehs_app.cli', 'episode', '--clock',
+                          'realtime', '--rt-priority', '20', '--duration', '0.1', '--bag',
+                          str(tmp_path / 'bag')], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stdout + out.stderr
+    error = out.stderr.strip().splitlines()[-1]
+    assert error.startswith('error: SCHED_FIFO priority 20 refused by the OS') and \
+        '--allow-normal-scheduling' in error, out.stderr
+    assert not (tmp_path / 'bag').exists()

@@ -3,6 +3,7 @@ the reason; the options every graph command shares reach the records they set.""
 from __future__ import annotations
 
 import argparse
+import os
 import re
 from pathlib import Path
 
@@ -87,8 +88,11 @@ def test_the_shared_episode_and_graph_options_reach_their_records(command: str,
         command, '--rig', 'bridge', '--device-clock-ppm', '-250', '--device-impl', 'c']))
     assert (drifting.device_clock_ppm, drifting.device_impl) == (-250.0, 'c')
     pinned = graph_options(build_parser().parse_args([
-        command, '--deployment', 'compiled', '--clock', 'realtime', '--cpu', '1']))
-    assert (pinned.deployment, pinned.rt_cpu) == ('compiled', 1)
+        command, '--deployment', 'compiled', '--clock', 'realtime', '--cpu', '1',
+        '--allow-normal-scheduling']))
+    assert (pinned.deployment, pinned.rt_cpu, pinned.allow_normal_scheduling) == \
+        ('compiled', 1, True)
+    assert not graph_options(build_parser().parse_args([command])).allow_normal_scheduling
     # The default: the compiled loop for the simulator's realtime episodes (not for up's
     # continuous ones), one process per node otherwise.
     defaults = {clock: graph_options(build_parser().parse_args([command, *clock.split()]))
@@ -139,3 +143,27 @@ def test_a_compiled_loop_the_machine_cannot_run_is_refused_by_name(options: dict
     with pytest.raises(ParameterError, match=field):
         GraphOptions(**options)
     GraphOptions(deployment='compiled', clock_mode='realtime', rt_cpu=0)  # and this runs
+
+
+def test_a_refused_rt_priority_stops_the_graph_before_it_starts_unless_allowed(
+        monkeypatch) -> None:
+    from ehs_common.scheduling import fifo_refusal
+    from ehs_episodes import processes
+    from ehs_episodes.episode import EpisodeSpec
+    from ehs_episodes.graph_options import GraphOptions
+    # This machine grants it (root, or an rtprio limit), and asking leaves the caller as it was.
+    policy = os.sched_getscheduler(0)
+    if fifo_refusal(20) is None:
+        assert os.sched_getscheduler(0) == policy
+    monkeypatch.setattr(processes, 'fifo_refusal', lambda prio: 'Operation not permitted')
+    with pytest.raises(processes.RealtimeRightsError, match='--allow-normal-scheduling'):
+        processes.check_realtime_rights(GraphOptions(rt_priority=20))
+    procs = processes.GraphProcesses(rt_priority=20)
+    try:
+        with pytest.raises(processes.RealtimeRightsError, match='refused by the OS'):
+            procs.start(EpisodeSpec())
+        assert not procs.procs  # refused before any process started
+    finally:
+        procs.stop()
+    processes.check_realtime_rights(GraphOptions(rt_priority=20, allow_normal_scheduling=True))
+    processes.check_realtime_rights(GraphOptions())  # (no priority asked for)

@@ -85,6 +85,8 @@ def test_the_c_receiver_gives_the_bridges_verdict_on_every_kind_of_bad_packet() 
         (packet(1004, t0 + 3_000_000), peer, t0 + 603_050_000, 'late'),  # 0.6 s on the way
         (packet(900, t0), peer, t0 + 4_000_000, 'replayed'),
         (packet(1005 + 200_000, t0 + 5_000_000), peer, t0 + 5_050_000, 'accepted'),  # restart
+        # (the new numbering's packet before it, late: seen, not a loss taken back)
+        (packet(1004 + 200_000, t0 + 5_000_000), peer, t0 + 5_060_000, 'duplicated'),
     ]
     for i, (data, source, now, outcome) in enumerate(cases):
         got, packet_c = cd.c_filter_accept(c_filter, KEY, data, source == peer, now, 0.5)
@@ -106,9 +108,9 @@ class _Bench:
         self.address = self.sock.getsockname()
 
     def send(self, devices: list[SimulatedDevice], kind: int, now_ns: int, a: float = 0.0,
-             flags: int = 0, key: bytes = KEY) -> None:
+             flags: int = 0, key: bytes = KEY, ref: int = 0) -> None:
         seq = self.sender.sequence + 1
-        data = rp.encode(rp.Packet(kind, flags, seq, now_ns, 0, a), key)
+        data = rp.encode(rp.Packet(kind, flags, seq, now_ns, ref, a), key)
         self.sender.sequence = seq
         for dev in devices:
             self.sock.sendto(data, dev._sock.getsockname())
@@ -153,16 +155,18 @@ def test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte() -> N
     script = {5: (rp.COMMAND, 2.5, 0), 6: (rp.COMMAND, 30.0, 0), 7: (rp.COMMAND, math.nan, 0),
               8: (rp.COMMAND, 1.5, 0), 9: ('forged', 9.0, 0), 12: (rp.COMMAND, 0.0, rp.SAFE_HOLD),
               13: (rp.COMMAND, -1.0, 0), 14: (rp.HEARTBEAT, 0.0, 0), 15: (rp.COMMAND, 0.75, 0),
-              40: (rp.RESET, 400.0, 0), 41: (rp.COMMAND, 0.5, 0)}  # silent from 42 on
-    flagged = []
+              40: (rp.RESET, 400.0, 7), 41: (rp.COMMAND, 0.5, 0),  # silent from 42 on
+              50: (rp.RESET, 1500.0, 7)}  # (a retry of RESET 7: acknowledged, not obeyed)
+    flagged, acknowledged = [], {}
     try:
         for k in range(90):
             now_s = 100.0 + k * PERIOD_S
             if k in script:
                 kind, a, flags = script[k]
-                forged = kind == 'forged'
-                bench.send(devs, rp.COMMAND if forged else kind, round(now_s * 1e9), a, flags,
-                           b'not the key, but 32 bytes long..' if forged else KEY)
+                forged, ref = kind == 'forged', flags if kind == rp.RESET else 0
+                bench.send(devs, rp.COMMAND if forged else kind, round(now_s * 1e9), a,
+                           0 if ref else flags, b'not the key, but 32 bytes long..' if forged
+                           else KEY, ref)
             for dev in devs:
                 dev.tick(now_s)
             got = bench.measurements(2)
@@ -172,7 +176,12 @@ def test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte() -> N
             if m.flags & rp.DEVICE_WATCHDOG:
                 flagged.append(k)
                 assert m.d == 0.0
+            if m.flags & rp.RESET_DONE:
+                acknowledged[k] = (m.ack, m.a)
         assert all(dev.voltage_v == 0.0 for dev in devs)
+        # RESET 7 acknowledged twice, obeyed once: the rig rests at 400 N, not 1500 N.
+        assert {k: ack for k, (ack, _) in acknowledged.items()} == {40: 7, 50: 7}
+        assert all(abs(force - 400.0) < 200.0 for _, force in acknowledged.values()), acknowledged
         assert devs[0].zero_events == devs[1].zero_events
         assert [(round((t - 100.0) / PERIOD_S), why) for t, why in devs[0].zero_events] == \
             [(12, 'bridge safe hold'), (36, 'device watchdog'), (62, 'device watchdog')]
@@ -187,9 +196,9 @@ def test_the_c_device_sends_what_the_python_device_sends_to_the_last_byte() -> N
 
 
 def struct_fields(data: bytes) -> tuple:
-    """A datagram's packet fields (kind, flags, sequence, timestamp, ref, a, b, c, d)."""
+    """A datagram's packet fields (kind, flags, sequence, timestamp, ref, a, b, c, d, ack)."""
     import struct
-    return struct.unpack('<5xBHQQQdddd', data[:64])
+    return struct.unpack('<5xBHQQQddddQ', data[:72])
 
 
 def test_a_c_device_refuses_what_it_cannot_hold() -> None:

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.pure
 
 DOC = Path(__file__).resolve().parents[1] / 'docs' / 'protocol.md'
 NAMES = ('magic', 'version', 'kind', 'flags', 'sequence', 'timestamp_ns', 'ref', 'a', 'b', 'c',
-         'd', 'reserved')
+         'd', 'ack', 'reserved')
 TYPES = {'s': 'bytes', 'x': 'bytes', 'B': 'u8', 'H': 'u16', 'Q': 'u64', 'd': 'f64'}
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import threading
 
 
 def apply_process_priority() -> str | None:
@@ -26,3 +27,20 @@ def fifo_this_thread(priority: int) -> None:
     thread; threads it starts later inherit it). Raises OSError when refused (no CAP_SYS_NICE,
     no rtprio limit)."""
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def fifo_refusal(priority: int) -> str | None:
+    """Why this process may not run a thread at SCHED_FIFO ``priority``, or None: asked of the
+    OS by a thread of its own that ends at once (the caller's scheduling stays as it is)."""
+    refused: list[str] = []
+
+    def probe() -> None:
+        try:
+            fifo_this_thread(priority)
+        except OSError as exc:
+            refused.append(exc.strerror or str(exc))
+
+    thread = threading.Thread(target=probe, name='fifo-probe')
+    thread.start()
+    thread.join()
+    return refused[0] if refused else None

@@ -36,7 +36,7 @@ static double get_f64(const uint8_t *src) {
 
 void ehs_pack(const ehs_packet *p, const uint8_t *key, size_t key_n,
               uint8_t out[EHS_PACKET_BYTES]) {
-    memset(out, 0, EHS_BODY_BYTES);  /* reserved bytes 64..87 are zero */
+    memset(out, 0, EHS_BODY_BYTES);  /* reserved bytes 72..87 are zero */
     memcpy(out, MAGIC, 4);
     out[4] = EHS_VERSION;
     out[5] = p->kind;
@@ -49,6 +49,7 @@ void ehs_pack(const ehs_packet *p, const uint8_t *key, size_t key_n,
     put_f64(out + 40, p->b);
     put_f64(out + 48, p->c);
     put_f64(out + 56, p->d);
+    put_u64(out + 64, p->ack);
     ehs_hmac_sha256(key, key_n, out, EHS_BODY_BYTES, out + EHS_BODY_BYTES);
 }
 
@@ -62,6 +63,7 @@ void ehs_unpack_body(const uint8_t body[EHS_BODY_BYTES], ehs_packet *p) {
     p->b = get_f64(body + 40);
     p->c = get_f64(body + 48);
     p->d = get_f64(body + 56);
+    p->ack = get_u64(body + 64);
 }
 
 void ehs_filter_init(ehs_filter *f) {
@@ -87,10 +89,11 @@ static ehs_outcome in_order(ehs_filter *f, uint64_t seq) {
             uint64_t gap = step - 1u;
             if (gap > EHS_RESTART_GAP) {
                 c->restarts += 1u;  /* numbering from the peer's clock: not losses */
-                gap = 0;
+                f->seen = ~(uint64_t)0;  /* a new numbering: older numbers count as seen */
+            } else {
+                c->lost += gap;
+                f->seen = step >= EHS_WINDOW ? 1u : (f->seen << step) | 1u;
             }
-            c->lost += gap;
-            f->seen = step >= EHS_WINDOW ? 1u : (f->seen << step) | 1u;
         } else {
             f->seen = ~(uint64_t)0;  /* before the first packet, older numbers count as seen */
         }
@@ -218,9 +221,15 @@ ehs_outcome ehs_device_receive(ehs_device *d, const uint8_t *data, size_t n, int
         d->have_command = 1;
     } else if (p.kind == EHS_RESET && isfinite(p.a) && p.a < c->max_reset_force_n &&
                p.a > -c->max_reset_force_n) {
-        if (d->hooks.rest(d->hooks.ctx, p.a) == 0) {
-            d->command_v = d->voltage_v = 0.0;
+        /* "RESET": a retry of the RESET last obeyed is acknowledged again, not obeyed again */
+        if (p.ref != 0 && p.ref == d->last_reset) {
             d->reset_done = 1;
+            d->reset_ack = p.ref;
+        } else if (d->hooks.rest(d->hooks.ctx, p.a) == 0) {
+            d->command_v = d->voltage_v = 0.0;
+            d->last_reset = p.ref;
+            d->reset_done = 1;
+            d->reset_ack = p.ref;
             d->events |= EHS_EVENT_RESET;
         }
     }
@@ -243,6 +252,7 @@ void ehs_device_tick(ehs_device *d, uint8_t out[EHS_PACKET_BYTES]) {
     d->hooks.read_sensors(d->hooks.ctx, &m.a, &m.b, &m.c);
     m.kind = EHS_MEASUREMENT;
     m.flags = (uint16_t)((safe ? EHS_DEVICE_WATCHDOG : 0u) | (d->reset_done ? EHS_RESET_DONE : 0u));
+    m.ack = d->reset_done ? d->reset_ack : 0u;
     d->reset_done = 0;
     m.sequence = ++d->sequence;
     m.timestamp_ns = now;

@@ -55,6 +55,8 @@ class GraphOptions:
     key_file: str = ''     # bridge with an external device: the shared key
     bridge_port: int = 0   # bridge: UDP port it binds to (0: BRIDGE_PORT / any free one)
     rt_priority: int = 0   # SCHED_FIFO priority of the rig and loop processes (0: off)
+    # rt_priority that the OS refuses: run at normal scheduling instead of refusing to start
+    allow_normal_scheduling: bool = False
     rt_cpu: int = -1       # deployment compiled: the CPU its loop thread is pinned to (-1: any)
     params_file: str = ''  # a ros__parameters YAML loaded last (e.g. a rig's safety limits)
     plant: str = PROFILES[0]  # the simulated plant's profile, paper | rig (the twin's too)

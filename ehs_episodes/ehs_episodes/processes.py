@@ -24,6 +24,7 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 
 from ehs_common import topics
 from ehs_common.outcomes import EpisodeEnd
+from ehs_common.scheduling import fifo_refusal
 from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import BRIDGE_PORT, Deployment, GraphOptions, Rig
@@ -77,6 +78,10 @@ class GraphError(RuntimeError):
         super().__init__(message)
         self.end = end
         self.fault_latched = fault_latched
+
+
+class RealtimeRightsError(GraphError):
+    """``rt_priority`` asked for SCHED_FIFO and the OS refuses it to this user."""
 
 
 def _die_with_parent() -> None:
@@ -140,6 +145,18 @@ def free_udp_port() -> int:
                   f'(ROS domain {domain}\'s slice)')
 
 
+def check_realtime_rights(options: GraphOptions) -> None:
+    """Refuse, before any process starts, an ``rt_priority`` the OS will not grant (unless
+    ``allow_normal_scheduling``): a loop that silently ran at normal priority would miss
+    deadlines that the user believes are guarded."""
+    prio = options.rt_priority
+    if prio and not options.allow_normal_scheduling and (why := fifo_refusal(prio)):
+        raise RealtimeRightsError(
+            f'SCHED_FIFO priority {prio} refused by the OS ({why}): give this user realtime '
+            f'rights (docs/live.md, "Realtime rights"), or pass --allow-normal-scheduling to '
+            f'run the loop at normal priority')
+
+
 class GraphProcesses:
     """The node processes of one graph instance, deployed and wired as ``options`` say.
 
@@ -191,6 +208,7 @@ class GraphProcesses:
         file (checked first) and this episode's options."""
         if self.rig is Rig.BRIDGE and self.options.deployment is Deployment.COMPOSED:
             raise GraphError('the bridge runs as its own process: use deployment separate or loop')
+        check_realtime_rights(self.options)
         clean_dead_segments()
         ros_args = ['--ros-args', '--params-file', shared_params_file()]
         if self.options.params_file:

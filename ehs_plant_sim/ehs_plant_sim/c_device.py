@@ -35,7 +35,7 @@ EVENT_WATCHDOG_ZERO, EVENT_RELEASED, EVENT_SAFE_HOLD, EVENT_RESET = 1, 2, 4, 8
 class Packet(C.Structure):
     _fields_ = [('kind', C.c_uint8), ('flags', C.c_uint16), ('sequence', C.c_uint64),
                 ('timestamp_ns', C.c_uint64), ('ref', C.c_uint64), ('a', C.c_double),
-                ('b', C.c_double), ('c', C.c_double), ('d', C.c_double)]
+                ('b', C.c_double), ('c', C.c_double), ('d', C.c_double), ('ack', C.c_uint64)]
 
 
 class Config(C.Structure):
@@ -74,7 +74,8 @@ class Device(C.Structure):
                 ('sequence', C.c_uint64), ('sample', C.c_uint64), ('command_v', C.c_double),
                 ('voltage_v', C.c_double), ('last_command_ns', C.c_uint64),
                 ('have_command', C.c_int), ('watchdog_on', C.c_int), ('safe_hold_on', C.c_int),
-                ('reset_done', C.c_int), ('commands', C.c_uint64), ('events', C.c_uint32)]
+                ('reset_done', C.c_int), ('reset_ack', C.c_uint64), ('last_reset', C.c_uint64),
+                ('commands', C.c_uint64), ('events', C.c_uint32)]
 
 
 Bytes = C.c_uint8 * rp.PACKET_SIZE
@@ -255,4 +256,4 @@ def c_filter_accept(f: Filter, key: bytes, data: bytes, from_peer: bool, now_ns:
     if name != 'accepted':
         return name, None
     return name, rp.Packet(out.kind, out.flags, out.sequence, out.timestamp_ns, out.ref,
-                           out.a, out.b, out.c, out.d)
+                           out.a, out.b, out.c, out.d, out.ack)

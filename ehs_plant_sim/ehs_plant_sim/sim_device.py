@@ -64,6 +64,8 @@ class SimulatedDevice:
         self._command_v = 0.0
         self._last_command_s = -math.inf
         self._reset_done = False
+        self._reset_ack = 0     # the number of the RESET the next measurement acknowledges
+        self._last_reset = 0    # the number of the RESET last obeyed
         self._watchdog_on = False
         self._safe_hold_on = False
         self._held: bytes | None = None
@@ -121,8 +123,9 @@ class SimulatedDevice:
         self.sample += 1
         s = self.sim.measure()
         flags = (rp.DEVICE_WATCHDOG if safe else 0) | (rp.RESET_DONE if self._reset_done else 0)
+        ack = self._reset_ack if self._reset_done else 0
         self._reset_done = False
-        self._send_measurement(now_s, s.force_n, s.p1_pa, s.p2_pa, flags)
+        self._send_measurement(now_s, s.force_n, s.p1_pa, s.p2_pa, flags, ack)
 
     def _receive(self, now_s: float) -> None:
         while True:
@@ -149,9 +152,12 @@ class SimulatedDevice:
                 self._command_v, self._last_command_s = 0.0, now_s
             elif p.kind == rp.RESET and math.isfinite(p.a) and \
                     abs(p.a) < self.sim.params.max_force_n:
-                self.sim.reset(p.a)
-                self._command_v = self.voltage_v = 0.0
-                self._reset_done = True
+                # A retry of the RESET last obeyed is acknowledged again, not obeyed again.
+                if p.ref == 0 or p.ref != self._last_reset:
+                    self.sim.reset(p.a)
+                    self._command_v = self.voltage_v = 0.0
+                    self._last_reset = p.ref
+                self._reset_done, self._reset_ack = True, p.ref
 
     def _stamp_ns(self, now_s: float) -> int:
         """``now_s`` [s] on the device's own clock [ns]."""
@@ -163,13 +169,13 @@ class SimulatedDevice:
             self.on_zero(now_s, reason)
 
     def _send_measurement(self, now_s: float, force: float, p1: float, p2: float,
-                          flags: int) -> None:
+                          flags: int, ack: int = 0) -> None:
         imp, k = self.impairments, self.sample
         stamp = self._stamp_ns(now_s)  # the tick's time: the caller's clock (tests inject it)
         if imp.late_every and k % imp.late_every == 0:
             stamp -= int(5 * self.period_s * 1e9)
         data = self._sender.packet(rp.MEASUREMENT, stamp, k, force, p1, p2, self.voltage_v,
-                                   flags)
+                                   flags, ack)
         if imp.drop_every and k % imp.drop_every == 0:
             return
         if imp.swap_every and k % imp.swap_every == 0:

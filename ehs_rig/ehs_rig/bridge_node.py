@@ -52,9 +52,11 @@ class BridgeNode(RigNode):
         self.driver = driver
         self._last_heard = -math.inf
         self._awaiting_reset = False
+        self._reset_sent = (-math.inf, -math.inf)  # (first, latest) sending of the RESET [s]
         self._pending: tuple[int, int] | None = None  # (sample, device's sample counter)
         self._answered = -1
-        self.counts.update({'commands_rejected': 0, 'device_watchdog_reports': 0})
+        self.counts.update({'commands_rejected': 0, 'device_watchdog_reports': 0,
+                            'reset_retries': 0})
         self.create_timer(o.heartbeat_s, self._heartbeat)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._receive_loop, name='rig-io', daemon=True)
@@ -74,6 +76,14 @@ class BridgeNode(RigNode):
         return {**self.driver.counters(), 'device': self.device,
                 'device_quiet_s': f'{quiet:.3f}'}
 
+    def _start_refusal(self) -> str | None:
+        if self._awaiting_reset and \
+                self._now() - self._reset_sent[0] > self._opts.value.reset_timeout_s:
+            return (f'the device at {self.device} never acknowledged the RESET '
+                    f'({1 + self.counts["reset_retries"]} sent over '
+                    f'{self._opts.value.reset_timeout_s:g} s; link: {self.driver.counters()})')
+        return None
+
     def _extra_links(self, expect_recorder: bool) -> str | None:
         quiet = self._now() - self._last_heard
         if quiet > self._opts.value.device_silent_s:
@@ -88,6 +98,7 @@ class BridgeNode(RigNode):
         # way samples are forwarded only from its acknowledgement (RESET_DONE) on.
         self._awaiting_reset = True
         self._pending, self._answered = None, -1
+        self._reset_sent = (self._now(), self._now())
         self.driver.reset(initial_force_n)
         return None
 
@@ -103,6 +114,14 @@ class BridgeNode(RigNode):
         with self._lock:
             if not self._running:
                 self._valve_zero()
+            # A RESET or its acknowledgement lost on the way: ask again, until the deadline.
+            first, latest = self._reset_sent
+            now, o = self._now(), self._opts.value
+            if self._awaiting_reset and now - latest >= o.reset_retry_s and \
+                    now - first <= o.reset_timeout_s:
+                self.driver.retry_reset()
+                self._reset_sent = (first, now)
+                self.counts['reset_retries'] += 1
 
     def _receive_loop(self) -> None:
         while not self._stop.is_set():

@@ -28,6 +28,10 @@ class BridgeOptions:
     device_silent_s: float = positive(0.5, 'reset refused when the device was not heard for '
                                       'this long [s]', 60.0)
     heartbeat_s: float = positive(0.01, 'between episodes, send 0 V this often [s]', 1.0)
+    reset_retry_s: float = positive(0.05, 'send an unacknowledged RESET again this often '
+                                    '(the same request: obeyed once) [s]', 10.0)
+    reset_timeout_s: float = positive(2.0, 'stop resending a RESET after this long; a start '
+                                      'is then refused, naming it [s]', 600.0)
 
     def cross_checks(self) -> list[str]:
         """Realtime only, explicit addresses, and a key file."""

@@ -7,6 +7,7 @@ A driver delivers fresh measurements and takes valve commands; everything about 
 from __future__ import annotations
 
 import socket
+import threading
 import time
 from collections.abc import Callable
 from typing import NamedTuple, Protocol
@@ -23,7 +24,7 @@ class RigSample(NamedTuple):
     p2_pa: float
     valve_v: float       # what the valve holds, as the device reports it [V]
     device_watchdog: bool  # the device holds 0 V: no command came in time
-    reset_done: bool     # first sample after a reset request
+    reset_done: bool     # the acknowledgement of the reset request awaited
     fresh: bool = True   # False: authentic and in order but too old to forward (late)
     age_s: float = 0.0   # how long it took to arrive, beyond the quickest delivery seen [s]
 
@@ -40,6 +41,9 @@ class RigDriver(Protocol):
 
     def reset(self, initial_force_n: float) -> None:
         """Ask the rig to come to rest at a force (a simulated one does; a real one may home)."""
+
+    def retry_reset(self) -> None:
+        """Ask again, as the same request (a rig that obeyed it acknowledges, and stays)."""
 
     def counters(self) -> dict[str, int]:
         """Link statistics for diagnostics."""
@@ -77,6 +81,9 @@ class UdpDriver:
         self._filter = rp.PacketFilter(key, self.device, max_age_s=max_age_s)
         self._sender = rp.Sender(key)
         self.sent = 0
+        self._reset: tuple[int, float] | None = None  # the RESET awaited: (its number, force)
+        # (the receiving thread ends the wait, a service starts a new one)
+        self._reset_lock = threading.Lock()
 
     @property
     def link(self) -> rp.LinkCounters:
@@ -99,8 +106,15 @@ class UdpDriver:
         p = p or self._filter.last_late
         if p is None or p.kind != rp.MEASUREMENT:
             return None
+        # Only the awaited RESET's acknowledgement counts (a retry's, of an older one, is late).
+        with self._reset_lock:
+            acknowledged = bool(p.flags & rp.RESET_DONE) and self._reset is not None and \
+                p.ack == self._reset[0]
+            if acknowledged:
+                self._reset = None
+                self._filter.expect_reset = 0
         return RigSample(p.ref, p.a, p.b, p.c, p.d, bool(p.flags & rp.DEVICE_WATCHDOG),
-                         bool(p.flags & rp.RESET_DONE), fresh, self._filter.age_s(p, now_ns))
+                         acknowledged, fresh, self._filter.age_s(p, now_ns))
 
     def _send(self, kind: int, ref: int, a: float, flags: int = 0) -> None:
         try:
@@ -114,8 +128,17 @@ class UdpDriver:
         self._send(rp.COMMAND, device_sample, voltage_v, rp.SAFE_HOLD if safe_hold else 0)
 
     def reset(self, initial_force_n: float) -> None:
+        """See :class:`RigDriver`: the RESET's number is its own sequence number (never 0,
+        never used before), and its acknowledgement is taken from a restarted device too."""
+        with self._reset_lock:
+            self._reset = reset = (self._sender.sequence + 1, initial_force_n)
+            self._filter.expect_reset = reset[0]
+        self._send(rp.RESET, *reset)
+
+    def retry_reset(self) -> None:
         """See :class:`RigDriver`."""
-        self._send(rp.RESET, 0, initial_force_n)
+        if (reset := self._reset) is not None:
+            self._send(rp.RESET, *reset)
 
     def counters(self) -> dict[str, int]:
         """See :class:`RigDriver`."""

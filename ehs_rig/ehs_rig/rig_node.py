@@ -132,6 +132,10 @@ class RigNode(Node):
         """Bring the rig to rest at the force; return why not, or None."""
         raise NotImplementedError
 
+    def _start_refusal(self) -> str | None:
+        """Why the rig cannot start an episode now, beyond the checks all rigs share."""
+        return None
+
     def _begin(self) -> None:
         """Start producing samples (the episode is marked running)."""
         raise NotImplementedError
@@ -278,6 +282,8 @@ class RigNode(Node):
                 # (fused, the loop's observer is in-process: a recorder is optional, as in
                 # _extra_links)
                 res.success, res.message = False, 'nobody subscribes to the measurement yet'
+            elif refusal := self._start_refusal():
+                res.success, res.message = False, refusal
             else:
                 continuous = req.duration_s == 0
                 self._samples = CONTINUOUS if continuous else int(round(req.duration_s

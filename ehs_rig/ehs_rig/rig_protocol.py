@@ -14,13 +14,15 @@ One datagram is one packet of 120 bytes, little-endian, SI units::
      8     8   sequence       u64, per sender, +1 for every packet sent
     16     8   timestamp_ns   u64, sender's monotonic clock [ns]
     24     8   ref            u64: MEASUREMENT the device's sample counter; COMMAND the
-                              sample counter of the measurement it answers
+                              sample counter of the measurement it answers; RESET its
+                              number (never 0, the same in every retry of it)
     32     8   a              f64: MEASUREMENT force [N]; COMMAND valve voltage [V];
                               RESET initial force [N]
     40     8   b              f64: MEASUREMENT P1 [Pa]
     48     8   c              f64: MEASUREMENT P2 [Pa]
     56     8   d              f64: MEASUREMENT voltage the valve holds [V]
-    64    24   reserved       zero
+    64     8   ack            u64: MEASUREMENT with RESET_DONE: the ref of the RESET it answers
+    72    16   reserved       zero
     88    32   mac            HMAC-SHA256 of bytes 0..87 with the shared key
 
 A receiver (:class:`PacketFilter`) drops and counts: packets from any address but the
@@ -31,6 +33,10 @@ ones (older than ``max_age_s`` by the sender's clock, offset-corrected: :class:`
 follows a sender's clock that drifts from ours). Gaps count as lost.
 Senders number from their wall clock in microseconds, so a restarted peer carries on above
 its old numbers (a jump of more than 0.1 s of numbering counts as a restart, not as losses).
+A device without a clock that restarts numbers lower: its packets count as replays until one
+answers the RESET the receiver awaits (``expect_reset``: RESET_DONE, ``ack`` its number); the
+receiver then takes that numbering as the device's, a restart (the numbers it left behind
+stay replays).
 Pure Python (hmac, struct), no rclpy.
 """
 from __future__ import annotations
@@ -51,7 +57,7 @@ MEASUREMENT, COMMAND, HEARTBEAT, RESET = 1, 2, 3, 4
 KINDS = (MEASUREMENT, COMMAND, HEARTBEAT, RESET)
 SAFE_HOLD, DEVICE_WATCHDOG, RESET_DONE = 1, 2, 4
 
-_BODY = struct.Struct('<4sBBHQQQdddd24x')
+_BODY = struct.Struct('<4sBBHQQQddddQ16x')
 BODY_SIZE = _BODY.size            # 88
 MAC_SIZE = hashlib.sha256().digest_size
 PACKET_SIZE = BODY_SIZE + MAC_SIZE  # 120
@@ -84,6 +90,7 @@ class Packet(NamedTuple):
     b: float = 0.0
     c: float = 0.0
     d: float = 0.0
+    ack: int = 0
 
 
 def load_key(path: str | Path) -> bytes:
@@ -106,7 +113,8 @@ def load_key(path: str | Path) -> bytes:
 def encode(packet: Packet, key: bytes) -> bytes:
     """The datagram of ``packet``, authenticated with ``key``."""
     body = _BODY.pack(MAGIC, VERSION, packet.kind, packet.flags, packet.sequence,
-                      packet.timestamp_ns, packet.ref, packet.a, packet.b, packet.c, packet.d)
+                      packet.timestamp_ns, packet.ref, packet.a, packet.b, packet.c, packet.d,
+                      packet.ack)
     return body + hmac.new(key, body, hashlib.sha256).digest()
 
 
@@ -177,6 +185,10 @@ class PacketFilter:
     # The last packet dropped as late: its flags still tell the receiver something (a
     # device's reset acknowledgement must not be lost because the bridge read it late).
     last_late: Packet | None = None
+    # The number of the RESET awaited (0: none): its authentic acknowledgement is taken even
+    # from a device that restarted and numbers below what it sent before.
+    expect_reset: int = 0
+    _retired: int = -1      # the highest number of the numbering before such a restart
 
     def accept(self, data: bytes, source: tuple[str, int], now_ns: int) -> Packet | None:
         """The packet if it is authentic, new, in order and fresh; else None (counted)."""
@@ -194,16 +206,21 @@ class PacketFilter:
         if not hmac.compare_digest(mac, hmac.new(self.key, body, hashlib.sha256).digest()):
             c.forged += 1
             return None
-        _, version, kind, flags, seq, stamp, ref, a, b, cc, d = _BODY.unpack(body)
+        _, version, kind, flags, seq, stamp, ref, a, b, cc, d, ack = _BODY.unpack(body)
         if version != VERSION or kind not in KINDS:
             c.malformed += 1
             return None
+        if (self.expect_reset and kind == MEASUREMENT and flags & RESET_DONE
+                and ack == self.expect_reset and seq <= self._highest):
+            c.restarts += 1  # restarted below its old numbers: this is its numbering now
+            self._retired = max(self._retired, self._highest)
+            self._highest = -1
         if not self._in_order(seq):
             return None
         # The sender's clock is offset from ours by the quickest delivery seen lately.
         delay = now_ns - stamp
         offset = self._offset.add(now_ns, delay)
-        packet = Packet(kind, flags, seq, stamp, ref, a, b, cc, d)
+        packet = Packet(kind, flags, seq, stamp, ref, a, b, cc, d, ack)
         if (delay - offset) * 1e-9 > self.max_age_s:
             c.late += 1
             self.last_late = packet  # authentic and in order, only too old to act on
@@ -219,13 +236,18 @@ class PacketFilter:
         c = self.counters
         if seq > self._highest:
             gap = seq - self._highest - 1 if self._highest >= 0 else 0
+            if gap > RESTART_GAP and seq <= self._retired:
+                c.replayed += 1  # a packet of the numbering the device left at its restart
+                return False
+            fresh = self._highest < 0 or gap > RESTART_GAP
             if gap > RESTART_GAP:
                 c.restarts += 1  # the peer restarted (numbering from its clock): not losses
                 gap = 0
             c.lost += gap
-            # Before the first packet nothing is expected: older numbers count as already seen.
-            self._seen = ((self._seen << (seq - self._highest)) | 1) & ((1 << WINDOW) - 1) \
-                if self._highest >= 0 else (1 << WINDOW) - 1
+            # Before the first packet of a numbering nothing is expected: older numbers count
+            # as already seen (none of them was counted lost).
+            self._seen = (1 << WINDOW) - 1 if fresh else \
+                ((self._seen << (seq - self._highest)) | 1) & ((1 << WINDOW) - 1)
             self._highest = seq
             return True
         back = self._highest - seq
@@ -259,10 +281,11 @@ class Sender:
     sequence: int = field(default_factory=_first_sequence)
 
     def packet(self, kind: int, now_ns: int, ref: int = 0, a: float = 0.0, b: float = 0.0,
-               c: float = 0.0, d: float = 0.0, flags: int = 0) -> bytes:
+               c: float = 0.0, d: float = 0.0, flags: int = 0, ack: int = 0) -> bytes:
         """The next datagram."""
         self.sequence += 1
-        return encode(Packet(kind, flags, self.sequence, now_ns, ref, a, b, c, d), self.key)
+        return encode(Packet(kind, flags, self.sequence, now_ns, ref, a, b, c, d, ack),
+                      self.key)
 
 
 def check_endpoint(host: str, port: int, what: str) -> tuple[str, int]:

@@ -126,6 +126,9 @@ def add_graph_options(p: argparse.ArgumentParser, continuous: bool = False) -> N
     p.add_argument('--rt-priority', type=int, default=0,
                    help='SCHED_FIFO priority of the loop processes, 1..99 (default off; '
                    'deployment compiled: its loop thread alone)')
+    p.add_argument('--allow-normal-scheduling', action='store_true',
+                   help='with --rt-priority: if the OS refuses SCHED_FIFO, run at normal '
+                   'priority (default: refuse to start, naming the fix)')
     p.add_argument('--cpu', dest='rt_cpu', type=int, default=g.rt_cpu,
                    help='deployment compiled: pin its loop thread to this CPU (default: any)')
     p.add_argument('--params', dest='params_file', default='',
@@ -153,7 +156,8 @@ def graph_options(a: argparse.Namespace) -> GraphOptions:
                         params_file=str(Path(a.params_file).resolve()) if a.params_file else '',
                         plant=a.plant, device_params_file=str(Path(a.device_params_file).resolve())
                         if a.device_params_file else '', device_clock_ppm=a.device_clock_ppm,
-                        device_impl=a.device_impl)
+                        device_impl=a.device_impl,
+                        allow_normal_scheduling=a.allow_normal_scheduling)
 
 
 def _deployment(a: argparse.Namespace, clock: str) -> Deployment:

@@ -36,6 +36,7 @@ typedef struct {
     uint64_t timestamp_ns;
     uint64_t ref;
     double a, b, c, d;
+    uint64_t ack;        /* MEASUREMENT with RESET_DONE: the ref of the RESET it answers */
 } ehs_packet;
 
 /* Why a received datagram was passed on or dropped (one counter each in ehs_link_counters). */
@@ -101,6 +102,8 @@ typedef struct {
     int watchdog_on;
     int safe_hold_on;
     int reset_done;                  /* set RESET_DONE on the next measurement */
+    uint64_t reset_ack;              /* ... and this RESET's number in its ack */
+    uint64_t last_reset;             /* the number of the RESET last obeyed (0: none) */
     uint64_t commands;
     uint32_t events;                 /* ehs_event bits not taken yet */
 } ehs_device;

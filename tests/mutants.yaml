@@ -850,3 +850,61 @@
   effect: --allow-normal-scheduling does not let the user go on
   tests:
   - tests/test_cli_options.py::test_a_refused_rt_priority_stops_the_graph_before_it_starts_unless_allowed
+- name: rig-check-p2-sign
+  area: rig check
+  file: ehs_rig/ehs_rig/rig_check.py
+  before: "EXPECTED_SIGN = {'force_n': 1, 'p1_pa': 1, 'p2_pa': -1}"
+  after: "EXPECTED_SIGN = {'force_n': 1, 'p1_pa': 1, 'p2_pa': 1}"
+  effect: a rig check expects the rod-end pressure to rise under a positive command
+  tests:
+  - tests/test_rig_check.py::test_a_rig_wired_as_the_model_passes_and_the_valve_ends_at_0_v
+  - tests/test_rig_check.py::test_each_miswiring_is_refused_by_its_own_finding
+- name: rig-check-force-reversed-passes
+  area: rig check
+  file: ehs_rig/ehs_rig/rig_check.py
+  before: "    if v['force_n'] == 'reversed' and 'ok' not in (v['p1_pa'], v['p2_pa']):"
+  after: "    if v['force_n'] == 'reversed' and 'ok' not in (v['p1_pa'], v['p2_pa']) and False:"
+  effect: a reversed valve is called a reversed load cell
+  tests:
+  - tests/test_rig_check.py::test_each_miswiring_is_refused_by_its_own_finding
+  - tests/test_rig_check.py::test_rig_check_passes_the_simulated_box_and_refuses_it_with_a_reversed_valve
+- name: rig-check-one-pulse-sign
+  area: rig check
+  file: ehs_rig/ehs_rig/rig_check.py
+  before: '        for sign in (1.0, -1.0):'
+  after: '        for sign in (1.0, 1.0):'
+  effect: the check pulses one way only, so a drift of the rig at rest does not cancel
+  tests:
+  - tests/test_rig_check.py::test_a_rig_wired_as_the_model_passes_and_the_valve_ends_at_0_v
+- name: rig-check-period-mean-delay
+  area: rig check
+  file: ehs_rig/ehs_rig/rig_check.py
+  before: '            i = np.flatnonzero(inside)[np.argmin(late[inside])]'
+  after: '            i = np.flatnonzero(inside)[np.argmax(late[inside])]'
+  effect: the device period follows the slowest arrivals, so a stall of the link reads as a clock error
+  tests:
+  - tests/test_rig_check.py::test_the_device_period_is_the_lower_envelope_not_the_mean_delay
+- name: rig-check-no-noise-check
+  area: rig check
+  file: ehs_rig/ehs_rig/rig_check.py
+  before: '            if s.std > settings.noise_factor * max(s.expected_std, 1e-12):'
+  after: '            if s.std > 100 * settings.noise_factor * max(s.expected_std, 1e-12):'
+  effect: a sensor four times noisier than the rig file says passes
+  tests:
+  - tests/test_rig_check.py::test_noise_a_period_off_the_files_silence_and_a_reading_out_of_limits_are_refused
+- name: rig-init-force-limit-table1
+  area: rig file
+  file: ehs_rig/ehs_rig/rig_file.py
+  before: '    force = 0.95 * plant.max_force_n'
+  after: '    force = 0.95 * PlantParameters().max_force_n'
+  effect: the rig file's force limit stays Table 1's whatever the rig's stiffness and stroke
+  tests:
+  - tests/test_rig_check.py::test_rig_init_writes_a_file_every_node_loads_with_limits_from_its_geometry
+- name: bridge-port-overrides-rig-file
+  area: rig file
+  file: ehs_episodes/ehs_episodes/processes.py
+  before: "                **({'bind_port': self.options.bridge_port} if self.options.bridge_port else {})}"
+  after: "                'bind_port': self.options.bridge_port or 47110}"
+  effect: a rig file's bind_port is overridden by the default port of the command line
+  tests:
+  - tests/test_rig_check.py::test_a_rig_files_link_reaches_the_bridge_the_graph_would_start

@@ -48,6 +48,7 @@ ROS_FREE = [
     'ehs_app.cli.replay',
     'ehs_app.cli.report',
     'ehs_app.cli.reproduce',
+    'ehs_app.cli.rig',
     'ehs_app.cli.ros',
     'ehs_app.cli.run',
     'ehs_app.cli.score',
@@ -128,7 +129,9 @@ ROS_FREE = [
     'ehs_pso_tuner.session_settings',
     'ehs_rig',
     'ehs_rig.options',
+    'ehs_rig.rig_check',
     'ehs_rig.rig_driver',
+    'ehs_rig.rig_file',
     'ehs_rig.rig_protocol',
     'ehs_rig.safety',
 ]

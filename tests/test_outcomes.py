@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from ehs_interfaces.msg import EpisodeStatus
 
-from ehs_common.outcomes import EpisodeEnd, end_of_fault
+from ehs_common.outcomes import EpisodeEnd, FaultKind
 
 
 def test_the_message_constants_are_the_enum() -> None:
@@ -15,5 +15,6 @@ def test_the_message_constants_are_the_enum() -> None:
 def test_only_what_the_gains_cause_is_a_result() -> None:
     assert {e for e in EpisodeEnd if e.candidate_caused} == {
         EpisodeEnd.STROKE, EpisodeEnd.SAFETY_LIMIT, EpisodeEnd.SAFE_HOLD}
-    assert end_of_fault('command_watchdog') is EpisodeEnd.WATCHDOG
-    assert end_of_fault('force_rate') is EpisodeEnd.SAFETY_LIMIT
+    assert {k for k in FaultKind if k.end is EpisodeEnd.WATCHDOG} == {
+        FaultKind.MEASUREMENT_WATCHDOG, FaultKind.COMMAND_WATCHDOG}
+    assert {k.end for k in FaultKind if not k.watchdog} == {EpisodeEnd.SAFETY_LIMIT}

@@ -6,7 +6,7 @@ The values are those of the ``END_*`` constants of ``ehs_interfaces/msg/EpisodeS
 """
 from __future__ import annotations
 
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 
 
 class EpisodeEnd(IntEnum):
@@ -33,11 +33,25 @@ class EpisodeEnd(IntEnum):
         return self is EpisodeEnd.COMPLETED
 
 
-# The supervisor's fault kinds (safety.Fault.kind) by the end they cause.
-FAULT_ENDS = {'measurement_watchdog': EpisodeEnd.WATCHDOG,
-              'command_watchdog': EpisodeEnd.WATCHDOG}
+class FaultKind(StrEnum):
+    """What a latched supervisor fault crossed (``safety.Fault.kind``; the value is the
+    ``fault`` key on diagnostics; docs/rig.md says what to inspect for each)."""
 
+    FORCE = 'force'
+    P1 = 'p1'
+    P2 = 'p2'
+    FORCE_RATE = 'force_rate'
+    MEASUREMENT = 'measurement'            # a non-finite reading
+    COMMAND = 'command'                    # a command beyond the limit, NaN or inf
+    MEASUREMENT_WATCHDOG = 'measurement_watchdog'
+    COMMAND_WATCHDOG = 'command_watchdog'
 
-def end_of_fault(kind: str) -> EpisodeEnd:
-    """The end a latched supervisor fault of ``kind`` gives an episode."""
-    return FAULT_ENDS.get(kind, EpisodeEnd.SAFETY_LIMIT)
+    @property
+    def watchdog(self) -> bool:
+        """A silence, not a value: the link or a node, not the gains."""
+        return self in (FaultKind.MEASUREMENT_WATCHDOG, FaultKind.COMMAND_WATCHDOG)
+
+    @property
+    def end(self) -> EpisodeEnd:
+        """The end this fault gives an episode."""
+        return EpisodeEnd.WATCHDOG if self.watchdog else EpisodeEnd.SAFETY_LIMIT

@@ -202,11 +202,11 @@ def parameter_file_text() -> str:
         for f in dataclasses.fields(record):
             if f.metadata.get('read_only', True):
                 doc = f.metadata['bound'].doc
-                lines.append(f'    {f.name}: {_yaml(getattr(record, f.name))}  # {doc}')
+                lines.append(f'    {f.name}: {yaml_scalar(getattr(record, f.name))}  # {doc}')
     return '\n'.join(lines) + '\n'
 
 
-def _yaml(value: Any) -> str:
+def yaml_scalar(value: Any) -> str:
     """A YAML scalar that keeps floats floats (ROS refuses an int for a double parameter)."""
     if isinstance(value, bool):
         return 'true' if value else 'false'

@@ -48,7 +48,7 @@ from ehs_interfaces.msg import Reference as ReferenceMsg
 from ehs_interfaces.srv import StartEpisode
 from rclpy.node import Node
 
-from ehs_common.outcomes import EpisodeEnd
+from ehs_common.outcomes import EpisodeEnd, FaultKind
 from ehs_common.ros_shell import run_nodes, set_stamp, set_time
 from ehs_controller.backstepping import Gains
 from ehs_controller.command_step import state_usable
@@ -336,7 +336,7 @@ class CompiledPlantNode(PlantNode):
                 self.supervisor.trip(fault.kind, fault.reason, self._now())
             else:
                 self.supervisor.counts['watchdog_trips'] += 1
-                self.supervisor.trip('measurement_watchdog', _note(loop)
+                self.supervisor.trip(FaultKind.MEASUREMENT_WATCHDOG, _note(loop)
                                      .removeprefix('safety: '), self._now())
             self._fault_detected()
             return

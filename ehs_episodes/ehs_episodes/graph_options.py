@@ -14,6 +14,7 @@ from ehs_common.parameters import ParameterError
 from ehs_plant_sim.c_device import IMPLEMENTATIONS as DEVICE_IMPLEMENTATIONS
 from ehs_plant_sim.options import CLOCK_MODES
 from ehs_plant_sim.rig_effects import PROFILES
+from ehs_rig.rig_protocol import BRIDGE_ADDRESS
 
 
 class Deployment(StrEnum):
@@ -41,7 +42,7 @@ class Rig(StrEnum):
 
 DEPLOYMENTS = tuple(d.value for d in Deployment)
 RIGS = tuple(r.value for r in Rig)
-BRIDGE_PORT = 47110  # the bridge's port in front of an external device (0: any free one)
+BRIDGE_PORT = BRIDGE_ADDRESS[1]  # the bridge node's default port (in front of a device)
 
 
 @dataclass(frozen=True)

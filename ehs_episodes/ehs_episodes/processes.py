@@ -27,7 +27,7 @@ from ehs_common.outcomes import EpisodeEnd
 from ehs_common.scheduling import fifo_refusal
 from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeSpec
-from ehs_episodes.graph_options import BRIDGE_PORT, Deployment, GraphOptions, Rig
+from ehs_episodes.graph_options import Deployment, GraphOptions, Rig
 from ehs_episodes.node_parameters import dump_sections, load_checked, simulated_plant_values
 from ehs_plant_sim.rig_effects import profile_parameters
 
@@ -280,8 +280,10 @@ class GraphProcesses:
         host, _, port = self.device.rpartition(':')
         if not (host and port.isdigit() and self.options.key_file):
             raise GraphError(f'device must be HOST:PORT with a key file, got {self.device!r}')
+        # The port: --bridge-port, else the user's file's bind_port, else the node's default
+        # (BRIDGE_PORT): a rig file's value is not overridden by a default.
         return {'key_file': self.options.key_file, 'device_host': host, 'device_port': int(port),
-                'bind_port': self.options.bridge_port or BRIDGE_PORT}
+                **({'bind_port': self.options.bridge_port} if self.options.bridge_port else {})}
 
     def _start_device(self, spec: EpisodeSpec) -> dict:
         """The simulated rig behind the bridge; returns the bridge's link parameters."""

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ehs_common.model import ReducedModel
-from ehs_common.outcomes import EpisodeEnd, end_of_fault
+from ehs_common.outcomes import EpisodeEnd
 from ehs_common.topics import sample_time_ns
 from ehs_controller.backstepping import BacksteppingController
 from ehs_controller.command_step import ControllerStep
@@ -109,4 +109,4 @@ def safety_end(supervisor: Supervisor, notes: list[str]) -> EpisodeEnd:
     fault = supervisor.fault
     assert fault is not None
     notes.append(f'safety: {fault.reason}')
-    return end_of_fault(fault.kind)
+    return fault.kind.end

@@ -201,7 +201,7 @@ class CDevice(SimulatedDevice):
     def _hook_valve(self, _ctx: int, voltage_v: float) -> None:
         self.voltage_v = voltage_v
         try:
-            self.sim.advance(voltage_v)
+            self.sim.advance(self.valve_sign * voltage_v)
         except PlantFault:
             self.plant_faults += 1  # the piston hit an end stop: put it back at rest, go on
             self.sim.reset(0.0)

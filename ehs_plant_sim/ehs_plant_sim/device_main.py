@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--impl', choices=IMPLEMENTATIONS, default=IMPLEMENTATIONS[0],
                     help="the protocol's device side: python (this module) or c (the C99 "
                     "library of ehs_device, the plant answering its hooks)")
+    ap.add_argument('--reversed-valve', action='store_true',
+                    help='a miswired valve: the plant gets the negative of each command (what '
+                    '`./ehs rig check` must refuse)')
     ap.add_argument('--params', default='',
                     help="a ros__parameters YAML: the plant_sim node's values on top of the "
                     "profile (a stand-in rig that differs from the nodes' model)")
@@ -60,13 +63,15 @@ def main(argv: list[str] | None = None) -> None:
     except (rp.ProtocolError, OSError, ValueError, DeviceLibraryError) as exc:
         raise SystemExit(f'error: {exc}') from None  # (ParameterError is a ValueError)
     dev.sim.reset(args.initial_force)
+    dev.valve_sign = -1.0 if args.reversed_valve else 1.0
     # CLOCK_MONOTONIC is one clock for every process: tests compare these with kill times.
     dev.on_zero = lambda t, why: print(f'valve at 0 V at monotonic {t:.6f} s ({why})',
                                        flush=True)
     dev.on_release = lambda t: print(f'valve released at monotonic {t:.6f} s (released: '
                                      'commands again)', flush=True)
     print(f'simulated device ({args.impl}) on {args.bind}, bridge {args.bridge}, watchdog '
-          f'{args.watchdog_ms:g} ms', flush=True)
+          f'{args.watchdog_ms:g} ms' + (', valve reversed' if args.reversed_valve else ''),
+          flush=True)
     gc.collect()
     gc.freeze()  # no full collection over the start-up objects in the middle of a period
     try:

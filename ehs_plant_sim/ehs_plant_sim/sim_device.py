@@ -78,6 +78,9 @@ class SimulatedDevice:
         self.on_release: Callable[[float], None] | None = None
         self.plant_faults = 0
         self.commands = 0
+        # -1: a miswired valve (the plant gets the command's negative, the box reports the
+        # command): what `rig check`'s polarity test must refuse.
+        self.valve_sign = 1.0
 
     @property
     def counters(self) -> rp.LinkCounters:
@@ -116,7 +119,7 @@ class SimulatedDevice:
         self._watchdog_on = safe
         self.voltage_v = v
         try:
-            self.sim.advance(v)
+            self.sim.advance(self.valve_sign * v)
         except PlantFault:
             self.plant_faults += 1  # the piston hit an end stop: put it back at rest, go on
             self.sim.reset(0.0)

@@ -32,7 +32,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from ehs_common import topics
-from ehs_common.outcomes import EpisodeEnd, end_of_fault
+from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import PlantParameters, SimulationSettings
 from ehs_common.ros_shell import (
     LATCHED_QOS,
@@ -383,10 +383,10 @@ class RigNode(Node):
         assert fault is not None  # called once the supervisor latched one
         reason = f'safety: {fault.reason}: valve held at 0 V'
         late = self.stage_times.late_note() if self.stage_times is not None else ''
-        if late and fault.kind.endswith('watchdog'):
+        if late and fault.kind.watchdog:
             reason += f'; {late}'
         if self._running:
-            self._finish(EpisodeStatus.FAILED, reason, end_of_fault(fault.kind))
+            self._finish(EpisodeStatus.FAILED, reason, fault.kind.end)
         else:
             self._diag.set(DiagnosticStatus.ERROR, reason)
             self._diag.publish()

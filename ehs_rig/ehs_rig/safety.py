@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ehs_common.outcomes import FaultKind
 from ehs_common.parameters import positive, setting
 
 
@@ -100,7 +101,7 @@ class SafetyLimits:
 class Fault(NamedTuple):
     """A latched fault: what crossed which limit, when [s] and at which sample."""
 
-    kind: str      # force | p1 | p2 | force_rate | command | measurement_watchdog | ...
+    kind: FaultKind
     reason: str
     time_s: float
     sample: int
@@ -135,7 +136,7 @@ class Supervisor:
         """No fault latched: commands pass."""
         return self.fault is None
 
-    def trip(self, kind: str, reason: str, now_s: float) -> Fault:
+    def trip(self, kind: FaultKind, reason: str, now_s: float) -> Fault:
         """Latch a fault (the first one stays until cleared) and return the latched one."""
         if self.fault is None:
             self.fault = Fault(kind, reason, now_s, self._sample)
@@ -172,7 +173,7 @@ class Supervisor:
         if j >= 0:
             k0 = int(self._ring_k[j])
             rate = (force_n - float(self._ring_f[j])) / ((sample - k0) * self.period_s)
-            self.trip('force_rate', f'force rate {rate:.4g} N/s beyond '
+            self.trip(FaultKind.FORCE_RATE, f'force rate {rate:.4g} N/s beyond '
                       f'+/-{self.limits.force_rate_limit_n_per_s:g} N/s over samples '
                       f'{k0}..{sample}', now_s)
         return self.fault is None
@@ -181,16 +182,19 @@ class Supervisor:
                      now_s: float) -> None:
         lim = self.limits
         if not (math.isfinite(force_n) and math.isfinite(p1_pa) and math.isfinite(p2_pa)):
-            self.trip('measurement', f'non-finite measurement at sample {sample}: F = '
+            self.trip(FaultKind.MEASUREMENT, f'non-finite measurement at sample {sample}: F = '
                       f'{force_n} N, P1 = {p1_pa} Pa, P2 = {p2_pa} Pa', now_s)
         elif abs(force_n) > lim.force_limit_n:
-            self.trip('force', f'force {force_n:.1f} N beyond +/-{lim.force_limit_n:g} N at '
+            self.trip(FaultKind.FORCE,
+                      f'force {force_n:.1f} N beyond +/-{lim.force_limit_n:g} N at '
                       f'sample {sample}', now_s)
         elif not lim.p1_min_pa <= p1_pa <= lim.p1_max_pa:
-            self.trip('p1', f'P1 {p1_pa:.4g} Pa outside [{lim.p1_min_pa:g}, {lim.p1_max_pa:g}] '
+            self.trip(FaultKind.P1,
+                      f'P1 {p1_pa:.4g} Pa outside [{lim.p1_min_pa:g}, {lim.p1_max_pa:g}] '
                       f'Pa at sample {sample}', now_s)
         else:
-            self.trip('p2', f'P2 {p2_pa:.4g} Pa outside [{lim.p2_min_pa:g}, {lim.p2_max_pa:g}] '
+            self.trip(FaultKind.P2,
+                      f'P2 {p2_pa:.4g} Pa outside [{lim.p2_min_pa:g}, {lim.p2_max_pa:g}] '
                       f'Pa at sample {sample}', now_s)
 
     def command(self, voltage_v: float, now_s: float) -> float:
@@ -198,7 +202,7 @@ class Supervisor:
         self._last_command_s = now_s
         limit = self.limits.command_limit_v
         if not command_ok(voltage_v, limit):
-            self.trip('command', f'valve command {voltage_v!r} V beyond +/-{limit:g} V at '
+            self.trip(FaultKind.COMMAND, f'valve command {voltage_v!r} V beyond +/-{limit:g} V at '
                       f'sample {self._sample}', now_s)
         if self.fault is not None:
             self.counts['commands_zeroed'] += 1
@@ -213,11 +217,13 @@ class Supervisor:
             quiet_c = now_s - self._last_command_s
             if quiet_m > lim.measurement_timeout_periods * period:
                 self.counts['watchdog_trips'] += 1
-                self.trip('measurement_watchdog', f'no measurement for {quiet_m * 1e3:.1f} ms '
+                self.trip(FaultKind.MEASUREMENT_WATCHDOG,
+                          f'no measurement for {quiet_m * 1e3:.1f} ms '
                           f'(limit {lim.measurement_timeout_periods} periods)', now_s)
             elif quiet_c > lim.command_timeout_periods * period:
                 self.counts['watchdog_trips'] += 1
-                self.trip('command_watchdog', f'no valve command for {quiet_c * 1e3:.1f} ms '
+                self.trip(FaultKind.COMMAND_WATCHDOG,
+                          f'no valve command for {quiet_c * 1e3:.1f} ms '
                           f'(limit {lim.command_timeout_periods} periods)', now_s)
         return self.fault
 

@@ -23,6 +23,7 @@ from ehs_app.cli import (
     replay,
     report,
     reproduce,
+    rig,
     ros,
     run,
     score,
@@ -38,7 +39,7 @@ from ehs_identification.errors import IdentificationError
 __all__ = ['Interrupted', 'build_parser', 'main']
 
 COMMANDS = (episode, up, run, params, tune, score, replay, reproduce, study, reestimate, report,
-            excite, identify, commission, bag, ros, view)
+            excite, identify, commission, rig, bag, ros, view)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -121,8 +121,9 @@ def add_graph_options(p: argparse.ArgumentParser, continuous: bool = False) -> N
                    '(default: start a simulated device on loopback)')
     p.add_argument('--key-file', default='', help='bridge with --device: the shared HMAC key')
     p.add_argument('--bridge-port', type=int, default=0,
-                   help=f'UDP port the bridge binds to (default: {BRIDGE_PORT} with --device, '
-                   'else any free one), on its bind_host: 127.0.0.1 unless a --params file sets it')
+                   help="UDP port the bridge binds to (default with --device: the --params "
+                   f"file's bind_port, else {BRIDGE_PORT}; else any free one), on its bind_host: "
+                   '127.0.0.1 unless a --params file sets it')
     p.add_argument('--rt-priority', type=int, default=0,
                    help='SCHED_FIFO priority of the loop processes, 1..99 (default off; '
                    'deployment compiled: its loop thread alone)')

@@ -908,3 +908,19 @@
   effect: a rig file's bind_port is overridden by the default port of the command line
   tests:
   - tests/test_rig_check.py::test_a_rig_files_link_reaches_the_bridge_the_graph_would_start
+- name: observer-applied-is-latest
+  area: observer
+  file: ehs_observer/ehs_observer/state_step.py
+  before: "        if self.command_input == 'applied':"
+  after: "        if self.command_input == 'applied' and False:"
+  effect: a realtime observer takes the last command heard, not the voltage the valve held
+  tests:
+  - tests/test_observer_step.py::test_applied_takes_what_the_valve_held_whatever_commands_were_heard
+- name: observer-node-drops-applied
+  area: observer
+  file: ehs_observer/ehs_observer/observer_node.py
+  before: '                                            m.valve_applied_v))'
+  after: '                                            0.0))'
+  effect: the observer node ignores the voltage the rig reports its valve held
+  tests:
+  - tests/test_nodes.py::test_a_realtime_observer_takes_the_voltage_the_rig_reports

@@ -298,3 +298,31 @@ def test_realtime_command_watchdog_closes_the_valve(context) -> None:
     finally:
         plant.destroy_node()
         probe.destroy_node()
+
+
+def test_a_realtime_observer_takes_the_voltage_the_rig_reports(context) -> None:
+    """command_input applied: the Kalman observer's input is each measurement's
+    valve_applied_v, not the controller's commands it hears (which here differ)."""
+    from ehs_common.parameters import PERIOD_S, PlantParameters
+    from ehs_observer.sources import make_source
+    obs, ctl, probe, ex, pub, states, cmds = _observer_and_controller(context, '/applied', [
+        Parameter('mode', value='kalman'), Parameter('command_input', value='applied')])
+    direct = make_source('kalman', PlantParameters(), PERIOD_S)
+    direct.reset(0.0)
+    try:
+        _spin_until(ex, lambda: pub.get_subscription_count() >= 1
+                    and ctl._pub_cmd.get_subscription_count() >= 2
+                    and obs._pub.get_subscription_count() >= 2)
+        expected = []
+        for k in range(30):
+            force, applied = 100.0 + 7.0 * k, 0.0 if k == 0 else 0.3 * (k % 5)
+            pub.publish(Measurement(sample=k, force_n=force, valve_applied_v=applied))
+            e = direct.update(force, 0.0, 0.0, applied)
+            expected.append((e.x1_force_n, e.x2_force_rate_n_per_s, e.x3_net_force_n))
+            _spin_until(ex, lambda k=k: len(cmds) >= k + 1)
+        assert any(c.voltage_v != 0.0 for c in cmds)  # commands were heard, and not used
+        assert [(s.x1_force_n, s.x2_force_rate_n_per_s, s.x3_net_force_n)
+                for s in states] == expected
+    finally:
+        for n in (obs, ctl, probe):
+            n.destroy_node()

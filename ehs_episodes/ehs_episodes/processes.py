@@ -239,8 +239,8 @@ class GraphProcesses:
             # the stand-in rig's own plant, on top
             plant.update(simulated_plant_values(self.options, self.namespace))
         if self.realtime:
-            # The valve holds the latest command: the observer uses that one, never waits.
-            values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'latest'
+            # The observer takes the voltage the rig reports its valve held, never waits.
+            values[f'/**/{topics.OBSERVER_NODE}']['ros__parameters']['command_input'] = 'applied'
         for node, extra in self.params.items():
             values.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'].update(
                 extra)

@@ -6,8 +6,9 @@ Modes (parameter ``mode``, switchable at runtime; the controller does not care w
 - ``kalman``: only the force and the valve command are used; x2, x3 are estimated by the
   Kalman observer of :mod:`.kalman`. With ``command_input: matched`` (lockstep, replay) the
   command of sample k-1 is used for sample k: a measurement that overtakes its command is held
-  until it arrives. With ``latest`` (a realtime rig) the latest command received is used, as
-  the valve holds it: nothing waits, so the loop's stages run as a pipeline.
+  until it arrives. With ``applied`` (a realtime rig) the voltage the rig reports its valve
+  held (``Measurement.valve_applied_v``) is used, with ``latest`` the latest command received:
+  nothing waits, so the loop's stages run as a pipeline.
 
 Every sample goes through :class:`~.state_step.ObserverStep` (the twin's step too).
 Bad samples (non-finite, absurd) are not passed on: the node publishes a State with
@@ -191,7 +192,8 @@ class ObserverNode(Node):
             self.counts['repeated'] += 1
             self._pub.publish(self._out)
             return
-        self._publish(self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m))
+        self._publish(self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m,
+                                            m.valve_applied_v))
 
     def observe(self, m: Measurement) -> State:
         """Fused: the state of the rig's measurement ``m`` (published from :meth:`pending`,

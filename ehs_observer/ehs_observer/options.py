@@ -19,7 +19,9 @@ class ObserverOptions:
     derivative_cutoff_hz: float = setting(
         0.0, 'low-pass corner on the force derivative [Hz], 0 = off', 0.0, 1e6, read_only=False)
     command_input: str = setting(COMMAND_INPUTS[0], 'kalman: valve command used for sample k: '
-                                 'matched (that of k-1, waited for) | latest (realtime)',
+                                 'matched (that of k-1, waited for) | latest (the last '
+                                 'heard) | applied (what the rig reports its valve held; '
+                                 'realtime)',
                                  read_only=False)
 
     def cross_checks(self) -> list[str]:

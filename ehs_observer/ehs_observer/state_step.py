@@ -5,11 +5,14 @@ measurement to the command held since the sample before it, and the divergence f
 
 ``command_input`` says which command an estimator that uses it gets for sample k:
 ``matched`` (lockstep, replay): the command that answered sample k-1, holding the measurement
-until that command is here; ``latest`` (a realtime rig): the latest command received, as the
-valve holds it, so nothing waits.
+until that command is here; ``latest``: the latest command received, so nothing waits;
+``applied`` (a realtime rig): the voltage the rig reports its valve held over the period that
+ended at sample k (``Measurement.valve_applied_v``), so nothing waits and a command that came
+late, or a stall of this process, cannot give the estimator an input the valve never had.
 """
 from __future__ import annotations
 
+import math
 from enum import IntEnum
 from typing import Any, NamedTuple
 
@@ -17,7 +20,7 @@ from numba import njit
 
 from ehs_observer.measured import StateEstimate, StateSource, reading_problem
 
-COMMAND_INPUTS = ('matched', 'latest')
+COMMAND_INPUTS = ('matched', 'latest', 'applied')
 ZERO_ESTIMATE = StateEstimate(0.0, 0.0, 0.0, False)
 # A command beyond this is no valve command: as the plant does, the valve gets 0 V [V].
 ABSURD_COMMAND_V = 1.0e6
@@ -87,10 +90,14 @@ class ObserverStep:
         return self._drain()
 
     def measurement(self, sample: int, force_n: float, p1_pa: float, p2_pa: float,
-                    tag: Any = None) -> list[ObservedState]:
-        """One sample's readings [N, Pa]; returns the states now known (none while held)."""
+                    tag: Any = None, applied_v: float = math.nan) -> list[ObservedState]:
+        """One sample's readings [N, Pa] and the voltage the rig reports its valve held
+        since the sample before [V]; returns the states now known (none while held)."""
         if not self.source.uses_command or sample == 0:
             return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
+        if self.command_input == 'applied':
+            return [self._estimate(sample, force_n, p1_pa, p2_pa, heard_command(applied_v),
+                                   tag)]
         if self.command_input == 'latest':
             return [self._estimate(sample, force_n, p1_pa, p2_pa, self._latest_v, tag)]
         # The command held since sample k-1 is needed: hold the measurement until it is here

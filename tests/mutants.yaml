@@ -924,3 +924,19 @@
   effect: the observer node ignores the voltage the rig reports its valve held
   tests:
   - tests/test_nodes.py::test_a_realtime_observer_takes_the_voltage_the_rig_reports
+- name: failures-then-cvar-is-cvar
+  area: robust rules
+  file: ehs_pso_tuner/ehs_pso_tuner/robust.py
+  before: '        return sum(bool(x) for x in failed) * (penalty + 1.0) + cvar'
+  after: '        return cvar'
+  effect: failures-then-cvar ranks as the plain CVaR, flat when every candidate fails somewhere
+  tests:
+  - tests/test_robust.py::test_failures_then_cvar_ranks_by_failed_scenarios_first_then_by_the_cvar
+- name: robust-scenario-never-failed
+  area: robust rules
+  file: ehs_pso_tuner/ehs_pso_tuner/evaluators.py
+  before: '                                    kind is not OutcomeKind.SCORED)'
+  after: '                                    False)'
+  effect: a penalised scenario is logged as scored, and failures-then-cvar counts none
+  tests:
+  - tests/test_robust.py::test_a_failures_first_session_logs_each_failure_and_score_rechecks_the_count

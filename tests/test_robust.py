@@ -35,10 +35,32 @@ def test_the_rules(rule: str, expect: float) -> None:
     assert RobustSettings(rule=rule).aggregate(scores) == pytest.approx(expect)
 
 
+def test_failures_then_cvar_ranks_by_failed_scenarios_first_then_by_the_cvar() -> None:
+    rule, penalty = RobustSettings(rule='failures-then-cvar:0.5'), 1e9
+
+    def f(scores: list[float], failed: list[bool]) -> float:
+        return rule.aggregate(scores, failed, penalty)
+    good = [20.0, 21.0, 22.0, 23.0]
+    assert f(good, [False] * 4) == RobustSettings(rule='cvar:0.5').aggregate(good) == 22.5
+    none_failed_but_poor = f([900.0, 950.0, 990.0, 999.0], [False] * 4)
+    one_failed = f([20.0, 21.0, 22.0, penalty], [False, False, False, True])
+    two_failed = f([20.0, 21.0, penalty, penalty], [False, False, True, True])
+    all_failed = f([penalty] * 4, [True] * 4)
+    assert f(good, [False] * 4) < none_failed_but_poor < one_failed < two_failed < all_failed
+    # Among equal failure counts the CVaR decides (at level 1: the mean of all three).
+    c = RobustSettings(rule='failures-then-cvar:1')
+    assert c.aggregate([20.0, 21.0, penalty], [False, False, True], penalty) < \
+        c.aggregate([20.0, 500.0, penalty], [False, False, True], penalty)
+    with pytest.raises(ValueError, match='failed flag per score'):
+        rule.aggregate(good)
+
+
 @pytest.mark.parametrize('bad, why', [
-    ({'rule': 'median'}, 'mean, worst or cvar:ALPHA'), ({'rule': 'cvar'}, 'cvar:ALPHA'),
+    ({'rule': 'median'}, 'mean, worst, cvar:ALPHA or failures-then-cvar:ALPHA'),
+    ({'rule': 'cvar'}, 'cvar:ALPHA'), ({'rule': 'failures-then-cvar'}, 'cvar:ALPHA'),
+    ({'rule': 'failures-then-cvar:2'}, 'in \\(0, 1\\]'),
     ({'rule': 'cvar:0'}, 'in \\(0, 1\\]'), ({'rule': 'cvar:1.5'}, 'in \\(0, 1\\]'),
-    ({'rule': 'worst:0.2'}, 'mean, worst or cvar'), ({'seeds': (1, 2)}, 'need a rule'),
+    ({'rule': 'worst:0.2'}, 'mean, worst, cvar'), ({'seeds': (1, 2)}, 'need a rule'),
     ({'rule': 'mean', 'plant_draws': 3}, 'need ranges'),
     ({'rule': 'mean', 'plant_draws': 3, 'vary': (('bulk_modulus_pa', 1.5),)}, 'in \\(0, 1\\)'),
 ])
@@ -141,6 +163,7 @@ def test_a_robust_session_logs_every_scenario_and_score_rechecks_them(tmp_path: 
     worst_half = sorted((s['fitness'] for s in e.scenarios), reverse=True)[:2]
     assert e.fitness == pytest.approx(float(np.mean(worst_half)), rel=1e-15)
     assert len({s['fitness'] for s in e.scenarios}) == 4  # the scenarios do differ
+    assert not any(s['failed'] for s in e.scenarios)
     check = check_session(session, log=lambda _m: None)
     assert check.problems == [] and check.rescored == 3 * 4
     # A scenario's score changed in the log is found, with its line and scenario.
@@ -179,3 +202,26 @@ def test_a_robust_session_resumes_exactly(tmp_path: Path) -> None:
     assert [(e.gains, e.fitness, e.scenarios) for e in read_log(tmp_path / 'stopped')] == \
         [(e.gains, e.fitness, e.scenarios) for e in read_log(tmp_path / 'whole')]
     assert math.isfinite(again.best_fitness)
+
+
+def test_a_failures_first_session_logs_each_failure_and_score_rechecks_the_count(
+        tmp_path: Path) -> None:
+    """A force limit no episode keeps: every scenario fails, is flagged so in the log, and the
+    fitness is the count times (penalty + 1) plus the CVaR; a flag changed in the log is
+    found."""
+    session = tmp_path / 's'
+    settings = dataclasses.replace(
+        ROBUST, force_limit_n=10.0, pso=dataclasses.replace(ROBUST.pso, iterations=1),
+        robust=dataclasses.replace(ROBUST.robust, rule='failures-then-cvar:0.5'))
+    run_session(session, settings, TwinEvaluator)
+    e = read_log(session)[0]
+    assert [s['failed'] for s in e.scenarios] == [True] * 4
+    assert e.fitness == 4 * (settings.penalty + 1.0) + settings.penalty
+    assert check_session(session, log=lambda _m: None).problems == []
+    log = session / 'evaluations.jsonl'
+    lines = log.read_text().splitlines()
+    first = json.loads(lines[0])
+    first['scenarios'][1]['failed'] = False
+    log.write_text('\n'.join([json.dumps(first), *lines[1:]]) + '\n')
+    problems = check_session(session, log=lambda _m: None).problems
+    assert any(p.startswith('line 1 (evaluation 0): logged fitness') for p in problems)

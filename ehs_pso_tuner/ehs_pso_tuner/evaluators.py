@@ -74,14 +74,17 @@ class TwinEvaluator:
                 ((f, status, kind), bag, _) = scored[0]
                 done(c, Outcome(f, status, bag, wall, kind))
                 continue
-            scores = [ScenarioScore(self.scenarios[i][0].index, f, status, bag)
-                      for (f, status, _kind), bag, i in scored]
-            failed = [s for s, ((_f, _status, kind), _bag, _i) in zip(scores, scored, strict=True)
-                      if kind is not OutcomeKind.SCORED]
+            scores = [ScenarioScore(self.scenarios[i][0].index, f, status, bag,
+                                    kind is not OutcomeKind.SCORED)
+                      for (f, status, kind), bag, i in scored]
+            failed = [s for s in scores if s.failed]
             status = 'ok' if not failed else (f'penalty: {len(failed)} of {len(scores)} '
                                               f'scenarios, first {failed[0].status}')
-            done(c, Outcome(self.settings.robust.aggregate([s.fitness for s in scores]), status,
-                            '', wall, OutcomeKind.PENALTY if failed else OutcomeKind.SCORED,
+            fitness = self.settings.robust.aggregate([s.fitness for s in scores],
+                                                     [s.failed for s in scores],
+                                                     self.settings.penalty)
+            done(c, Outcome(fitness, status, '', wall,
+                            OutcomeKind.PENALTY if failed else OutcomeKind.SCORED,
                             tuple(scores)))
 
     def close(self) -> None:

@@ -10,12 +10,18 @@ settings alone, so a resumed session scores over the very same scenarios.
 
 Rules (``--robust``): ``mean``, ``worst`` (the largest), or ``cvar:ALPHA``, the mean of the
 worst ceil(ALPHA n) scores (the conditional value at risk at level ALPHA). A penalised
-scenario enters with the penalty. Pure numpy/scipy, no rclpy.
+scenario enters with the penalty. ``failures-then-cvar:ALPHA`` ranks by the number of failed
+scenarios first and by the CVaR among equals: when every candidate fails somewhere, a CVaR
+over penalties is flat and gives the swarm nothing to follow; the count does. One number, as
+the optimisers need: failures x (penalty + 1) + CVaR, ordered as the pair is because no CVaR
+exceeds the penalty (every score is at most the penalty: ITAEs are thousands, the penalty
+1e9). Pure numpy/scipy, no rclpy.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,7 +30,8 @@ import numpy as np
 from ehs_common.parameters import ParameterError, replace_validated
 from ehs_episodes.node_parameters import GraphRecords
 
-RULES = ('mean', 'worst', 'cvar')
+RULES = ('mean', 'worst', 'cvar', 'failures-then-cvar')
+LEVELLED = ('cvar', 'failures-then-cvar')  # the rules that take :ALPHA
 
 
 @dataclass(frozen=True)
@@ -77,7 +84,8 @@ class RobustSettings:
             except ParameterError as exc:
                 reasons.append(str(exc))
         elif self.plant_draws or self.vary or self.seeds or self.references:
-            reasons.append('scenarios need a rule: --robust mean|worst|cvar:ALPHA')
+            reasons.append('scenarios need a rule: --robust mean|worst|cvar:ALPHA|'
+                           'failures-then-cvar:ALPHA')
         if self.plant_draws < 0:
             reasons.append('plant_draws must be >= 0')
         if bool(self.plant_draws) != bool(self.vary or self.intervals):
@@ -106,9 +114,9 @@ class RobustSettings:
     def alpha(self) -> float:
         """The share of the worst scores the rule averages (mean 1, worst 0 = the largest)."""
         kind, _, level = self.rule.partition(':')
-        if kind not in RULES or bool(level) != (kind == 'cvar'):
-            raise ParameterError(f'robust rule must be mean, worst or cvar:ALPHA, got '
-                                 f'{self.rule!r}')
+        if kind not in RULES or bool(level) != (kind in LEVELLED):
+            raise ParameterError(f'robust rule must be mean, worst, cvar:ALPHA or '
+                                 f'failures-then-cvar:ALPHA, got {self.rule!r}')
         if kind == 'mean':
             return 1.0
         if kind == 'worst':
@@ -148,13 +156,25 @@ class RobustSettings:
                     out.append(Scenario(len(out), s, ref, values))
         return out
 
-    def aggregate(self, scores: list[float]) -> float:
-        """The robust fitness of one candidate's scenario scores."""
+    @property
+    def counts_failures(self) -> bool:
+        """The rule ranks by failed scenarios first (``failures-then-cvar``)."""
+        return self.rule.partition(':')[0] == 'failures-then-cvar'
+
+    def aggregate(self, scores: Sequence[float], failed: Sequence[bool] = (),
+                  penalty: float = math.nan) -> float:
+        """The robust fitness of one candidate's scenario scores; ``failed`` (one flag per
+        score) and the session's ``penalty`` are needed by ``failures-then-cvar``."""
         f = np.sort(np.asarray(scores, dtype=float))[::-1]  # worst first
         if len(f) == 0:
             raise ValueError('no scenario scores')
         k = max(1, math.ceil(self.alpha * len(f) - 1e-9))  # worst: the largest alone
-        return float(np.mean(f[:k]))
+        cvar = float(np.mean(f[:k]))
+        if not self.counts_failures:
+            return cvar
+        if len(failed) != len(f) or not (math.isfinite(penalty) and penalty > 0):
+            raise ValueError('failures-then-cvar needs a failed flag per score and the penalty')
+        return sum(bool(x) for x in failed) * (penalty + 1.0) + cvar
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able (settings.json)."""

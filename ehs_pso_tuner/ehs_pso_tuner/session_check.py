@@ -97,7 +97,8 @@ def _check_scenarios(session: Path, settings: TuningSettings, scenarios: list[Sc
         problem(f'{where}: logs scenarios {[s.scenario for s in logged]}, the session runs '
                 f'{[sc.index for sc in scenarios]}')
         return
-    f = settings.robust.aggregate([s.fitness for s in logged])
+    f = settings.robust.aggregate([s.fitness for s in logged], [s.failed for s in logged],
+                                  settings.penalty)
     if not math.isclose(f, e.fitness, rel_tol=1e-12, abs_tol=1e-12):
         problem(f'{where}: logged fitness {e.fitness!r}, its scenarios give {f!r} '
                 f'({settings.robust.rule})')

@@ -48,6 +48,7 @@ class ScenarioScore:
     fitness: float
     status: str
     bag: str = ''
+    failed: bool = False  # not scored (penalised, no graph, screened): failures-then-cvar
 
 
 @dataclass(frozen=True)

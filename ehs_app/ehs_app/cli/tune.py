@@ -35,7 +35,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     t.add_argument('--particles', type=int, default=5, help='candidates per iteration')
     t.add_argument('--robust', default='', metavar='RULE',
                    help='score each candidate over scenarios: mean | worst | cvar:ALPHA (the '
-                   'mean of the worst ALPHA share); twin sessions only')
+                   'mean of the worst ALPHA share) | failures-then-cvar:ALPHA (fewer failed '
+                   'scenarios always better, then the CVaR); twin sessions only')
     t.add_argument('--plant-draws', type=int, default=0, metavar='N',
                    help='robust: N simulated plants drawn (Latin hypercube) within --vary '
                    'and --vary-intervals')

@@ -940,3 +940,11 @@
   effect: a penalised scenario is logged as scored, and failures-then-cvar counts none
   tests:
   - tests/test_robust.py::test_a_failures_first_session_logs_each_failure_and_score_rechecks_the_count
+- name: record-gives-up-on-not-ready
+  area: ros tools
+  file: ehs_app/ehs_app/cli/ros.py
+  before: '        if started.success or not started.not_ready or time.monotonic() > deadline:'
+  after: '        if True:'
+  effect: ./ehs record fails on a loaded machine whose recorder has not yet matched its topics
+  tests:
+  - tests/test_ros_tools.py::test_record_asks_again_while_the_recorder_is_not_ready

@@ -116,3 +116,36 @@ def test_diagnostics_view(controller: ControllerNode, capsys: pytest.CaptureFixt
     assert main(['diagnostics', '--once', '--period', '1.5']) == 0
     out = capsys.readouterr().out
     assert '/tools/controller' in out and 'k1: ' in out
+
+
+@pytest.mark.pure
+def test_record_asks_again_while_the_recorder_is_not_ready(tmp_path, monkeypatch,
+                                                           capsys) -> None:
+    """A recorder whose topics have not matched yet answers not_ready: `record` asks again
+    (a loaded machine's discovery took seconds), and stops at a refusal of another kind."""
+    import argparse
+    import types
+
+    from ehs_app.cli import ros
+    calls: list[str] = []
+
+    def tools(answers: list[types.SimpleNamespace]) -> types.SimpleNamespace:
+        def service_call(name: str, _type: str, _values: dict) -> types.SimpleNamespace:
+            calls.append(name.rpartition('/')[2])
+            if name.endswith('/stop'):
+                return types.SimpleNamespace(message='closed', topics=['a'], counts=[3])
+            return answers.pop(0)
+        return types.SimpleNamespace(topic_list=lambda: [], service_call=service_call,
+                                     ToolError=ros_tools.ToolError)
+    monkeypatch.setattr('time.sleep', lambda _s: None)
+    record = ros.cmd_record.__wrapped__  # the body, with these tools instead of rclpy's
+    a = argparse.Namespace(namespace='/x', output=str(tmp_path / 'bag'), duration=1e-9)
+    waiting = types.SimpleNamespace(success=False, not_ready=True, message='waiting for ...')
+    ok = types.SimpleNamespace(success=True, not_ready=False, message='recording')
+    record(tools([waiting, waiting, ok]), a)
+    assert calls == ['start', 'start', 'start', 'stop'] and 'closed' in capsys.readouterr().out
+    calls.clear()
+    refused = types.SimpleNamespace(success=False, not_ready=False, message='bag_path is empty')
+    with pytest.raises(ros_tools.ToolError, match='bag_path is empty'):
+        record(tools([refused]), a)
+    assert calls == ['start']

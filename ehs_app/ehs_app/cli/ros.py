@@ -5,9 +5,12 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Callable
 from typing import Any
+
+RECORD_READY_S = 30.0  # how long `record` lets the recorder's topics match their publishers
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -98,8 +101,7 @@ def _verb(body: Callable[[Any, argparse.Namespace], None]) -> Callable[[argparse
             print(f'error: {exc}', file=sys.stderr)
             return 1
         return 0
-    run.__doc__ = body.__doc__
-    return run
+    return functools.wraps(body)(run)  # (the body stays reachable as __wrapped__)
 
 
 @_verb
@@ -234,8 +236,17 @@ def cmd_record(t: Any, a: argparse.Namespace) -> None:
     bag = str(Path(a.output).resolve())
     topics = dict(t.topic_list())
     truth = f'{ns}/ehs/ground_truth' in topics
-    started = t.service_call(f'{ns}/ehs/recorder/start', 'ehs_interfaces/srv/StartRecording',
-                             {'bag_path': bag, 'ground_truth': truth})
+    # A recorder whose subscriptions have not yet matched their publishers answers not_ready
+    # (typed): ask again, as the episode runner does, until it starts or refuses for another
+    # reason, or discovery has had RECORD_READY_S.
+    deadline = time.monotonic() + RECORD_READY_S
+    while True:
+        started = t.service_call(f'{ns}/ehs/recorder/start',
+                                 'ehs_interfaces/srv/StartRecording',
+                                 {'bag_path': bag, 'ground_truth': truth})
+        if started.success or not started.not_ready or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
     if not started.success:
         raise t.ToolError(f'the recorder refused: {started.message}')
     print(f'recording into {bag} (Ctrl-C stops)', flush=True)

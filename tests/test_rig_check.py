@@ -19,7 +19,14 @@ from ehs_common.parameters import PlantParameters
 from ehs_episodes.node_parameters import load_checked
 from ehs_episodes.processes import executable, free_udp_port
 from ehs_rig import rig_protocol as rp
-from ehs_rig.rig_check import CheckSettings, Finding, RigCheckError, device_period_s, run_check
+from ehs_rig.rig_check import (
+    CheckReport,
+    CheckSettings,
+    Finding,
+    RigCheckError,
+    device_period_s,
+    run_check,
+)
 from ehs_rig.rig_driver import RigSample
 from ehs_rig.safety import SafetyLimits
 
@@ -78,7 +85,7 @@ class ScriptedRig:
         pass
 
 
-def check(rig: ScriptedRig, **changes: float) -> object:
+def check(rig: ScriptedRig, **changes: float) -> CheckReport:
     return run_check(rig, SafetyLimits(), PERIOD_S, NOISE,
                      dataclasses.replace(CheckSettings(), **changes), clock=rig.clock)
 

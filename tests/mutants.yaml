@@ -948,3 +948,11 @@
   effect: ./ehs record fails on a loaded machine whose recorder has not yet matched its topics
   tests:
   - tests/test_ros_tools.py::test_record_asks_again_while_the_recorder_is_not_ready
+- name: observer-lost-samples-not-predicted
+  area: observer
+  file: ehs_observer/ehs_observer/state_step.py
+  before: '            self.source.predict(voltage_v)'
+  after: '            pass'
+  effect: a realtime Kalman observer falls a period behind the rig for each reading the link lost
+  tests:
+  - tests/test_observer_step.py::test_samples_whose_readings_never_came_are_predicted_over

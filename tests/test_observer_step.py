@@ -79,3 +79,26 @@ def test_applied_takes_a_voltage_that_is_no_valve_command_as_0_v(bad: float) -> 
     (sa,) = a.measurement(1, force[1], 0.0, 0.0, applied_v=bad)
     (sb,) = b.measurement(1, force[1], 0.0, 0.0, applied_v=0.0)
     assert sa.estimate == sb.estimate and sa.outcome is StateOutcome.OK
+
+
+def test_samples_whose_readings_never_came_are_predicted_over() -> None:
+    """Readings 20 to 24 lost (dropped as late): the realtime step moves the observer over
+    them, so the next reading meets an estimate of its own sample; without that the estimate
+    falls five periods behind the rig."""
+    force, held = _readings()
+    full = _direct(force, held)
+    step = _step('applied')
+    states = []
+    for j in range(N):
+        if 20 <= j < 25:
+            continue
+        states += step.measurement(j, force[j], 0.0, 0.0, tag=j, applied_v=float(held[j]))
+    assert step.counts['lost_predicted'] == 5
+    after = next(s for s in states if s.tag == 25).estimate
+    behind = make_source('kalman', PlantParameters(), PERIOD_S)  # the same readings, no bridge
+    behind.reset(force[0])
+    for j in range(26):
+        if not 20 <= j < 25:
+            e = behind.update(float(force[j]), 0.0, 0.0, float(held[j]) if j else 0.0)
+    gap = abs(after[1] - full[25][1])
+    assert gap < 0.5 * abs(e[1] - full[25][1]), (after, e, full[25])

@@ -197,6 +197,7 @@ class KalmanStates:
         self.x = np.zeros(3)
         self.misses = 0
         self.diverged = False
+        self._no_gain = np.zeros(3)  # kalman_step without its correction: the prediction
 
     @property
     def variance(self) -> tuple[float, float, float]:
@@ -212,6 +213,13 @@ class KalmanStates:
         self.x[:] = (x1, x2, x3)
         self.misses = 0
         self.diverged = False
+
+    def predict(self, voltage_v: float) -> None:
+        """One sample whose reading never came (dropped late, overwritten): the model moves
+        the estimate a period with the valve at ``voltage_v`` [V], uncorrected, so that the
+        next reading meets an estimate of its own sample, not of the one before."""
+        kalman_step(self.x, self.ad, self.bd, self._no_gain, self._model.vector, 0.0,
+                    voltage_v)
 
     def update(self, force_n: float, p1_pa: float = 0.0, p2_pa: float = 0.0,
                voltage_v: float = 0.0) -> StateEstimate:

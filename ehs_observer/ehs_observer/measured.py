@@ -72,6 +72,9 @@ class StateSource(Protocol):
     def update(self, force_n: float, p1_pa: float, p2_pa: float,
                voltage_v: float) -> StateEstimate: ...
 
+    def predict(self, voltage_v: float) -> None:
+        """One sample whose reading never came, the valve at ``voltage_v`` [V]."""
+
 
 class MeasuredStates:
     """x1 and x3 from sensors, x2 from a filtered derivative of x1."""
@@ -93,3 +96,7 @@ class MeasuredStates:
         """States for one sensor sample (the valve command is not needed in this mode)."""
         return StateEstimate(force_n, self.derivative.update(force_n),
                              net_force(p1_pa, p2_pa, self._a1, self._a2), False)
+
+    def predict(self, voltage_v: float) -> None:
+        """Nothing to carry: x1 and x3 are read; the derivative of the next reading spans
+        the lost one's period too (not corrected)."""

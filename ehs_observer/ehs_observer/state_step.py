@@ -59,6 +59,7 @@ class ObserverStep:
     """Measurements and commands in arrival order in, states in sample order out."""
 
     KEEP_COMMANDS = 2000  # valve commands remembered for measurements that overtook them
+    MAX_PREDICTED = 10_000  # lost samples bridged by prediction at most (10 s at 1 kHz)
 
     def __init__(self, source: StateSource, command_input: str = 'matched') -> None:
         if command_input not in COMMAND_INPUTS:
@@ -71,7 +72,7 @@ class ObserverStep:
         self._latest_v = 0.0                      # the last valve command received [V]
         self._waiting: dict[int, tuple[float, float, float, Any]] = {}
         self.counts = {'samples': 0, 'rejected': 0, 'held_for_command': 0,
-                       'diverged_samples': 0}
+                       'diverged_samples': 0, 'lost_predicted': 0}
 
     def reset(self, initial_force_n: float) -> None:
         """A new episode: the rig rests at ``initial_force_n`` [N]; no command is known."""
@@ -95,16 +96,28 @@ class ObserverStep:
         since the sample before [V]; returns the states now known (none while held)."""
         if not self.source.uses_command or sample == 0:
             return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
-        if self.command_input == 'applied':
-            return [self._estimate(sample, force_n, p1_pa, p2_pa, heard_command(applied_v),
-                                   tag)]
-        if self.command_input == 'latest':
-            return [self._estimate(sample, force_n, p1_pa, p2_pa, self._latest_v, tag)]
+        if self.command_input in ('applied', 'latest'):
+            v = heard_command(applied_v) if self.command_input == 'applied' else self._latest_v
+            self._predict_lost(sample, v)
+            return [self._estimate(sample, force_n, p1_pa, p2_pa, v, tag)]
         # The command held since sample k-1 is needed: hold the measurement until it is here
         # (lockstep never has more than one waiting; a replay may have several).
         self._waiting[sample] = (force_n, p1_pa, p2_pa, tag)
         self.counts['held_for_command'] += int(sample - 1 not in self._commands)
         return self._drain()
+
+    def _predict_lost(self, sample: int, voltage_v: float) -> None:
+        """Realtime: move the estimator over the samples between the last one and this one
+        whose readings never came (a reading the link dropped as late, one a newer overwrote),
+        the valve held at this sample's voltage (the best guess: the rig held it). Without
+        this the model falls a period behind the rig for each, and under load the misses pile
+        up into a divergence. (Matched never skips: it holds a reading until its command.)"""
+        if self.last_sample < 0:
+            return
+        lost = min(sample - self.last_sample - 1, self.MAX_PREDICTED)
+        for _ in range(lost):
+            self.source.predict(voltage_v)
+        self.counts['lost_predicted'] += max(lost, 0)
 
     def _drain(self) -> list[ObservedState]:
         """Estimate held measurements in sample order while their commands are known."""

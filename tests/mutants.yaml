@@ -956,3 +956,11 @@
   effect: a realtime Kalman observer falls a period behind the rig for each reading the link lost
   tests:
   - tests/test_observer_step.py::test_samples_whose_readings_never_came_are_predicted_over
+- name: observer-gap-ignores-rig-numbering
+  area: observer
+  file: ehs_observer/ehs_observer/state_step.py
+  before: '                gap = (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0'
+  after: '                gap = (sample - self.last_sample if rig_sample >= 0 and rig_last >= 0'
+  effect: readings a bridge dropped (it numbers what it forwards) are not predicted over
+  tests:
+  - tests/test_observer_step.py::test_samples_whose_readings_never_came_are_predicted_over

@@ -81,18 +81,24 @@ def test_applied_takes_a_voltage_that_is_no_valve_command_as_0_v(bad: float) -> 
     assert sa.estimate == sb.estimate and sa.outcome is StateOutcome.OK
 
 
-def test_samples_whose_readings_never_came_are_predicted_over() -> None:
-    """Readings 20 to 24 lost (dropped as late): the realtime step moves the observer over
-    them, so the next reading meets an estimate of its own sample; without that the estimate
-    falls five periods behind the rig."""
+@pytest.mark.parametrize('numbering', ['sample', 'rig_sample'])
+def test_samples_whose_readings_never_came_are_predicted_over(numbering: str) -> None:
+    """Readings 20 to 24 lost: the realtime step moves the observer over them, so the next
+    reading meets an estimate of its own sample; without that the estimate falls five periods
+    behind the rig. A simulator's topic shows the gap in ``sample``; a bridge numbers what
+    it forwards and the gap is in the rig's own ``rig_sample``."""
     force, held = _readings()
     full = _direct(force, held)
     step = _step('applied')
     states = []
+    forwarded = 0
     for j in range(N):
         if 20 <= j < 25:
             continue
-        states += step.measurement(j, force[j], 0.0, 0.0, tag=j, applied_v=float(held[j]))
+        k, rig = (j, -1) if numbering == 'sample' else (forwarded, 1000 + j)
+        forwarded += 1
+        states += step.measurement(k, force[j], 0.0, 0.0, tag=j, applied_v=float(held[j]),
+                                   rig_sample=rig)
     assert step.counts['lost_predicted'] == 5
     after = next(s for s in states if s.tag == 25).estimate
     behind = make_source('kalman', PlantParameters(), PERIOD_S)  # the same readings, no bridge

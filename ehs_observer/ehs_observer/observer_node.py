@@ -193,12 +193,13 @@ class ObserverNode(Node):
             self._pub.publish(self._out)
             return
         self._publish(self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m,
-                                            m.valve_applied_v))
+                                            m.valve_applied_v, m.rig_sample))
 
     def observe(self, m: Measurement) -> State:
         """Fused: the state of the rig's measurement ``m`` (published from :meth:`pending`,
         off the loop's critical path)."""
-        (state,) = self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m)
+        (state,) = self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m,
+                                         rig_sample=m.rig_sample)
         self._fill(state)
         self._pending = True
         return self._out

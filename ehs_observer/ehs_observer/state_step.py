@@ -70,6 +70,7 @@ class ObserverStep:
         self.last_sample = -1
         self._commands: dict[int, float] = {}   # recent valve commands by sample [V]
         self._latest_v = 0.0                      # the last valve command received [V]
+        self._rig_last = -1                       # the rig's number of the last reading
         self._waiting: dict[int, tuple[float, float, float, Any]] = {}
         self.counts = {'samples': 0, 'rejected': 0, 'held_for_command': 0,
                        'diverged_samples': 0, 'lost_predicted': 0}
@@ -81,6 +82,7 @@ class ObserverStep:
         self._commands.clear()
         self._waiting.clear()
         self._latest_v = 0.0
+        self._rig_last = -1
 
     def command(self, sample: int, voltage_v: float) -> list[ObservedState]:
         """The valve command that answered ``sample``; returns the states it completes."""
@@ -91,14 +93,21 @@ class ObserverStep:
         return self._drain()
 
     def measurement(self, sample: int, force_n: float, p1_pa: float, p2_pa: float,
-                    tag: Any = None, applied_v: float = math.nan) -> list[ObservedState]:
-        """One sample's readings [N, Pa] and the voltage the rig reports its valve held
-        since the sample before [V]; returns the states now known (none while held)."""
+                    tag: Any = None, applied_v: float = math.nan,
+                    rig_sample: int = -1) -> list[ObservedState]:
+        """One sample's readings [N, Pa], the voltage the rig reports its valve held since
+        the sample before [V] and the rig's own sample number (-1: none; a bridge numbers
+        the samples it forwards, the rig those it made); returns the states now known (none
+        while held)."""
+        rig_last, self._rig_last = self._rig_last, rig_sample
         if not self.source.uses_command or sample == 0:
             return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
         if self.command_input in ('applied', 'latest'):
             v = heard_command(applied_v) if self.command_input == 'applied' else self._latest_v
-            self._predict_lost(sample, v)
+            if self.last_sample >= 0:
+                gap = (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0
+                       else sample - self.last_sample)
+                self._predict_lost(gap - 1, v)
             return [self._estimate(sample, force_n, p1_pa, p2_pa, v, tag)]
         # The command held since sample k-1 is needed: hold the measurement until it is here
         # (lockstep never has more than one waiting; a replay may have several).
@@ -106,15 +115,13 @@ class ObserverStep:
         self.counts['held_for_command'] += int(sample - 1 not in self._commands)
         return self._drain()
 
-    def _predict_lost(self, sample: int, voltage_v: float) -> None:
-        """Realtime: move the estimator over the samples between the last one and this one
-        whose readings never came (a reading the link dropped as late, one a newer overwrote),
-        the valve held at this sample's voltage (the best guess: the rig held it). Without
-        this the model falls a period behind the rig for each, and under load the misses pile
-        up into a divergence. (Matched never skips: it holds a reading until its command.)"""
-        if self.last_sample < 0:
-            return
-        lost = min(sample - self.last_sample - 1, self.MAX_PREDICTED)
+    def _predict_lost(self, lost: int, voltage_v: float) -> None:
+        """Realtime: move the estimator over the ``lost`` samples whose readings never came
+        (one the bridge dropped as late, one a newer overwrote on a topic), the valve held at
+        this sample's voltage (the best guess: the rig held it). Without this the model falls
+        a period behind the rig for each, and under load the misses pile up into a
+        divergence. (Matched is for lockstep and replay, where none is lost.)"""
+        lost = min(lost, self.MAX_PREDICTED)
         for _ in range(lost):
             self.source.predict(voltage_v)
         self.counts['lost_predicted'] += max(lost, 0)

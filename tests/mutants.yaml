@@ -911,16 +911,16 @@
 - name: observer-applied-is-latest
   area: observer
   file: ehs_observer/ehs_observer/state_step.py
-  before: "        if self.command_input == 'applied':"
-  after: "        if self.command_input == 'applied' and False:"
+  before: "            v = heard_command(applied_v) if self.command_input == 'applied' else self._latest_v"
+  after: '            v = self._latest_v'
   effect: a realtime observer takes the last command heard, not the voltage the valve held
   tests:
   - tests/test_observer_step.py::test_applied_takes_what_the_valve_held_whatever_commands_were_heard
 - name: observer-node-drops-applied
   area: observer
   file: ehs_observer/ehs_observer/observer_node.py
-  before: '                                            m.valve_applied_v))'
-  after: '                                            0.0))'
+  before: '                                            m.valve_applied_v, m.rig_sample))'
+  after: '                                            0.0, m.rig_sample))'
   effect: the observer node ignores the voltage the rig reports its valve held
   tests:
   - tests/test_nodes.py::test_a_realtime_observer_takes_the_voltage_the_rig_reports

@@ -16,11 +16,7 @@ from ehs_plant_sim.plant_file import plant_records_from_file
 from ehs_plant_sim.rig_effects import PROFILES
 from ehs_plant_sim.sim_device import BRIDGE_ADDRESS, DEVICE_ADDRESS, SimulatedDevice
 from ehs_rig import rig_protocol as rp
-
-
-def _endpoint(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(':')
-    return host, int(port)
+from ehs_rig.options import parse_endpoint
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -56,7 +52,8 @@ def main(argv: list[str] | None = None) -> None:
         plant = plant_records_from_file(args.params, args.plant)
         key = rp.load_key(args.key_file)
         kind = CDevice if args.impl == 'c' else SimulatedDevice
-        dev = kind(key, _endpoint(args.bind), _endpoint(args.bridge), args.watchdog_ms * 1e-3,
+        dev = kind(key, parse_endpoint(args.bind, '--bind'),
+                   parse_endpoint(args.bridge, '--bridge'), args.watchdog_ms * 1e-3,
                    params=plant.plant, settings=validated(dataclasses.replace(
                        plant.simulation, period_s=args.period_ms * 1e-3, noise=args.noise,
                        seed=args.seed)), effects=plant.effects, clock_ppm=args.clock_ppm)

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ehs_common.parameters import positive, setting
+from ehs_common.parameters import ParameterError, positive, setting
 from ehs_rig import rig_protocol as rp
 from ehs_rig.rig_protocol import BRIDGE_ADDRESS, DEVICE_ADDRESS
+
+
+def parse_endpoint(text: str, what: str) -> tuple[str, int]:
+    """``HOST:PORT`` as (host, port); ParameterError naming ``what`` otherwise."""
+    host, _, port = text.rpartition(':')
+    if not host or not port.isdigit():
+        raise ParameterError(f'{what} must be HOST:PORT, got {text!r}')
+    return host, int(port)
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,13 @@ class SafetyLimits:
     command_timeout_periods: int = setting(
         20, 'realtime: periods without a valve command before the valve is closed', 1, 1_000_000)
 
+    @property
+    def bounds(self) -> np.ndarray:
+        """(|F| limit, P1 min, P1 max, P2 min, P2 max) [N, Pa]: what :func:`within_limits`
+        takes."""
+        return np.array([self.force_limit_n, self.p1_min_pa, self.p1_max_pa, self.p2_min_pa,
+                         self.p2_max_pa])
+
     def cross_checks(self) -> list[str]:
         """Each pressure's lower limit must be below its upper one."""
         return [f'{n}_min_pa must be < {n}_max_pa ({lo:g} >= {hi:g} Pa)'
@@ -128,8 +135,7 @@ class Supervisor:
         self._last_measurement_s = 0.0
         self._last_command_s = 0.0
         self._sample = -1
-        self.bounds = np.array([limits.force_limit_n, limits.p1_min_pa, limits.p1_max_pa,
-                                limits.p2_min_pa, limits.p2_max_pa])
+        self.bounds = limits.bounds
 
     @property
     def ok(self) -> bool:

@@ -5,8 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ehs_common.parameters import ParameterError
+
+if TYPE_CHECKING:
+    from ehs_common.parameters import PlantParameters, SimulationSettings
+    from ehs_rig.options import BridgeOptions
+    from ehs_rig.safety import SafetyLimits
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -54,22 +60,29 @@ def cmd_rig_key(a: argparse.Namespace) -> int:
     return 0
 
 
-def _endpoint(text: str, what: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(':')
-    if not host or not port.isdigit():
-        raise ParameterError(f'{what} must be HOST:PORT, got {text!r}')
-    return host, int(port)
+def _rig_records(values: dict[str, Any]) -> tuple[PlantParameters, SimulationSettings,
+                                                  BridgeOptions, SafetyLimits]:
+    """The plant, simulation settings, bridge options and safety limits the rig bridge
+    would hold with these values (refused here, by name, not in the first episode)."""
+    from ehs_common import topics
+    from ehs_common.parameter_files import record_for
+    from ehs_common.parameters import PlantParameters, SimulationSettings
+    from ehs_rig.options import BridgeOptions
+    from ehs_rig.safety import SafetyLimits
+    node = topics.BRIDGE_NODE
+    return (record_for(PlantParameters(), values, node=node),
+            record_for(SimulationSettings(), values, node=node),
+            record_for(BridgeOptions(), values, node=node),
+            record_for(SafetyLimits(), values, 'safety.', node))
 
 
 def cmd_rig_init(a: argparse.Namespace) -> int:
     """Write the rig file (and the key if it does not exist)."""
     from ehs_common import topics
-    from ehs_common.parameter_files import record_for, values_for
-    from ehs_common.parameters import PlantParameters, SimulationSettings
+    from ehs_common.parameter_files import values_for
     from ehs_episodes.node_parameters import load_checked
-    from ehs_rig.options import BridgeOptions
+    from ehs_rig.options import parse_endpoint
     from ehs_rig.rig_file import RigFileError, rig_file_text, write_key
-    from ehs_rig.safety import SafetyLimits
 
     out, key = Path(a.out), Path(a.key_file)
     if out.exists():
@@ -78,14 +91,10 @@ def cmd_rig_init(a: argparse.Namespace) -> int:
     sections = load_checked(a.source) if a.source else []
     values = {**values_for(sections, topics.BRIDGE_NODE), 'key_file': str(key.resolve())}
     if a.device:
-        values['device_host'], values['device_port'] = _endpoint(a.device, '--device')
+        values['device_host'], values['device_port'] = parse_endpoint(a.device, '--device')
     if a.bind:
-        values['bind_host'], values['bind_port'] = _endpoint(a.bind, '--bind')
-    node = topics.BRIDGE_NODE
-    plant = record_for(PlantParameters(), values, node=node)
-    settings = record_for(SimulationSettings(), values, node=node)
-    bridge = record_for(BridgeOptions(), values, node=node)
-    limits = record_for(SafetyLimits(), values, 'safety.', node)
+        values['bind_host'], values['bind_port'] = parse_endpoint(a.bind, '--bind')
+    plant, settings, bridge, limits = _rig_records(values)
     try:
         if not key.exists():
             write_key(key)
@@ -104,21 +113,15 @@ def cmd_rig_check(a: argparse.Namespace) -> int:
     import dataclasses
 
     from ehs_common import topics
-    from ehs_common.parameter_files import record_for, values_for
-    from ehs_common.parameters import PlantParameters, SimulationSettings, validated
+    from ehs_common.parameter_files import values_for
+    from ehs_common.parameters import validated
     from ehs_episodes.node_parameters import load_checked
     from ehs_rig import rig_protocol as rp
-    from ehs_rig.options import BridgeOptions
     from ehs_rig.rig_check import CheckReport, CheckSettings, RigCheckError, run_check
     from ehs_rig.rig_driver import UdpDriver
-    from ehs_rig.safety import SafetyLimits
 
     values = values_for(load_checked(a.params), topics.BRIDGE_NODE)
-    node = topics.BRIDGE_NODE
-    settings = record_for(SimulationSettings(), values, node=node)
-    record_for(PlantParameters(), values, node=node)  # refused here, not in the first episode
-    bridge = record_for(BridgeOptions(), values, node=node)
-    limits = record_for(SafetyLimits(), values, 'safety.', node)
+    _plant, settings, bridge, limits = _rig_records(values)
     changes = {k: v for k, v in (('pulse_v', a.pulse_v), ('pulse_s', a.pulse_s),
                                  ('max_force_step_n', a.max_force_step)) if v is not None}
     if a.pulse_v is None:

@@ -964,3 +964,27 @@
   effect: readings a bridge dropped (it numbers what it forwards) are not predicted over
   tests:
   - tests/test_observer_step.py::test_samples_whose_readings_never_came_are_predicted_over
+- name: fault-kind-force-rate-is-watchdog
+  area: supervisor
+  file: ehs_common/ehs_common/outcomes.py
+  before: '        return self in (FaultKind.MEASUREMENT_WATCHDOG, FaultKind.COMMAND_WATCHDOG)'
+  after: '        return self in (FaultKind.MEASUREMENT_WATCHDOG, FaultKind.COMMAND_WATCHDOG, FaultKind.FORCE_RATE)'
+  effect: a force-rate trip ends the episode as a watchdog, not as the gains' safety limit (retried, not scored)
+  tests:
+  - tests/test_outcomes.py::test_only_what_the_gains_cause_is_a_result
+- name: rig-check-bounds-drop-p2
+  area: supervisor
+  file: ehs_rig/ehs_rig/safety.py
+  before: '                         self.p2_max_pa])'
+  after: '                         3.5e9])'
+  effect: a rod-end pressure above its limit no longer trips the supervisor or the rig check
+  tests:
+  - tests/test_safety.py
+- name: rig-check-period-no-resync-segments
+  area: rig check
+  file: ehs_rig/ehs_rig/rig_check.py
+  before: '    segment = np.concatenate([[0], np.cumsum(np.abs(np.diff(lb)) > 2 * nominal_s)])'
+  after: '    segment = np.zeros(len(lb), dtype=int)'
+  effect: a simulated box that stalled and resynchronised reads as a clock several percent slow
+  tests:
+  - tests/test_rig_check.py::test_the_device_period_is_the_lower_envelope_not_the_mean_delay

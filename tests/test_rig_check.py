@@ -157,6 +157,11 @@ def test_the_device_period_is_the_lower_envelope_not_the_mean_delay() -> None:
     delay[900:940] += np.linspace(0.04, 0.0, 40)
     arrivals = list(zip(k.tolist(), (k * 1.0001e-3 + delay).tolist(), strict=True))
     assert device_period_s(arrivals, 1e-3) == pytest.approx(1.0001e-3, rel=2e-5)
+    # A box that stalled 30 ms and resynchronised (its counter 30 samples behind from there
+    # on, as the simulated box does): the same period, not one 5 % slow.
+    resynced = list(zip(k.tolist(), (k * 1.0001e-3 + delay + np.where(k > 1200, 0.03, 0.0)
+                                     ).tolist(), strict=True))
+    assert device_period_s(resynced, 1e-3) == pytest.approx(1.0001e-3, rel=2e-5)
     assert np.isnan(device_period_s(arrivals[:50], 1e-3))
 
 

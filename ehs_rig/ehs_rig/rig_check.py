@@ -134,8 +134,7 @@ class _Link:
                  clock: Callable[[], float]) -> None:
         self.driver = driver
         self.timeout_s = timeout_s
-        self.bounds = np.array([limits.force_limit_n, limits.p1_min_pa, limits.p1_max_pa,
-                                limits.p2_min_pa, limits.p2_max_pa])
+        self.bounds = limits.bounds
         self.clock = clock
         self.voltage_v = 0.0
         self.report = CheckReport()
@@ -176,23 +175,34 @@ def _values(samples: list[RigSample]) -> np.ndarray:
 
 def device_period_s(arrivals: list[tuple[int, float]], nominal_s: float) -> float:
     """The device's sample period [s]: a line through the lower envelope of arrival time
-    against the device's sample counter (the quickest arrivals of each stretch of 50 samples),
-    so that the link's and this process's delays do not count."""
+    against the device's sample counter (the quickest arrival of each stretch of 50 samples),
+    so that the link's and this process's delays do not count. Where the envelope jumps by
+    more than two periods the device's clock and its counter parted (a simulated box that
+    stalled and resynchronised drops the ticks it missed): the line gets a new intercept
+    there and keeps its slope, so a stall is not read as a slow clock."""
     k = np.array([a[0] for a in arrivals], dtype=float)
     t = np.array([a[1] for a in arrivals])
     if len(k) < 100:
         return math.nan
     late = t - (k - k[0]) * nominal_s  # lateness against the nominal period
     edges = np.arange(k[0], k[-1] + 50, 50)
-    ks, ts = [], []
+    ks, ls = [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         inside = (k >= lo) & (k < hi)
         if inside.any():
             i = np.flatnonzero(inside)[np.argmin(late[inside])]
-            ks.append(k[i])
-            ts.append(t[i])
-    slope = np.polyfit(np.array(ks) - k[0], ts, 1)[0]
-    return float(slope)
+            ks.append(k[i] - k[0])
+            ls.append(late[i])
+    kb, lb = np.array(ks), np.array(ls)
+    segment = np.concatenate([[0], np.cumsum(np.abs(np.diff(lb)) > 2 * nominal_s)])
+    num = den = 0.0
+    for s in np.unique(segment):
+        kk, ll = kb[segment == s], lb[segment == s]
+        num += float(np.sum((kk - kk.mean()) * (ll - ll.mean())))
+        den += float(np.sum((kk - kk.mean()) ** 2))
+    if den == 0.0:
+        return math.nan
+    return nominal_s + num / den
 
 
 def run_check(driver: RigDriver, limits: SafetyLimits, period_s: float,

@@ -959,8 +959,8 @@
 - name: observer-gap-ignores-rig-numbering
   area: observer
   file: ehs_observer/ehs_observer/state_step.py
-  before: '                gap = (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0'
-  after: '                gap = (sample - self.last_sample if rig_sample >= 0 and rig_last >= 0'
+  before: '                (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0'
+  after: '                (sample - self.last_sample if rig_sample >= 0 and rig_last >= 0'
   effect: readings a bridge dropped (it numbers what it forwards) are not predicted over
   tests:
   - tests/test_observer_step.py::test_samples_whose_readings_never_came_are_predicted_over
@@ -988,3 +988,36 @@
   effect: a simulated box that stalled and resynchronised reads as a clock several percent slow
   tests:
   - tests/test_rig_check.py::test_the_device_period_is_the_lower_envelope_not_the_mean_delay
+- name: measured-derivative-ignores-lost-readings
+  area: measured
+  file: ehs_observer/ehs_observer/differentiator.py
+  before: '        if lost > 0:'
+  after: '        if False:'
+  effect: after readings the link dropped, the measured force rate reads the gap's rise as one period's (the law kicks)
+  tests:
+  - tests/test_core.py::test_lost_readings_are_spanned_by_the_derivative
+  - tests/test_observer_step.py::test_the_measured_force_rate_spans_the_readings_that_never_came
+- name: measured-lost-readings-not-counted
+  area: measured
+  file: ehs_observer/ehs_observer/state_step.py
+  before: '            self._predict_lost(lost, 0.0)  # a derivative spans the lost periods too'
+  after: '            pass'
+  effect: the measured mode's step does not tell the derivative of readings that never came
+  tests:
+  - tests/test_observer_step.py::test_the_measured_force_rate_spans_the_readings_that_never_came
+- name: bridge-force-rate-on-forwarded-samples
+  area: supervisor
+  file: ehs_rig/ehs_rig/bridge_node.py
+  before: '        if not self.supervisor.measurement(s.device_sample - self._device_origin, s.force_n,'
+  after: '        if not self.supervisor.measurement(k, s.force_n,'
+  effect: a PC stall that dropped readings reads the force's rise over it as a rate over a few periods and trips the force-rate fault
+  tests:
+  - tests/test_bridge.py::test_the_force_rate_is_taken_over_the_devices_samples_not_those_forwarded
+- name: fit-bridges-every-gap
+  area: identification
+  file: ehs_identification/ehs_identification/fit.py
+  before: '        for b, e in _bridged_runs(present, max_gap if split_at_gaps else n):'
+  after: '        for b, e in _bridged_runs(present, n):'
+  effect: the fit runs through a link's long gaps with the drive guessed, and takes the device's watchdog for the model (bulk modulus 41 % low)
+  tests:
+  - tests/test_identification.py::test_a_gap_longer_than_the_device_holds_on_ends_a_segment

@@ -192,6 +192,38 @@ def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
         dev.sock.close()
 
 
+def test_the_force_rate_is_taken_over_the_devices_samples_not_those_forwarded(
+        context, key_file) -> None:
+    """20 of the device's readings never reach the bridge (a stalled PC: dropped as late),
+    then the force is 600 N higher: 600 N over the 30 device periods the rate window spans is
+    20 kN/s, inside 50 kN/s; counted on the 10 samples forwarded it was 60 kN/s and the
+    episode ended in a force-rate fault."""
+    bridge_port, device_port = _free_port(), _free_port()
+    clock = ManualClock()
+    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
+    node = _bridge(context, key_file, clock, bridge_port, device_port,
+                   **{'safety.measurement_timeout_periods': 300,
+                      'safety.command_timeout_periods': 300})
+    probe, ex, got, status, _ = rig_probe(context, node, answer_v=0.5)
+    window = node.supervisor.window_samples
+    try:
+        assert node._on_start(StartEpisode.Request(duration_s=1.0),
+                              StartEpisode.Response()).success
+        for n in range(window + 2):
+            dev.send(dev.measurement(force=100.0))
+            _spin_until(ex, lambda n=n: node.counts['commands_applied'] == n + 1)
+        dev.k += 20  # 20 of the device's readings that never came
+        dev.send(dev.measurement(force=700.0))
+        _spin_until(ex, lambda: node.counts['commands_applied'] == window + 3)
+        assert [m.force_n for m in got][-1] == 700.0
+        assert node.supervisor.fault is None, node.supervisor.fault
+        assert not any(s.status == EpisodeStatus.FAILED for s in status)
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+        dev.sock.close()
+
+
 def test_a_reset_acknowledgement_read_late_still_counts(context, key_file) -> None:
     """The device's first sample after a reset carries RESET_DONE; read too late to forward, it
     still ends the wait, so the episode's fresh samples flow (they did not, once)."""

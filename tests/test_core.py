@@ -180,6 +180,25 @@ def test_bdf2_differentiator_is_exact_for_quadratics() -> None:
     assert out[10:] == pytest.approx(list(200.0 + 8000.0 * t[10:]), rel=1e-9)
 
 
+@pytest.mark.parametrize('cutoff_hz', [0.0, 50.0])
+def test_lost_readings_are_spanned_by_the_derivative(cutoff_hz: float) -> None:
+    """A ramp with readings 10..29 lost: told how many were lost, the derivative after the
+    gap is what it is with all of them (the slope over the gap, the low-pass run through it);
+    taken as one period, it read the 20 lost periods' rise as 21 times the rate."""
+    period = 1e-3
+    f = 5.0 + 3000.0 * np.arange(60) * period  # 3 kN/s
+    whole, gapped, naive = (FilteredDerivative(period, cutoff_hz) for _ in range(3))
+    for d in (whole, gapped, naive):
+        d.reset(5.0)
+    ref = [whole.update(v) for v in f]
+    kept = [k for k in range(60) if not 10 <= k < 30]
+    out = {k: gapped.update(f[k], 20 if k == 30 else 0) for k in kept}
+    assert [out[k] for k in kept if k >= 30] == pytest.approx([ref[k] for k in kept if k >= 30],
+                                                               rel=1e-9)
+    first = [naive.update(f[k]) for k in kept][10]
+    assert first > 2.0 * ref[30]
+
+
 def test_low_pass_corner_has_its_gain() -> None:
     period, fc = 1e-3, 20.0
     d = FilteredDerivative(period, fc)

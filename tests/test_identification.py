@@ -147,6 +147,44 @@ def test_over_a_realtime_link_the_fit_uses_what_the_valve_held_on_the_rigs_grid(
     assert max(abs(e.value / hidden[e.name] - 1.0) for e in worse.estimates) > 0.01
 
 
+def test_a_gap_longer_than_the_device_holds_on_ends_a_segment() -> None:
+    """Eight stalls of the link, 25-60 readings each: the device held the last command for
+    its 20 ms watchdog, then 0 V. Bridged through (the drive guessed from the reading after
+    the gap), the fit took the wrong drive for the model's error: bulk modulus 41 % low and
+    the spool 94 % high. Each such gap ends a segment; the fit recovers the hidden values."""
+    hidden = {k: v for k, v in hidden_rig(7).items()
+              if k in ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v',
+                       'spool_natural_frequency_hz')}
+    plant = records_with(hidden)
+    spec = dataclasses.replace(excitation_spec(duration_s=4.0, seed=3), noise=False)
+    data = run_twin(spec, plant)
+    rng = np.random.default_rng(1)
+    held, dropped, watchdog = data.voltage_v.copy(), np.zeros(len(data), dtype=bool), 20
+    for a in rng.choice(np.arange(200, len(data) - 100, 150), 8, replace=False):
+        length = int(rng.integers(25, 60))
+        dropped[a:a + length] = True
+        held[a:a + watchdog] = held[a - 1]
+        held[a + watchdog:a + length + 1] = 0.0
+    sim = PlantSimulator(plant.plant, spec.simulation(plant.simulation), plant.effects)
+    sim.reset(ReferenceSignal.parse(spec.reference).initial_force_n)
+    readings = []
+    for v in held:
+        m = sim.measure()
+        readings.append((m.force_n, m.p1_pa, m.p2_pa))
+        sim.advance(float(v))
+    r = np.array(readings)
+    rig = dataclasses.replace(data, force_n=r[:, 0], p1_pa=r[:, 1], p2_pa=r[:, 2],
+                              applied_v=np.r_[0.0, held[:-1]])
+    link = dataclasses.replace(rig, **{c: getattr(rig, c)[~dropped] for c in rig.COLUMNS})
+    rec = recordings.from_episode(link, spec.period_s, 'link')
+    res = identify([rec], NOMINAL, list(hidden), FAST)
+    for e in res.estimates:
+        assert e.value == pytest.approx(hidden[e.name], rel=2e-3), e
+    bridged = identify([rec], NOMINAL, list(hidden),
+                       dataclasses.replace(FAST, max_bridged_gap_s=1.0))
+    assert max(abs(e.value / hidden[e.name] - 1.0) for e in bridged.estimates) > 0.05
+
+
 def test_a_hidden_rig_with_noise(tmp_path: Path) -> None:
     """The issue's criteria on the twin, from a 6 s excitation (10 s in the bench, for time):
     each freed value within 3 % of the hidden one, and its 95 % interval holding it for at

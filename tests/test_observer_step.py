@@ -108,3 +108,20 @@ def test_samples_whose_readings_never_came_are_predicted_over(numbering: str) ->
             e = behind.update(float(force[j]), 0.0, 0.0, float(held[j]) if j else 0.0)
     gap = abs(after[1] - full[25][1])
     assert gap < 0.5 * abs(e[1] - full[25][1]), (after, e, full[25])
+
+
+@pytest.mark.parametrize('command_input', ['matched', 'applied'])
+def test_the_measured_force_rate_spans_the_readings_that_never_came(command_input: str) -> None:
+    """Measured mode, a 3 kN/s ramp, readings 20 to 39 lost (the rig's numbering shows the
+    gap): x2 after the gap is the ramp's rate, not the 20 periods' rise read as one period's
+    (what made a bridge episode's law answer a stalled PC with a kick)."""
+    step = ObserverStep(make_source('measured', PlantParameters(), PERIOD_S, 50.0),
+                        command_input)
+    step.reset(100.0)
+    force = 100.0 + 3000.0 * PERIOD_S * np.arange(N)
+    rates = {}
+    for k, j in enumerate(j for j in range(N) if not 20 <= j < 40):
+        (s,) = step.measurement(k, float(force[j]), 0.0, 0.0, rig_sample=500 + j)
+        rates[j] = s.estimate[1]
+    assert step.counts['lost_predicted'] == 20
+    assert max(rates[j] for j in range(40, N)) < 3000.0 * 1.05, rates

@@ -88,11 +88,19 @@ class FitSettings:
     # device applies a command from its next period). -1: pick the best of
     # 0..MAX_DELAY_SAMPLES by the start model's cost.
     delay_samples: int = -1
+    # Readings a realtime link dropped are bridged with the valve holding the drive the next
+    # reading reports: right while the device holds on, wrong once its watchdog (20 ms by
+    # default) put 0 V on the valve. A longer gap than this ends a segment; the next starts
+    # at the reading after it, from that reading, with its own warm-up [s].
+    max_bridged_gap_s: float = 0.01
 
     def __post_init__(self) -> None:
         if not (0 < self.warmup_s < self.segment_s):
             raise ParameterError(f'need 0 < warmup_s < segment_s, got {self.warmup_s:g}, '
                                  f'{self.segment_s:g} s')
+        if not self.max_bridged_gap_s >= 0:
+            raise ParameterError(f'max_bridged_gap_s must be >= 0 s, got '
+                                 f'{self.max_bridged_gap_s:g}')
         if not self.max_relative_std > 0 or not self.bound_factor > 1:
             raise ParameterError('max_relative_std must be > 0 and bound_factor > 1')
 
@@ -219,8 +227,21 @@ def _delayed(volts: np.ndarray, delay: int) -> np.ndarray:
     return np.concatenate([np.zeros(delay), volts[:-delay]])
 
 
+def _bridged_runs(present: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
+    """The [begin, end) runs of samples with no gap of more than ``max_gap`` missing
+    readings inside, each beginning and ending with a reading."""
+    k = np.flatnonzero(present)
+    if len(k) == 0:
+        return []
+    cut = np.flatnonzero(np.diff(k) > max_gap + 1)
+    return [(int(k[i]), int(k[j]) + 1) for i, j in zip(np.r_[0, cut + 1], np.r_[cut, len(k) - 1],
+                                                       strict=True)]
+
+
 def _problem(recordings: Sequence[Recording], settings: FitSettings,
-             delay: int = 0) -> _Problem:
+             delay: int = 0, split_at_gaps: bool = True) -> _Problem:
+    """The fit's segments of ``recordings``; ``split_at_gaps``: a gap longer than
+    ``settings.max_bridged_gap_s`` ends a segment (False: one run through everything)."""
     periods = {r.period_s for r in recordings}
     if len(periods) != 1:
         raise MissingData(f'the recordings have different sample periods {sorted(periods)} s: '
@@ -229,6 +250,7 @@ def _problem(recordings: Sequence[Recording], settings: FitSettings,
     seg = max(2, round(settings.segment_s / period))
     warm = max(1, round(settings.warmup_s / period))
     win = max(5, round(settings.smoothing_s / period) | 1)  # odd
+    max_gap = round(settings.max_bridged_gap_s / period)
     outs, volts, smooth, rate, starts, lengths, scored, measured = ([] for _ in range(8))
     offset = 0
     for r in recordings:
@@ -243,11 +265,12 @@ def _problem(recordings: Sequence[Recording], settings: FitSettings,
         smooth.append(savgol_filter(y, win, 2, axis=0, mode='interp'))
         rate.append(savgol_filter(y[:, 0], win, 2, deriv=1, delta=period, mode='interp'))
         mask = np.zeros(n, dtype=bool)
-        for a in range(0, n - warm - 1, seg):
-            length = min(seg, n - a)
-            starts.append(offset + a)
-            lengths.append(length)
-            mask[a + warm:a + length] = True
+        for b, e in _bridged_runs(present, max_gap if split_at_gaps else n):
+            for a in range(b, e - warm - 1, seg):
+                length = min(seg, e - a)
+                starts.append(offset + a)
+                lengths.append(length)
+                mask[a + warm:a + length] = True
         scored.append(mask & present)
         measured.append(present)
         offset += n
@@ -494,7 +517,8 @@ def predict(recording: Recording, records: PlantRecords,
     loop delay is the records' ``sensor_delay_samples`` (where an identified file puts it)."""
     one = dataclasses.replace(settings, segment_s=recording.duration_s + recording.period_s,
                               nudge_gain=0.0)
-    prob = _problem([recording], one, records.effects.sensor_delay_samples)
+    prob = _problem([recording], one, records.effects.sensor_delay_samples,
+                    split_at_gaps=False)
     prob.rate[0] = 0.0  # at rest: the velocity is 0, not the smoothed derivative
     prob.scored[:] = prob.measured
     prob.scored[0] = False

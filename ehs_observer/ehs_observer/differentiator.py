@@ -37,6 +37,20 @@ def derivative_step(state: np.ndarray, coeffs: np.ndarray, value: float) -> floa
     return float(y)
 
 
+@njit(cache=True)
+def derivative_bridge(state: np.ndarray, coeffs: np.ndarray, value: float, lost: int) -> None:
+    """``lost`` readings never came before ``value``: the history becomes the straight line
+    from the last reading to ``value`` and the low-pass runs over the lost periods fed its
+    slope, so the next :func:`derivative_step` of ``value`` gives the slope over the whole gap
+    (a realtime rig's gap; lockstep and the twins have none)."""
+    slope = (value - state[0]) / (lost + 1)        # [input unit per period]
+    d = 2.0 * slope * coeffs[3]                    # [input unit / s]
+    for _ in range(lost):
+        y = coeffs[0] * d + coeffs[1] * state[2] - coeffs[2] * state[3]
+        state[2], state[3] = d, y
+    state[0], state[1] = value - slope, value - 2.0 * slope
+
+
 class FilteredDerivative:
     """BDF2 derivative of the input [unit/s], optionally low-passed."""
 
@@ -65,6 +79,9 @@ class FilteredDerivative:
         """Start from a signal that has been constant at ``value`` (derivative 0)."""
         self.state[:] = (value, value, 0.0, 0.0)
 
-    def update(self, value: float) -> float:
-        """Feed one sample; return the derivative [input unit / s]."""
+    def update(self, value: float, lost: int = 0) -> float:
+        """Feed one sample, ``lost`` samples after the last one that came; return the
+        derivative [input unit / s]."""
+        if lost > 0:
+            derivative_bridge(self.state, self.coeffs, value, lost)
         return float(derivative_step(self.state, self.coeffs, value))

@@ -86,17 +86,22 @@ class MeasuredStates:
         self._a1 = params.area_head_m2
         self._a2 = params.area_rod_m2
         self.derivative = FilteredDerivative(period_s, cutoff_hz)
+        self._lost = 0  # readings lost since the last update
 
     def reset(self, initial_force_n: float) -> None:
         """Forget the history; the rig rests at ``initial_force_n``."""
         self.derivative.reset(initial_force_n)
+        self._lost = 0
 
     def update(self, force_n: float, p1_pa: float, p2_pa: float,
                voltage_v: float = 0.0) -> StateEstimate:
         """States for one sensor sample (the valve command is not needed in this mode)."""
-        return StateEstimate(force_n, self.derivative.update(force_n),
+        lost, self._lost = self._lost, 0
+        return StateEstimate(force_n, self.derivative.update(force_n, lost),
                              net_force(p1_pa, p2_pa, self._a1, self._a2), False)
 
     def predict(self, voltage_v: float) -> None:
-        """Nothing to carry: x1 and x3 are read; the derivative of the next reading spans
-        the lost one's period too (not corrected)."""
+        """One reading lost: x1 and x3 are read, but the derivative of the next reading
+        spans the lost period too, so it is counted (taken as 1 period, a gap of 40 lost
+        readings would read the force's rate 40 times too fast)."""
+        self._lost += 1

@@ -100,14 +100,16 @@ class ObserverStep:
         the samples it forwards, the rig those it made); returns the states now known (none
         while held)."""
         rig_last, self._rig_last = self._rig_last, rig_sample
+        # Readings lost since the last one (0 in lockstep and in the twins).
+        lost = (-1 if self.last_sample < 0 else
+                (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0
+                 else sample - self.last_sample) - 1)
         if not self.source.uses_command or sample == 0:
+            self._predict_lost(lost, 0.0)  # a derivative spans the lost periods too
             return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
         if self.command_input in ('applied', 'latest'):
             v = heard_command(applied_v) if self.command_input == 'applied' else self._latest_v
-            if self.last_sample >= 0:
-                gap = (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0
-                       else sample - self.last_sample)
-                self._predict_lost(gap - 1, v)
+            self._predict_lost(lost, v)
             return [self._estimate(sample, force_n, p1_pa, p2_pa, v, tag)]
         # The command held since sample k-1 is needed: hold the measurement until it is here
         # (lockstep never has more than one waiting; a replay may have several).

@@ -54,6 +54,9 @@ class BridgeNode(RigNode):
         self._awaiting_reset = False
         self._reset_sent = (-math.inf, -math.inf)  # (first, latest) sending of the RESET [s]
         self._pending: tuple[int, int] | None = None  # (sample, device's sample counter)
+        # The device's counter at this episode's sample 0: the supervisor's force rate is
+        # taken on the device's clock, not on the samples forwarded (None: none yet).
+        self._device_origin: int | None = None
         self._answered = -1
         self.counts.update({'commands_rejected': 0, 'device_watchdog_reports': 0,
                             'reset_retries': 0})
@@ -104,6 +107,7 @@ class BridgeNode(RigNode):
 
     def _begin(self) -> None:
         self._pending, self._answered = None, -1  # this episode's samples count from 0
+        self._device_origin = None
         self.supervisor.arm(self._now())
 
     def _valve_zero(self) -> None:
@@ -149,7 +153,12 @@ class BridgeNode(RigNode):
         if not self._running:
             return
         k = self._episode_samples
-        if not self.supervisor.measurement(k, s.force_n, s.p1_pa, s.p2_pa, now):
+        if self._device_origin is None:
+            self._device_origin = s.device_sample - k
+        # On the device's numbering: readings dropped as late leave their gap, so a force
+        # that moved over 80 ms of a stalled PC is not read as moving over 5 periods.
+        if not self.supervisor.measurement(s.device_sample - self._device_origin, s.force_n,
+                                           s.p1_pa, s.p2_pa, now):
             self._fault_detected()
             return
         self._flush_deferred()  # the previous sample's clock, if its command never came

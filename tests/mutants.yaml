@@ -1021,3 +1021,11 @@
   effect: the fit runs through a link's long gaps with the drive guessed, and takes the device's watchdog for the model (bulk modulus 41 % low)
   tests:
   - tests/test_identification.py::test_a_gap_longer_than_the_device_holds_on_ends_a_segment
+- name: fused-observer-takes-latest-command
+  area: observer
+  file: ehs_observer/ehs_observer/observer_node.py
+  before: "        return 'applied' if self.fused and option == 'matched' else option"
+  after: "        return 'latest' if self.fused else option"
+  effect: the fused bridge loop's Kalman observer takes the last command heard, which the device held a period late in 135 of 500 idle periods
+  tests:
+  - tests/test_realtime.py::test_a_realtime_episode_records_what_its_steps_make_of_each_sample

@@ -59,7 +59,10 @@ def test_a_realtime_episode_records_what_its_steps_make_of_each_sample(
     held, to the last bit."""
     from ehs_common.model import ReducedModel
     from ehs_controller.backstepping import BacksteppingController, Reference
+    from ehs_controller.reference import ReferenceSignal
     from ehs_episodes.node_parameters import GraphRecords
+    from ehs_observer.sources import make_source
+    from ehs_observer.state_step import ObserverStep
     from ehs_plant_sim.simulator import PlantSimulator
     res = run_graph_episode(SPEC, tmp_path / 'bag', namespace=f'/rt_{rig}_{deployment}',
                             rig=rig, deployment=deployment, clock_mode='realtime',
@@ -75,6 +78,17 @@ def test_a_realtime_episode_records_what_its_steps_make_of_each_sample(
     np.testing.assert_array_equal(d.voltage_v, want)
     held = _held_commands(d.applied_v, d.voltage_v)
     late = sum(1 for k, j in enumerate(held, 1) if j != k - 1)
+    # The observer took what the valve held, as the rig reported it (never the latest command
+    # heard, which a late command makes wrong), predicting over readings that never came.
+    step = ObserverStep(make_source(SPEC.mode, r.observer_plant, SPEC.period_s,
+                                    kalman=r.kalman), 'applied')
+    step.reset(ReferenceSignal.parse(SPEC.reference).initial_force_n)
+    states = [step.measurement(k, f, p1, p2, applied_v=v, rig_sample=int(n))[0].estimate[:3]
+              for k, (f, p1, p2, v, n) in enumerate(zip(d.force_n, d.p1_pa, d.p2_pa,
+                                                        d.applied_v, d.rig_sample,
+                                                        strict=True))]
+    np.testing.assert_array_equal(np.column_stack([d.x1_n, d.x2_n_per_s, d.x3_n]), states,
+                                  err_msg=f'{late} periods held an older command')
     if rig == 'sim':
         plant = PlantSimulator(r.plant, SPEC.simulation(r.simulation), r.effects)
         plant.reset(0.0)

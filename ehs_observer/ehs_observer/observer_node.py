@@ -20,7 +20,9 @@ The same happens while the Kalman observer has diverged (innovation beyond
 Fused (``fused=True``, the ``fused`` deployment): the rig's loop thread calls :meth:`observe`
 and :meth:`heard` for each sample in-process, and :meth:`pending` (what to publish) once the
 valve has its command; the node subscribes to no loop topic, and keeps its parameters, services and
-diagnostics.
+diagnostics. Its input is the rig's report (``applied``) there too: a bridge's device applies a
+command from the tick after it arrived, so the latest heard was a period late for the valve in
+135 of 500 periods of an idle 500 Hz bridge episode.
 """
 from __future__ import annotations
 
@@ -124,8 +126,11 @@ class ObserverNode(Node):
             step.measurement(1, 0.0, 0.0, 0.0)
 
     def _command_input(self) -> str:
-        # Fused, the loop applies each command before the next sample: the latest is the one.
-        return 'latest' if self.fused else self._opts.value.command_input
+        # Fused, nothing waits either; the latest command heard is not always what the valve
+        # held (a bridge's device applies one from the tick after it arrived: a stall of this
+        # process makes it late), the rig's report is.
+        option = self._opts.value.command_input
+        return 'applied' if self.fused and option == 'matched' else option
 
     def records(self) -> tuple[PlantParameters, KalmanSettings, ObserverOptions]:
         """What the node holds now: its plant model, its Kalman settings, its options."""
@@ -199,7 +204,7 @@ class ObserverNode(Node):
         """Fused: the state of the rig's measurement ``m`` (published from :meth:`pending`,
         off the loop's critical path)."""
         (state,) = self.step.measurement(m.sample, m.force_n, m.p1_pa, m.p2_pa, m,
-                                         rig_sample=m.rig_sample)
+                                         m.valve_applied_v, m.rig_sample)
         self._fill(state)
         self._pending = True
         return self._out

@@ -1029,3 +1029,19 @@
   effect: the fused bridge loop's Kalman observer takes the last command heard, which the device held a period late in 135 of 500 idle periods
   tests:
   - tests/test_realtime.py::test_a_realtime_episode_records_what_its_steps_make_of_each_sample
+- name: eso-error-not-in-x3
+  area: observer
+  file: ehs_observer/ehs_observer/eso.py
+  before: '    a[2, 3] = 1.0  # d enters x3'''
+  after: '    a[1, 3] = 1.0  # d enters x3'''
+  effect: the extended state is put in the force rate's channel, where the valve does not act, and finds the wrong error
+  tests:
+  - tests/test_eso.py::test_the_lumped_error_is_found_on_a_rig_the_model_gets_wrong
+- name: eso-no-disturbance-noise
+  area: observer
+  file: ehs_observer/ehs_observer/eso.py
+  before: '    q[3, 3] += s.disturbance_noise ** 2 * period_s  # the random walk''s increment per period'
+  after: '    q[3, 3] += s.disturbance_noise ** 2  # the random walk''s increment per period'
+  effect: the lumped error's random walk is taken per second, not per period, and the observer's bandwidth is 30 times what its setting says
+  tests:
+  - tests/test_eso.py::test_the_gain_is_the_kalman_recursions_limit

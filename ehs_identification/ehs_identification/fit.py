@@ -89,10 +89,14 @@ class FitSettings:
     # 0..MAX_DELAY_SAMPLES by the start model's cost.
     delay_samples: int = -1
     # Readings a realtime link dropped are bridged with the valve holding the drive the next
-    # reading reports: right while the device holds on, wrong once its watchdog (20 ms by
-    # default) put 0 V on the valve. A longer gap than this ends a segment; the next starts
-    # at the reading after it, from that reading, with its own warm-up [s].
-    max_bridged_gap_s: float = 0.01
+    # reading reports: right while the device holds on and no late command lands in the gap,
+    # wrong once its watchdog (20 ms by default) put 0 V on the valve. A longer gap than this
+    # ends a segment; the next starts at the reading after it, with its own warm-up [s].
+    # Measured on two 1 kHz bridge excitations of a hidden rig with a core busy (12-15 % of
+    # the readings dropped; docs/identification.md): 3 ms put every value but friction within
+    # 1.4 % of the truth, 10 ms the flow gain 3.6 % and the spool 4.5 % off, 20 ms the static
+    # friction 16 %; 0-2 ms did as well as 3.
+    max_bridged_gap_s: float = 0.003
 
     def __post_init__(self) -> None:
         if not (0 < self.warmup_s < self.segment_s):

@@ -136,8 +136,8 @@
 - name: law-drops-k3-term
   area: law
   file: ehs_controller/ehs_controller/backstepping.py
-  before: '    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3) / phi2_of(m, x1))'
-  after: '    return float((phi1_of(m, x1) * x2 + x3d_dot) / phi2_of(m, x1))'
+  before: '    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3 - d) / phi2_of(m, x1))'
+  after: '    return float((phi1_of(m, x1) * x2 + x3d_dot - d) / phi2_of(m, x1))'
   effect: k3 has no effect on the command
   tests:
   - tests/test_core.py::test_backstepping_error_dynamics_are_the_designed_cascade
@@ -1045,3 +1045,11 @@
   effect: the lumped error's random walk is taken per second, not per period, and the observer's bandwidth is 30 times what its setting says
   tests:
   - tests/test_eso.py::test_the_gain_is_the_kalman_recursions_limit
+- name: law-lumped-error-added
+  area: law
+  file: ehs_controller/ehs_controller/backstepping.py
+  before: '    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3 - d) / phi2_of(m, x1))'
+  after: '    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3 + d) / phi2_of(m, x1))'
+  effect: the law doubles the lumped error an extended-state observer found instead of cancelling it
+  tests:
+  - tests/test_core.py::test_a_lumped_error_cancelled_in_eq_12_leaves_the_designed_cascade

@@ -110,6 +110,33 @@ def test_backstepping_error_dynamics_are_the_designed_cascade() -> None:
         assert e[2] == pytest.approx(e0[2] * math.exp(-k3 * t), rel=1e-4)
 
 
+def test_a_lumped_error_cancelled_in_eq_12_leaves_the_designed_cascade() -> None:
+    """The reduced model with a constant 3 kN/s in x3' that the valve does not explain (what an
+    extended-state observer estimates, issue 26): eq 12 with it cancelled (u - d / phi2)
+    settles on the reference, e3 decaying at k3 as without it; eq 12 as printed leaves an e3
+    of d / k3 and an offset."""
+    gains = Gains(40.0, 30.0, 20.0)
+    law = BacksteppingController(MODEL, gains, voltage_limit_v=1e9)
+    ref = Reference(1000.0)
+    d = 3000.0
+
+    def run(cancel: float) -> np.ndarray:
+        def f(_t: float, x: np.ndarray) -> list[float]:
+            dx = MODEL.derivatives(*x, law.law(*x, ref, cancel))
+            return [dx[0], dx[1], dx[2] + d]
+        sol = solve_ivp(f, (0.0, 1.0), [0.0, 0.0, 0.0], method='Radau', rtol=1e-10,
+                        atol=1e-8)
+        assert sol.success
+        return sol.y[:, -1]
+
+    assert run(d)[0] == pytest.approx(1000.0, abs=0.5)
+    assert abs(run(0.0)[0] - 1000.0) > 5.0
+    x = (990.0, 10.0, 995.0)
+    u0, ud = law.law(*x, ref), law.law(*x, ref, d)
+    assert ud == pytest.approx(u0 - d / MODEL.phi2(x[0]), rel=1e-12)
+    assert law.compute(*x, ref, 0.0) == law.compute(*x, ref)  # eq 12 as printed, to the bit
+
+
 def test_law_converts_u_to_valve_voltage_by_direction() -> None:
     assert MODEL.voltage_from_u(2.0, 1.0) == 2.0
     assert MODEL.voltage_from_u(2.0, -1.0) == pytest.approx(2.0 / MODEL.area_ratio)

@@ -102,6 +102,7 @@ ROS_FREE = [
     'ehs_identification.stand_in',
     'ehs_observer',
     'ehs_observer.differentiator',
+    'ehs_observer.eso',
     'ehs_observer.kalman',
     'ehs_observer.measured',
     'ehs_observer.options',

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -26,9 +26,11 @@ from ehs_common.parameters import ParameterError, positive, validated
 
 @njit(cache=True, inline='always')
 def law_u(m: np.ndarray, k1: float, k2: float, k3: float, x1: float, x2: float, x3: float,
-          r: float, rd: float, rdd: float, rddd: float) -> float:
+          r: float, rd: float, rdd: float, rddd: float, d: float) -> float:
     """Model input u [V] of eq 12 for the model vector ``m``, the gains [1/s], the states
-    (x1 [N], x2 [N/s], x3 [N]) and the reference with its first three derivatives."""
+    (x1 [N], x2 [N/s], x3 [N]), the reference with its first three derivatives and the
+    estimated lumped error of x3' ``d`` [N/s] (an extended-state observer's; 0: eq 12 as
+    printed), cancelled where it enters."""
     psi1, psi2 = m[M_PSI1], m[M_PSI2]
     # Step 1: e1 and the virtual control x2d = r' - k1*e1.
     e1 = x1 - r
@@ -45,15 +47,17 @@ def law_u(m: np.ndarray, k1: float, k2: float, k3: float, x1: float, x2: float, 
     x3d_dot = (psi2 * x2 + psi1 * x2dot + x2d_ddot - k2 * e2d) / psi2
     # Step 3: e3 and the real control (eq 12).
     e3 = x3 - x3d
-    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3) / phi2_of(m, x1))
+    # (x - 0.0 is x to the last bit: eq 12 unchanged for the modes without d)
+    return float((phi1_of(m, x1) * x2 + x3d_dot - k3 * e3 - d) / phi2_of(m, x1))
 
 
 @njit(cache=True, inline='always')
 def control_output(m: np.ndarray, k1: float, k2: float, k3: float, limit_v: float, x1: float,
-                   x2: float, x3: float, r: float, rd: float, rdd: float,
-                   rddd: float) -> tuple[float, float, bool]:
-    """(valve voltage after limiting [V], u [V], saturated) of eq 12; 0 V if u is not finite."""
-    u = law_u(m, k1, k2, k3, x1, x2, x3, r, rd, rdd, rddd)
+                   x2: float, x3: float, ref: Any, d: float) -> tuple[float, float, bool]:
+    """(valve voltage after limiting [V], u [V], saturated) of eq 12 for the reference
+    ``ref`` (force, rate, acceleration, jerk: a :class:`Reference` or a row of four) with the
+    lumped error ``d`` [N/s] cancelled (0: none); 0 V if u is not finite."""
+    u = law_u(m, k1, k2, k3, x1, x2, x3, ref[0], ref[1], ref[2], ref[3], d)
     if not math.isfinite(u):
         return 0.0, 0.0, True
     v = voltage_from_u_of(m, u, x2)
@@ -116,14 +120,20 @@ class BacksteppingController:
         """Swap all three gains at once (refused as a whole if any is invalid)."""
         self.gains = validated(gains)
 
-    def law(self, x1: float, x2: float, x3: float, ref: Reference) -> float:
-        """Model input u [V] of eq 12 for the states and the reference."""
+    def law(self, x1: float, x2: float, x3: float, ref: Reference,
+            disturbance_n_per_s: float = 0.0) -> float:
+        """Model input u [V] of eq 12 for the states, the reference and the lumped error
+        estimate to cancel [N/s]."""
         g = self.gains
-        return float(law_u(self.model.vector, g.k1, g.k2, g.k3, x1, x2, x3, *ref))
+        return float(law_u(self.model.vector, g.k1, g.k2, g.k3, x1, x2, x3, *ref,
+                           disturbance_n_per_s))
 
-    def compute(self, x1: float, x2: float, x3: float, ref: Reference) -> ControlOutput:
-        """Valve voltage for one sample; 0 V if anything is not finite."""
+    def compute(self, x1: float, x2: float, x3: float, ref: Reference,
+                disturbance_n_per_s: float = 0.0) -> ControlOutput:
+        """Valve voltage for one sample, the lumped error estimate [N/s] cancelled; 0 V if
+        anything is not finite."""
         g = self.gains
         v, u, saturated = control_output(self.model.vector, g.k1, g.k2, g.k3,
-                                         self.voltage_limit_v, x1, x2, x3, *ref)
+                                         self.voltage_limit_v, x1, x2, x3, tuple(ref),
+                                         disturbance_n_per_s)
         return ControlOutput(v, u, saturated)

@@ -49,9 +49,10 @@ class ControllerStep:
         self._origin_ns = None
 
     def step(self, sample: int, stamp_ns: int, x1: float, x2: float, x3: float,
-             valid: bool) -> ControlStep:
+             valid: bool, disturbance_n_per_s: float = 0.0) -> ControlStep:
         """The command for the state (x1 [N], x2 [N/s], x3 [N]) of ``sample`` stamped
-        ``stamp_ns`` [ns]; ``valid`` is the observer's word on it."""
+        ``stamp_ns`` [ns], the lumped error estimate to cancel [N/s] (0: eq 12 as printed);
+        ``valid`` is the observer's word on it."""
         if sample == 0 or self._origin_ns is None:
             self._origin_ns = stamp_ns  # the reference starts with the episode's sample 0
         ref = self.reference.at((stamp_ns - self._origin_ns) * 1e-9)
@@ -59,6 +60,6 @@ class ControllerStep:
         if not state_usable(valid, x1, x2, x3):
             self.counts['safe_holds'] += 1
             return ControlStep(sample, ref, SAFE_HOLD, True)
-        out = self.law.compute(x1, x2, x3, ref)
+        out = self.law.compute(x1, x2, x3, ref, disturbance_n_per_s)
         self.counts['saturated'] += out.saturated
         return ControlStep(sample, ref, out, False)

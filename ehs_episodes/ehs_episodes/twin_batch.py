@@ -104,7 +104,8 @@ _ROW = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'refer
 if _ROW != EpisodeData.COLUMNS:  # (numba compiles the names above in as constants)
     raise ImportError(f'twin_batch: the row columns {_ROW} are not EpisodeData.COLUMNS')
 _N_COLUMNS = len(_ROW)
-# The columns of the reference rows (ReferenceSignal.at): the force and its derivatives.
+# The columns of the reference rows (ReferenceSignal.at): the force and its derivatives, in
+# the order of a Reference (control_output takes a row as one).
 _R, _R_D1, _R_D2, _R_D3 = range(4)
 # Episodes a kernel thread runs in lockstep, their plants advanced together by rk4_lanes
 # (8: the throughput of the paper plant's RK4 stops growing past it on this machine's cores).
@@ -463,9 +464,7 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
         ref_b = reference[ref_index[b]]
         if not safe_hold:
             v, u, sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
-                                         gains[b, 2], ctl_limit[b], x1, x2, x3,
-                                         ref_b[k, _R], ref_b[k, _R_D1], ref_b[k, _R_D2],
-                                         ref_b[k, _R_D3])
+                                         gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[k], 0.0)
         last[b, LAST_V], last[b, LAST_NU], last[b, LAST_OUTCOME] = v, nu, outcome
         last[b, LAST_VALID], last[b, LAST_U], last[b, LAST_SATURATED] = valid, u, sat
         # The supervisor passes the command, or latches.

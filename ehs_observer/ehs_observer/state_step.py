@@ -104,8 +104,10 @@ class ObserverStep:
         lost = (-1 if self.last_sample < 0 else
                 (rig_sample - rig_last if rig_sample >= 0 and rig_last >= 0
                  else sample - self.last_sample) - 1)
-        if not self.source.uses_command or sample == 0:
+        if not self.source.uses_command:
             self._predict_lost(lost, 0.0)  # a derivative spans the lost periods too
+            return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
+        if sample == 0:
             return [self._estimate(sample, force_n, p1_pa, p2_pa, 0.0, tag)]
         if self.command_input in ('applied', 'latest'):
             v = heard_command(applied_v) if self.command_input == 'applied' else self._latest_v
@@ -122,7 +124,8 @@ class ObserverStep:
         (one the bridge dropped as late, one a newer overwrote on a topic), the valve held at
         this sample's voltage (the best guess: the rig held it). Without this the model falls
         a period behind the rig for each, and under load the misses pile up into a
-        divergence. (Matched is for lockstep and replay, where none is lost.)"""
+        divergence. (Matched is for lockstep and replay, where none is lost. A measured
+        source only counts them: its derivative spans the gap.)"""
         lost = min(lost, self.MAX_PREDICTED)
         for _ in range(lost):
             self.source.predict(voltage_v)

@@ -125,7 +125,7 @@ def eso_step(x: np.ndarray, ad: np.ndarray, bu: np.ndarray, gain: np.ndarray, m:
     nu3 = net_force_n - xp[2] if gain.shape[1] > 1 else 0.0
     for i in range(N_ESO):
         x[i] = xp[i] + gain[i, 0] * nu + (gain[i, 1] * nu3 if gain.shape[1] > 1 else 0.0)
-    return nu
+    return float(nu)
 
 
 class EsoStates:

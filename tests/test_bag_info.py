@@ -33,7 +33,7 @@ def test_info_of_a_whole_bag(bag: Path) -> None:
         assert by[bag_topic(name)].count == SPEC.samples
         assert by[bag_topic(name)].msgtype == topics.TOPIC_TYPES[name]
     assert by[bag_topic(topics.EPISODE_STATUS)].qos == 'reliable, transient_local, keep_last 1'
-    assert by[bag_topic(topics.MEASUREMENT)].qos == 'reliable, volatile, keep_last 5000'
+    assert by[bag_topic(topics.MEASUREMENT)].qos == 'reliable, volatile, keep_last 500'
     assert not info.cut_short
     assert info.duration_s == pytest.approx(SPEC.duration_s)
     # Simulated time from 0 in the headers, the wall clock in the log times.

@@ -33,12 +33,8 @@ from ehs_common.scheduling import apply_process_priority
 from ehs_common.topics import DIAGNOSTICS
 
 # Loop topics: reliable, so that a lockstep sample is never dropped; a history deep enough
-# that the recorder can fall behind without losing any. 500 was not: with a core busy, a
-# lockstep confirmation of `reproduce` (2001 samples, several times real time) lost 70 of
-# them to the recorder and was scored on the first 1221 (a twin gap of 560 N s^2). 5000 holds
-# a whole 5 s episode at 1 kHz; the loop's own nodes never have more than one waiting in
-# lockstep, and in realtime a backlog of 500 has long tripped the watchdogs.
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+# that the recorder can fall behind by a few hundred samples without losing any.
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 # Diagnostics: once a second, the last ten kept (publishers and every subscriber here).
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -147,15 +147,23 @@ def test_each_kind_of_hostile_packet_is_dropped_and_counted(context, key_file) -
         intruder.sock.close()
 
 
-def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
-        context, key_file) -> None:
+def _answered_bridge(context, key_file: Path, answer_v: float) -> tuple:
+    """A bridge on a still clock with 300-period watchdogs, its hand-driven device, and a
+    probe answering each measurement with ``answer_v`` [V]: (clock, device, bridge, probe,
+    executor, measurements, statuses)."""
     bridge_port, device_port = _free_port(), _free_port()
     clock = ManualClock()
     dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
     node = _bridge(context, key_file, clock, bridge_port, device_port,
                    **{'safety.measurement_timeout_periods': 300,
                       'safety.command_timeout_periods': 300})
-    probe, ex, got, status, _ = rig_probe(context, node, answer_v=1.5)
+    probe, ex, got, status, _ = rig_probe(context, node, answer_v=answer_v)
+    return clock, dev, node, probe, ex, got, status
+
+
+def test_stale_samples_are_not_passed_on_and_a_silent_device_trips_the_watchdog(
+        context, key_file) -> None:
+    clock, dev, node, probe, ex, got, status = _answered_bridge(context, key_file, 1.5)
     link = node.driver.link
     try:
         assert node._on_start(StartEpisode.Request(duration_s=1.0),
@@ -198,13 +206,7 @@ def test_the_force_rate_is_taken_over_the_devices_samples_not_those_forwarded(
     then the force is 600 N higher: 600 N over the 30 device periods the rate window spans is
     20 kN/s, inside 50 kN/s; counted on the 10 samples forwarded it was 60 kN/s and the
     episode ended in a force-rate fault."""
-    bridge_port, device_port = _free_port(), _free_port()
-    clock = ManualClock()
-    dev = Device(('127.0.0.1', bridge_port), port=device_port, clock=clock)
-    node = _bridge(context, key_file, clock, bridge_port, device_port,
-                   **{'safety.measurement_timeout_periods': 300,
-                      'safety.command_timeout_periods': 300})
-    probe, ex, got, status, _ = rig_probe(context, node, answer_v=0.5)
+    _clock, dev, node, probe, ex, got, status = _answered_bridge(context, key_file, 0.5)
     window = node.supervisor.window_samples
     try:
         assert node._on_start(StartEpisode.Request(duration_s=1.0),

@@ -12,7 +12,7 @@ import pytest
 from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import ReferenceSignal
-from ehs_episodes.episode import EpisodeSpec
+from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_bag import write_twin_bag
@@ -94,18 +94,45 @@ def test_without_noise_the_fit_recovers_the_hidden_values_exactly() -> None:
     assert res.nrmse['force'] < 0.01
 
 
+def _three_hidden() -> tuple[dict[str, float], GraphRecords, EpisodeSpec, EpisodeData]:
+    """Three values of hidden rig 7, its plant, and its noiseless 4 s excitation in the
+    twin (the realtime link's tests replay that episode's drive on the rig)."""
+    hidden = {k: v for k, v in hidden_rig(7).items()
+              if k in ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v',
+                       'spool_natural_frequency_hz')}
+    plant = records_with(hidden)
+    spec = dataclasses.replace(excitation_spec(duration_s=4.0, seed=3), noise=False)
+    return hidden, plant, spec, run_twin(spec, plant)
+
+
+def _held_on_rig(plant: GraphRecords, spec: EpisodeSpec, data: EpisodeData,
+                 held: np.ndarray) -> EpisodeData:
+    """``data`` replayed on the rig with its valve driven by ``held`` [V]: the rig's
+    readings, and its report of the drive (held over the period before each reading)."""
+    sim = PlantSimulator(plant.plant, spec.simulation(plant.simulation), plant.effects)
+    sim.reset(ReferenceSignal.parse(spec.reference).initial_force_n)  # as the twin starts
+    readings = []
+    for v in held:
+        m = sim.measure()
+        readings.append((m.force_n, m.p1_pa, m.p2_pa))
+        sim.advance(float(v))
+    r = np.array(readings)
+    return dataclasses.replace(data, force_n=r[:, 0], p1_pa=r[:, 1], p2_pa=r[:, 2],
+                               applied_v=np.r_[0.0, held[:-1]])
+
+
+def _without(data: EpisodeData, dropped: np.ndarray) -> EpisodeData:
+    """The episode as the link delivered it: the ``dropped`` samples never came."""
+    return dataclasses.replace(data, **{c: getattr(data, c)[~dropped] for c in data.COLUMNS})
+
+
 def test_over_a_realtime_link_the_fit_uses_what_the_valve_held_on_the_rigs_grid() -> None:
     """A realtime link's two faults, put into a twin episode: commands that reached the valve
     a period late (the recorded command is not what it held) and readings the link dropped
     (the rig's counter jumps). From the rig's report of the drive, on its own grid, the fit
     recovers the hidden values as from a clean episode; from the recorded command it does
     not."""
-    hidden = {k: v for k, v in hidden_rig(7).items()
-              if k in ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v',
-                       'spool_natural_frequency_hz')}
-    plant = records_with(hidden)
-    spec = dataclasses.replace(excitation_spec(duration_s=4.0, seed=3), noise=False)
-    data = run_twin(spec, plant)
+    hidden, plant, spec, data = _three_hidden()
     rng = np.random.default_rng(0)
     # Stalls of the loop: from 2 % of the samples on, 2-8 periods in which no new command
     # reaches the valve, which holds the one before (what the rig reports it held); and
@@ -121,21 +148,11 @@ def test_over_a_realtime_link_the_fit_uses_what_the_valve_held_on_the_rigs_grid(
                                              else 0)
         if stall or dropped[k]:
             held[k], late[k] = held[k - 1], True
-    sim = PlantSimulator(plant.plant, spec.simulation(plant.simulation), plant.effects)
-    sim.reset(ReferenceSignal.parse(spec.reference).initial_force_n)  # as the twin starts
-    readings = []
-    for v in held:
-        m = sim.measure()
-        readings.append((m.force_n, m.p1_pa, m.p2_pa))
-        sim.advance(float(v))
-    r = np.array(readings)
+    rig = _held_on_rig(plant, spec, data, held)
     first = int(np.argmax(late))  # the replay is the twin until the first late command
-    assert np.array_equal(r[:first + 2, 0], data.force_n[:first + 2])
-    assert np.abs(r[:, 0] - data.force_n).max() > 10.0
-    rig = dataclasses.replace(data, force_n=r[:, 0], p1_pa=r[:, 1], p2_pa=r[:, 2],
-                              applied_v=np.r_[0.0, held[:-1]])
-    link = dataclasses.replace(rig, **{c: getattr(rig, c)[~dropped] for c in rig.COLUMNS})
-    rec = recordings.from_episode(link, spec.period_s, 'link')
+    assert np.array_equal(rig.force_n[:first + 2], data.force_n[:first + 2])
+    assert np.abs(rig.force_n - data.force_n).max() > 10.0
+    rec = recordings.from_episode(_without(rig, dropped), spec.period_s, 'link')
     assert rec.source is recordings.CommandSource.APPLIED and len(rec) == len(rig) - 1
     assert np.isnan(rec.force_n).sum() == 40 and any('dropped 40' in n for n in rec.notes)
     res = identify([rec], NOMINAL, list(hidden), FAST)
@@ -152,12 +169,7 @@ def test_a_gap_longer_than_the_device_holds_on_ends_a_segment() -> None:
     its 20 ms watchdog, then 0 V. Bridged through (the drive guessed from the reading after
     the gap), the fit took the wrong drive for the model's error: bulk modulus 41 % low and
     the spool 94 % high. Each such gap ends a segment; the fit recovers the hidden values."""
-    hidden = {k: v for k, v in hidden_rig(7).items()
-              if k in ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v',
-                       'spool_natural_frequency_hz')}
-    plant = records_with(hidden)
-    spec = dataclasses.replace(excitation_spec(duration_s=4.0, seed=3), noise=False)
-    data = run_twin(spec, plant)
+    hidden, plant, spec, data = _three_hidden()
     rng = np.random.default_rng(1)
     held, dropped, watchdog = data.voltage_v.copy(), np.zeros(len(data), dtype=bool), 20
     for a in rng.choice(np.arange(200, len(data) - 100, 150), 8, replace=False):
@@ -165,18 +177,8 @@ def test_a_gap_longer_than_the_device_holds_on_ends_a_segment() -> None:
         dropped[a:a + length] = True
         held[a:a + watchdog] = held[a - 1]
         held[a + watchdog:a + length + 1] = 0.0
-    sim = PlantSimulator(plant.plant, spec.simulation(plant.simulation), plant.effects)
-    sim.reset(ReferenceSignal.parse(spec.reference).initial_force_n)
-    readings = []
-    for v in held:
-        m = sim.measure()
-        readings.append((m.force_n, m.p1_pa, m.p2_pa))
-        sim.advance(float(v))
-    r = np.array(readings)
-    rig = dataclasses.replace(data, force_n=r[:, 0], p1_pa=r[:, 1], p2_pa=r[:, 2],
-                              applied_v=np.r_[0.0, held[:-1]])
-    link = dataclasses.replace(rig, **{c: getattr(rig, c)[~dropped] for c in rig.COLUMNS})
-    rec = recordings.from_episode(link, spec.period_s, 'link')
+    rec = recordings.from_episode(_without(_held_on_rig(plant, spec, data, held), dropped),
+                                  spec.period_s, 'link')
     res = identify([rec], NOMINAL, list(hidden), FAST)
     for e in res.estimates:
         assert e.value == pytest.approx(hidden[e.name], rel=2e-3), e

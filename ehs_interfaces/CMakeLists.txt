@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/GroundTruth.msg"
   "msg/EpisodeStatus.msg"
   "msg/TuningEvaluation.msg"
+  "msg/RecorderProgress.msg"
   "srv/Reset.srv"
   "srv/StartEpisode.srv"
   "srv/StartRecording.srv"

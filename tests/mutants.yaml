@@ -1053,3 +1053,29 @@
   effect: the law doubles the lumped error an extended-state observer found instead of cancelling it
   tests:
   - tests/test_core.py::test_a_lumped_error_cancelled_in_eq_12_leaves_the_designed_cascade
+- name: plant-outruns-the-recorder
+  area: graph
+  file: ehs_plant_sim/ehs_plant_sim/plant_node.py
+  before: '        return (self.recorded and not self._realtime'
+  after: '        return (False and self.recorded and not self._realtime'
+  effect: a starved recorder falls behind a lockstep episode by more than the history and its
+    bag loses samples (scored on a prefix)
+  tests:
+  - tests/test_recorder_pacing.py::test_the_plant_holds_a_sample_until_the_recorder_has_caught_up
+- name: recorder-progress-counts-the-fastest-topic
+  area: graph
+  file: ehs_episodes/ehs_episodes/recorder_node.py
+  before: '        done = min(counts[topics.CLOCK], *(counts[t] for t in self._required))'
+  after: '        done = max(counts[topics.CLOCK], *(counts[t] for t in self._required))'
+  effect: the simulator paces itself on the recorder's fastest topic; the slowest can still lose
+    samples
+  tests:
+  - tests/test_recorder_pacing.py::test_the_recorder_reports_the_slowest_recorded_topic
+- name: plant-waits-for-the-recorder-forever
+  area: graph
+  file: ehs_plant_sim/ehs_plant_sim/plant_node.py
+  before: '            if now - self._held_since > opts.recorder_timeout_s:'
+  after: '            if now - self._held_since > opts.recorder_timeout_s * 1e9:'
+  effect: a recorder that died mid-episode leaves the episode running forever instead of failing
+  tests:
+  - tests/test_recorder_pacing.py::test_the_plant_holds_a_sample_until_the_recorder_has_caught_up

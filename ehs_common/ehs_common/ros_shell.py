@@ -30,12 +30,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ehs_common.parameters import Bound, ParameterError, problems
 from ehs_common.scheduling import apply_process_priority
-from ehs_common.topics import DIAGNOSTICS
+from ehs_common.topics import DIAGNOSTICS, LOOP_HISTORY_DEPTH
 
 # Loop topics: reliable, so that a lockstep sample is never dropped; a history deep enough
-# that the recorder can fall behind by a few hundred samples without losing any.
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
+# that the recorder can fall behind by a few hundred samples without losing any (a lockstep
+# simulator never runs further ahead of it: topics.RECORDER_LEAD_SAMPLES).
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOOP_HISTORY_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# The recorder's progress: only the newest count matters.
+PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
 # Diagnostics: once a second, the last ten kept (publishers and every subscriber here).
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,

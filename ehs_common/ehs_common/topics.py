@@ -23,6 +23,7 @@ OBSERVER_RESET = 'ehs/observer/reset'
 CONTROLLER_RESET = 'ehs/controller/reset'
 RECORDER_START = 'ehs/recorder/start'
 RECORDER_STOP = 'ehs/recorder/stop'
+RECORDER_PROGRESS = 'ehs/recorder/progress'  # RecorderProgress: samples written so far
 
 # Node names (the controller's parameters live at <ns>/controller).
 PLANT_NODE = 'plant_sim'
@@ -33,6 +34,14 @@ RECORDER_NODE = 'recorder'
 
 # Topics with one message per sample: an episode of N samples has N of each.
 PER_SAMPLE_TOPICS = (MEASUREMENT, STATE, REFERENCE, VALVE_COMMAND, GROUND_TRUTH)
+
+# The loop topics' history (KEEP_LAST) [messages]: a reader this far behind a reliable writer
+# loses samples. So a lockstep simulator that is recorded runs at most RECORDER_LEAD_SAMPLES
+# ahead of the recorder's progress, which the recorder reports every RECORDER_PROGRESS_EVERY
+# samples (lead + every < depth, with room for what is in flight).
+LOOP_HISTORY_DEPTH = 500
+RECORDER_LEAD_SAMPLES = LOOP_HISTORY_DEPTH // 2
+RECORDER_PROGRESS_EVERY = LOOP_HISTORY_DEPTH // 10
 
 # Topic -> ROS type, for the recorder and the bag readers.
 TOPIC_TYPES = {

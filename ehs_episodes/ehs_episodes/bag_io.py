@@ -80,8 +80,9 @@ def cdr_stamp_ns(data: bytes | memoryview) -> int:
 
 # The QoS each topic is published with (ehs_common.ros_shell), as recorded in the bag so
 # that a player can offer it again (a test compares these with the nodes' profiles).
-_LOOP_QOS = Qos(QosHistory.KEEP_LAST, 500, QosReliability.RELIABLE, QosDurability.VOLATILE,
-                *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC, QosTime(0, 0), False)
+_LOOP_QOS = Qos(QosHistory.KEEP_LAST, topics.LOOP_HISTORY_DEPTH, QosReliability.RELIABLE,
+                QosDurability.VOLATILE, *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC,
+                QosTime(0, 0), False)
 _LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
                    QosDurability.TRANSIENT_LOCAL, *(QosTime(0, 0),) * 2, QosLiveliness.AUTOMATIC,
                    QosTime(0, 0), False)

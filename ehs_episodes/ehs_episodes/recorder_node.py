@@ -3,7 +3,9 @@
 Subscribes to every topic of :data:`ehs_common.topics.TOPIC_TYPES` in serialized form and
 writes the bytes as they come, stamped with the message's own header (simulated time).
 ``ehs/recorder/start`` opens a bag, ``ehs/recorder/stop`` closes it once every per-sample topic
-has the expected count (or at once with ``force``), reporting the counts.
+has the expected count (or at once with ``force``), reporting the counts. While a bag is open,
+``ehs/recorder/progress`` says every few samples how far the slowest recorded topic has got: a
+lockstep simulator paces itself on it (:data:`ehs_common.topics.RECORDER_LEAD_SAMPLES`).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from ehs_interfaces.msg import (
     EpisodeStatus,
     GroundTruth,
     Measurement,
+    RecorderProgress,
     Reference,
     State,
     ValveCommand,
@@ -29,6 +32,7 @@ from ehs_common.ros_shell import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
     LOOP_QOS,
+    PROGRESS_QOS,
     Diagnostics,
     RecordParameters,
     run_nodes,
@@ -51,6 +55,9 @@ class RecorderNode(Node):
         self._opts = RecordParameters(self, RecorderOptions())
         self._required: tuple[str, ...] = topics.PER_SAMPLE_TOPICS
         self.bags_written = 0
+        self._progress = RecorderProgress()
+        self._pub_progress = self.create_publisher(RecorderProgress, topics.RECORDER_PROGRESS,
+                                                   PROGRESS_QOS)
         self._subs = {}
         for name, msgtype in _TYPES.items():
             qos = LATCHED_QOS if name == topics.EPISODE_STATUS else (
@@ -64,10 +71,23 @@ class RecorderNode(Node):
             'bag': str(self._bag.path) if self._bag else ''})
 
     def _writer_for(self, name: str):  # noqa: ANN202 (returns a callback)
+        paced = name in topics.PER_SAMPLE_TOPICS or name == topics.CLOCK
+
         def write(data: bytes) -> None:
             if self._bag is not None:
                 self._bag.write(name, data)
+                if paced:
+                    self._report_progress(self._bag)
         return write
+
+    def _report_progress(self, bag: EpisodeBagWriter) -> None:
+        """Publish the slowest recorded loop topic's count each time it has grown by
+        RECORDER_PROGRESS_EVERY."""
+        counts = bag.counts
+        done = min(counts[topics.CLOCK], *(counts[t] for t in self._required))
+        if done >= self._progress.samples + topics.RECORDER_PROGRESS_EVERY:
+            self._progress.samples = done
+            self._pub_progress.publish(self._progress)
 
     def _on_start(self, req: StartRecording.Request,
                   res: StartRecording.Response) -> StartRecording.Response:
@@ -92,6 +112,7 @@ class RecorderNode(Node):
             self._diag.set(DiagnosticStatus.ERROR, str(exc))
             return res
         self._required = required
+        self._progress.samples = 0
         res.success, res.message = True, f'recording into {req.bag_path}'
         return res
 

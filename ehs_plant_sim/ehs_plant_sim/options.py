@@ -20,6 +20,9 @@ class PlantNodeOptions:
                                         3600.0, read_only=False)
     retransmit_s: float = positive(0.25, 'lockstep: resend the pending sample after [s]',
                                    3600.0, read_only=False)
+    recorder_timeout_s: float = positive(
+        10.0, 'lockstep: wall time to wait for a recorder that has fallen behind [s]', 3600.0,
+        read_only=False)
     stale_periods: int = setting(5, 'realtime: periods before a held command becomes 0 V',
                                  1, 1_000_000, read_only=False)
     publish_ground_truth: bool = setting(True, 'publish noise-free states (simulation only)')

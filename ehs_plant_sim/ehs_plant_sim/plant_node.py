@@ -6,6 +6,10 @@ Clock modes:
   valve command that answers that sample, integrates one period, and publishes the next.
   Deterministic and as fast as the graph can turn around. A command that does not come
   within ``command_timeout_s`` (wall time) ends the episode as FAILED, naming the sample.
+  Recorded (a reset with ``expect_recorder``), it publishes no sample more than
+  :data:`~ehs_common.topics.RECORDER_LEAD_SAMPLES` ahead of the recorder's progress: the loop
+  topics keep a bounded history, and a recorder that a busy machine starves would otherwise
+  lose samples. A recorder that does not catch up within ``recorder_timeout_s`` fails it.
 - ``realtime``: steps on the wall clock at the period with the latest command, as a
   hardware bridge would (a thread of its own sleeps to each deadline: an rclpy timer at 1 kHz
   costs a core and fires late); a command older than ``stale_periods`` periods is replaced by 0 V,
@@ -16,17 +20,25 @@ The rig side of the contract (services, safety supervisor) is :class:`~.rig_node
 """
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
 from typing import Any
 
-from ehs_interfaces.msg import EpisodeStatus, GroundTruth, ValveCommand
+from ehs_interfaces.msg import EpisodeStatus, GroundTruth, RecorderProgress, ValveCommand
 
 from ehs_common import topics
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import SimulationSettings
-from ehs_common.ros_shell import LOOP_QOS, RecordParameters, run_nodes, set_stamp, unmatched_links
+from ehs_common.ros_shell import (
+    LOOP_QOS,
+    PROGRESS_QOS,
+    RecordParameters,
+    run_nodes,
+    set_stamp,
+    unmatched_links,
+)
 from ehs_plant_sim.options import PlantNodeOptions
 from ehs_plant_sim.rig_effects import PlantProfile, profile_defaults
 from ehs_plant_sim.simulator import PlantFault, PlantSimulator
@@ -47,7 +59,11 @@ class PlantNode(RigNode):
         self._last_sent = 0.0
         self._held_v = 0.0
         self._held_sample = -1
-        self.counts.update({'commands_rejected': 0, 'retransmits': 0})
+        self.counts.update({'commands_rejected': 0, 'retransmits': 0, 'held_for_recorder': 0})
+        self._sub_progress = self.create_subscription(
+            RecorderProgress, topics.RECORDER_PROGRESS, self._on_progress, PROGRESS_QOS)
+        self._recorded = 0      # the recorder's progress this episode [samples]
+        self._held_since = math.nan  # monotonic time a sample began waiting for it, or NaN
         self._truth = GroundTruth()
         self._truth_pending = False
         self.create_timer(0.05, self._watchdog)
@@ -81,8 +97,10 @@ class PlantNode(RigNode):
     def _extra_links(self, expect_recorder: bool) -> str | None:
         rec = int(expect_recorder)
         truth = rec if self._opts.value.publish_ground_truth else 0
+        paced = rec if not self._realtime else 0
         return unmatched_links({self._pub_meas: int(self.fused is None) + rec, self._pub_clock: rec,
-                                self._pub_truth: truth}, {self._sub_cmd: 1})
+                                self._pub_truth: truth},
+                               {self._sub_cmd: 1, self._sub_progress: paced})
 
     def _reset_rig(self, initial_force_n: float) -> str | None:
         self.sim.reset(initial_force_n)
@@ -101,6 +119,7 @@ class PlantNode(RigNode):
                 self._finish(EpisodeStatus.FAILED, str(exc), EpisodeEnd.STROKE)
                 return
         self._fresh = False
+        self._recorded, self._held_since = 0, math.nan
         if self._realtime:
             self.supervisor.arm(self._now())
         if not self._publish_sample():
@@ -213,7 +232,24 @@ class PlantNode(RigNode):
         except PlantFault as exc:
             self._finish(EpisodeStatus.FAILED, str(exc), EpisodeEnd.STROKE)
             return
+        if self._ahead_of_recorder():
+            self._held_since = now
+            self.counts['held_for_recorder'] += 1
+            return
         self._publish_sample()
+
+    def _ahead_of_recorder(self) -> bool:
+        """Whether the next sample would be too far ahead of what the recorder wrote."""
+        return (self.recorded and not self._realtime
+                and self.sim.sample - self._recorded >= topics.RECORDER_LEAD_SAMPLES)
+
+    def _on_progress(self, msg: RecorderProgress) -> None:
+        with self._lock:
+            self._recorded = max(self._recorded, int(msg.samples))
+            if self._running and not math.isnan(self._held_since) \
+                    and not self._ahead_of_recorder():
+                self._held_since = math.nan
+                self._publish_sample()
 
     def _realtime_loop(self, episode: int) -> None:
         period = self.sim.settings.period_s
@@ -254,8 +290,15 @@ class PlantNode(RigNode):
         if not self._running or self._realtime:
             return
         now = self._now()
-        waited = now - self._pending_since
         opts = self._opts.value
+        if not math.isnan(self._held_since):  # waiting for the recorder, not for a command
+            if now - self._held_since > opts.recorder_timeout_s:
+                self._finish(EpisodeStatus.FAILED,
+                             f'the recorder fell behind: {self._recorded} samples written when '
+                             f'sample {self.sim.sample} was due, no more within '
+                             f'{opts.recorder_timeout_s:g} s: holding 0 V', EpisodeEnd.WATCHDOG)
+            return
+        waited = now - self._pending_since
         if waited > opts.command_timeout_s:
             self._finish(EpisodeStatus.FAILED,
                          f'no valve command for sample {self.sim.sample} within '

@@ -104,6 +104,7 @@ class RigNode(Node):
         self.create_service(Trigger, topics.PLANT_ABORT, self._on_abort)
         self.create_service(Trigger, topics.PLANT_STOP, self._on_stop)
         self._running = False
+        self.recorded = False  # the last reset expected a recorder on the loop's topics
         self._samples = 0
         self._episode_samples = 0
         self.counts = {'samples_published': 0, 'commands_applied': 0,
@@ -260,6 +261,7 @@ class RigNode(Node):
                 return res
             if self._running:
                 self._finish(EpisodeStatus.FAILED, 'reset during the episode', EpisodeEnd.RESET)
+            self.recorded = bool(req.expect_recorder)
             self._last_command = (-1, math.nan)
             why = self._reset_rig(f0)
         res.success = why is None

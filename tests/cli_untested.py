@@ -15,6 +15,9 @@ UNTESTED: dict[tuple[str, str], str] = {
     ('view', '--namespace'): _NS,
     ('up', '--idle'): 'up runs until Ctrl-C, which a test could only kill; the flag only skips '
                       "up's first episode",
+    ('up', '--compensate'): 'up runs until Ctrl-C; the flag is the episode options\' '
+                            '(episode_spec), which test_an_eso_episode_states_its_compensation_'
+                            'in_its_bag passes to episode',
     ('up', '--view'): 'the live view is tested through its library (LiveView) in '
                       'tests/test_live_view.py; up --view only starts the two together',
     ('view', '--port'): 'tests/test_live_view.py starts LiveView on a free port (port=0); the '

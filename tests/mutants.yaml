@@ -1079,3 +1079,36 @@
   effect: a recorder that died mid-episode leaves the episode running forever instead of failing
   tests:
   - tests/test_recorder_pacing.py::test_the_plant_holds_a_sample_until_the_recorder_has_caught_up
+- name: batch-law-ignores-the-eso-estimate
+  area: twin
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '                                       d if ctl_comp[b] != 0.0 else 0.0)'
+  after: '                                       0.0)'
+  effect: the batched twin (and the compiled loop) tune an ESO loop without its cancellation
+    while the nodes cancel it
+  tests:
+  - tests/test_twin_batch.py::test_the_eso_with_the_pressures_and_without_its_compensation
+- name: compensation-switch-ignored
+  area: law
+  file: ehs_controller/ehs_controller/command_step.py
+  before: '                               disturbance_n_per_s if self.compensate else 0.0)'
+  after: '                               disturbance_n_per_s)'
+  effect: compensate_disturbance false still cancels the estimate in the nodes and the twin
+  tests:
+  - tests/test_twin_batch.py::test_the_eso_with_the_pressures_and_without_its_compensation
+- name: controller-node-drops-the-disturbance
+  area: graph
+  file: ehs_controller/ehs_controller/controller_node.py
+  before: '                             s.x3_net_force_n, s.valid, s.disturbance_n_per_s)'
+  after: '                             s.x3_net_force_n, s.valid)'
+  effect: the graph's controller never cancels the ESO's estimate; the twin does
+  tests:
+  - tests/test_graph.py::test_eso_mode_and_its_compensation_switched_at_runtime_equal_the_twin
+- name: observer-node-publishes-no-disturbance
+  area: graph
+  file: ehs_observer/ehs_observer/observer_node.py
+  before: '        out.disturbance_n_per_s = est.disturbance_n_per_s'
+  after: '        out.disturbance_n_per_s = 0.0'
+  effect: the state topic carries no lumped-error estimate, so nothing cancels it
+  tests:
+  - tests/test_graph.py::test_eso_mode_and_its_compensation_switched_at_runtime_equal_the_twin

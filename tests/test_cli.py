@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 COMMANDS = ('episode', 'tune', 'score', 'report', 'replay', 'reestimate', 'reproduce', 'design',
@@ -174,6 +175,24 @@ def test_design_takes_its_linearisation_operating_force_and_period() -> None:
               '0.002')
     assert out.returncode == 0, out.stderr
     assert 'linearisation exact at x1 = 800 N' in out.stdout and 'T = 2 ms' in out.stdout
+    # The extended-state observer's design follows, its four error poles inside the circle.
+    eso = out.stdout.split('extended-state observer (mode eso')[1]
+    poles = re.search(r'discrete error poles \|z\|: \[([^]]+)\]', eso)
+    assert poles is not None, eso
+    assert [0.0 < float(z) < 1.0 for z in poles.group(1).split()] == [True] * 4
+
+
+def test_an_eso_episode_states_its_compensation_in_its_bag(tmp_path: Path) -> None:
+    from ehs_episodes.bag_io import episode_options, read_episode
+    for comp in ('on', 'off'):
+        out = ehs('episode', '--twin', '--mode', 'eso', '--compensate', comp, '--duration',
+                  '0.3', '--plant', 'rig', '--no-plot', '--bag', str(tmp_path / comp))
+        assert out.returncode == 0, out.stderr
+        options = episode_options(tmp_path / comp)
+        assert options is not None and options['mode'] == 'eso'
+        assert options['compensate_disturbance'] is (comp == 'on')
+    on, off = (read_episode(tmp_path / c).voltage_v for c in ('on', 'off'))
+    assert len(on) == len(off) == 301 and not np.array_equal(on, off)
 
 
 def test_an_rt_priority_the_os_refuses_is_an_error_naming_the_fix(tmp_path: Path) -> None:

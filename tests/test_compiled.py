@@ -71,7 +71,8 @@ def _assert_equal(got: EpisodeData, want: EpisodeData) -> None:
 
 
 @pytest.mark.parametrize('mode, gains', [('kalman', Gains(2681.0, 500.0, 100.0)),
-                                         ('measured', Gains(1500.0, 300.0, 60.0))])
+                                         ('measured', Gains(1500.0, 300.0, 60.0)),
+                                         ('eso', Gains(2681.0, 500.0, 100.0))])
 def test_a_compiled_episode_is_the_twins_to_the_last_bit(graph, tmp_path: Path, mode: str,
                                                           gains: Gains) -> None:
     """Each recorded column (the measurement, the state, the command, the reference, the

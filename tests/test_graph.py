@@ -2,6 +2,7 @@
 and names a silent node. Each test graph runs under its own namespace in this run's domain."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import signal
@@ -80,6 +81,29 @@ def test_kalman_mode_switched_at_runtime_equals_the_twin(separate, tmp_path: Pat
                        reference='square:200:1000:4')
     _assert_equals_twin(separate[1], tmp_path / 'kalman', spec)
     _assert_equals_twin(separate[1], tmp_path / 'measured-again', SPEC)
+
+
+def test_eso_mode_and_its_compensation_switched_at_runtime_equal_the_twin(
+        separate, tmp_path: Path) -> None:
+    """The observer switched to eso and the law's cancellation of its estimate off and on by
+    parameters: each episode the twins'; the state carries the estimate, the bag the option."""
+    from rosbags.highlevel import AnyReader
+
+    from ehs_episodes.bag_io import episode_options, typestore
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=3, mode='eso',
+                       reference='square:200:1000:4')
+    for comp in (False, True):
+        bag = tmp_path / f'eso-{comp}'
+        _assert_equals_twin(separate[1], bag, dataclasses.replace(
+            spec, compensate_disturbance=comp))
+        episode = episode_options(bag)
+        assert episode is not None and episode['mode'] == 'eso'
+        assert episode['compensate_disturbance'] is comp
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == '/ehs/state']
+        d = [reader.deserialize(raw, c.msgtype).disturbance_n_per_s
+             for c, _t, raw in reader.messages(connections=conns)]
+    assert len(d) == spec.samples and max(map(abs, d)) > 0.0
 
 
 def test_bag_reads_back_with_mcap(separate, tmp_path: Path) -> None:

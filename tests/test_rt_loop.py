@@ -35,6 +35,7 @@ from ehs_episodes.rt_loop import (
 )
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode
+from ehs_observer.sources import MODES
 
 pytestmark = pytest.mark.pure
 
@@ -61,7 +62,7 @@ def _run(episode: BatchEpisode, wake_ns: np.ndarray | None = None,
 
 
 @pytest.mark.parametrize('records', [PAPER, RIG], ids=['paper', 'rig'])
-@pytest.mark.parametrize('mode', ['measured', 'kalman'])
+@pytest.mark.parametrize('mode', MODES)
 def test_the_loop_gives_the_twins_numbers(records: GraphRecords, mode: str) -> None:
     """Sample by sample, every column equal to the per-sample twin's, to the last bit."""
     spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=mode, duration_s=0.4, seed=3,
@@ -149,7 +150,7 @@ def test_a_limit_changes_with_its_set_and_a_bad_set_is_refused_whole() -> None:
     assert set(loop.taken()[:, SEQ]) == {0} and loop.ctl[Word.PARAM_ACK] == seq
 
 
-@pytest.mark.parametrize('mode', ['measured', 'kalman'])
+@pytest.mark.parametrize('mode', MODES)
 def test_the_loop_allocates_nothing_once_it_is_ready(mode: str) -> None:
     """numba's runtime counts every allocation it makes: none from the loop's READY (its
     state allocated before) to its end, over a whole episode."""

@@ -21,6 +21,7 @@ from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
+from ehs_observer.sources import MODES
 
 pytestmark = pytest.mark.pure
 
@@ -40,15 +41,30 @@ def _assert_identical(batch: list[EpisodeData], episodes: list[BatchEpisode]) ->
 
 
 def test_modes_plants_references_and_seeds_in_one_batch() -> None:
-    """Measured and Kalman, paper and rig plant, step and square, three seeds, mixed in one
-    batch (and the diverging gains end in a safe hold at the same sample)."""
+    """Every mode, paper and rig plant, step and square, three seeds, mixed in one batch (and
+    the diverging gains end in a safe hold at the same sample)."""
     episodes = [BatchEpisode(EpisodeSpec(gains=g, mode=mode, reference=ref, seed=i % 3,
                                          duration_s=0.5), records)
-                for records in (PAPER, RIG) for mode in ('measured', 'kalman')
+                for records in (PAPER, RIG) for mode in MODES
                 for i, g in enumerate(GAINS) for ref in ('step:1000', 'square:200:1000:4')]
     batch = run_twin_batch(episodes)
     _assert_identical(batch, episodes)
     assert {d.end for d in batch} >= {EpisodeEnd.COMPLETED, EpisodeEnd.SAFE_HOLD}
+
+
+def test_the_eso_with_the_pressures_and_without_its_compensation() -> None:
+    """The extended-state observer with the pressures as a second output, and with the law's
+    cancellation of its estimate off (eq 12 as printed on its states): each the per-sample
+    twin's to the last bit, and each a different loop from the other."""
+    with_p = dataclasses.replace(RIG, eso=replace_validated(RIG.eso, pressure_noise_n=100.0))
+    episodes = [BatchEpisode(EpisodeSpec(gains=GAINS[0], mode='eso', seed=2, duration_s=0.5,
+                                         compensate_disturbance=comp), records)
+                for records in (RIG, with_p) for comp in (True, False)]
+    batch = run_twin_batch(episodes)
+    _assert_identical(batch, episodes)
+    volts = [d.voltage_v for d in batch]
+    for i, j in ((0, 1), (0, 2), (2, 3)):
+        assert not np.array_equal(volts[i], volts[j]), (i, j)
 
 
 @pytest.mark.parametrize('change, end', [

@@ -11,7 +11,7 @@ import time
 
 
 def main() -> None:
-    """Run one short episode of each kind (both modes, both plants, batched and not, and one
+    """Run one short episode of each kind (every mode, both plants, batched and not, and one
     in the realtime loop's core), and predict each with identification's segment simulator
     (it needs >= 100 samples)."""
     t0 = time.monotonic()
@@ -20,9 +20,10 @@ def main() -> None:
     from ehs_episodes.node_parameters import GraphRecords
     from ehs_episodes.twin import run_twin
     from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
+    from ehs_observer.sources import MODES
     episodes = [BatchEpisode(EpisodeSpec(duration_s=0.15, mode=mode),
                              GraphRecords.for_graph(GraphOptions(plant=plant)))
-                for mode in ('measured', 'kalman') for plant in ('paper', 'rig')]
+                for mode in MODES for plant in ('paper', 'rig')]
     from ehs_identification import recordings
     from ehs_identification.fit import predict
     from ehs_plant_sim.plant_file import PlantRecords

@@ -24,7 +24,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import Deployment, GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
-from ehs_observer.sources import MODES
+from ehs_observer.sources import PAPER_MODES
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import SessionResult, run_session
 from ehs_pso_tuner.session_settings import BackendOptions, TuningSettings
@@ -115,7 +115,7 @@ def run(out: Path, *, graph: bool = False, iterations: int = 250, workers: int =
     nodes = condition_graph(condition, out)  # one process per node (the confirmations)
     tuned, confirmations = [], []
     init_ros()
-    for mode in MODES:
+    for mode in PAPER_MODES:
         settings = TuningSettings(
             episode=EpisodeSpec(mode=mode, duration_s=condition.duration_s),
             pso=PsoSettings(iterations=iterations),

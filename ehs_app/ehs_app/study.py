@@ -25,7 +25,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
-from ehs_observer.sources import MODES
+from ehs_observer.sources import PAPER_MODES
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import run_session
 from ehs_pso_tuner.session_log import read_log
@@ -158,7 +158,7 @@ def transfer(rows: dict[tuple[str, str], Row], tuned: dict[str, Condition],
              out: Path) -> list[Transfer]:
     """Every mode's gains tuned on each plant, run on each plant, on the step and the square."""
     result = []
-    for mode in MODES:
+    for mode in PAPER_MODES:
         for tuned_on, c_tuned in tuned.items():
             gains = Gains(*rows[(c_tuned.name, mode)].gains)
             for run_on, c_run in tuned.items():
@@ -177,7 +177,7 @@ def _figure(rows: list[Row], path: Path) -> None:
     names = list(dict.fromkeys(r.condition for r in rows))
     fig, ax = plt.subplots(figsize=(9, 4.2))
     width = 0.38
-    for i, mode in enumerate(MODES):
+    for i, mode in enumerate(PAPER_MODES):
         vals = [next((r.fitness for r in rows if r.condition == n and r.mode == mode), np.nan)
                 for n in names]
         ax.bar(np.arange(len(names)) + (i - 0.5) * width, vals, width, label=f'{mode} states')
@@ -246,7 +246,7 @@ def study(out: Path, *, iterations: int = 250, conditions: tuple[Condition, ...]
     """Run every condition (both modes), the transfer table, and write the report."""
     rows: list[Row] = []
     for i, c in enumerate(conditions, 1):
-        for mode in MODES:
+        for mode in PAPER_MODES:
             log(f'[{i}/{len(conditions)}] {c.name}, {mode} states ...')
             row = tune(c, mode, out / f'c{i:02d}', iterations, progress)
             rows.append(row)

@@ -38,9 +38,11 @@ class ControlStep(NamedTuple):
 class ControllerStep:
     """The law and the reference, applied sample by sample."""
 
-    def __init__(self, law: BacksteppingController, reference: ReferenceSignal) -> None:
+    def __init__(self, law: BacksteppingController, reference: ReferenceSignal,
+                 compensate: bool = True) -> None:
         self.law = law
         self.reference = reference
+        self.compensate = compensate  # cancel the lumped-error estimate given with a state
         self._origin_ns: int | None = None
         self.counts = {'samples': 0, 'safe_holds': 0, 'saturated': 0}
 
@@ -51,8 +53,8 @@ class ControllerStep:
     def step(self, sample: int, stamp_ns: int, x1: float, x2: float, x3: float,
              valid: bool, disturbance_n_per_s: float = 0.0) -> ControlStep:
         """The command for the state (x1 [N], x2 [N/s], x3 [N]) of ``sample`` stamped
-        ``stamp_ns`` [ns], the lumped error estimate to cancel [N/s] (0: eq 12 as printed);
-        ``valid`` is the observer's word on it."""
+        ``stamp_ns`` [ns], the lumped error estimate [N/s] (cancelled if ``compensate``;
+        0: eq 12 as printed); ``valid`` is the observer's word on it."""
         if sample == 0 or self._origin_ns is None:
             self._origin_ns = stamp_ns  # the reference starts with the episode's sample 0
         ref = self.reference.at((stamp_ns - self._origin_ns) * 1e-9)
@@ -60,6 +62,7 @@ class ControllerStep:
         if not state_usable(valid, x1, x2, x3):
             self.counts['safe_holds'] += 1
             return ControlStep(sample, ref, SAFE_HOLD, True)
-        out = self.law.compute(x1, x2, x3, ref, disturbance_n_per_s)
+        out = self.law.compute(x1, x2, x3, ref,
+                               disturbance_n_per_s if self.compensate else 0.0)
         self.counts['saturated'] += out.saturated
         return ControlStep(sample, ref, out, False)

@@ -61,7 +61,8 @@ class ControllerNode(Node):
         self.step = ControllerStep(
             BacksteppingController(ReducedModel.from_parameters(self._plant.value),
                                    self._gains.value, self._opts.value.voltage_limit_v),
-            ReferenceSignal.parse(self._opts.value.reference))
+            ReferenceSignal.parse(self._opts.value.reference),
+            self._opts.value.compensate_disturbance)
         # Load the law's compiled step now, not at a loop's first sample.
         ControllerStep(self.step.law, self.step.reference).step(0, 0, 0.0, 0.0, 0.0, True)
         self._pub_cmd = self.create_publisher(ValveCommand, topics.VALVE_COMMAND, LOOP_QOS)
@@ -96,7 +97,8 @@ class ControllerNode(Node):
     def _diag_values(self) -> dict:
         g = self.step.law.gains
         return {**self.step.counts, **self.counts, 'k1': g.k1, 'k2': g.k2, 'k3': g.k3,
-                'reference': self.step.reference.spec}
+                'reference': self.step.reference.spec,
+                'compensate_disturbance': self.step.compensate}
 
     def _set_gains(self, gains: Gains) -> None:
         self.step.law.set_gains(gains)
@@ -107,6 +109,7 @@ class ControllerNode(Node):
     def _set_reference(self, opts: ControllerOptions) -> None:
         with self.loop_lock:
             self.step.reference = ReferenceSignal.parse(opts.reference)
+            self.step.compensate = opts.compensate_disturbance
         if self.on_loop_change is not None:
             self.on_loop_change()
 
@@ -159,7 +162,7 @@ class ControllerNode(Node):
         self._last_sample = s.sample
         t_ns = stamp_ns(s.header)
         out = self.step.step(s.sample, t_ns, s.x1_force_n, s.x2_force_rate_n_per_s,
-                             s.x3_net_force_n, s.valid)
+                             s.x3_net_force_n, s.valid, s.disturbance_n_per_s)
         ref.header = cmd.header = s.header
         ref.sample = cmd.sample = s.sample
         (ref.force_n, ref.force_rate_n_per_s, ref.force_accel_n_per_s2,

@@ -59,6 +59,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.rt_loop import RING, LoopParameters, LoopScheduling, RealtimeLoop, Word
 from ehs_episodes.twin_batch import BatchEpisode, End
+from ehs_observer.eso import EsoStates
 from ehs_observer.kalman import KalmanStates
 from ehs_observer.observer_node import ObserverNode
 from ehs_observer.state_step import StateOutcome
@@ -168,21 +169,22 @@ class CompiledPlantNode(PlantNode):
         """The episode the nodes' parameters describe now."""
         assert self._observer is not None and self._controller is not None
         _, gains, ctl = self._controller.records()
-        _, _, obs = self._observer.records()
+        _, _, obs, _ = self._observer.records()
         sim = self._sim_params.value
         return EpisodeSpec(gains=gains, reference=ctl.reference,
                            duration_s=(self._samples - 1) * sim.period_s, period_s=sim.period_s,
                            noise=sim.noise, seed=sim.seed, mode=obs.mode,
-                           derivative_cutoff_hz=obs.derivative_cutoff_hz)
+                           derivative_cutoff_hz=obs.derivative_cutoff_hz,
+                           compensate_disturbance=ctl.compensate_disturbance)
 
     def _records(self) -> GraphRecords:
         """What each of the three nodes holds now."""
         assert self._observer is not None and self._controller is not None
-        obs_plant, kalman, obs = self._observer.records()
+        obs_plant, kalman, obs, eso = self._observer.records()
         ctl_plant, _, ctl = self._controller.records()
         return GraphRecords(plant=self._params.value, simulation=self._sim_params.value,
                             effects=self._effects.value, safety=self._limits.value,
-                            observer_plant=obs_plant, kalman=kalman, observer=obs,
+                            observer_plant=obs_plant, kalman=kalman, eso=eso, observer=obs,
                             controller_plant=ctl_plant, controller=ctl)
 
     def _warm_up(self) -> None:
@@ -254,7 +256,7 @@ class CompiledPlantNode(PlantNode):
         node's own source's (built from the same records the episode was)."""
         assert self._observer is not None
         source = self._observer.step.source
-        if isinstance(source, KalmanStates):
+        if isinstance(source, (KalmanStates, EsoStates)):
             return True, source.variance
         return False, (0.0, 0.0, 0.0)
 
@@ -298,6 +300,7 @@ class CompiledPlantNode(PlantNode):
                 float(r[_COL[c]]) for c in ('x1_n', 'x2_n_per_s', 'x3_n'))
             st.estimated = estimated and not rejected
             st.innovation_n = float(r[_COL['innovation_n']])
+            st.disturbance_n_per_s = float(r[_COL['disturbance_n_per_s']])
             st.variance = list(variance) if st.estimated else [0.0, 0.0, 0.0]
             pub_state.publish(st)
             cmd.header, cmd.sample = m.header, k

@@ -13,6 +13,7 @@ from ehs_common.metrics import EpisodeMetrics, episode_metrics
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import PERIOD_S, ParameterError, SimulationSettings
 from ehs_controller.backstepping import Gains
+from ehs_controller.options import ControllerOptions
 from ehs_controller.reference import DEFAULT_REFERENCE, ReferenceSignal
 from ehs_observer.options import ObserverOptions
 from ehs_observer.sources import MODES
@@ -32,6 +33,9 @@ class EpisodeSpec:
     seed: int = 0
     mode: str = MODES[0]
     derivative_cutoff_hz: float = DEFAULT_CUTOFF_HZ
+    # The law cancels the observer's lumped-error estimate (mode eso; nothing to cancel in
+    # the others): the controller's compensate_disturbance.
+    compensate_disturbance: bool = ControllerOptions().compensate_disturbance
 
     def __post_init__(self) -> None:
         ReferenceSignal.parse(self.reference)
@@ -54,7 +58,8 @@ class EpisodeSpec:
         g = self.gains
         return {
             topics.CONTROLLER_NODE: {'k1': float(g.k1), 'k2': float(g.k2), 'k3': float(g.k3),
-                                     'reference': self.reference},
+                                     'reference': self.reference,
+                                     'compensate_disturbance': self.compensate_disturbance},
             topics.OBSERVER_NODE: {'mode': self.mode,
                                    'derivative_cutoff_hz': float(self.derivative_cutoff_hz)},
             plant_node: {'noise': self.noise, 'seed': int(self.seed)},

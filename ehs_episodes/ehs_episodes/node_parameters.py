@@ -29,6 +29,7 @@ from ehs_controller.backstepping import Gains
 from ehs_controller.options import ControllerOptions
 from ehs_episodes.bag_io import RecorderOptions
 from ehs_episodes.graph_options import GraphOptions
+from ehs_observer.eso import EsoSettings
 from ehs_observer.kalman import KalmanSettings
 from ehs_observer.options import ObserverOptions
 from ehs_plant_sim.options import PlantNodeOptions
@@ -45,7 +46,8 @@ NODE_RECORDS: dict[str, tuple[tuple[type, str], ...]] = {
                         (RigEffects, '')),
     topics.BRIDGE_NODE: ((PlantParameters, ''), (SimulationSettings, ''),
                          (SafetyLimits, 'safety.'), (BridgeOptions, '')),
-    topics.OBSERVER_NODE: ((PlantParameters, ''), (KalmanSettings, ''), (ObserverOptions, '')),
+    topics.OBSERVER_NODE: ((PlantParameters, ''), (KalmanSettings, ''), (EsoSettings, 'eso.'),
+                           (ObserverOptions, '')),
     topics.CONTROLLER_NODE: ((PlantParameters, ''), (Gains, ''), (ControllerOptions, '')),
     topics.RECORDER_NODE: ((RecorderOptions, ''),),
 }
@@ -119,6 +121,7 @@ class GraphRecords:
     safety: SafetyLimits = SafetyLimits()
     observer_plant: PlantParameters = PlantParameters()
     kalman: KalmanSettings = KalmanSettings()
+    eso: EsoSettings = EsoSettings()
     observer: ObserverOptions = ObserverOptions()
     controller_plant: PlantParameters = PlantParameters()
     controller: ControllerOptions = ControllerOptions()
@@ -137,6 +140,7 @@ class GraphRecords:
             safety=record_for(SafetyLimits(), plant, 'safety.', topics.PLANT_NODE),
             observer_plant=record_for(PlantParameters(), obs, node=topics.OBSERVER_NODE),
             kalman=record_for(KalmanSettings(), obs, node=topics.OBSERVER_NODE),
+            eso=record_for(EsoSettings(), obs, 'eso.', topics.OBSERVER_NODE),
             observer=record_for(ObserverOptions(), obs, node=topics.OBSERVER_NODE),
             controller_plant=record_for(PlantParameters(), ctl, node=topics.CONTROLLER_NODE),
             controller=record_for(ControllerOptions(), ctl, node=topics.CONTROLLER_NODE))

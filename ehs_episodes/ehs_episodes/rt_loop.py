@@ -59,6 +59,7 @@ from ehs_episodes.twin_batch import (
     LANES_APPLIED,
     LANES_CODE,
     LANES_COUNT,
+    LAST_D,
     LAST_NU,
     LAST_OUTCOME,
     LAST_SATURATED,
@@ -105,10 +106,11 @@ N_WORDS = len(Word)
 # its wake-up and its valve write [ns], the number of the parameter set in use and its gains;
 # the plant's true piston position [m], velocity [m/s], pressures [Pa] and effective valve
 # voltage [V] at the reading; the observer's innovation [N], outcome (StateOutcome) and
-# validity; the law's u [V] and whether it saturated (what the nodes' messages carry).
+# validity; the law's u [V] and whether it saturated; the lumped error an ESO estimated [N/s]
+# (what the nodes' messages carry).
 RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3',
               'xp_m', 'vp_m_per_s', 'true_p1_pa', 'true_p2_pa', 'true_valve_v',
-              'innovation_n', 'outcome', 'valid', 'u_v', 'saturated')
+              'innovation_n', 'outcome', 'valid', 'u_v', 'saturated', 'disturbance_n_per_s')
 N_ROW = len(EpisodeData.COLUMNS)
 N_RING = N_ROW + len(RING_EXTRA)
 RING = {name: i for i, name in enumerate((*EpisodeData.COLUMNS, *RING_EXTRA))}
@@ -168,7 +170,7 @@ def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.nda
     r[_TRUTH:_TRUTH + _N_TRUTH] = truth
     last = out.last[0]
     r[_NU], r[_NU + 1], r[_NU + 2] = last[LAST_NU], last[LAST_OUTCOME], last[LAST_VALID]
-    r[_NU + 3], r[_NU + 4] = last[LAST_U], last[LAST_SATURATED]
+    r[_NU + 3], r[_NU + 4], r[_NU + 5] = last[LAST_U], last[LAST_SATURATED], last[LAST_D]
 
 
 @njit(cache=True, inline='always')

@@ -42,11 +42,11 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
     plant = PlantSimulator(r.plant, settings, r.effects)
     supervisor = Supervisor(r.safety, settings.period_s)
     observer = ObserverStep(make_source(spec.mode, r.observer_plant, spec.period_s,
-                                        spec.derivative_cutoff_hz, r.kalman))
+                                        spec.derivative_cutoff_hz, r.kalman, r.eso))
     controller = ControllerStep(
         BacksteppingController(ReducedModel.from_parameters(r.controller_plant), spec.gains,
                                r.controller.voltage_limit_v),
-        ReferenceSignal.parse(spec.reference))
+        ReferenceSignal.parse(spec.reference), spec.compensate_disturbance)
     notes: list[str] = []
     end = EpisodeEnd.COMPLETED
     n = spec.samples
@@ -67,7 +67,7 @@ def run_twin(spec: EpisodeSpec, records: GraphRecords | None = None) -> EpisodeD
         (state,) = observer.measurement(k, meas.force_n, meas.p1_pa, meas.p2_pa)
         st = state.estimate
         step = controller.step(k, t_ns, st.x1_force_n, st.x2_force_rate_n_per_s,
-                               st.x3_net_force_n, state.valid)
+                               st.x3_net_force_n, state.valid, st.disturbance_n_per_s)
         out = step.output
         voltage = supervisor.command(out.voltage_v, t)
         if not supervisor.ok:

@@ -20,7 +20,7 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
     Header, Time = t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time']
     writer = EpisodeBagWriter(path, episode=spec.as_dict())
     ks = PlantParameters().spring_stiffness_n_per_m
-    nan = float('nan')  # the twin keeps no chamber pressures of the truth
+    nan = float('nan')  # the twin keeps no chamber pressures of the truth, nor the ESO's d
     h = Header(stamp=Time(sec=0, nanosec=0), frame_id='')
     try:
         for k in range(len(data.t_s)):
@@ -36,7 +36,8 @@ def write_twin_bag(data: EpisodeData, path: Path, spec: EpisodeSpec) -> None:
                 topics.STATE: t['ehs_interfaces/msg/State'](
                     header=h, sample=k, x1_force_n=data.x1_n[k],
                     x2_force_rate_n_per_s=data.x2_n_per_s[k], x3_net_force_n=data.x3_n[k],
-                    estimated=False, valid=True, innovation_n=0.0, variance=np.zeros(3)),
+                    estimated=False, valid=True, innovation_n=0.0, variance=np.zeros(3),
+                    disturbance_n_per_s=nan),
                 topics.REFERENCE: t['ehs_interfaces/msg/Reference'](
                     header=h, sample=k, force_n=data.reference_n[k], force_rate_n_per_s=0.0,
                     force_accel_n_per_s2=0.0, force_jerk_n_per_s3=0.0),

@@ -5,7 +5,8 @@ graph's lockstep), through the very functions the nodes call per sample: the pla
 (:func:`~ehs_plant_sim.dynamics.rk4_lanes`), its readings and converter
 (:func:`~ehs_plant_sim.dynamics.sensor_outputs`, :func:`~ehs_plant_sim.simulator.adc_reading`),
 the supervisor's checks (:mod:`ehs_rig.safety`), the observer's estimators
-(:func:`~ehs_observer.differentiator.derivative_step`, :func:`~ehs_observer.kalman.kalman_step`)
+(:func:`~ehs_observer.differentiator.derivative_step`, :func:`~ehs_observer.kalman.kalman_step`,
+:func:`~ehs_observer.eso.eso_step`)
 and the law (:func:`~ehs_controller.backstepping.control_output`). What depends on time alone is
 computed once in Python by the same objects the nodes use: the reference
 (:class:`~ehs_controller.reference.ReferenceSignal`) and the sensor noise
@@ -43,6 +44,7 @@ from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import safe_hold_note, safety_end
 from ehs_observer.differentiator import derivative_step
+from ehs_observer.eso import EsoStates, eso_step
 from ehs_observer.kalman import KalmanStates, count_misses, kalman_step
 from ehs_observer.measured import MeasuredStates, net_force, reading_problem, reading_usable
 from ehs_observer.sources import make_source
@@ -88,14 +90,16 @@ class _Observer(IntEnum):
 
     MEASURED = 0
     KALMAN = 1
+    ESO = 2
 
 
 # The kernel's word on the last sample (columns of ``last``): the reading, the law's voltage,
-# the innovation, xp, the observer's outcome, its state's validity, the law's u and whether it
-# saturated (the realtime loop publishes the last four with each sample).
+# the innovation, xp, the observer's outcome, its state's validity, the law's u, whether it
+# saturated and the lumped error the observer estimated [N/s] (the realtime loop publishes
+# the last five with each sample).
 (LAST_F, LAST_P1, LAST_P2, LAST_V, LAST_NU, LAST_XP, LAST_OUTCOME, LAST_VALID, LAST_U,
- LAST_SATURATED) = range(10)
-N_LAST = 10
+ LAST_SATURATED, LAST_D) = range(11)
+N_LAST = 11
 # The columns of an episode's rows: EpisodeData.COLUMNS, named here for the kernel.
 _ROW = ('t_s', 'force_n', 'p1_pa', 'p2_pa', 'x1_n', 'x2_n_per_s', 'x3_n', 'reference_n',
         'voltage_v', 'true_force_n', 'true_x2_n_per_s', 'true_x3_n', 'applied_v', 'rig_sample')
@@ -136,15 +140,19 @@ class BatchInputs(NamedTuple):
     gains: np.ndarray        # (B, 3) k1, k2, k3
     ctl_model: np.ndarray    # (B, N_MODEL) the controller's reduced model
     ctl_limit: np.ndarray    # (B,) the law's voltage limit [V]
+    ctl_comp: np.ndarray     # (B,) 1.0: the law cancels the observer's lumped error, 0.0 not
     obs_kind: np.ndarray     # (B,) int: _Observer
-    obs_areas: np.ndarray    # (B, 2) measured states: A1, A2 [m^2]
+    obs_areas: np.ndarray    # (B, 2) measured states and ESO: A1, A2 [m^2]
     deriv: np.ndarray        # (B, 4) measured states: the differentiator's coefficients
     kal_ad: np.ndarray       # (B, 3, 3) Kalman: the discrete model
     kal_bd: np.ndarray       # (B, 3)
     kal_gain: np.ndarray     # (B, 3)
-    kal_model: np.ndarray    # (B, N_MODEL) the observer's reduced model
-    kal_limit: np.ndarray    # (B,) the innovation a miss exceeds [N]
-    kal_need: np.ndarray     # (B,) int: misses in a row that declare a divergence
+    kal_model: np.ndarray    # (B, N_MODEL) the observer's reduced model (Kalman and ESO)
+    kal_limit: np.ndarray    # (B,) the innovation a miss exceeds [N] (Kalman and ESO)
+    kal_need: np.ndarray     # (B,) int: misses in a row that declare a divergence (both)
+    eso_ad: np.ndarray       # (B, 4, 4) ESO: the discrete model
+    eso_bu: np.ndarray       # (B, 4)
+    eso_gain: np.ndarray     # (B, 4, 2) its gain (padded_gain)
     coeffs: np.ndarray       # (B, N_COEFFS) the plant's packed coefficients
     x0: np.ndarray           # (B, N_STATES) the plant at rest
     plant_int: np.ndarray    # (B, 5) int: the LANE_* columns, then _DELAY
@@ -165,9 +173,11 @@ class BatchInputs(NamedTuple):
         z = functools.partial(np.zeros, dtype=float)
         i = functools.partial(np.zeros, dtype=np.int64)
         return cls(gains=z((count, 3)), ctl_model=z((count, N_MODEL)), ctl_limit=z(count),
-                   obs_kind=i(count), obs_areas=z((count, 2)), deriv=z((count, 4)),
-                   kal_ad=z((count, 3, 3)), kal_bd=z((count, 3)), kal_gain=z((count, 3)),
-                   kal_model=z((count, N_MODEL)), kal_limit=z(count), kal_need=i(count),
+                   ctl_comp=z(count), obs_kind=i(count), obs_areas=z((count, 2)),
+                   deriv=z((count, 4)), kal_ad=z((count, 3, 3)), kal_bd=z((count, 3)),
+                   kal_gain=z((count, 3)), kal_model=z((count, N_MODEL)), kal_limit=z(count),
+                   kal_need=i(count), eso_ad=z((count, 4, 4)), eso_bu=z((count, 4)),
+                   eso_gain=z((count, 4, 2)),
                    coeffs=z((count, N_COEFFS)), x0=z((count, N_STATES)),
                    plant_int=i((count, 5)), plant_f=z((count, 3)), adc=z((count, 5)),
                    safety_f=z((count, 7)), window=i(count), initial=z(count),
@@ -291,12 +301,19 @@ def _template(r: GraphRecords, spec: EpisodeSpec) -> tuple[dict[str, Any], Episo
     plant = PlantSimulator(r.plant, settings, r.effects)
     supervisor = Supervisor(r.safety, settings.period_s)
     source = make_source(spec.mode, r.observer_plant, spec.period_s, spec.derivative_cutoff_hz,
-                         r.kalman)
+                         r.kalman, r.eso)
     reference = ReferenceSignal.parse(spec.reference)
     row: dict[str, Any] = {
         'ctl_model': ReducedModel.from_parameters(r.controller_plant).vector,
-        'ctl_limit': r.controller.voltage_limit_v}
-    if isinstance(source, KalmanStates):
+        'ctl_limit': r.controller.voltage_limit_v,
+        'ctl_comp': float(spec.compensate_disturbance)}
+    if isinstance(source, EsoStates):
+        row.update(obs_kind=_Observer.ESO, eso_ad=source.ad, eso_bu=source.bu,
+                   eso_gain=source.gain,
+                   kal_model=ReducedModel.from_parameters(r.observer_plant).vector,
+                   kal_limit=source.miss_limit_n, kal_need=source.settings.divergence_samples,
+                   obs_areas=(r.observer_plant.area_head_m2, r.observer_plant.area_rod_m2))
+    elif isinstance(source, KalmanStates):
         row.update(obs_kind=_Observer.KALMAN, kal_ad=source.ad, kal_bd=source.bd,
                    kal_gain=source.gain,
                    kal_model=ReducedModel.from_parameters(r.observer_plant).vector,
@@ -427,11 +444,12 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
     and its law answer, its supervisor passes the command; then the plants advance one period
     together. Row k of an episode goes to ``rows[b, k % len(rows[b])]`` (the realtime loop
     keeps one), its gains are ``gains[b]``. False when no episode runs on."""
-    (_gains, ctl_model, ctl_limit, obs_kind, obs_areas, deriv, kal_ad, kal_bd, kal_gain,
-     kal_model, kal_limit, kal_need, coeffs, x0, plant_int, plant_f, adc, safety_f, window,
-     initial, noise_index, ref_index, noise, reference, t_s) = inp
-    (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
-     diverged, applied, heard, code, count, running, ok, scratch) = lanes
+    (_gains, ctl_model, ctl_limit, ctl_comp, _obs_kind, _obs_areas, _deriv, _kal_ad, _kal_bd,
+     _kal_gain, _kal_model, _kal_limit, _kal_need, _eso_ad, _eso_bu, _eso_gain, coeffs, x0,
+     plant_int, plant_f, adc, safety_f, window, initial, noise_index, ref_index, noise,
+     reference, t_s) = inp
+    (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, _dstate, _kx, _misses,
+     _diverged, applied, heard, code, count, running, ok, scratch, _ex) = lanes
     n = len(t_s)
     m = len(running)
     for j in range(m):
@@ -447,26 +465,19 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
             code[j], running[j] = End.SAFETY_MEASUREMENT, False
             continue
         tx1, tx2, tx3 = true_forces(x[j], c[j])
-        # The observer's step.
-        if not reading_usable(f, p1, p2):
-            valid, outcome, nu, x1, x2, x3 = False, StateOutcome.REJECTED.value, 0.0, 0.0, \
-                0.0, 0.0
-        elif obs_kind[b] == _Observer.KALMAN:
-            valid, outcome, nu, x1, x2, x3 = _kalman(
-                kx[j], kal_ad[b], kal_bd[b], kal_gain[b], kal_model[b], kal_limit[b],
-                kal_need[b], misses, diverged, j, f, heard[j] if k > 0 else 0.0)
-        else:
-            valid, outcome, nu = True, StateOutcome.OK.value, 0.0
-            x1, x2, x3 = _measured(dstate[j], deriv[b], obs_areas[b], f, p1, p2)
+        # The observer's step (d: the lumped error an ESO estimated, that the law cancels).
+        valid, outcome, nu, x1, x2, x3, d = _observe(inp, lanes, b, j, k, f, p1, p2)
         # The controller's step: the law, or the safe hold.
         safe_hold = not state_usable(valid, x1, x2, x3)
         v, u, sat = 0.0, 0.0, False
         ref_b = reference[ref_index[b]]
         if not safe_hold:
             v, u, sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
-                                         gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[k], 0.0)
+                                       gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[k],
+                                       d if ctl_comp[b] != 0.0 else 0.0)
         last[b, LAST_V], last[b, LAST_NU], last[b, LAST_OUTCOME] = v, nu, outcome
         last[b, LAST_VALID], last[b, LAST_U], last[b, LAST_SATURATED] = valid, u, sat
+        last[b, LAST_D] = d
         # The supervisor passes the command, or latches.
         if not command_ok(v, safety_f[b, COMMAND_LIMIT]):
             code[j], running[j] = End.SAFETY_COMMAND, False
@@ -494,8 +505,11 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
     return bool(running.any())
 
 
-# Where lanes_at_rest's tuple keeps the lanes' valve drive [V], End and samples completed.
+# Where lanes_at_rest's tuple keeps the lanes' valve drive [V], End and samples completed
+# (anything added goes at its end: these stay), and the observers' states.
 LANES_APPLIED, LANES_CODE, LANES_COUNT = 13, 15, 16
+LANES_DSTATE, LANES_KX, LANES_MISSES, LANES_DIVERGED, LANES_HEARD, LANES_EX = 9, 10, 11, 12, \
+    14, 20
 
 
 @njit(cache=True, inline='always')
@@ -515,10 +529,12 @@ def lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
     reading = np.zeros(3)
     dstate = np.zeros((m, 4))
     kx = np.zeros((m, 3))
+    ex = np.zeros((m, 4))  # the ESO's x1, x2, x3, d
     for j in range(m):
         f0 = inp.initial[b0 + j]
         dstate[j, 0], dstate[j, 1] = f0, f0
         kx[j, 0], kx[j, 2] = f0, f0
+        ex[j, 0], ex[j, 2] = f0, f0
     misses = np.zeros(m, dtype=np.int64)
     diverged = np.zeros(m, dtype=np.bool_)
     applied = np.zeros(m)  # the valve's drive over the coming period [V]
@@ -529,7 +545,7 @@ def lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
     ok = np.ones(m, dtype=np.bool_)
     scratch = np.empty((5, m, N_STATES))
     return (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
-            diverged, applied, heard, code, count, running, ok, scratch)
+            diverged, applied, heard, code, count, running, ok, scratch, ex)
 
 
 @njit(cache=True, inline='always')
@@ -565,6 +581,32 @@ def _reading_passes(safety: np.ndarray, ring_k: np.ndarray, ring_f: np.ndarray,
 
 
 @njit(cache=True, inline='always')
+def _observe(inp: BatchInputs, lanes: tuple[Any, ...], b: int, j: int, k: int, f: float,
+             p1: float, p2: float) -> tuple[bool, int, float, float, float, float, float]:
+    """Episode b's observer (lane j) on sample k's readings [N, Pa, Pa], as
+    :class:`~ehs_observer.state_step.ObserverStep`: (valid, StateOutcome, innovation [N],
+    x1 [N], x2 [N/s], x3 [N], the lumped error d an ESO estimated [N/s], else 0)."""
+    kind = inp.obs_kind[b]
+    dstate, kx, ex = lanes[LANES_DSTATE], lanes[LANES_KX], lanes[LANES_EX]
+    misses, diverged, heard = lanes[LANES_MISSES], lanes[LANES_DIVERGED], lanes[LANES_HEARD]
+    u = heard[j] if k > 0 else 0.0  # the command held since sample k - 1 [V]
+    if not reading_usable(f, p1, p2):
+        return False, StateOutcome.REJECTED.value, 0.0, 0.0, 0.0, 0.0, 0.0
+    if kind == _Observer.KALMAN:
+        valid, outcome, nu, x1, x2, x3 = _kalman(
+            kx[j], inp.kal_ad[b], inp.kal_bd[b], inp.kal_gain[b], inp.kal_model[b],
+            inp.kal_limit[b], inp.kal_need[b], misses, diverged, j, f, u)
+        return valid, outcome, nu, x1, x2, x3, 0.0
+    if kind == _Observer.ESO:
+        areas = inp.obs_areas[b]
+        valid, outcome, nu, x1, x2, x3 = _eso(inp, b, ex[j], misses, diverged, j, f,
+                                              net_force(p1, p2, areas[0], areas[1]), u)
+        return valid, outcome, nu, x1, x2, x3, ex[j, 3]
+    x1, x2, x3 = _measured(dstate[j], inp.deriv[b], inp.obs_areas[b], f, p1, p2)
+    return True, StateOutcome.OK.value, 0.0, x1, x2, x3, 0.0
+
+
+@njit(cache=True, inline='always')
 def _kalman(kx: np.ndarray, ad: np.ndarray, bd: np.ndarray, gain: np.ndarray,
             model: np.ndarray, limit: float, need: int, misses: np.ndarray,
             diverged: np.ndarray, j: int, f: float,
@@ -578,6 +620,24 @@ def _kalman(kx: np.ndarray, ad: np.ndarray, bd: np.ndarray, gain: np.ndarray,
     if diverged[j]:
         return False, StateOutcome.DIVERGED.value, nu, kx[0], kx[1], kx[2]
     return True, StateOutcome.OK.value, nu, kx[0], kx[1], kx[2]
+
+
+@njit(cache=True, inline='always')
+def _eso(inp: BatchInputs, b: int, ex: np.ndarray, misses: np.ndarray, diverged: np.ndarray,
+         j: int, f: float, net_f: float, u: float) -> tuple[bool, int, float, float, float,
+                                                            float]:
+    """Episode b's extended-state observer (its state ``ex``, lane j) on the force ``f`` [N]
+    and the pressures' net force ``net_f`` [N] under the command ``u`` [V], as
+    :meth:`EsoStates.update`: (valid, StateOutcome, innovation [N], x1 [N], x2 [N/s],
+    x3 [N]); its d stays in ``ex[3]``."""
+    nu = eso_step(ex, inp.eso_ad[b], inp.eso_bu[b], inp.eso_gain[b], inp.kal_model[b], f,
+                  net_f, u)
+    misses[j] = count_misses(misses[j], nu, inp.kal_limit[b])
+    if misses[j] >= inp.kal_need[b]:
+        diverged[j] = True
+    if diverged[j]:
+        return False, StateOutcome.DIVERGED.value, nu, ex[0], ex[1], ex[2]
+    return True, StateOutcome.OK.value, nu, ex[0], ex[1], ex[2]
 
 
 @njit(cache=True, inline='always')

@@ -8,3 +8,4 @@ bool estimated                 # false: from sensors (mode measured); true: obse
 bool valid                     # false: the input was bad or missing; the x fields are 0, act safely
 float64 innovation_n           # y - C*x_hat before the update [N]; 0 when measured
 float64[3] variance            # diagonal of the estimate covariance [N^2, (N/s)^2, N^2]; 0 when measured
+float64 disturbance_n_per_s    # mode eso: the estimated lumped error of x3' [N/s] (the law cancels it); 0 otherwise

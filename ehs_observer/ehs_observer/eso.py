@@ -1,5 +1,5 @@
 """An extended-state observer: the Kalman observer's model with the reduced model's lumped
-error as a fourth state (issue 26; not yet a mode of the nodes, see docs/robust-control.md).
+error as a fourth state (``mode: eso``; docs/robust-control.md).
 
 Eq 11 with what the model gets wrong lumped into the channel where the valve acts:
 
@@ -110,22 +110,35 @@ def design(params: PlantParameters, s: EsoSettings, period_s: float) -> EsoDesig
     return EsoDesign(ad, bd.ravel(), c, gain, p, post, float(sv[0, 0]), period_s)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def eso_step(x: np.ndarray, ad: np.ndarray, bu: np.ndarray, gain: np.ndarray, m: np.ndarray,
              force_n: float, net_force_n: float, voltage_v: float) -> float:
     """One predictor-corrector sample of the estimate ``x`` (4 states, updated in place) from
-    the force [N], the pressures' net force [N] (used only when ``gain`` has a second column)
-    and the command held since the previous sample [V]; returns the force's innovation [N]."""
+    the force [N], the pressures' net force [N] and the command held since the previous sample
+    [V]; returns the force's innovation [N]. ``gain`` is 4 x 2 (:func:`padded_gain`): its
+    second column, the net force's, is zero for the load cell alone. Compiled: the observer
+    node and both twins run this one function."""
     u = u_from_voltage_of(m, voltage_v, x[1])
-    xp = np.empty(N_ESO)
-    for i in range(N_ESO):
-        xp[i] = ad[i, 0] * x[0] + ad[i, 1] * x[1] + ad[i, 2] * x[2] + ad[i, 3] * x[3] + \
-            bu[i] * u
-    nu = force_n - xp[0]
-    nu3 = net_force_n - xp[2] if gain.shape[1] > 1 else 0.0
-    for i in range(N_ESO):
-        x[i] = xp[i] + gain[i, 0] * nu + (gain[i, 1] * nu3 if gain.shape[1] > 1 else 0.0)
+    # (written out, as kalman_step: no array allocated per sample in the realtime loop)
+    p0 = ad[0, 0] * x[0] + ad[0, 1] * x[1] + ad[0, 2] * x[2] + ad[0, 3] * x[3] + bu[0] * u
+    p1 = ad[1, 0] * x[0] + ad[1, 1] * x[1] + ad[1, 2] * x[2] + ad[1, 3] * x[3] + bu[1] * u
+    p2 = ad[2, 0] * x[0] + ad[2, 1] * x[1] + ad[2, 2] * x[2] + ad[2, 3] * x[3] + bu[2] * u
+    p3 = ad[3, 0] * x[0] + ad[3, 1] * x[1] + ad[3, 2] * x[2] + ad[3, 3] * x[3] + bu[3] * u
+    nu = force_n - p0
+    nu3 = net_force_n - p2
+    x[0] = p0 + gain[0, 0] * nu + gain[0, 1] * nu3
+    x[1] = p1 + gain[1, 0] * nu + gain[1, 1] * nu3
+    x[2] = p2 + gain[2, 0] * nu + gain[2, 1] * nu3
+    x[3] = p3 + gain[3, 0] * nu + gain[3, 1] * nu3
     return float(nu)
+
+
+def padded_gain(d: EsoDesign) -> np.ndarray:
+    """The design's gain as 4 x 2, the net force's column zero without the pressures: one
+    shape for :func:`eso_step` whatever the sensors (x + 0.0 * nu3 is x to the last bit)."""
+    g = np.zeros((N_ESO, 2))
+    g[:, :d.gain.shape[1]] = d.gain
+    return g
 
 
 class EsoStates:
@@ -142,7 +155,7 @@ class EsoStates:
         d = self.design
         self.ad = np.ascontiguousarray(d.ad)
         self.bu = np.ascontiguousarray(d.bu)
-        self.gain = np.ascontiguousarray(d.gain)
+        self.gain = padded_gain(d)
         self._no_gain = np.zeros_like(self.gain)
         self.miss_limit_n = settings.divergence_sigma * math.sqrt(d.innovation_var_n2)
         self._var = (float(d.p_post[0, 0]), float(d.p_post[1, 1]), float(d.p_post[2, 2]))
@@ -155,9 +168,18 @@ class EsoStates:
         """The lumped error's estimate d [N/s]: what the law cancels."""
         return float(self.x[3])
 
+    @property
+    def variance(self) -> tuple[float, float, float]:
+        """The steady-state posterior variances of x1, x2, x3 [N^2, (N/s)^2, N^2]."""
+        return self._var
+
     def reset(self, initial_force_n: float) -> None:
         """The rig at rest at ``initial_force_n``: x = [F, 0, F, 0]."""
-        self.x[:] = (initial_force_n, 0.0, initial_force_n, 0.0)
+        self.start_from(initial_force_n, 0.0, initial_force_n)
+
+    def start_from(self, x1: float, x2: float, x3: float) -> None:
+        """Continue from a given estimate, no lumped error known (switched on mid-episode)."""
+        self.x[:] = (x1, x2, x3, 0.0)
         self.misses = 0
         self.diverged = False
 
@@ -175,4 +197,4 @@ class EsoStates:
         if self.misses >= self.settings.divergence_samples:
             self.diverged = True
         return StateEstimate(float(self.x[0]), float(self.x[1]), float(self.x[2]), True, nu,
-                             self._var)
+                             self._var, float(self.x[3]))

@@ -28,6 +28,7 @@ class StateEstimate(NamedTuple):
     estimated: bool
     innovation_n: float = 0.0
     variance: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    disturbance_n_per_s: float = 0.0  # the lumped error of x3' (mode eso; 0 otherwise)
 
 
 @njit(cache=True, inline='always')

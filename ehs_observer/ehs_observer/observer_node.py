@@ -4,7 +4,10 @@ Modes (parameter ``mode``, switchable at runtime; the controller does not care w
 
 - ``measured``: x1 from the load cell, x2 from :mod:`.differentiator`, x3 from the pressures.
 - ``kalman``: only the force and the valve command are used; x2, x3 are estimated by the
-  Kalman observer of :mod:`.kalman`. With ``command_input: matched`` (lockstep, replay) the
+  Kalman observer of :mod:`.kalman`.
+- ``eso``: the same, with the reduced model's lumped error of x3' as a fourth state
+  (:mod:`.eso`, its design the ``eso.*`` parameters), published as ``disturbance_n_per_s``
+  for the controller to cancel. With ``command_input: matched`` (lockstep, replay) the
   command of sample k-1 is used for sample k: a measurement that overtakes its command is held
   until it arrives. With ``applied`` (a realtime rig) the voltage the rig reports its valve
   held (``Measurement.valve_applied_v``) is used, with ``latest`` the latest command received:
@@ -53,6 +56,7 @@ from ehs_common.ros_shell import (
     stamp_ns,
     unmatched_links,
 )
+from ehs_observer.eso import EsoSettings, EsoStates
 from ehs_observer.kalman import KalmanSettings, KalmanStates
 from ehs_observer.measured import StateSource
 from ehs_observer.options import ObserverOptions
@@ -70,9 +74,12 @@ class ObserverNode(Node):
         self.loop_lock: contextlib.AbstractContextManager[Any] = threading.RLock()
         self._plant = RecordParameters(self, PlantParameters())
         self._kalman = RecordParameters(self, KalmanSettings(), on_change=self._rebuild,
-                                        check=lambda k: self._design_problem(None, k))
+                                        check=lambda k: self._design_problem(kalman=k))
+        self._eso = RecordParameters(self, EsoSettings(), prefix='eso.',
+                                     on_change=self._rebuild,
+                                     check=lambda e: self._design_problem(eso=e))
         self._opts = RecordParameters(self, ObserverOptions(), on_change=self._rebuild,
-                                      check=lambda o: self._design_problem(o, None))
+                                      check=lambda o: self._design_problem(opts=o))
         self.step = ObserverStep(self._make_source(), self._command_input())
         self._warm_up()
         self._pub = self.create_publisher(State, topics.STATE, LOOP_QOS)
@@ -97,27 +104,29 @@ class ObserverNode(Node):
         return self.step.source
 
     # -- configuration -----------------------------------------------------------------------
-    def _design_problem(self, opts: ObserverOptions | None,
-                        kalman: KalmanSettings | None) -> str | None:
-        # During start-up the other record may not be declared yet: use its defaults.
+    def _design_problem(self, opts: ObserverOptions | None = None,
+                        kalman: KalmanSettings | None = None,
+                        eso: EsoSettings | None = None) -> str | None:
+        # During start-up the other records may not be declared yet: use their defaults.
         o = opts or (self._opts.value if hasattr(self, '_opts') else ObserverOptions())
         k = kalman or (self._kalman.value if hasattr(self, '_kalman') else KalmanSettings())
-        if o.mode != 'kalman' and kalman is not None:
-            o = ObserverOptions(mode='kalman', period_s=o.period_s)  # check the design anyway
+        e = eso or (self._eso.value if hasattr(self, '_eso') else EsoSettings())
+        # A design changed while its mode is off is checked anyway.
+        mode = 'kalman' if kalman is not None else 'eso' if eso is not None else o.mode
         try:
-            make_source(o.mode, self._plant.value, o.period_s, o.derivative_cutoff_hz, k)
+            make_source(mode, self._plant.value, o.period_s, o.derivative_cutoff_hz, k, e)
         except ParameterError as exc:
             return f'refused, keeping the last good design: {exc}'
         return None
 
     def _warm_up(self) -> None:
-        """Load both modes' compiled steps now: a loop's first sample (or a switch of mode
+        """Load every mode's compiled steps now: a loop's first sample (or a switch of mode
         mid-run) would otherwise stall for the hundreds of ms this takes."""
         o = self._opts.value
         for mode in MODES:
             try:
                 source = make_source(mode, self._plant.value, o.period_s, o.derivative_cutoff_hz,
-                                     self._kalman.value)
+                                     self._kalman.value, self._eso.value)
             except ParameterError:
                 continue  # (this design is refused; the node says so where it matters)
             step = ObserverStep(source, 'latest')
@@ -132,9 +141,10 @@ class ObserverNode(Node):
         option = self._opts.value.command_input
         return 'applied' if self.fused and option == 'matched' else option
 
-    def records(self) -> tuple[PlantParameters, KalmanSettings, ObserverOptions]:
-        """What the node holds now: its plant model, its Kalman settings, its options."""
-        return self._plant.value, self._kalman.value, self._opts.value
+    def records(self) -> tuple[PlantParameters, KalmanSettings, ObserverOptions, EsoSettings]:
+        """What the node holds now: its plant model, its Kalman settings, its options, its
+        extended-state observer's settings."""
+        return self._plant.value, self._kalman.value, self._opts.value, self._eso.value
 
     @property
     def state_publisher(self) -> Publisher:
@@ -143,13 +153,13 @@ class ObserverNode(Node):
 
     def guard(self, why: Callable[[Any, Any], str | None]) -> None:
         """Let ``why(candidate, current)`` refuse a runtime change of any of its records."""
-        for r in (self._plant, self._kalman, self._opts):
+        for r in (self._plant, self._kalman, self._eso, self._opts):
             r.guard = why
 
     def _make_source(self) -> StateSource:
         o = self._opts.value
         return make_source(o.mode, self._plant.value, o.period_s, o.derivative_cutoff_hz,
-                           self._kalman.value)
+                           self._kalman.value, self._eso.value)
 
     def _rebuild(self, _record: object) -> None:
         with self.loop_lock:
@@ -159,7 +169,8 @@ class ObserverNode(Node):
         last = self._out
         source = self._make_source()
         source.reset(self._initial_force_n)
-        if isinstance(source, KalmanStates) and self.step.last_sample >= 0 and last.valid:
+        if isinstance(source, (KalmanStates, EsoStates)) and self.step.last_sample >= 0 \
+                and last.valid:
             # Switched on mid-episode: carry on from the states the controller last got.
             source.start_from(last.x1_force_n, last.x2_force_rate_n_per_s, last.x3_net_force_n)
         self.step.source = source
@@ -236,6 +247,7 @@ class ObserverNode(Node):
         out.x1_force_n, out.x2_force_rate_n_per_s, out.x3_net_force_n = est[:3]
         out.estimated, out.innovation_n = est.estimated, est.innovation_n
         out.variance = list(est.variance)
+        out.disturbance_n_per_s = est.disturbance_n_per_s
         out.valid = s.valid
         if s.outcome is StateOutcome.REJECTED:
             self._diag.set(DiagnosticStatus.WARN, f'sample {s.sample}: {s.problem}')

@@ -14,7 +14,8 @@ class ObserverOptions:
     """Observer settings; the Kalman design settings are a record of their own."""
 
     mode: str = setting(MODES[0], 'measured (sensors + differentiator) | kalman (force + '
-                        'valve command)', read_only=False)
+                        'valve command) | eso (kalman with the lumped model error as a '
+                        'fourth state, eso.*)', read_only=False)
     period_s: float = positive(PERIOD_S, 'sample period [s] (must match the plant)', 1.0)
     derivative_cutoff_hz: float = setting(
         0.0, 'low-pass corner on the force derivative [Hz], 0 = off', 0.0, 1e6, read_only=False)

@@ -42,8 +42,12 @@ def add_episode_options(p: argparse.ArgumentParser, d: EpisodeSpec | None = None
                    help='sensor noise')
     p.add_argument('--seed', type=int, default=d.seed, help='noise seed')
     p.add_argument('--mode', choices=MODES, default=d.mode,
-                   help='state source: sensors + differentiator, or the Kalman observer '
-                   '(default %(default)s)')
+                   help='state source: sensors + differentiator, the Kalman observer, or the '
+                   'extended-state observer (Kalman + lumped model error) (default %(default)s)')
+    p.add_argument('--compensate', choices=('on', 'off'),
+                   default='on' if d.compensate_disturbance else 'off',
+                   help="eso: the law cancels the observer's lumped-error estimate (the "
+                   "controller's compensate_disturbance; default %(default)s)")
     p.add_argument('--cutoff', type=float, default=d.derivative_cutoff_hz,
                    help='low-pass corner on the force derivative [Hz], 0 = off')
 
@@ -51,7 +55,8 @@ def add_episode_options(p: argparse.ArgumentParser, d: EpisodeSpec | None = None
 def episode_spec(a: argparse.Namespace) -> EpisodeSpec:
     return EpisodeSpec(gains=Gains.parse(a.gains), reference=a.reference, duration_s=a.duration,
                        period_s=a.period, noise=a.noise == 'on', seed=a.seed, mode=a.mode,
-                       derivative_cutoff_hz=a.cutoff)
+                       derivative_cutoff_hz=a.cutoff,
+                       compensate_disturbance=a.compensate == 'on')
 
 
 def format_metrics(m: EpisodeMetrics) -> str:

@@ -3,10 +3,15 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ehs_common.parameters import PERIOD_S
+
+if TYPE_CHECKING:  # (imported where used: the CLI starts without scipy)
+    from ehs_common.parameters import PlantParameters
+    from ehs_observer.eso import EsoSettings
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -64,4 +69,25 @@ def cmd_design(a: argparse.Namespace) -> int:
           ' -> equivalent [rad/s] (aliased at this rate):',
           np.round(np.log(d.discrete_poles().astype(complex)) / period, 3))
     print('steady-state posterior std [N, N/s, N]:', np.sqrt(np.diag(d.p_post)))
+    _print_eso(records.eso, params, period)
     return 0
+
+
+def _print_eso(settings: EsoSettings, params: PlantParameters, period_s: float) -> None:
+    """The extended-state observer's design (mode eso) from the file's ``eso.*``."""
+    from ehs_observer.eso import design
+    e = design(params, settings, period_s)
+    sensors = ('the load cell and the pressures (r3 = '
+               f'{settings.pressure_noise_n:g} N)' if settings.uses_pressures
+               else 'the load cell alone')
+    print(f'\nextended-state observer (mode eso; eso.*): x = [x1, x2, x3, d], d the lumped '
+          f"error of x3' [N/s]; q = {settings.process_noise_v:g} V, q_d = "
+          f'{settings.disturbance_noise:g} N/s^1.5, r = {settings.measurement_noise_n:g} N; '
+          f'{sensors}; at x1 = {settings.operating_force_n:g} N')
+    print('discrete (ZOH) Ad =\n', e.ad)
+    print('Bu =', e.bu)
+    print('discrete gain L (a column per output):\n', e.gain)
+    poles = e.poles()
+    print('discrete error poles |z|:', np.round(np.abs(poles), 6),
+          ' -> equivalent [rad/s]:', np.round(np.log(poles.astype(complex)) / period_s, 3))
+    print('steady-state posterior std [N, N/s, N, N/s]:', np.sqrt(np.diag(e.p_post)))

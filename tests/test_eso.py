@@ -80,3 +80,33 @@ def test_it_is_a_state_source_the_observer_step_predicts_over_gaps() -> None:
 def test_a_design_without_a_disturbance_bandwidth_is_refused() -> None:
     with pytest.raises(ParameterError, match='disturbance_noise'):
         validated(dataclasses.replace(EsoSettings(), disturbance_noise=0.0))
+
+
+@pytest.mark.parametrize('bulk, flow', [(0.7, 1.3), (1.3, 0.7), (0.7, 0.7), (1.3, 1.3)])
+def test_on_a_rig_30_percent_off_the_eso_loop_holds_where_the_kalman_loop_fails(
+        bulk: float, flow: float) -> None:
+    """The rig plant's bulk modulus and flow gain +/-30 % (the nodes keep the nominal model),
+    reproduce's Kalman gains on a 2 s step: the paper's Kalman loop ends in the safe hold; the
+    ESO loop completes within ITAE 28 N s^2 with no steady-state error left, where eq 12 on
+    the same estimates (compensation off) keeps 12-15 N of it."""
+    from ehs_common.outcomes import EpisodeEnd
+    from ehs_common.parameters import replace_validated
+    from ehs_controller.backstepping import Gains
+    from ehs_episodes.episode import EpisodeSpec
+    from ehs_episodes.graph_options import GraphOptions
+    from ehs_episodes.node_parameters import GraphRecords
+    from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
+    rig = GraphRecords.for_graph(GraphOptions(plant='rig'))
+    p = rig.plant
+    records = dataclasses.replace(rig, plant=replace_validated(
+        p, bulk_modulus_pa=p.bulk_modulus_pa * bulk,
+        valve_flow_gain_m3_per_s_v=p.valve_flow_gain_m3_per_s_v * flow))
+    gains = Gains(3592.0, 500.0, 100.0)
+    kalman, eso, plain = run_twin_batch([
+        BatchEpisode(EpisodeSpec(gains=gains, mode=mode, compensate_disturbance=comp), records)
+        for mode, comp in (('kalman', True), ('eso', True), ('eso', False))])
+    assert kalman.end is EpisodeEnd.SAFE_HOLD
+    assert eso.end.ok and plain.end.ok
+    m, m_plain = eso.metrics(), plain.metrics()
+    assert m.itae_n_s2 < 28.0 and m.itae_n_s2 < 0.8 * m_plain.itae_n_s2
+    assert abs(m.steady_state_error_n) < 1.0 < 10.0 < abs(m_plain.steady_state_error_n)

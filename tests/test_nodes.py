@@ -229,6 +229,28 @@ def test_impossible_observer_design_is_refused_and_the_old_one_kept(context) -> 
         obs.destroy_node()
 
 
+def test_the_eso_design_is_its_own_parameters_checked_whole(context) -> None:
+    """mode eso builds the extended-state observer from eso.*; an impossible eso design is
+    refused (even while another mode runs) and the running one kept; the Kalman's own
+    parameters of the same names do not touch it."""
+    from ehs_observer.eso import EsoStates
+    obs = ObserverNode(context=context, namespace='/eso')
+    try:
+        res = obs.set_parameters([Parameter('eso.measurement_noise_n', value=0.0)])[0]
+        assert not res.successful and 'measurement_noise_n' in res.reason
+        assert obs.set_parameters([Parameter('mode', value='eso')])[0].successful
+        before = obs.source
+        assert isinstance(before, EsoStates) and not before.gain[:, 1].any()
+        res = obs.set_parameters([Parameter('eso.operating_force_n', value=1e5)])[0]
+        assert not res.successful and 'outside the stroke' in res.reason and obs.source is before
+        assert obs.set_parameters([Parameter('measurement_noise_n', value=20.0)])[0].successful
+        assert obs.source.settings.measurement_noise_n == 10.0
+        assert obs.set_parameters([Parameter('eso.pressure_noise_n', value=100.0)])[0].successful
+        assert isinstance(obs.source, EsoStates) and obs.source.gain[:, 1].any()
+    finally:
+        obs.destroy_node()
+
+
 class SampleClock:
     """The supervisor's clock of a realtime plant read off its sample counter [s]: watchdog
     trips counted in periods, whatever the machine's load does to the wall clock."""

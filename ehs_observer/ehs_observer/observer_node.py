@@ -7,7 +7,9 @@ Modes (parameter ``mode``, switchable at runtime; the controller does not care w
   Kalman observer of :mod:`.kalman`.
 - ``eso``: the same, with the reduced model's lumped error of x3' as a fourth state
   (:mod:`.eso`, its design the ``eso.*`` parameters), published as ``disturbance_n_per_s``
-  for the controller to cancel. With ``command_input: matched`` (lockstep, replay) the
+  for the controller to cancel.
+
+For the two that use the valve command: with ``command_input: matched`` (lockstep, replay) the
   command of sample k-1 is used for sample k: a measurement that overtakes its command is held
   until it arrives. With ``applied`` (a realtime rig) the voltage the rig reports its valve
   held (``Measurement.valve_applied_v``) is used, with ``latest`` the latest command received:

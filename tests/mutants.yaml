@@ -1096,6 +1096,7 @@
   effect: compensate_disturbance false still cancels the estimate in the nodes and the twin
   tests:
   - tests/test_twin_batch.py::test_the_eso_with_the_pressures_and_without_its_compensation
+  - tests/test_eso.py::test_on_a_rig_30_percent_off_the_eso_loop_holds_where_the_kalman_loop_fails
 - name: controller-node-drops-the-disturbance
   area: graph
   file: ehs_controller/ehs_controller/controller_node.py
@@ -1112,3 +1113,27 @@
   effect: the state topic carries no lumped-error estimate, so nothing cancels it
   tests:
   - tests/test_graph.py::test_eso_mode_and_its_compensation_switched_at_runtime_equal_the_twin
+- name: compiled-loop-publishes-no-disturbance
+  area: realtime
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '    r[_NU + 3], r[_NU + 4], r[_NU + 5] = last[LAST_U], last[LAST_SATURATED], last[LAST_D]'
+  after: '    r[_NU + 3], r[_NU + 4], r[_NU + 5] = last[LAST_U], last[LAST_SATURATED], 0.0'
+  effect: the compiled loop's states carry no lumped-error estimate on the topic and in the bag
+  tests:
+  - tests/test_compiled.py::test_a_compiled_episode_is_the_twins_to_the_last_bit
+- name: cli-compensate-flag-ignored
+  area: cli
+  file: ehs_app/ehs_app/cli/common.py
+  before: "                       compensate_disturbance=a.compensate == 'on')"
+  after: "                       compensate_disturbance=True)"
+  effect: --compensate off still cancels the estimate and the bag says so
+  tests:
+  - tests/test_cli.py::test_an_eso_episode_states_its_compensation_in_its_bag
+- name: eso-design-change-not-checked
+  area: observer
+  file: ehs_observer/ehs_observer/observer_node.py
+  before: '                                     check=lambda e: self._design_problem(eso=e))'
+  after: '                                     check=lambda e: None)'
+  effect: an impossible eso.* design is taken and the node fails at the next rebuild
+  tests:
+  - tests/test_nodes.py::test_the_eso_design_is_its_own_parameters_checked_whole

@@ -96,6 +96,25 @@ def test_a_compiled_episode_is_the_twins_to_the_last_bit(graph, tmp_path: Path, 
     assert res.rig['deployment'] == 'compiled'
     assert int(res.rig['deadline_periods']) == spec.samples == int(res.rig['periods'])
     assert int(res.rig['ring_drops']) == 0
+    if mode == 'eso':
+        _assert_published_disturbance(tmp_path / 'bag', res.data, spec, records)
+
+
+def _assert_published_disturbance(bag: Path, data: EpisodeData, spec: EpisodeSpec,
+                                  records: GraphRecords) -> None:
+    """The lumped error the loop published with each state is the observer's own estimate:
+    EsoStates replayed on the recorded readings and commands, to the last bit."""
+    from ehs_common import topics
+    from ehs_controller.reference import ReferenceSignal
+    from ehs_episodes.bag_io import _messages_rosbags
+    from ehs_observer.eso import EsoStates
+    got = [m.disturbance_n_per_s for _t, m in _messages_rosbags(bag, {'/ehs/state': topics.STATE})]
+    eso = EsoStates(records.observer_plant, spec.period_s, records.eso)
+    eso.reset(ReferenceSignal.parse(spec.reference).initial_force_n)
+    want = [eso.update(data.force_n[k], data.p1_pa[k], data.p2_pa[k],
+                       data.voltage_v[k - 1] if k else 0.0).disturbance_n_per_s
+            for k in range(len(data.force_n))]
+    assert got == want and any(want)
 
 
 def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -> None:

@@ -87,9 +87,8 @@ def test_eso_mode_and_its_compensation_switched_at_runtime_equal_the_twin(
         separate, tmp_path: Path) -> None:
     """The observer switched to eso and the law's cancellation of its estimate off and on by
     parameters: each episode the twins'; the state carries the estimate, the bag the option."""
-    from rosbags.highlevel import AnyReader
-
-    from ehs_episodes.bag_io import episode_options, typestore
+    from ehs_common import topics
+    from ehs_episodes.bag_io import _messages_rosbags, episode_options
     spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.5, noise=True, seed=3, mode='eso',
                        reference='square:200:1000:4')
     for comp in (False, True):
@@ -99,10 +98,7 @@ def test_eso_mode_and_its_compensation_switched_at_runtime_equal_the_twin(
         episode = episode_options(bag)
         assert episode is not None and episode['mode'] == 'eso'
         assert episode['compensate_disturbance'] is comp
-    with AnyReader([bag], default_typestore=typestore()) as reader:
-        conns = [c for c in reader.connections if c.topic == '/ehs/state']
-        d = [reader.deserialize(raw, c.msgtype).disturbance_n_per_s
-             for c, _t, raw in reader.messages(connections=conns)]
+    d = [m.disturbance_n_per_s for _t, m in _messages_rosbags(bag, {'/ehs/state': topics.STATE})]
     assert len(d) == spec.samples and max(map(abs, d)) > 0.0
 
 

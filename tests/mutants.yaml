@@ -1096,7 +1096,6 @@
   effect: compensate_disturbance false still cancels the estimate in the nodes and the twin
   tests:
   - tests/test_twin_batch.py::test_the_eso_with_the_pressures_and_without_its_compensation
-  - tests/test_eso.py::test_on_a_rig_30_percent_off_the_eso_loop_holds_where_the_kalman_loop_fails
 - name: controller-node-drops-the-disturbance
   area: graph
   file: ehs_controller/ehs_controller/controller_node.py
@@ -1137,3 +1136,11 @@
   effect: an impossible eso.* design is taken and the node fails at the next rebuild
   tests:
   - tests/test_nodes.py::test_the_eso_design_is_its_own_parameters_checked_whole
+- name: batch-compensates-when-told-not-to
+  area: twin
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '                                       d if ctl_comp[b] != 0.0 else 0.0)'
+  after: '                                       d)'
+  effect: the batched twin and the compiled loop cancel the estimate with --compensate off
+  tests:
+  - tests/test_eso.py::test_on_a_rig_30_percent_off_the_eso_loop_holds_where_the_kalman_loop_fails

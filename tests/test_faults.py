@@ -51,6 +51,7 @@ SPEC = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=3.0, period_s=2
                    mode='kalman', reference='sine:1000:300:2', noise=True)
 WATCHDOG_PERIODS = 250
 RT_PRIORITY = 20
+DRILL_ATTEMPTS = 3  # fresh graphs tried for a kill that strikes a running loop
 
 
 def _watchdog_file(directory: Path, periods: int) -> str:
@@ -65,14 +66,15 @@ def rig_params(tmp_path_factory) -> str:
     return _watchdog_file(tmp_path_factory.mktemp('params'), WATCHDOG_PERIODS)
 
 
-def _drill(victim: str, tmp_path: Path, params: str) -> tuple:
+def _drill_once(victim: str, tmp_path: Path, params: str, attempt: int) -> tuple:
     """Kill ``victim`` on a fresh graph once its loop demonstrably runs (commands answering
     measurements); the loop's processes under SCHED_FIFO, as a rig runs them."""
     rig, watch, _ = VICTIMS[victim]
-    procs, runner = start_realtime_graph(f'/kill_{victim}', SPEC, rig, watch_processes=watch,
-                                         params_file=params, rt_priority=RT_PRIORITY)
+    procs, runner = start_realtime_graph(f'/kill_{victim}_{attempt}', SPEC, rig,
+                                         watch_processes=watch, params_file=params,
+                                         rt_priority=RT_PRIORITY)
     try:
-        drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / 'bag',
+        drill = kill_mid_episode(procs, runner, SPEC, victim, tmp_path / f'bag{attempt}',
                                  timeout_s=SPEC.duration_s + 3.0)
         rig_diagnostics = dict(runner.diagnostics.get(procs.plant_node, {}))
     finally:
@@ -82,6 +84,26 @@ def _drill(victim: str, tmp_path: Path, params: str) -> tuple:
     assert (procs.log_dir / f'{victim}.log').exists()
     shutil.rmtree(procs.log_dir)
     return drill, rig_diagnostics
+
+
+def _drill(victim: str, tmp_path: Path, params: str) -> tuple:
+    """A drill whose kill struck a running loop, on up to DRILL_ATTEMPTS fresh graphs.
+
+    A loaded 2-core machine can stall the loop by itself just before the kill (a vCPU taken
+    for ~100 ms; the Kalman observer then sees the jump as a divergence and the controller
+    holds 0 V: CI, 2026-12-20). Such a kill tests no path, so the drill is run again; a
+    drill that never strikes a running loop fails the test with every attempt's reason.
+    """
+    stalled: list = []
+    for attempt in range(DRILL_ATTEMPTS):
+        drill, rig_diagnostics = _drill_once(victim, tmp_path, params, attempt)
+        if not drill.before_kill:
+            return drill, rig_diagnostics
+        print(f'drill {attempt}: the loop had stopped before the kill: {drill.path}',
+              file=sys.stderr)
+        stalled.append(drill)
+    raise AssertionError(f'no kill of {victim} struck a running loop in {DRILL_ATTEMPTS} '
+                         f'attempts: {stalled}')
 
 
 @pytest.mark.pure

@@ -33,6 +33,9 @@ class Drill:
     zero_s: float          # monotonic time the valve was put at 0 V [s] (nan: never seen)
     path: str              # which safety path did it
     error: str             # what the runner reported
+    # The valve was at 0 V already at the kill: the loop had stopped by itself (a stall of the
+    # machine into a watchdog or an observer's divergence), so the kill tested no path.
+    before_kill: bool = False
 
     @property
     def to_zero_s(self) -> float:
@@ -142,7 +145,7 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
         # The device is the valve: its log says whether commands still reached it at the kill.
         if device_valve_at(device_log, t_kill) == 'at 0 V':
             return Drill(victim, t_kill, t_kill, 'before the kill: device watchdog (commands '
-                         'had stopped reaching the valve)', error)
+                         'had stopped reaching the valve)', error, before_kill=True)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             new = sorted(e for e in device_zero_events(device_log)
@@ -156,7 +159,8 @@ def kill_mid_episode(procs: GraphProcesses, runner: EpisodeRunner, spec: Episode
                                 else rig.get('message', '?'))
     zero = float(rig.get('valve_zero_time_s', 'nan'))
     if zero < t_kill:
-        path = f'before the kill: {path} (the loop stalled)'
+        return Drill(victim, t_kill, zero, f'before the kill: {path} (the loop stalled)', error,
+                     before_kill=True)
     return Drill(victim, t_kill, zero, path, error)
 
 

@@ -1144,3 +1144,19 @@
   effect: the batched twin and the compiled loop cancel the estimate with --compensate off
   tests:
   - tests/test_eso.py::test_on_a_rig_30_percent_off_the_eso_loop_holds_where_the_kalman_loop_fails
+- name: doubt-never-widens-the-upper-side
+  area: identification
+  file: ehs_identification/ehs_identification/fit.py
+  before: '            up = np.maximum(up, np.maximum(lo_shift, hi_shift))'
+  after: '            up = np.maximum(up, 0.0 * hi_shift)'
+  effect: a bulk modulus that absorbed more entrained air than the structure holds keeps its noise interval above it, and misses the rig
+  tests:
+  - tests/test_identification.py::test_an_interval_holds_a_rig_whose_unfreed_air_moved
+- name: doubt-taken-for-unused
+  area: identification
+  file: ehs_identification/ehs_identification/fit.py
+  before: '                if not ends and np.array_equal(moved.errors_at(prob, theta), err,'
+  after: '                if not ends and not np.array_equal(moved.errors_at(prob, theta), err,'
+  effect: a doubt on a value the structure uses is skipped as if its effect were off, and the intervals count noise only
+  tests:
+  - tests/test_identification.py::test_an_interval_holds_a_rig_whose_unfreed_air_moved

@@ -42,7 +42,8 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr
     assert 'rehearsed in the twin' in run.stderr
     fit = ehs('identify', str(bag), '--out', str(out), '--free', 'valve_flow_gain_m3_per_s_v',
-              '--segment', '0.5', '--delay', '0', '--predict', str(bag))
+              '--segment', '0.5', '--delay', '0', '--predict', str(bag),
+              '--doubt', 'air_fraction:0.5')
     assert fit.returncode == 0, fit.stderr
     assert 'valve_flow_gain_m3_per_s_v' in fit.stdout and 'predicted excite' in fit.stdout
     assert out.exists() and out.with_suffix('.png').exists()
@@ -50,7 +51,9 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     assert design.returncode == 0 and str(out) in design.stdout
     for args, words in ((('--free', 'stroke_m'), "'stroke_m' is not a plant value"),
                         (('--free', 'relief_pressure_pa', '--delay', '0'),
-                         'cannot determine relief_pressure_pa')):
+                         'cannot determine relief_pressure_pa'),
+                        (('--doubt', 'air_fraction'), 'give NAME:RANGE'),
+                        (('--doubt', 'nope:0.1'), "doubts: 'nope' is not a plant value")):
         bad = ehs('identify', str(bag), '--out', str(tmp_path / 'x.yaml'), *args)
         assert bad.returncode in (1, 2) and words in bad.stderr, bad.stderr
         assert 'Traceback' not in bad.stderr
@@ -75,6 +78,7 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     (('tune', '--screen', 'model.yaml', '--workers', '2'), 'no --workers or --cluster with '
      '--screen', 2),
     (('run', 'no_such_package', 'x'), 'error', 2),
+    (('study', '--modes', 'measured,luenberger'), 'study modes are some of measured', 2),
 ])
 def test_bad_input_is_an_error_message(args: tuple, words: str, code: int) -> None:
     out = ehs(*args)

@@ -94,6 +94,42 @@ def test_without_noise_the_fit_recovers_the_hidden_values_exactly() -> None:
     assert res.nrmse['force'] < 0.01
 
 
+def test_an_interval_holds_a_rig_whose_unfreed_air_moved() -> None:
+    """The issue's stand-in: hidden rig 7's three values, and its entrained air at 0.7 % where
+    the structure holds 0.5 % (a value the fit does not free). The bulk modulus absorbs the
+    air and comes out ~6 % low, outside its noise interval (batch means see noise only); the
+    doubt on the air (+/-50 %, the default) widens its interval to hold the truth, and the
+    note names it. Without the doubt the interval misses."""
+    names = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'spool_natural_frequency_hz')
+    hidden = {k: v for k, v in hidden_rig(7).items() if k in names}
+    assert NOMINAL.effects.entrained_air and NOMINAL.effects.air_fraction == 0.005
+    truth = records_with(hidden)
+    truth = dataclasses.replace(truth, effects=dataclasses.replace(truth.effects,
+                                                                   air_fraction=0.007))
+    rec = excite(truth, 4.0, noise=False)
+    res = identify([rec], NOMINAL, list(names), FAST)
+    bulk = {e.name: e for e in res.estimates}['bulk_modulus_pa']
+    truth_pa = hidden['bulk_modulus_pa']
+    assert bulk.value < 0.97 * truth_pa  # it absorbed the air
+    assert not bulk.noise_low <= truth_pa <= bulk.noise_high, bulk
+    assert bulk.contains(truth_pa) and bulk.absorbed == ('air_fraction',), bulk
+    assert bulk.low < bulk.noise_low and bulk.high > bulk.noise_high
+    assert any('bulk_modulus_pa' in n and 'air_fraction' in n for n in res.notes), res.notes
+    for e in res.estimates:
+        assert e.contains(hidden[e.name]), e
+    plain = identify([rec], NOMINAL, list(names), dataclasses.replace(FAST, doubts=()))
+    plain_bulk = {e.name: e for e in plain.estimates}['bulk_modulus_pa']
+    assert not plain_bulk.contains(truth_pa) and plain_bulk.absorbed == (), plain_bulk
+    assert (plain_bulk.low, plain_bulk.high) == (bulk.noise_low, bulk.noise_high)
+
+
+def test_a_doubt_is_a_plant_value_and_a_relative_range() -> None:
+    with pytest.raises(ParameterError, match='relative range'):
+        FitSettings(doubts=(('air_fraction', 1.5),))
+    with pytest.raises(UnknownParameter, match='not_a_value'):
+        identify([], NOMINAL, ['bulk_modulus_pa'], FitSettings(doubts=(('not_a_value', 0.1),)))
+
+
 def _three_hidden() -> tuple[dict[str, float], GraphRecords, EpisodeSpec, EpisodeData]:
     """Three values of hidden rig 7, its plant, and its noiseless 4 s excitation in the
     twin (the realtime link's tests replay that episode's drive on the rig)."""

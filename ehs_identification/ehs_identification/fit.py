@@ -19,6 +19,13 @@ estimates over sqrt(blocks) with Student's t. The Jacobian's curvature (s^2 (J^T
 not used for them: the cost of a chattering, frictional plant is rugged at small scales, and
 its curvature promised intervals 10-50 times narrower than the spread over noise seeds
 measured on the same rig.
+
+Batch means count the noise, not the model's structure: a value the fit holds fixed but the
+rig does not share (its entrained air) is absorbed by the freed values, in every block alike.
+So each doubted value (``FitSettings.doubts``: the structure's values a catalogue cannot give,
+with a relative range) is moved to each end of its range and the fit repeated from the result
+(a few coarse steps, the same weights); how far each freed value moves is added to that side
+of its interval, and the values that moved beyond their noise interval are named in a note.
 No rclpy.
 """
 from __future__ import annotations
@@ -40,9 +47,12 @@ from ehs_common.parameters import ParameterError
 from ehs_identification.errors import IdentificationError, MissingData, NotIdentifiable
 from ehs_identification.free_parameters import (
     apply_theta,
+    check_doubts,
     check_free,
+    current_value,
     relative_factor,
     start_values,
+    with_values,
 )
 from ehs_identification.recordings import Recording
 from ehs_plant_sim.dynamics import (
@@ -55,6 +65,12 @@ from ehs_plant_sim.dynamics import (
 from ehs_plant_sim.plant_file import PlantRecords
 
 CHANNELS = ('force', 'p1', 'p2')
+# The rig structure's values that a catalogue cannot give and the fit does not free, with how
+# far (relative, each way) a rig may be from them: the entrained air (0.5 % by default; the
+# issue's stand-in moved it to 0.7 % and the bulk modulus came out 6-10 % low, outside its
+# noise interval). A doubt on a value that changes nothing (the effect off) costs one
+# simulation and widens nothing.
+DEFAULT_DOUBTS: tuple[tuple[str, float], ...] = (('air_fraction', 0.5),)
 MAX_DELAY_SAMPLES = 2
 _FAILED_RESIDUAL = 1e3  # per sample of a segment whose simulation left the stroke
 
@@ -97,8 +113,13 @@ class FitSettings:
     # 1.4 % of the truth, 10 ms the flow gain 3.6 % and the spool 4.5 % off, 20 ms the static
     # friction 16 %; 0-2 ms did as well as 3.
     max_bridged_gap_s: float = 0.003
+    # (name, relative range) of fixed values the intervals must hold under (module docstring)
+    doubts: tuple[tuple[str, float], ...] = DEFAULT_DOUBTS
 
     def __post_init__(self) -> None:
+        bad = [f'{n}:{r:g}' for n, r in self.doubts if not 0.0 < r < 1.0]
+        if bad:
+            raise ParameterError(f'a doubt is a relative range in (0, 1), got {", ".join(bad)}')
         if not (0 < self.warmup_s < self.segment_s):
             raise ParameterError(f'need 0 < warmup_s < segment_s, got {self.warmup_s:g}, '
                                  f'{self.segment_s:g} s')
@@ -111,7 +132,9 @@ class FitSettings:
 
 @dataclass(frozen=True)
 class Estimate:
-    """One fitted parameter: its value and 95 % interval (in its unit), relative 1 sigma."""
+    """One fitted parameter: its value and 95 % interval (in its unit, the noise's widened by
+    the doubted values' shifts), the noise's relative 1 sigma, the noise's 95 % interval
+    alone, and the doubted values that moved it beyond that."""
 
     name: str
     start: float
@@ -119,6 +142,9 @@ class Estimate:
     low: float
     high: float
     relative_std: float
+    noise_low: float = math.nan
+    noise_high: float = math.nan
+    absorbed: tuple[str, ...] = ()
 
     def contains(self, value: float) -> bool:
         """Whether ``value`` lies in the 95 % interval."""
@@ -317,6 +343,7 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     """
     t0 = time.perf_counter()
     names = check_free(free, records)
+    check_doubts([n for n, _r in settings.doubts], names, records)
     if not recordings:
         raise MissingData('no recordings to fit')
     f = _Fit(records, names, settings, progress or (lambda _m: None))
@@ -330,11 +357,13 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     final = apply_theta(records, names, f.start, theta)
     err_all = prob.errors(final)
     _refuse_the_insensitive(names, jac)
-    estimates, blocks = f.intervals(prob, first, weights, theta)
+    noise, blocks = f.intervals(prob, first, weights)
+    shifts = f.doubt_shifts(prob, theta, weights, err_all)
+    estimates = f.estimates(theta, noise, shifts, blocks)
     _refuse_the_vague(estimates, settings)
     nrmse = _nrmse(err_all, prob.outputs, prob.scored)
     notes = (*(n for r in recordings for n in r.notes), *f.bound_notes(theta),
-             *_misfit_notes(prob, nrmse))
+             *_misfit_notes(prob, nrmse), *_absorbed_notes(estimates, settings))
     # The identified model carries the loop delay as the simulator's sensor delay (a delay
     # of whole samples acts the same anywhere in the loop): predict() and the twin use it.
     final = final._replace(effects=dataclasses.replace(final.effects,
@@ -435,9 +464,9 @@ class _Fit:
                      f'({self.evaluations} simulations)')
         return int(np.argmin(costs))
 
-    def intervals(self, prob: _Problem, first: np.ndarray, weights: np.ndarray,
-                  theta: np.ndarray) -> tuple[list[Estimate], int]:
-        """The estimates with their 95 % intervals from batch means, and the block count.
+    def intervals(self, prob: _Problem, first: np.ndarray,
+                  weights: np.ndarray) -> tuple[np.ndarray, int]:
+        """The 95 % half-widths in theta from batch means, and the block count.
 
         The same fit, from the same start, on disjoint blocks of segments, each block
         simulating only its own. The cost of a chattering, frictional plant is rugged at
@@ -453,14 +482,62 @@ class _Fit:
                            weights)[0] for i, g in enumerate(groups)]
         spread = np.std(np.array(blocks), axis=0, ddof=1) / math.sqrt(len(groups))
         quantile = float(student_t.ppf(0.975, len(groups) - 1))
-        estimates = []
-        for n, s0, sd in zip(self.names, self.start, spread, strict=True):
-            value, low, high = relative_factor(n, self.names, self.start, theta, quantile * sd,
-                                               self.records)
-            estimates.append(Estimate(n, float(s0), value, low, high,
-                                      (high - low) / (2.0 * quantile * value) if value > 0
-                                      else math.inf))
-        return estimates, len(groups)
+        return quantile * spread, len(groups)
+
+    def doubt_shifts(self, prob: _Problem, theta: np.ndarray, weights: np.ndarray,
+                     err: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """For each doubted value: theta's shift when the fit is repeated with it at the low
+        and at the high end of its range (a few coarse steps from ``theta``, the same weights:
+        a shift of a few per cent needs no finer fit). A freed value, and a doubt whose move
+        changes no simulated reading (``err``: the fit's own errors), are left out."""
+        out = {}
+        for name, rel in self.settings.doubts:
+            if name in self.names:
+                continue  # fitted: the fit moves it
+            v0 = current_value(name, self.records)
+            ends: list[np.ndarray] = []
+            for sign in (-1.0, 1.0):
+                moved = _Fit(with_values(self.records, {name: v0 * (1.0 + sign * rel)}),
+                             self.names, self.settings, self.say)
+                if not ends and np.array_equal(moved.errors_at(prob, theta), err,
+                                               equal_nan=True):
+                    self.evaluations += moved.evaluations
+                    break  # the structure does not use it
+                th = moved.short_fit(prob, theta, weights)[0]
+                self.evaluations += moved.evaluations
+                self.say(f'{name} at {1.0 + sign * rel:g} x its value: theta moved by up to '
+                         f'{np.max(np.abs(th - theta)):.3g} ({self.evaluations} simulations)')
+                ends.append(th - theta)
+            if ends:
+                out[name] = (ends[0], ends[1])
+        return out
+
+    def estimates(self, theta: np.ndarray, noise: np.ndarray,
+                  shifts: dict[str, tuple[np.ndarray, np.ndarray]],
+                  blocks: int) -> list[Estimate]:
+        """The estimates: the noise's half-widths ``noise`` (theta, from ``blocks`` blocks)
+        with each side widened by the largest shift to that side. A range is not a sigma: its
+        end's shift is added to the noise's half-width, not in quadrature, so that the
+        interval holds the rig wherever in its range the doubted value lies."""
+        d = len(self.names)
+        down, up = np.zeros(d), np.zeros(d)
+        for lo_shift, hi_shift in shifts.values():
+            down = np.maximum(down, -np.minimum(lo_shift, hi_shift))
+            up = np.maximum(up, np.maximum(lo_shift, hi_shift))
+        quantile = float(student_t.ppf(0.975, blocks - 1))
+        out = []
+        for i, (n, s0) in enumerate(zip(self.names, self.start, strict=True)):
+            value, low, high = relative_factor(n, self.names, self.start, theta, noise[i],
+                                               self.records, noise[i] + down[i],
+                                               noise[i] + up[i])
+            _, noise_low, noise_high = relative_factor(n, self.names, self.start, theta,
+                                                       noise[i], self.records)
+            absorbed = tuple(k for k, (a, b) in shifts.items()
+                             if max(abs(a[i]), abs(b[i])) > noise[i])
+            out.append(Estimate(n, float(s0), value, low, high,
+                                (noise_high - noise_low) / (2.0 * quantile * value)
+                                if value > 0 else math.inf, noise_low, noise_high, absorbed))
+        return out
 
     def bound_notes(self, theta: np.ndarray) -> tuple[str, ...]:
         """A note naming the parameters that ended at the fit's bound (if any)."""
@@ -491,6 +568,22 @@ def _refuse_the_vague(estimates: list[Estimate], settings: FitSettings) -> None:
                 f'{e.name} (+/-{100 * e.relative_std:.0f} % at 1 sigma)' for e in vague)
             + f': limit {100 * settings.max_relative_std:.0f} %; free fewer or excite longer '
             'or wider', [e.name for e in vague])
+
+
+def _absorbed_notes(estimates: Sequence[Estimate], settings: FitSettings) -> tuple[str, ...]:
+    """A note naming the values that absorbed a doubted one, with their widened range."""
+    hit = [e for e in estimates if e.absorbed]
+    if not hit:
+        return ()
+    ranges = dict(settings.doubts)
+
+    def one(e: Estimate) -> str:
+        by = ', '.join(f'{k} +/-{100 * ranges[k]:g} %' for k in e.absorbed)
+        return (f'{e.name} {100 * (e.low / e.value - 1):+.1f} .. '
+                f'{100 * (e.high / e.value - 1):+.1f} % (by {by})')
+    return ('moved beyond their noise intervals by a doubted fixed value, so their intervals '
+            'hold it: ' + '; '.join(one(e) for e in hit)
+            + ' (measure that value, or free it, to narrow them)',)
 
 
 def _misfit_notes(prob: _Problem, nrmse: dict[str, float]) -> tuple[str, ...]:

@@ -84,6 +84,16 @@ def check_free(names: Sequence[str], records: PlantRecords) -> tuple[str, ...]:
     return tuple(names)
 
 
+def check_doubts(doubts: Sequence[str], free: Sequence[str], records: PlantRecords) -> None:
+    """Raises :class:`UnknownParameter` unless each doubted value is a fit-able value of these
+    records (one also freed is fitted, and its doubt moot)."""
+    ok = set(freeable(records))
+    problems = [f'{n!r} is not a plant value' for n in doubts if n not in ok]
+    if problems:
+        raise UnknownParameter('doubts: ' + '; '.join(problems)
+                               + f' (doubt-able: {", ".join(sorted(ok - set(free)))})')
+
+
 def start_values(names: Sequence[str], records: PlantRecords) -> np.ndarray:
     """The records' values of ``names`` (the fit's start and its theta = 0)."""
     return np.array([float(getattr(records[_record_of(n, records)], n)) for n in names])
@@ -106,7 +116,8 @@ def with_values(records: PlantRecords, values: dict[str, float]) -> PlantRecords
 _AT_LEAST = (('static_friction_n', 'coulomb_friction_n'),)
 
 
-def _current(name: str, records: PlantRecords) -> float:
+def current_value(name: str, records: PlantRecords) -> float:
+    """The records' value of ``name``."""
     return float(getattr(records[_record_of(name, records)], name))
 
 
@@ -119,22 +130,24 @@ def apply_theta(records: PlantRecords, names: Sequence[str], start: np.ndarray,
     for a, b in _AT_LEAST:
         if a in values:
             a0 = float(start[list(names).index(a)])
-            b0 = _current(b, records)
+            b0 = current_value(b, records)
             floor = values.get(b, b0)
             values[a] = floor + (a0 - b0) * factor[a]
-        elif b in values and values[b] > _current(a, records):
-            values[b] = _current(a, records)  # held on the fixed breakaway level
+        elif b in values and values[b] > current_value(a, records):
+            values[b] = current_value(a, records)  # held on the fixed breakaway level
     return with_values(records, values)
 
 
 def relative_factor(name: str, names: Sequence[str], start: np.ndarray, theta: np.ndarray,
-                    sigma: float, records: PlantRecords) -> tuple[float, float, float]:
-    """(value, low, high) of ``name`` at theta and at theta -/+ sigma on its own axis."""
+                    sigma: float, records: PlantRecords, below: float | None = None,
+                    above: float | None = None) -> tuple[float, float, float]:
+    """(value, low, high) of ``name`` at theta and at theta - ``below`` and + ``above`` on its
+    own axis (each ``sigma`` unless given)."""
     out = []
-    for shift in (0.0, -sigma, sigma):
+    for shift in (0.0, -(sigma if below is None else below), sigma if above is None else above):
         t = np.array(theta, dtype=float)
         t[list(names).index(name)] += shift
-        out.append(_current(name, apply_theta(records, names, start, t)))
+        out.append(current_value(name, apply_theta(records, names, start, t)))
     return out[0], min(out[1:]), max(out[1:])
 
 

@@ -80,8 +80,10 @@ def write_parameter_file(path: str | Path, sections: Sections, result: Identific
              '# fit NRMSE: ' + ', '.join(f'{k} {100 * v:.1f} %'
                                          for k, v in result.nrmse.items()),
              '# 95 % intervals (batch means over '
-             f'{result.blocks} blocks):']
-    lines += [f'#   {e.name}: {e.value:.6g} [{e.low:.6g}, {e.high:.6g}] (start {e.start:.6g})'
+             f'{result.blocks} blocks, widened by the doubted fixed values):']
+    lines += [f'#   {e.name}: {e.value:.6g} [{e.low:.6g}, {e.high:.6g}] (start {e.start:.6g}'
+              + (f'; noise alone [{e.noise_low:.6g}, {e.noise_high:.6g}], widened for '
+                 f'{", ".join(e.absorbed)}' if e.absorbed else '') + ')'
               for e in result.estimates]
     lines += [f'# note: {n}' for n in result.notes]
     out = Path(path)

@@ -33,12 +33,34 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    'best of 0..2)')
     i.add_argument('--max-std', type=float, default=None,
                    help='refuse a parameter known worse than this, relative 1 sigma (0.25)')
+    i.add_argument('--doubt', action='append', default=None, metavar='NAME:RANGE',
+                   help='a fixed value the intervals must hold under, and its relative range '
+                   'each way: the fit is repeated at both ends and the freed values\' shifts '
+                   'widen their intervals (repeatable; default air_fraction:0.5; '
+                   '"none": the noise\'s intervals only)')
     i.add_argument('--predict', nargs='*', default=[], metavar='BAG',
                    help='episodes not used in the fit: simulate each whole from rest, print '
                    'its NRMSE')
     i.add_argument('--figure', default='',
                    help='PNG of measured against simulated (default: next to --out)')
     i.set_defaults(func=cmd_identify)
+
+
+def parse_doubts(items: list[str]) -> tuple[tuple[str, float], ...]:
+    """``NAME:RANGE`` items as FitSettings.doubts; ``none`` alone: no doubts (raises
+    ParameterError naming the item that is neither)."""
+    from ehs_common.parameters import ParameterError
+    if items == ['none']:
+        return ()
+    out = []
+    for item in items:
+        name, _, rel = item.partition(':')
+        try:
+            out.append((name.strip(), float(rel)))
+        except ValueError:
+            raise ParameterError(f'--doubt {item!r}: give NAME:RANGE, e.g. air_fraction:0.5, '
+                                 'or none') from None
+    return tuple(out)
 
 
 def cmd_identify(a: argparse.Namespace) -> int:
@@ -54,6 +76,8 @@ def cmd_identify(a: argparse.Namespace) -> int:
         settings = dataclasses.replace(settings, segment_s=a.segment)
     if a.max_std is not None:
         settings = dataclasses.replace(settings, max_relative_std=a.max_std)
+    if a.doubt is not None:
+        settings = dataclasses.replace(settings, doubts=parse_doubts(a.doubt))
     free = [n.strip() for n in a.free.split(',') if n.strip()]
     run = identify_bags(a.bags, a.out, a.plant, a.params_file, free, settings, a.figure,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
@@ -63,8 +87,11 @@ def cmd_identify(a: argparse.Namespace) -> int:
           f'({result.evaluations} simulations); loop delay {result.delay_samples} samples')
     print(f'  {"parameter":32s} {"start":>12s} {"identified":>12s}   95 % interval')
     for e in result.estimates:
+        widened = (f'; noise alone [{e.noise_low:.5g}, {e.noise_high:.5g}], widened for '
+                   f'{", ".join(e.absorbed)}' if e.absorbed else '')
         print(f'  {e.name:32s} {e.start:12.5g} {e.value:12.5g}   [{e.low:.5g}, {e.high:.5g}] '
-              f'(+/-{50 * (e.high - e.low) / e.value:.1f} %)')
+              f'({100 * (e.low / e.value - 1):+.1f} .. {100 * (e.high / e.value - 1):+.1f} %'
+              f'{widened})')
     print('  fit NRMSE: ' + ', '.join(f'{k} {100 * v:.2f} %' for k, v in result.nrmse.items())
           + f' over {result.samples} samples')
     for note in result.notes:

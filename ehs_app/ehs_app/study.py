@@ -3,7 +3,7 @@
 For each condition (plant profile, sample period, sensor noise, the derivative behind measured
 x2, episode length) a PSO session per mode runs in the twin with Table 2's swarm; every
 session is a directory under ``out`` (resumable like any session). Then the gains tuned on
-the paper plant run on the rig plant and the reverse, both modes, step and square. Writes
+the paper plant run on the rig plant and the reverse, each mode, step and square. Writes
 ``out/README.md`` (the tables) and ``out/fidelity.png``.
 """
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ehs_common.metrics import EpisodeMetrics
+from ehs_common.parameters import ParameterError
 from ehs_common.parameters import PERIOD_S
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import DEFAULT_REFERENCE
@@ -25,7 +26,7 @@ from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
-from ehs_observer.sources import PAPER_MODES
+from ehs_observer.sources import MODES
 from ehs_pso_tuner.pso import PsoSettings
 from ehs_pso_tuner.session import run_session
 from ehs_pso_tuner.session_log import read_log
@@ -155,10 +156,10 @@ class Transfer:
 
 
 def transfer(rows: dict[tuple[str, str], Row], tuned: dict[str, Condition],
-             out: Path) -> list[Transfer]:
-    """Every mode's gains tuned on each plant, run on each plant, on the step and the square."""
+             out: Path, modes: tuple[str, ...] = MODES) -> list[Transfer]:
+    """Each mode's gains tuned on each plant, run on each plant, on the step and the square."""
     result = []
-    for mode in PAPER_MODES:
+    for mode in modes:
         for tuned_on, c_tuned in tuned.items():
             gains = Gains(*rows[(c_tuned.name, mode)].gains)
             for run_on, c_run in tuned.items():
@@ -171,16 +172,18 @@ def transfer(rows: dict[tuple[str, str], Row], tuned: dict[str, Condition],
 
 
 def _figure(rows: list[Row], path: Path) -> None:
+    modes = tuple(dict.fromkeys(r.mode for r in rows))
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     names = list(dict.fromkeys(r.condition for r in rows))
     fig, ax = plt.subplots(figsize=(9, 4.2))
-    width = 0.38
-    for i, mode in enumerate(PAPER_MODES):
+    width = 0.8 / max(len(modes), 1)
+    for i, mode in enumerate(modes):
         vals = [next((r.fitness for r in rows if r.condition == n and r.mode == mode), np.nan)
                 for n in names]
-        ax.bar(np.arange(len(names)) + (i - 0.5) * width, vals, width, label=f'{mode} states')
+        ax.bar(np.arange(len(names)) + (i - (len(modes) - 1) / 2) * width, vals, width,
+               label=f'{mode} states')
     ax.axhspan(427.76, 433.17, color='0.6', alpha=0.4, label='paper, Table 3 (428-433)')
     ax.set_yscale('log')
     ax.set_xticks(np.arange(len(names)), names, rotation=30, ha='right', fontsize=8)
@@ -241,12 +244,18 @@ def write_tables(rows: list[Row], transfers: list[Transfer], iterations: int, ou
 
 
 def study(out: Path, *, iterations: int = 250, conditions: tuple[Condition, ...] = CONDITIONS,
-          log: Callable[[str], None] = print,
+          modes: tuple[str, ...] = MODES, log: Callable[[str], None] = print,
           progress: Callable[[int, int, float, int, float], None] | None = None) -> Path:
-    """Run every condition (both modes), the transfer table, and write the report."""
+    """Run every condition in each of ``modes`` (each session in ``out/cNN/MODE``, resumed
+    if there), the transfer table, and write the report. Raises ParameterError for an
+    unknown mode."""
+    unknown = [m for m in modes if m not in MODES]
+    if unknown or not modes:
+        raise ParameterError(f'study modes are some of {", ".join(MODES)}, got '
+                             f'{",".join(modes) or "none"}')
     rows: list[Row] = []
     for i, c in enumerate(conditions, 1):
-        for mode in PAPER_MODES:
+        for mode in modes:
             log(f'[{i}/{len(conditions)}] {c.name}, {mode} states ...')
             row = tune(c, mode, out / f'c{i:02d}', iterations, progress)
             rows.append(row)
@@ -258,7 +267,7 @@ def study(out: Path, *, iterations: int = 250, conditions: tuple[Condition, ...]
     plants = {c.plant: c for c in reversed(conditions)
               if c.period_s == PERIOD_S and not c.cutoff_hz and not c.white_noise
               and not c.observer_q_v}
-    transfers = transfer(by_key, plants, out) if len(plants) > 1 else []
+    transfers = transfer(by_key, plants, out, modes) if len(plants) > 1 else []
     path = write_tables(rows, transfers, iterations, out)
     for t in transfers:
         log(f'  {t.mode:8s} tuned on {t.tuned_on:5s} run on {t.run_on:5s} {t.reference:18s} '

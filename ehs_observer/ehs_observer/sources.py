@@ -7,7 +7,7 @@ from ehs_observer.kalman import KalmanSettings, KalmanStates
 from ehs_observer.measured import MeasuredStates, StateSource
 
 MODES = ('measured', 'kalman', 'eso')
-# The paper's two modes: what ./ehs reproduce and ./ehs study tune and compare.
+# The paper's two modes: what ./ehs reproduce tunes and compares (./ehs study: all three).
 PAPER_MODES = MODES[:2]
 
 

@@ -13,7 +13,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s = sub.add_parser('study', help="the paper's PSO across plant, period, noise, derivative "
                        'and episode length, and gain transfer paper <-> rig (docs/fidelity.md)')
     s.add_argument('--iterations', type=int, default=250,
-                   help='PSO iterations per session (Table 2: 250; each condition runs two)')
+                   help='PSO iterations per session (Table 2: 250; a session per mode and '
+                   'condition)')
+    s.add_argument('--modes', default='measured,kalman,eso',
+                   help='comma-separated state sources, a session each per condition '
+                   '(default %(default)s)')
     s.add_argument('--only', help='comma-separated condition numbers (1-based; default all)')
     s.add_argument('--out', help='output directory (default bags/study-...; resumable)')
     s.set_defaults(func=cmd_study)
@@ -22,6 +26,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def cmd_study(a: argparse.Namespace) -> int:
     """Run the study and print where its tables are."""
     from ehs_app.study import CONDITIONS, Condition, study
+    from ehs_common.parameters import ParameterError
     from ehs_pso_tuner.session_settings import SessionError
     conditions: tuple[Condition, ...] = CONDITIONS
     if a.only:
@@ -34,8 +39,9 @@ def cmd_study(a: argparse.Namespace) -> int:
     out = Path(a.out) if a.out else default_bag('study')
     try:
         path = study(out, iterations=a.iterations, conditions=conditions,
+                     modes=tuple(m.strip() for m in a.modes.split(',') if m.strip()),
                      log=lambda m: print(m, flush=True), progress=progress_printer())
-    except SessionError as exc:
+    except (SessionError, ParameterError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     print(f'study: {path}')

@@ -18,8 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ehs_common.metrics import EpisodeMetrics
-from ehs_common.parameters import ParameterError
-from ehs_common.parameters import PERIOD_S
+from ehs_common.parameters import PERIOD_S, ParameterError
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import DEFAULT_REFERENCE
 from ehs_episodes.episode import EpisodeSpec

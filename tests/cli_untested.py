@@ -45,10 +45,6 @@ UNTESTED: dict[tuple[str, str], str] = {
                                 'even at two iterations; the paper profile runs end to end',
     ('reproduce', '--docs'): 'copies the written reports to a second directory; the reports '
                              'themselves are checked end to end',
-    ('study', '--iterations'): 'the study is hours of tuning; its rows are tested through the '
-                               'library in tests/test_study.py with small budgets',
-    ('study', '--only'): 'as --iterations: the study runs through the library in its tests',
-    ('study', '--out'): 'as --iterations: the study runs through the library in its tests',
     ('reestimate', '--set'): 'reestimate() takes NAME:=VALUE settings in '
                              'tests/test_replay.py; the flag only collects them',
     ('reestimate', '--after'): 'not run: the comparison window of reestimate(), which the flag '

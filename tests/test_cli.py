@@ -1,6 +1,7 @@
 """The command line: every command parses, bad input is an error message, not a traceback."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -78,13 +79,26 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     (('tune', '--screen', 'model.yaml', '--workers', '2'), 'no --workers or --cluster with '
      '--screen', 2),
     (('run', 'no_such_package', 'x'), 'error', 2),
-    (('study', '--modes', 'measured,luenberger'), 'study modes are some of measured', 2),
 ])
 def test_bad_input_is_an_error_message(args: tuple, words: str, code: int) -> None:
     out = ehs(*args)
     assert out.returncode == code, out.stdout + out.stderr
     assert words in out.stderr + out.stdout
     assert 'Traceback' not in out.stderr
+
+
+def test_a_study_of_one_condition_in_one_mode(tmp_path: Path) -> None:
+    """./ehs study's options reach the library: one condition, one mode, one iteration (the
+    study itself: tests/test_study.py); an unknown mode is one line."""
+    out = tmp_path / 'study'
+    run = ehs('study', '--only', '1', '--modes', 'eso', '--iterations', '1', '--out', str(out))
+    assert run.returncode == 0, run.stderr
+    rows = json.loads((out / 'study.json').read_text())['rows']
+    assert [(r['condition'], r['mode']) for r in rows] == [('paper, 1 ms, 2 s', 'eso')]
+    assert (out / 'README.md').exists() and not (out / 'c01' / 'kalman').exists()
+    bad = ehs('study', '--modes', 'measured,luenberger', '--out', str(tmp_path / 'bad'))
+    assert bad.returncode == 2 and 'study modes are some of measured' in bad.stderr
+    assert 'Traceback' not in bad.stderr and not (tmp_path / 'bad').exists()
 
 
 def test_resume_of_a_missing_session_and_reuse_of_a_full_one(tmp_path: Path) -> None:

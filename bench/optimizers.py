@@ -1,13 +1,14 @@
 """Optimisers at equal budgets: the best fitness each reaches after 100, 300 and 1250 episodes.
 
 For every plant (paper, rig), optimiser (pso, cma, de) and seed, one twin session of 5
-candidates per iteration for 250 iterations (Kalman mode, Table 2 bounds, 2 s step episodes:
-the paper's set-up); the best after the first 100 and 300 evaluations is read from its log
-(each optimiser's run to 100 is the prefix of its run to 1250: same seed, same candidates).
+candidates per iteration for 250 iterations (Kalman mode unless ``--mode``, Table 2 bounds,
+2 s step episodes: the paper's set-up); the best after the first 100 and 300 evaluations is
+read from its log (each optimiser's run to 100 is the prefix of its run to 1250: same seed,
+same candidates).
 Prints the median and worst over the seeds per budget as the table of docs/tuning.md. With
 ``--robust RULE`` every candidate is scored over ``--draws`` plant draws (+/- ``--spread`` on
 bulk modulus and flow gain) x 2 noise seeds, in the batched twin.
-Run: ./ehs bench optimizers [--seeds 0,1,2,3,4] [--plants paper,rig] [--jobs 2]
+Run: ./ehs bench optimizers [--seeds 0,1,2,3,4] [--plants paper,rig] [--jobs 2] [--mode eso]
 [--robust cvar:0.25 --draws 2 --spread 0.1]
 """
 from __future__ import annotations
@@ -35,11 +36,12 @@ BUDGETS = (100, 300, 1250)
 
 
 def one(plant: str, optimizer: str, seed: int, where: str, robust: RobustSettings,
-        threads: int) -> tuple[str, str, int, list[float], list[float], float]:
+        threads: int, mode: str = 'kalman') -> tuple[str, str, int, list[float], list[float],
+                                                    float]:
     """Best fitness after each budget, the best gains, and the wall time of one session."""
     numba.set_num_threads(threads)
     settings = TuningSettings(
-        episode=EpisodeSpec(mode='kalman'), optimizer=optimizer, robust=robust,
+        episode=EpisodeSpec(mode=mode), optimizer=optimizer, robust=robust,
         pso=PsoSettings(particles=5, iterations=max(BUDGETS) // 5, seed=seed),
         backend=BackendOptions(kind='twin', graph=GraphOptions(plant=plant)))
     session = Path(where) / f'{plant}-{optimizer}-{seed}'
@@ -58,6 +60,7 @@ def main() -> None:
     ap.add_argument('--robust', default='', metavar='RULE', help='robust sessions (mean, '
                     'worst, cvar:ALPHA) over plant draws x 2 noise seeds')
     ap.add_argument('--draws', type=int, default=2)
+    ap.add_argument('--mode', default='kalman', help='the state source (default %(default)s)')
     ap.add_argument('--spread', type=float, default=0.1)
     a = ap.parse_args()
     robust = RobustSettings(rule=a.robust, plant_draws=a.draws, vary=(
@@ -69,7 +72,7 @@ def main() -> None:
     runs = []
     with tempfile.TemporaryDirectory(prefix='ehs-optimizers-') as tmp, \
             ProcessPoolExecutor(a.jobs) as pool:
-        futures = [pool.submit(one, p, o, s, tmp, robust, threads) for p in plants
+        futures = [pool.submit(one, p, o, s, tmp, robust, threads, a.mode) for p in plants
                    for o in OPTIMIZERS for s in seeds]
         for fut in futures:
             plant, opt, seed, best, gains, wall = fut.result()
@@ -78,8 +81,8 @@ def main() -> None:
                   + ', '.join(f'{b:.3f}' for b in best)
                   + f'  gains ({", ".join(f"{g:.5g}" for g in gains)})  {wall:.0f} s',
                   flush=True)
-    print(f'\nrobust: {a.robust}, {a.draws} draws +/- {a.spread:g} x 2 seeds' if a.robust
-          else '\nnominal')
+    print(f'\nmode {a.mode}, ' + (f'robust: {a.robust}, {a.draws} draws +/- {a.spread:g} x 2 '
+                                 'seeds' if a.robust else 'nominal'))
     print('| plant | optimizer | ' + ' | '.join(f'{b} evals: median (worst)' for b in BUDGETS)
           + ' |')
     print('|---|---|' + '---:|' * len(BUDGETS))

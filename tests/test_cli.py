@@ -37,6 +37,18 @@ def test_twin_episode_prints_its_metrics(tmp_path: Path) -> None:
     assert score.returncode == 0 and 'ITAE' in score.stdout
 
 
+@pytest.mark.pure
+def test_doubts_on_the_command_line() -> None:
+    """--doubt NAME:RANGE as FitSettings.doubts; 'none' alone is no doubt at all."""
+    from ehs_app.cli.identify import parse_doubts
+    from ehs_common.parameters import ParameterError
+    assert parse_doubts(['air_fraction:0.5', 'hose_volume_m3: 0.2']) == (
+        ('air_fraction', 0.5), ('hose_volume_m3', 0.2))
+    assert parse_doubts(['none']) == ()
+    with pytest.raises(ParameterError, match="'air_fraction'"):
+        parse_doubts(['air_fraction'])
+
+
 def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
     bag, out = tmp_path / 'excite', tmp_path / 'rig.yaml'
     run = ehs('excite', '--twin', '--plant', 'rig', '--duration', '2.5', '--bag', str(bag))

@@ -97,7 +97,7 @@ def test_without_noise_the_fit_recovers_the_hidden_values_exactly() -> None:
 def test_an_interval_holds_a_rig_whose_unfreed_air_moved() -> None:
     """The issue's stand-in: hidden rig 7's three values, and its entrained air at 0.7 % where
     the structure holds 0.5 % (a value the fit does not free). The bulk modulus absorbs the
-    air and comes out ~6 % low, outside its noise interval (batch means see noise only); the
+    air and comes out ~10 % low, outside its noise interval (batch means see noise only); the
     doubt on the air (+/-50 %, the default) widens its interval to hold the truth, and the
     note names it. Without the doubt the interval misses."""
     names = ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v', 'spool_natural_frequency_hz')

@@ -61,10 +61,13 @@ def kill_drills(repeats: int, tmp: Path) -> dict[str, list[float]]:
             try:
                 d = kill_mid_episode(procs, runner, SPEC, victim, tmp / f'{victim}{i}',
                                      timeout_s=SPEC.duration_s + 3.0)
-                ok = d.path == expected
+                ok = d.path == expected and not d.before_kill
                 out.setdefault(f'kill -9 {victim} ({expected})', []).append(
                     d.to_zero_s if ok else float('nan'))
-                if not ok:
+                if d.before_kill:  # the loop had stopped by itself: the kill tested nothing
+                    print(f'  {victim}: not counted, the loop stopped before the kill: '
+                          f'{d.path}', flush=True)
+                elif not ok:
                     print(f'  {victim}: {d.path} instead of {expected}: {d.error[:120]}',
                           flush=True)
             finally:

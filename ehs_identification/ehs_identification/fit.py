@@ -357,9 +357,9 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     final = apply_theta(records, names, f.start, theta)
     err_all = prob.errors(final)
     _refuse_the_insensitive(names, jac)
-    noise, blocks = f.intervals(prob, first, weights)
+    noise, quantile, blocks = f.intervals(prob, first, weights)
     shifts = f.doubt_shifts(prob, theta, weights, err_all)
-    estimates = f.estimates(theta, noise, shifts, blocks)
+    estimates = f.estimates(theta, noise, shifts, quantile)
     _refuse_the_vague(estimates, settings)
     nrmse = _nrmse(err_all, prob.outputs, prob.scored)
     notes = (*(n for r in recordings for n in r.notes), *f.bound_notes(theta),
@@ -465,8 +465,9 @@ class _Fit:
         return int(np.argmin(costs))
 
     def intervals(self, prob: _Problem, first: np.ndarray,
-                  weights: np.ndarray) -> tuple[np.ndarray, int]:
-        """The 95 % half-widths in theta from batch means, and the block count.
+                  weights: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """The 95 % half-widths in theta from batch means, their Student's t quantile and
+        the block count.
 
         The same fit, from the same start, on disjoint blocks of segments, each block
         simulating only its own. The cost of a chattering, frictional plant is rugged at
@@ -482,7 +483,7 @@ class _Fit:
                            weights)[0] for i, g in enumerate(groups)]
         spread = np.std(np.array(blocks), axis=0, ddof=1) / math.sqrt(len(groups))
         quantile = float(student_t.ppf(0.975, len(groups) - 1))
-        return quantile * spread, len(groups)
+        return quantile * spread, quantile, len(groups)
 
     def doubt_shifts(self, prob: _Problem, theta: np.ndarray, weights: np.ndarray,
                      err: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -514,24 +515,24 @@ class _Fit:
 
     def estimates(self, theta: np.ndarray, noise: np.ndarray,
                   shifts: dict[str, tuple[np.ndarray, np.ndarray]],
-                  blocks: int) -> list[Estimate]:
-        """The estimates: the noise's half-widths ``noise`` (theta, from ``blocks`` blocks)
-        with each side widened by the largest shift to that side. A range is not a sigma: its
-        end's shift is added to the noise's half-width, not in quadrature, so that the
-        interval holds the rig wherever in its range the doubted value lies."""
+                  quantile: float) -> list[Estimate]:
+        """The estimates: the noise's half-widths ``noise`` (theta; ``quantile`` times the
+        batch means' sigma) with each side widened by the largest shift to that side. A range
+        is not a sigma: its end's shift is added to the noise's half-width, not in
+        quadrature, so that the interval holds the rig wherever in its range the doubted
+        value lies."""
         d = len(self.names)
         down, up = np.zeros(d), np.zeros(d)
         for lo_shift, hi_shift in shifts.values():
             down = np.maximum(down, -np.minimum(lo_shift, hi_shift))
             up = np.maximum(up, np.maximum(lo_shift, hi_shift))
-        quantile = float(student_t.ppf(0.975, blocks - 1))
         out = []
         for i, (n, s0) in enumerate(zip(self.names, self.start, strict=True)):
-            value, low, high = relative_factor(n, self.names, self.start, theta, noise[i],
-                                               self.records, noise[i] + down[i],
-                                               noise[i] + up[i])
             _, noise_low, noise_high = relative_factor(n, self.names, self.start, theta,
                                                        noise[i], self.records)
+            value, low, high = relative_factor(n, self.names, self.start, theta, noise[i],
+                                               self.records, below=noise[i] + down[i],
+                                               above=noise[i] + up[i])
             absorbed = tuple(k for k, (a, b) in shifts.items()
                              if max(abs(a[i]), abs(b[i])) > noise[i])
             out.append(Estimate(n, float(s0), value, low, high,

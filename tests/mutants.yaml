@@ -1160,3 +1160,11 @@
   effect: a doubt on a value the structure uses is skipped as if its effect were off, and the intervals count noise only
   tests:
   - tests/test_identification.py::test_an_interval_holds_a_rig_whose_unfreed_air_moved
+- name: study-ignores-its-modes
+  area: study
+  file: ehs_app/ehs_app/study.py
+  before: '        for mode in modes:'
+  after: '        for mode in MODES:'
+  effect: '`./ehs study --modes eso` runs every mode anyway: three times the sessions, rows the user did not ask for'
+  tests:
+  - tests/test_study.py::test_a_tiny_study_writes_its_tables_and_resumes

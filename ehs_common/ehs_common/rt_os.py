@@ -70,10 +70,53 @@ def _futex_wake(typingctx: Any, words: Any, index: Any) -> Any:
     return types.int64(words, types.intp), codegen
 
 
+# An argument of :func:`extern`'s calls: ``ADDRESS`` is an array passed as the address of its
+# first element; an integer type (a numba type) is passed as that C integer.
+ADDRESS = 'address'
+
+
+def extern(name: str, result: Any, params: tuple[Any, ...]) -> Any:
+    """A numba intrinsic calling the C function ``name`` (resolved in the process when the
+    compiled code loads: the C library, or a library loaded with
+    ``llvmlite.binding.load_library_permanently``): ``result`` its numba integer type or
+    ``types.void``, ``params`` each :data:`ADDRESS` or a numba integer type. One helper for
+    every C call the loop makes, instead of one hand-written intrinsic each."""
+    ll_params = [_I8P if p == ADDRESS else ir.IntType(p.bitwidth) for p in params]
+    ll_result = ir.VoidType() if result == types.void else ir.IntType(result.bitwidth)
+
+    def typer(typingctx: Any, *args: Any) -> Any:
+        sig = result(*(a if p == ADDRESS else p for a, p in zip(args, params, strict=True)))
+
+        def codegen(context: Any, builder: Any, sig: Any, llargs: Any) -> Any:
+            fn = _cg.get_or_insert_function(builder.module, ir.FunctionType(ll_result,
+                                                                             ll_params), name)
+            values = [_data(context, builder, t, v) if p == ADDRESS else v
+                      for p, t, v in zip(params, sig.args, llargs, strict=True)]
+            called = builder.call(fn, values)
+            return context.get_dummy_value() if result == types.void else called
+        return sig, codegen
+    return intrinsic(_of_arity(len(params), typer))
+
+
+def _of_arity(n: int, typer: Any) -> Any:
+    """``typer`` with exactly ``n`` named arguments after the typing context: numba types an
+    intrinsic by its definition's signature and lowers a ``*args`` one as a tuple."""
+    names = ', '.join(f'a{i}' for i in range(n))
+    scope: dict[str, Any] = {'typer': typer}
+    exec(f'def fixed(typingctx, {names}):\n    return typer(typingctx, {names})', scope)
+    return scope['fixed']
+
+
 # (typed Any: mypy would take the typing context for the first argument of each call)
 clock_gettime: Any = intrinsic(_clock_gettime)
 clock_nanosleep: Any = intrinsic(_clock_nanosleep)
 futex_wake: Any = intrinsic(_futex_wake)
+# poll(2) on one pollfd (int32[2]: fd, events | revents << 16), timeout [ms]; recv(2) and
+# send(2) of a connected datagram socket (MSG_DONTWAIT: never block the loop in them).
+POLLIN, MSG_DONTWAIT = 1, 0x40
+poll: Any = extern('poll', types.int32, (ADDRESS, types.uint64, types.int32))
+recv: Any = extern('recv', types.int64, (types.int32, ADDRESS, types.uint64, types.int32))
+send: Any = extern('send', types.int64, (types.int32, ADDRESS, types.uint64, types.int32))
 
 _libc = ctypes.CDLL(ctypes.util.find_library('c') or None, use_errno=True)
 

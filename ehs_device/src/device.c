@@ -159,6 +159,7 @@ ehs_outcome ehs_filter_accept(ehs_filter *f, const uint8_t *key, size_t key_n,
             if (o == EHS_ACCEPTED) {
                 delay = (int64_t)(now_ns - out->timestamp_ns);
                 offset = clock_offset(f, now_ns, delay, window_ns);
+                f->offset_ns = offset;
                 if ((uint64_t)(delay - offset) > max_age_ns) o = EHS_LATE;
             }
         }

@@ -146,14 +146,14 @@ class LoopParameters:
 
 
 @njit(cache=True, inline='always')
-def _now_ns(ts: np.ndarray) -> int:
+def now_ns(ts: np.ndarray) -> int:
     """CLOCK_MONOTONIC [ns]; also an opaque call: no store moves across it."""
     clock_gettime(CLOCK_MONOTONIC, ts)
     return int(ts[0] * NS_PER_S + ts[1])
 
 
 @njit(cache=True, inline='always')
-def _sleep_until(ts: np.ndarray, t_ns: int) -> None:
+def sleep_until(ts: np.ndarray, t_ns: int) -> None:
     """Sleep to the absolute CLOCK_MONOTONIC time ``t_ns`` [ns] (no GIL: compiled code)."""
     ts[0], ts[1] = t_ns // NS_PER_S, t_ns % NS_PER_S
     while clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ts) != 0:
@@ -174,13 +174,13 @@ def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.nda
 
 
 @njit(cache=True, inline='always')
-def _take_parameters(ctl: np.ndarray, params: np.ndarray, gains: np.ndarray, inp: BatchInputs,
+def take_parameters(ctl: np.ndarray, params: np.ndarray, gains: np.ndarray, inp: BatchInputs,
                      ts: np.ndarray) -> int:
     """The parameter set waiting, if one is, into the loop's gains and limits, acknowledged;
     returns the number of the set in use."""
     seq = ctl[Word.PARAM_SEQ]
     if seq != ctl[Word.PARAM_ACK]:
-        _now_ns(ts)  # (the set's numbers are read after its sequence word)
+        now_ns(ts)  # (the set's numbers are read after its sequence word)
         p = params[seq % 2]
         gains[0, :] = p[_P_GAINS:_P_GAINS + 3]
         inp.ctl_limit[0] = p[_P_VOLTAGE_LIMIT]
@@ -212,9 +212,8 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
     injected = len(wake_ns) > 0
     ctl[Word.READY] = 1
     while ctl[Word.GO] == 0:
-        _sleep_until(ts, _now_ns(ts) + 100_000)
-    size = len(ring)
-    t0 = wake_ns[0] if injected else _now_ns(ts)
+        sleep_until(ts, now_ns(ts) + 100_000)
+    t0 = wake_ns[0] if injected else now_ns(ts)
     last_wake = t0
     end = End.COMPLETED.value
     k_end = 0
@@ -225,8 +224,8 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
             wake = wake_ns[k]
         else:
             if k > 0:
-                _sleep_until(ts, deadline)
-            wake = _now_ns(ts)
+                sleep_until(ts, deadline)
+            wake = now_ns(ts)
         if ctl[Word.STOP] != 0:
             end = End.STOPPED.value
             break
@@ -234,35 +233,56 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
             end = End.WATCHDOG.value
             break
         last_wake = wake
-        seq = _take_parameters(ctl, params, gains, inp, ts)
+        seq = take_parameters(ctl, params, gains, inp, ts)
         truth[:] = plant[:_N_TRUTH]  # (the sample advances the plant to the next one)
         going = lanes_sample(k, 0, inp, out.rows, out.last, gains, lanes)
         valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
-        done = wake if injected else _now_ns(ts)
-        late = done - deadline
-        if late > period_ns:
-            ctl[Word.MISSES] += 1
-        ctl[Word.LATE_NS] = max(ctl[Word.LATE_NS], late)
-        if count[0] == k + 1:  # the sample made a row: out with it, unless the ring is full
-            head = ctl[Word.HEAD]
-            if head - ctl[Word.TAIL] < size:
-                r = ring[head % size]
-                _fill_row(r, out, truth, gains[0])
-                r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ] = deadline, wake, done, seq
-                _now_ns(ts)  # (the row is written before the head says so)
-                ctl[Word.HEAD] = head + 1
-            else:
-                ctl[Word.DROPS] += 1
+        done = wake if injected else now_ns(ts)
+        sample_out(ctl, ring, ts, out, truth, gains[0], (deadline, wake, done, seq),
+                   period_ns, count[0] == k + 1)
         if not going:
             end = code[0]
             break
     valve[0] = 0.0  # whatever ended the episode: in the period it was seen
     applied[0] = 0.0
+    loop_ended(ctl, ts, end, k_end, count[0], wake_ns[k_end] if injected else now_ns(ts))
+
+
+@njit(cache=True, inline='always')
+def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutputs,
+               truth: np.ndarray, gains: np.ndarray, times: tuple[int, int, int, int],
+               period_ns: int, made_row: bool) -> None:
+    """A sample's lateness counted and, if it ``made_row``, its row out to the ring unless
+    the ring is full (then a drop is counted); ``times``: its deadline, wake-up and valve
+    write [ns], and the number of the parameter set it used."""
+    deadline, wake, done, seq = times
+    late = done - deadline
+    if late > period_ns:
+        ctl[Word.MISSES] += 1
+    ctl[Word.LATE_NS] = max(ctl[Word.LATE_NS], late)
+    if not made_row:
+        return
+    head, size = ctl[Word.HEAD], len(ring)
+    if head - ctl[Word.TAIL] < size:
+        r = ring[head % size]
+        _fill_row(r, out, truth, gains)
+        r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ] = deadline, wake, done, seq
+        now_ns(ts)  # (the row is written before the head says so)
+        ctl[Word.HEAD] = head + 1
+    else:
+        ctl[Word.DROPS] += 1
+
+
+@njit(cache=True, inline='always')
+def loop_ended(ctl: np.ndarray, ts: np.ndarray, end: int, k_end: int, count: int,
+               zero_ns: int) -> None:
+    """The episode's end in the control words (the valve is at 0 V already: at ``zero_ns``,
+    sample ``k_end``), DONE last, and a waiter on it woken."""
     ctl[Word.ZERO_SAMPLE] = k_end
-    ctl[Word.ZERO_NS] = wake_ns[k_end] if injected else _now_ns(ts)
+    ctl[Word.ZERO_NS] = zero_ns
     ctl[Word.END] = end
-    ctl[Word.COUNT] = count[0]
-    _now_ns(ts)  # (the words above before DONE)
+    ctl[Word.COUNT] = count
+    now_ns(ts)  # (the words above before DONE)
     ctl[Word.DONE] = 1
     futex_wake(ctl, Word.DONE)  # (a thread may wait on DONE in FUTEX_WAIT)
 
@@ -322,8 +342,7 @@ class RealtimeLoop:
 
         def body() -> None:
             self.warnings = _schedule_this_thread(chosen)
-            run_loop(self.inputs, self.out, self.ctl, self.params, self.ring, self.valve,
-                     self.period_ns, self.watchdog_ns, self._wake)
+            self._run()
 
         self._thread = threading.Thread(target=body, name='rt-loop', daemon=True)
         self._thread.start()
@@ -331,6 +350,11 @@ class RealtimeLoop:
             time.sleep(1e-4)
         if not self.ctl[Word.READY]:
             raise RuntimeError('the realtime loop thread ended before it was ready')
+
+    def _run(self) -> None:
+        """The loop itself, on its thread (the simulator's; the bridge's overrides it)."""
+        run_loop(self.inputs, self.out, self.ctl, self.params, self.ring, self.valve,
+                 self.period_ns, self.watchdog_ns, self._wake)
 
     def go(self) -> None:
         """The episode's first sample now."""

@@ -444,65 +444,89 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
     and its law answer, its supervisor passes the command; then the plants advance one period
     together. Row k of an episode goes to ``rows[b, k % len(rows[b])]`` (the realtime loop
     keeps one), its gains are ``gains[b]``. False when no episode runs on."""
-    (_gains, ctl_model, ctl_limit, ctl_comp, _obs_kind, _obs_areas, _deriv, _kal_ad, _kal_bd,
-     _kal_gain, _kal_model, _kal_limit, _kal_need, _eso_ad, _eso_bu, _eso_gain, coeffs, x0,
-     plant_int, plant_f, adc, safety_f, window, initial, noise_index, ref_index, noise,
-     reference, t_s) = inp
-    (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, _dstate, _kx, _misses,
-     _diverged, applied, heard, code, count, running, ok, scratch, _ex) = lanes
-    n = len(t_s)
+    (_gains, _ctl_model, _ctl_limit, _ctl_comp, _obs_kind, _obs_areas, _deriv, _kal_ad,
+     _kal_bd, _kal_gain, _kal_model, _kal_limit, _kal_need, _eso_ad, _eso_bu, _eso_gain,
+     _coeffs, x0, plant_int, _plant_f, adc, _safety_f, _window, _initial, noise_index,
+     _ref_index, noise, _reference, _t_s) = inp
+    (x, c, lane_int, lane_f, _ring_k, _ring_f, _ring_n, held, reading, _dstate, _kx, _misses,
+     _diverged, applied, _heard, code, _count, running, ok, scratch, _ex) = lanes
     m = len(running)
     for j in range(m):
         if not running[j]:
             continue
         b = b0 + j
-        f, p1, p2 = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b],
-                             held[j], reading, k)
-        last[b, LAST_F], last[b, LAST_P1], last[b, LAST_P2] = f, p1, p2
-        # The supervisor checks it.
-        if not _reading_passes(safety_f[b], ring_k[j, :window[b] + 1],
-                               ring_f[j, :window[b] + 1], ring_n, j, k, f, p1, p2):
-            code[j], running[j] = End.SAFETY_MEASUREMENT, False
-            continue
-        tx1, tx2, tx3 = true_forces(x[j], c[j])
-        # The observer's step (d: the lumped error an ESO estimated, that the law cancels).
-        valid, outcome, nu, x1, x2, x3, d = _observe(inp, lanes, b, j, k, f, p1, p2)
-        # The controller's step: the law, or the safe hold.
-        safe_hold = not state_usable(valid, x1, x2, x3)
-        v, u, sat = 0.0, 0.0, False
-        ref_b = reference[ref_index[b]]
-        if not safe_hold:
-            v, u, sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
-                                       gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[k],
-                                       d if ctl_comp[b] != 0.0 else 0.0)
-        last[b, LAST_V], last[b, LAST_NU], last[b, LAST_OUTCOME] = v, nu, outcome
-        last[b, LAST_VALID], last[b, LAST_U], last[b, LAST_SATURATED] = valid, u, sat
-        last[b, LAST_D] = d
-        # The supervisor passes the command, or latches.
-        if not command_ok(v, safety_f[b, COMMAND_LIMIT]):
-            code[j], running[j] = End.SAFETY_COMMAND, False
-            continue
-        row = rows[b, k % rows.shape[1]]
-        row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[k], f, p1, p2
-        row[_X1], row[_X2], row[_X3], row[_REFERENCE], row[_VOLTAGE] = \
-            x1, x2, x3, ref_b[k, _R], v
-        row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3
-        row[_APPLIED], row[_SAMPLE] = applied[j], k
-        count[j] = k + 1
-        if safe_hold:
-            code[j], running[j] = End.SAFE_HOLD, False
-            continue
-        if k == n - 1:
-            running[j] = False
-            continue
-        heard[j] = heard_command(v)
-        applied[j] = saturate_command(v, plant_f[b, _VOLTAGE_LIMIT])
+        readings = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b], held[j],
+                            reading, k)
+        lane_answer(k, k, b, j, inp, rows, last, gains, lanes, readings, true_forces(x[j], c[j]))
     if not running.any():
         return False
     # The plants of the running episodes advance one period together.
     rk4_lanes(x, applied, c, lane_int, lane_f, ok, scratch)
     _end_strokes(x, x0[b0:b0 + m], applied, ok, running, code, last[b0:b0 + m])
     return bool(running.any())
+
+
+@njit(cache=True, inline='always')
+def lane_answer(k: int, k_rate: int, b: int, j: int, inp: BatchInputs, rows: np.ndarray,
+                last: np.ndarray, gains: np.ndarray, lanes: tuple[Any, ...],
+                readings: tuple[float, float, float],
+                truth: tuple[float, float, float]) -> bool:
+    """Sample k's answer of episode b (lane j) to its readings (force [N], P1, P2 [Pa]): the
+    supervisor's checks (the force rate over ``k_rate``, the sample's number on the rig's
+    own count), the observer, the law, the command check, the row (``truth``: the plant's
+    true x1, x2, x3, NaN on a real rig; its applied column is ``applied[j]`` as it stands:
+    what the valve held over the period that ends here). True when the lane commands: then
+    ``applied[j]`` is the valve's drive for the coming period [V]; False when its episode
+    ended at this sample (``code[j]`` says how, ``count[j]`` whether the row was made).
+    The simulator's sample (:func:`lanes_sample`) and the bridge's loop
+    (:mod:`ehs_episodes.rt_bridge`) both answer through here."""
+    (_gains, ctl_model, ctl_limit, ctl_comp, _obs_kind, _obs_areas, _deriv, _kal_ad, _kal_bd,
+     _kal_gain, _kal_model, _kal_limit, _kal_need, _eso_ad, _eso_bu, _eso_gain, _coeffs, _x0,
+     _plant_int, plant_f, _adc, safety_f, window, _initial, _noise_index, ref_index, _noise,
+     reference, t_s) = inp
+    (_x, _c, _lane_int, _lane_f, ring_k, ring_f, ring_n, _held, _reading, _dstate, _kx,
+     _misses, _diverged, applied, heard, code, count, running, _ok, _scratch, _ex) = lanes
+    f, p1, p2 = readings
+    last[b, LAST_F], last[b, LAST_P1], last[b, LAST_P2] = f, p1, p2
+    # The supervisor checks it.
+    if not _reading_passes(safety_f[b], ring_k[j, :window[b] + 1],
+                           ring_f[j, :window[b] + 1], ring_n, j, k_rate, f, p1, p2):
+        code[j], running[j] = End.SAFETY_MEASUREMENT, False
+        return False
+    tx1, tx2, tx3 = truth
+    # The observer's step (d: the lumped error an ESO estimated, that the law cancels).
+    valid, outcome, nu, x1, x2, x3, d = _observe(inp, lanes, b, j, k, f, p1, p2)
+    # The controller's step: the law, or the safe hold.
+    safe_hold = not state_usable(valid, x1, x2, x3)
+    v, u, sat = 0.0, 0.0, False
+    ref_b = reference[ref_index[b]]
+    if not safe_hold:
+        v, u, sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
+                                   gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[k],
+                                   d if ctl_comp[b] != 0.0 else 0.0)
+    last[b, LAST_V], last[b, LAST_NU], last[b, LAST_OUTCOME] = v, nu, outcome
+    last[b, LAST_VALID], last[b, LAST_U], last[b, LAST_SATURATED] = valid, u, sat
+    last[b, LAST_D] = d
+    # The supervisor passes the command, or latches.
+    if not command_ok(v, safety_f[b, COMMAND_LIMIT]):
+        code[j], running[j] = End.SAFETY_COMMAND, False
+        return False
+    row = rows[b, k % rows.shape[1]]
+    row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[k], f, p1, p2
+    row[_X1], row[_X2], row[_X3], row[_REFERENCE], row[_VOLTAGE] = \
+        x1, x2, x3, ref_b[k, _R], v
+    row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3
+    row[_APPLIED], row[_SAMPLE] = applied[j], k
+    count[j] = k + 1
+    if safe_hold:
+        code[j], running[j] = End.SAFE_HOLD, False
+        return False
+    if k == len(t_s) - 1:
+        running[j] = False
+        return False
+    heard[j] = heard_command(v)
+    applied[j] = saturate_command(v, plant_f[b, _VOLTAGE_LIMIT])
+    return True
 
 
 # Where lanes_at_rest's tuple keeps the lanes' valve drive [V], End and samples completed

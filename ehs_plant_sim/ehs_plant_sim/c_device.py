@@ -66,7 +66,8 @@ class Filter(C.Structure):
     _fields_ = [('highest', C.c_int64), ('seen', C.c_uint64),
                 ('bucket_min', C.c_int64 * OFFSET_BUCKETS),
                 ('bucket_index', C.c_uint64 * OFFSET_BUCKETS),
-                ('bucket_used', C.c_uint8 * OFFSET_BUCKETS), ('counters', Counters)]
+                ('bucket_used', C.c_uint8 * OFFSET_BUCKETS), ('counters', Counters),
+                ('offset_ns', C.c_int64)]
 
 
 class Device(C.Structure):

@@ -6,6 +6,7 @@ A driver delivers fresh measurements and takes valve commands; everything about 
 """
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -27,6 +28,19 @@ class RigSample(NamedTuple):
     reset_done: bool     # the acknowledgement of the reset request awaited
     fresh: bool = True   # False: authentic and in order but too old to forward (late)
     age_s: float = 0.0   # how long it took to arrive, beyond the quickest delivery seen [s]
+
+
+class LinkState(NamedTuple):
+    """Where a driver's link stands, for a loop that takes the socket over for an episode
+    (:meth:`UdpDriver.hand_over`) and gives it back (:meth:`UdpDriver.take_back`)."""
+
+    fd: int              # the connected socket's descriptor
+    key: bytes
+    max_age_ns: int      # -1: no limit
+    highest: int         # the receiver's highest sequence number passed (-1: none yet)
+    seen: int            # bit i: sequence highest - i was received
+    offset_ns: int       # the device clock's offset from ours (the quickest delivery) [ns]
+    sequence: int        # the number of the last packet sent
 
 
 class RigDriver(Protocol):
@@ -143,6 +157,26 @@ class UdpDriver:
     def counters(self) -> dict[str, int]:
         """See :class:`RigDriver`."""
         return {**self.link.__dict__, 'packets_sent': self.sent}
+
+    def hand_over(self) -> LinkState:
+        """The link as it stands, for a loop that receives and sends on the socket itself
+        until :meth:`take_back` (meanwhile nothing here may touch the socket)."""
+        f = self._filter
+        offset = f._offset.ns
+        return LinkState(self._sock.fileno(), f.key, -1 if math.isinf(f.max_age_s) else
+                         round(f.max_age_s * 1e9), f._highest, f._seen,
+                         int(offset) if math.isfinite(offset) else 0, self._sender.sequence)
+
+    def take_back(self, state: LinkState, seen_by_loop: rp.LinkCounters, sent: int) -> None:
+        """The link as the loop left it: its receiver's numbering and clock offset, its last
+        sequence number sent; what it received and sent is added to this driver's counts."""
+        f = self._filter
+        f._highest, f._seen = state.highest, state.seen
+        f._offset.add(self._clock_ns(), state.offset_ns)
+        self._sender.sequence = state.sequence
+        for name, value in seen_by_loop.__dict__.items():
+            setattr(f.counters, name, getattr(f.counters, name) + value)
+        self.sent += sent
 
     def close(self) -> None:
         """See :class:`RigDriver`."""

@@ -87,6 +87,8 @@ typedef struct {
     uint64_t bucket_index[EHS_OFFSET_BUCKETS]; /* which bucket of time each one holds */
     uint8_t bucket_used[EHS_OFFSET_BUCKETS];
     ehs_link_counters counters;
+    int64_t offset_ns;               /* the sender clock's offset at the last packet in order
+                                        (its age: arrival - timestamp - offset_ns) [ns] */
 } ehs_filter;
 
 typedef struct {

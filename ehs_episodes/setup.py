@@ -26,6 +26,7 @@ setup(
             'sim_fused = ehs_episodes.composed:sim_fused_main',
             'bridge_fused = ehs_episodes.composed:bridge_fused_main',
             'sim_compiled = ehs_episodes.compiled:sim_compiled_main',
+            'bridge_compiled = ehs_episodes.compiled:bridge_compiled_main',
         ],
     },
 )

@@ -93,13 +93,13 @@ def test_the_shared_episode_and_graph_options_reach_their_records(command: str,
     assert (pinned.deployment, pinned.rt_cpu, pinned.allow_normal_scheduling) == \
         ('compiled', 1, True)
     assert not graph_options(build_parser().parse_args([command])).allow_normal_scheduling
-    # The default: the compiled loop for the simulator's realtime episodes (not for up's
-    # continuous ones), one process per node otherwise.
+    # The default: the compiled loop for realtime episodes, the simulator's and the bridge's
+    # (not for up's continuous ones), one process per node otherwise.
     defaults = {clock: graph_options(build_parser().parse_args([command, *clock.split()]))
                 for clock in ('', '--clock realtime', '--rig bridge')}
     assert {c: g.deployment for c, g in defaults.items()} == {
         '': 'separate', '--clock realtime': 'separate' if command == 'up' else 'compiled',
-        '--rig bridge': 'separate'}
+        '--rig bridge': 'separate' if command == 'up' else 'compiled'}
 
 
 def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:
@@ -127,7 +127,6 @@ def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize('options, field', [
     (dict(deployment='compiled'), 'deployment'),  # lockstep
-    (dict(deployment='compiled', rig='bridge'), 'deployment'),
     (dict(deployment='fused', clock_mode='realtime', rt_cpu=0), 'rt_cpu'),
     (dict(deployment='compiled', clock_mode='realtime', rt_cpu=4096), 'rt_cpu'),
     (dict(device_impl='c'), 'device_impl'),  # no device behind a simulator
@@ -136,13 +135,15 @@ def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:
 ])
 def test_a_compiled_loop_the_machine_cannot_run_is_refused_by_name(options: dict,
                                                                     field: str) -> None:
-    """The compiled deployment runs realtime episodes on the simulator, its CPU one of this
-    machine's: anything else is refused before a process starts, naming the setting."""
+    """The compiled deployment runs realtime episodes (the simulator's or the bridge's), its
+    CPU one of this machine's: anything else is refused before a process starts, naming the
+    setting."""
     from ehs_common.parameters import ParameterError
     from ehs_episodes.graph_options import GraphOptions
     with pytest.raises(ParameterError, match=field):
         GraphOptions(**options)
-    GraphOptions(deployment='compiled', clock_mode='realtime', rt_cpu=0)  # and this runs
+    GraphOptions(deployment='compiled', clock_mode='realtime', rt_cpu=0)  # and these run
+    GraphOptions(deployment='compiled', rig='bridge', rt_cpu=0)
 
 
 def test_a_refused_rt_priority_stops_the_graph_before_it_starts_unless_allowed(

@@ -174,6 +174,8 @@ def test_the_loop_answers_the_devices_readings_with_the_twins_numbers(mode: str)
     for column in EpisodeData.COLUMNS:
         if column in TRUTH:
             assert np.isnan(getattr(got, column)).all(), column
+        elif column == 'rig_sample':  # the device's own counter
+            np.testing.assert_array_equal(got.rig_sample, 1000 + want.rig_sample)
         else:
             np.testing.assert_array_equal(getattr(got, column), getattr(want, column),
                                           err_msg=column)

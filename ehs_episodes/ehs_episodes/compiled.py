@@ -49,7 +49,7 @@ from ehs_interfaces.srv import StartEpisode
 from rclpy.node import Node
 
 from ehs_common.outcomes import EpisodeEnd, FaultKind
-from ehs_common.ros_shell import run_nodes, set_stamp, set_time
+from ehs_common.ros_shell import RecordParameters, run_nodes, set_stamp, set_time
 from ehs_controller.backstepping import Gains
 from ehs_controller.command_step import state_usable
 from ehs_controller.controller_node import ControllerNode
@@ -57,6 +57,7 @@ from ehs_controller.options import ControllerOptions
 from ehs_episodes.composed import _Fused
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
+from ehs_episodes.rt_bridge import BridgeLoop, LinkWord, warm_up_bridge_loop
 from ehs_episodes.rt_loop import RING, LoopParameters, LoopScheduling, RealtimeLoop, Word
 from ehs_episodes.twin_batch import BatchEpisode, End
 from ehs_observer.eso import EsoStates
@@ -64,7 +65,11 @@ from ehs_observer.kalman import KalmanStates
 from ehs_observer.observer_node import ObserverNode
 from ehs_observer.state_step import StateOutcome
 from ehs_plant_sim.plant_node import PlantNode
-from ehs_rig.safety import SIM_STAGES
+from ehs_plant_sim.rig_effects import RigEffects
+from ehs_rig.bridge_node import BridgeNode
+from ehs_rig.rig_driver import UdpDriver
+from ehs_rig.rig_node import RigNode
+from ehs_rig.safety import BRIDGE_STAGES, SIM_STAGES
 
 PUBLISH_PERIOD_S = 0.005  # how often the publisher thread empties the ring [s]
 PUBLISHER_NICE = 10  # the publisher thread's nice value (as the recorder's process)
@@ -72,8 +77,9 @@ RING_ROWS = 8192  # the ring's rows: 8 s of samples at 1 kHz before a stalled pu
 _COL = RING  # the ring's columns by name
 
 
-class CompiledPlantNode(PlantNode):
-    """The simulator whose realtime episodes run in the compiled loop (see the module)."""
+class _CompiledRig(RigNode):
+    """What the compiled deployment's rig nodes share (see the module): the simulator's
+    (:class:`CompiledPlantNode`) and the bridge's (:class:`CompiledBridgeNode`)."""
 
     def __init__(self, scheduling: LoopScheduling | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -85,26 +91,54 @@ class CompiledPlantNode(PlantNode):
         self._loop_words: dict[str, Any] = {}
         self._drops = 0
         self._publisher: threading.Thread | None = None
-        for r in (self._params, self._sim_params, self._limits, self._opts, self._profile,
-                  self._effects):
+        for r in self._guarded():
             r.guard = self._refuse_mid_episode
+
+    # -- what the simulator and the bridge do differently --------------------------------
+    def _guarded(self) -> tuple[RecordParameters, ...]:
+        """The records an episode in the loop is built from (refused mid-episode)."""
+        raise NotImplementedError
+
+    @property
+    def _compiled(self) -> bool:
+        """This episode runs in the compiled loop."""
+        raise NotImplementedError
+
+    def _not_startable(self) -> str | None:
+        """Why the compiled loop cannot start now (None: it can)."""
+        return None
+
+    def _make_loop(self) -> RealtimeLoop:
+        """The loop of the episode starting now."""
+        raise NotImplementedError
+
+    def _reclaim(self, loop: RealtimeLoop) -> None:
+        """After the loop ended: what it took for the episode back to Python's side."""
+
+    def _effects_record(self) -> RigEffects:
+        """The plant's effects the episode's records hold."""
+        return GraphRecords().effects
+
+    def _warm_up_loop(self, episode: BatchEpisode) -> None:
+        """Load the loop's compiled code (a short episode that touches nothing)."""
+        raise NotImplementedError
+
+    def _row_published(self, row: np.ndarray, k: int, t_ns: int) -> None:
+        """After a row's messages: what the rig adds (the simulator's ground truth)."""
 
     def attach(self, observer: ObserverNode, controller: ControllerNode) -> None:
         """The process's observer and controller: their records make each episode; lockstep
         episodes call their steps (the fused deployment's loop)."""
         self._observer, self._controller = observer, controller
         observer.loop_lock = controller.loop_lock = self.loop_lock
-        self.fuse(_Fused(observer, controller), SIM_STAGES)
+        self.fuse(_Fused(observer, controller),
+                  BRIDGE_STAGES if isinstance(self, BridgeNode) else SIM_STAGES)
         observer.guard(self._refuse_mid_episode)
         controller.guard(self._refuse_mid_episode)
         controller.on_loop_change = self._send_parameters
         self._warm_up()
 
     # -- start and end ------------------------------------------------------------------
-    @property
-    def _compiled(self) -> bool:
-        return self._realtime and self._observer is not None
-
     def _on_start(self, req: StartEpisode.Request,
                   res: StartEpisode.Response) -> StartEpisode.Response:
         if self._publisher is not None:  # the last episode's rows all out before a new one's
@@ -117,8 +151,8 @@ class CompiledPlantNode(PlantNode):
                        'number of samples): give a duration, or use deployment fused')
             elif math.isfinite(req.duration_s) and 0 < req.duration_s < 0.5 * period:
                 why = f'duration {req.duration_s:g} s is shorter than one period'
-            elif not self._fresh:
-                why = 'the compiled loop starts from rest: reset the rig first'
+            else:
+                why = self._not_startable()
             if why:
                 res.success, res.message = False, why
                 return res
@@ -132,14 +166,11 @@ class CompiledPlantNode(PlantNode):
         if not self._compiled:
             super()._begin()
             return
-        self._fresh = False
-        loop = RealtimeLoop(BatchEpisode(self._episode_spec(), self._records()), RING_ROWS)
-        # The rest the reset made (the twin starts at the reference's first force; a reset
-        # may ask for another).
-        loop.inputs.x0[0] = self.sim.x
+        loop = self._make_loop()
+        # The estimators start at the rest the reset asked for (the twin starts at the
+        # reference's first force).
         loop.inputs.initial[0] = self._initial_force_n
         self._loop, self._drops = loop, 0
-        self._episode_id += 1
         self.supervisor.arm(self._now())
         loop.start(self.scheduling)  # (returns once its thread is in compiled code)
         for warning in loop.warnings:
@@ -156,13 +187,18 @@ class CompiledPlantNode(PlantNode):
         if loop is not None and not loop.done:  # stopped from outside: 0 V at the next sample
             loop.stop()
             loop.join(1.0)
+        if loop is not None and loop.done:
+            self._reclaim(loop)
         super()._finish(status, reason, end)
 
     def destroy_node(self) -> None:
         """Stop the loop first (the valve at 0 V)."""
-        if self._loop is not None and not self._loop.done:
-            self._loop.stop()
-            self._loop.join(1.0)
+        loop = self._loop
+        if loop is not None and not loop.done:
+            loop.stop()
+            loop.join(1.0)
+        if loop is not None and loop.done:
+            self._reclaim(loop)
         super().destroy_node()
 
     def _episode_spec(self) -> EpisodeSpec:
@@ -183,7 +219,7 @@ class CompiledPlantNode(PlantNode):
         obs_plant, kalman, obs, eso = self._observer.records()
         ctl_plant, _, ctl = self._controller.records()
         return GraphRecords(plant=self._params.value, simulation=self._sim_params.value,
-                            effects=self._effects.value, safety=self._limits.value,
+                            effects=self._effects_record(), safety=self._limits.value,
                             observer_plant=obs_plant, kalman=kalman, eso=eso, observer=obs,
                             controller_plant=ctl_plant, controller=ctl)
 
@@ -192,11 +228,7 @@ class CompiledPlantNode(PlantNode):
         now, not at the first episode's start."""
         spec = EpisodeSpec(duration_s=self._sim_params.value.period_s,
                            period_s=self._sim_params.value.period_s, noise=False)
-        loop = RealtimeLoop(BatchEpisode(spec, self._records()), 4,
-                            wake_ns=np.arange(spec.samples, dtype=np.int64))
-        loop.start()
-        loop.go()
-        loop.join()
+        self._warm_up_loop(BatchEpisode(spec, self._records()))
 
     # -- runtime changes ----------------------------------------------------------------
     def _refuse_mid_episode(self, candidate: Any, current: Any) -> str | None:
@@ -247,6 +279,9 @@ class CompiledPlantNode(PlantNode):
                 'loop_misses': int(loop.ctl[Word.MISSES]),
                 'loop_max_late_ms': f'{loop.ctl[Word.LATE_NS] * 1e-6:.4g}',
                 'ring_drops': self._drops, 'loop_warnings': '; '.join(loop.warnings)}
+            if isinstance(loop, BridgeLoop):
+                self._loop_words.update(loop.link_words())
+            self._reclaim(loop)
             self._episode_samples = int(loop.ctl[Word.COUNT])
             if self._loop is loop and self._running:
                 self._ended(loop)
@@ -267,32 +302,22 @@ class CompiledPlantNode(PlantNode):
         estimated, variance = source
         pub_state = self._observer.state_publisher
         pub_cmd, pub_ref = self._controller.loop_publishers
-        m, clock, g = self._msg, self._clock_msg, self._truth
+        m, clock = self._msg, self._clock_msg
         st, cmd, ref = State(), ValveCommand(), ReferenceMsg()
-        truth = self._opts.value.publish_ground_truth
         reference = loop.inputs.reference[loop.inputs.ref_index[0]]
         t_ns = 0
         for r in rows:
-            k = int(r[_COL['rig_sample']])
+            k = int(r[_COL['sample']])
             t_ns = int(r[_COL['deadline_ns']]) + offset_ns
             set_stamp(m.header, t_ns)
-            m.sample, m.rig_sample = k, k
+            m.sample, m.rig_sample = k, int(r[_COL['rig_sample']])
             m.force_n, m.p1_pa, m.p2_pa = (float(r[_COL[c]]) for c in ('force_n', 'p1_pa',
                                                                         'p2_pa'))
             m.valve_applied_v = float(r[_COL['applied_v']])
             self._pub_meas.publish(m)
             set_time(clock.clock, t_ns)
             self._pub_clock.publish(clock)
-            if truth:
-                set_stamp(g.header, t_ns)
-                g.sample = k
-                (g.xp_m, g.vp_m_per_s, g.p1_pa, g.p2_pa, g.valve_voltage_v) = (
-                    float(r[_COL[c]]) for c in ('xp_m', 'vp_m_per_s', 'true_p1_pa',
-                                                'true_p2_pa', 'true_valve_v'))
-                g.x1_force_n, g.x2_force_rate_n_per_s, g.x3_net_force_n = (
-                    float(r[_COL[c]]) for c in ('true_force_n', 'true_x2_n_per_s',
-                                                'true_x3_n'))
-                self._pub_truth.publish(g)
+            self._row_published(r, k, t_ns)
             valid = bool(r[_COL['valid']])
             rejected = int(r[_COL['outcome']]) == StateOutcome.REJECTED
             st.header, st.sample, st.valid = m.header, k, valid
@@ -319,7 +344,6 @@ class CompiledPlantNode(PlantNode):
             self.latency.answered(k, valve)
             self.deadline.sent(k, r[_COL['deadline_ns']] * 1e-9)
             self.deadline.answered(k, valve)
-            self._held_v, self._held_sample = float(r[_COL['applied_v']]), k
             self.counts['samples_published'] += 1
             self.counts['commands_applied'] += 1
         self._diag.stamp_ns = t_ns
@@ -357,6 +381,101 @@ class CompiledPlantNode(PlantNode):
         return values
 
 
+class CompiledPlantNode(_CompiledRig, PlantNode):
+    """The simulator whose realtime episodes run in the compiled loop (see the module)."""
+
+    def _guarded(self) -> tuple[RecordParameters, ...]:
+        return (self._params, self._sim_params, self._limits, self._opts, self._profile,
+                self._effects)
+
+    @property
+    def _compiled(self) -> bool:
+        return self._realtime and self._observer is not None
+
+    def _not_startable(self) -> str | None:
+        return None if self._fresh else 'the compiled loop starts from rest: reset the rig first'
+
+    def _make_loop(self) -> RealtimeLoop:
+        self._fresh = False
+        self._episode_id += 1
+        loop = RealtimeLoop(BatchEpisode(self._episode_spec(), self._records()), RING_ROWS)
+        loop.inputs.x0[0] = self.sim.x  # the rest the reset made
+        return loop
+
+    def _effects_record(self) -> RigEffects:
+        return self._effects.value
+
+    def _warm_up_loop(self, episode: BatchEpisode) -> None:
+        loop = RealtimeLoop(episode, 4, wake_ns=np.arange(episode.spec.samples, dtype=np.int64))
+        loop.start()
+        loop.go()
+        loop.join()
+
+    def _row_published(self, r: np.ndarray, k: int, t_ns: int) -> None:
+        if self._opts.value.publish_ground_truth:
+            g = self._truth
+            set_stamp(g.header, t_ns)
+            g.sample = k
+            (g.xp_m, g.vp_m_per_s, g.p1_pa, g.p2_pa, g.valve_voltage_v) = (
+                float(r[_COL[c]]) for c in ('xp_m', 'vp_m_per_s', 'true_p1_pa', 'true_p2_pa',
+                                            'true_valve_v'))
+            g.x1_force_n, g.x2_force_rate_n_per_s, g.x3_net_force_n = (
+                float(r[_COL[c]]) for c in ('true_force_n', 'true_x2_n_per_s', 'true_x3_n'))
+            self._pub_truth.publish(g)
+        self._held_v, self._held_sample = float(r[_COL['applied_v']]), k
+
+
+class CompiledBridgeNode(_CompiledRig, BridgeNode):
+    """The bridge whose episodes run in the compiled loop (:mod:`~ehs_episodes.rt_bridge`):
+    for an episode the loop thread takes the device's socket over, receives, answers and
+    sends; the node's receiver and heartbeat leave the socket alone until it gives it back."""
+
+    def _guarded(self) -> tuple[RecordParameters, ...]:
+        return (self._params, self._sim_params, self._limits, self._opts)
+
+    @property
+    def _compiled(self) -> bool:
+        return self._observer is not None
+
+    def _not_startable(self) -> str | None:
+        if not isinstance(self.driver, UdpDriver):
+            return ('the compiled loop speaks the UDP protocol itself: this bridge has another '
+                    'driver (use deployment fused)')
+        return None
+
+    def _on_start(self, req: StartEpisode.Request,
+                  res: StartEpisode.Response) -> StartEpisode.Response:
+        # The receiver thread leaves the socket before the loop takes it (outside the lock:
+        # the receiver takes it to hand on what it read).
+        paused = self._compiled and not self._running and self.pause_io()
+        res = super()._on_start(req, res)
+        if paused and not res.success:
+            self.resume_io()
+        return res
+
+    def _make_loop(self) -> RealtimeLoop:
+        assert isinstance(self.driver, UdpDriver)
+        return BridgeLoop(BatchEpisode(self._episode_spec(), self._records()), self.driver,
+                          RING_ROWS)
+
+    def _reclaim(self, loop: RealtimeLoop) -> None:
+        if isinstance(loop, BridgeLoop) and not loop.given_back:
+            loop.give_back()
+            if loop.link.words[LinkWord.EXPECT_RESET] == 0:
+                self._awaiting_reset = False
+            self._last_heard = self._now()
+            self.resume_io()
+
+    def _heartbeat(self) -> None:
+        loop = self._loop
+        if loop is not None and isinstance(loop, BridgeLoop) and not loop.given_back:
+            return  # the loop owns the link (it sends the commands, and the last 0 V)
+        super()._heartbeat()
+
+    def _warm_up_loop(self, episode: BatchEpisode) -> None:
+        warm_up_bridge_loop(episode)
+
+
 def _note(loop: RealtimeLoop) -> str:
     """The loop's end in words (finish's note), from the rows it published."""
     try:
@@ -380,9 +499,17 @@ def loop_scheduling() -> LoopScheduling:
 
 def _attach(nodes: list[Node]) -> None:
     rig, observer, controller = nodes
-    assert isinstance(rig, CompiledPlantNode) and isinstance(observer, ObserverNode) \
+    assert isinstance(rig, _CompiledRig) and isinstance(observer, ObserverNode) \
         and isinstance(controller, ControllerNode)
     rig.attach(observer, controller)
+
+
+def bridge_compiled_main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run ehs_episodes bridge_compiled`` (the bridge, compiled loop)."""
+    scheduling = loop_scheduling()
+    sys.exit(run_nodes([lambda: CompiledBridgeNode(scheduling=scheduling),
+                        lambda: ObserverNode(fused=True), lambda: ControllerNode(fused=True)],
+                       args, wire=_attach))
 
 
 def sim_compiled_main(args: list[str] | None = None) -> None:

@@ -28,7 +28,7 @@ class Deployment(StrEnum):
     # (realtime only: no DDS hop in the loop)
     FUSED = 'fused'
     # as fused, each realtime sample in the compiled loop off the GIL (ehs_episodes.compiled;
-    # the simulator only, realtime only)
+    # the simulator's or the bridge's, realtime only)
     COMPILED = 'compiled'
 
 
@@ -104,11 +104,9 @@ class GraphOptions:
         if self.deployment is Deployment.FUSED and not self.realtime:
             raise ParameterError('deployment fused is a realtime loop: use clock_mode realtime '
                                  'or rig bridge')
-        if self.deployment is Deployment.COMPILED and (self.rig is Rig.BRIDGE
-                                                       or not self.realtime):
-            raise ParameterError('deployment compiled runs realtime episodes on the simulator '
-                                 '(the bridge\'s link is not in the compiled loop yet): use '
-                                 'clock_mode realtime with rig sim, or deployment fused')
+        if self.deployment is Deployment.COMPILED and not self.realtime:
+            raise ParameterError('deployment compiled runs realtime episodes: use clock_mode '
+                                 'realtime or rig bridge')
         if self.rt_cpu != -1 and self.deployment is not Deployment.COMPILED:
             raise ParameterError('rt_cpu pins the compiled loop\'s thread: use deployment '
                                  'compiled')

@@ -36,6 +36,7 @@ from llvmlite import binding
 from numba import njit, types
 
 from ehs_common.rt_os import ADDRESS, MSG_DONTWAIT, POLLIN, extern, poll, recv, send
+from ehs_episodes.episode import EpisodeData
 from ehs_episodes.rt_loop import (
     RealtimeLoop,
     Word,
@@ -79,16 +80,19 @@ class LinkWord(IntEnum):
     SENT = 7         # packets sent
     SEND_FAILED = 8  # packets the socket refused (the device's watchdog then holds 0 V)
     DEVICE_WATCHDOG = 9  # measurements that said the device held 0 V (no command in time)
+    EXPECT_RESET = 10  # the RESET whose acknowledgement is awaited (0: none; the loop
+    #                    clears it when a measurement with RESET_DONE acknowledges it)
 
 
 _N_LINK_WORDS = len(LinkWord)
 # An ehs_packet as int64 words (its fields' offsets / 8; kind and flags share word 0).
-_KIND, _SEQUENCE, _STAMP, _REF, _A, _B, _C, _D = (
+_KIND, _SEQUENCE, _STAMP, _REF, _A, _B, _C, _D, _ACK = (
     getattr(cd.Packet, f).offset // 8 for f in ('kind', 'sequence', 'timestamp_ns', 'ref', 'a',
-                                                 'b', 'c', 'd'))
+                                                 'b', 'c', 'd', 'ack'))
 _FLAGS_SHIFT = 8 * cd.Packet.flags.offset
 _PACKET_WORDS = C.sizeof(cd.Packet) // 8
 _OFFSET_WORD = cd.Filter.offset_ns.offset // 8  # ehs_filter's offset_ns as an int64 word
+_RIG_SAMPLE = EpisodeData.COLUMNS.index('rig_sample')
 POLL_MS = 5  # the longest wait in poll [ms]: how soon a stop is seen without a datagram
 RECEIVE_BYTES = 2048  # a datagram longer than a packet is received whole, then malformed
 
@@ -115,6 +119,7 @@ class Link(NamedTuple):
         words[LinkWord.FD], words[LinkWord.MAX_AGE_NS] = state.fd, state.max_age_ns
         words[LinkWord.WINDOW_NS] = round(rp.OFFSET_WINDOW_S * 1e9)
         words[LinkWord.SEQUENCE] = state.sequence
+        words[LinkWord.EXPECT_RESET] = state.expect_reset
         filt = np.zeros(C.sizeof(cd.Filter) // 8, dtype=np.int64)
         cd.library().ehs_filter_init(_filter_view(filt))
         view = _filter_view(filt)
@@ -138,7 +143,8 @@ class Link(NamedTuple):
         """The link as the loop left it (for :meth:`UdpDriver.take_back`)."""
         view, w = _filter_view(self.filter), self.words
         return LinkState(int(w[LinkWord.FD]), key, int(w[LinkWord.MAX_AGE_NS]), view.highest,
-                         view.seen, view.offset_ns, int(w[LinkWord.SEQUENCE]))
+                         view.seen, view.offset_ns, int(w[LinkWord.SEQUENCE]),
+                         int(w[LinkWord.EXPECT_RESET]))
 
     def counters(self) -> rp.LinkCounters:
         """What the loop's receiver saw."""
@@ -147,7 +153,7 @@ class Link(NamedTuple):
 
 def _filter_view(words: np.ndarray) -> Any:
     """The ehs_filter in ``words`` as its ctypes mirror (the same memory)."""
-    return cd.Filter.from_buffer(words)
+    return cd.Filter.from_buffer(words.data)
 
 
 @functools.cache
@@ -198,6 +204,12 @@ def _next_measurement(link: Link, ctl: np.ndarray, ts: np.ndarray, give_up_ns: i
             continue
         if p[_KIND] & 0xff != rp.MEASUREMENT:
             continue
+        if w[LinkWord.EXPECT_RESET] != 0:  # (as the bridge node: nothing before the RESET's
+            #                                 acknowledgement is a sample, or a sign of life)
+            if not (p[_KIND] >> _FLAGS_SHIFT) & rp.RESET_DONE or \
+                    p[_ACK] != w[LinkWord.EXPECT_RESET]:
+                continue
+            w[LinkWord.EXPECT_RESET] = 0
         w[LinkWord.ARRIVAL_NS] = arrival
         w[LinkWord.AGE_NS] = arrival - p[_STAMP] - link.filter[_OFFSET_WORD]
         return 1
@@ -240,12 +252,15 @@ def run_bridge_loop(inp: Any, out: Any, ctl: np.ndarray, params: np.ndarray, rin
         commands = lane_answer(k, ref - origin, 0, 0, inp, out.rows, out.last, gains, lanes,
                                (fields[_A], fields[_B], fields[_C]),
                                (no_truth[0], no_truth[1], no_truth[2]))
+        if count[0] == k + 1:  # the row's rig sample: the device's own counter
+            out.rows[0, 0, _RIG_SAMPLE] = ref
         if commands:
             _send(link, ts, rp.COMMAND, 0, ref, applied[0])
         valve[0] = applied[0] if commands else 0.0
         done = now_ns(ts)
         sample_out(ctl, ring, ts, out, no_truth, gains[0],
-                   (wake - w[LinkWord.AGE_NS], wake, done, seq), period_ns, count[0] == k + 1)
+                   (wake - w[LinkWord.AGE_NS], wake, done, seq), period_ns, k,
+                   count[0] == k + 1)
         if not commands:
             end = code[0]
             break
@@ -270,6 +285,11 @@ class BridgeLoop(RealtimeLoop):
         self.link = Link.of(state, time.monotonic_ns() if now is None else now)
         self._given_back = False
 
+    @property
+    def given_back(self) -> bool:
+        """The driver has its socket back (:meth:`give_back`)."""
+        return self._given_back
+
     def _run(self) -> None:
         run_bridge_loop(self.inputs, self.out, self.ctl, self.params, self.ring, self.valve,
                         self.link, self.period_ns, self.watchdog_ns)
@@ -290,3 +310,14 @@ class BridgeLoop(RealtimeLoop):
         return {'loop_packets_sent': int(w[LinkWord.SENT]),
                 'loop_send_failed': int(w[LinkWord.SEND_FAILED]),
                 'loop_device_watchdog_reports': int(w[LinkWord.DEVICE_WATCHDOG])}
+
+
+def warm_up_bridge_loop(episode: BatchEpisode) -> None:
+    """Load :func:`run_bridge_loop`'s compiled code now, not at an episode's start: an
+    episode stopped before its first sample, on no socket (its last 0 V goes nowhere)."""
+    load_protocol_library()
+    loop = RealtimeLoop(episode, 4)
+    link = Link.of(LinkState(-1, b'\0' * rp.MIN_KEY_BYTES, -1, -1, 0, 0, 0), time.monotonic_ns())
+    loop.ctl[Word.GO] = loop.ctl[Word.STOP] = 1
+    run_bridge_loop(loop.inputs, loop.out, loop.ctl, loop.params, loop.ring, loop.valve, link,
+                    loop.period_ns, loop.watchdog_ns)

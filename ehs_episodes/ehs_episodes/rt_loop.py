@@ -107,16 +107,18 @@ N_WORDS = len(Word)
 # the plant's true piston position [m], velocity [m/s], pressures [Pa] and effective valve
 # voltage [V] at the reading; the observer's innovation [N], outcome (StateOutcome) and
 # validity; the law's u [V] and whether it saturated; the lumped error an ESO estimated [N/s]
-# (what the nodes' messages carry).
+# (what the nodes' messages carry); the sample's number in the episode (its rig_sample is the
+# rig's own counter: a device's may start anywhere).
 RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3',
               'xp_m', 'vp_m_per_s', 'true_p1_pa', 'true_p2_pa', 'true_valve_v',
-              'innovation_n', 'outcome', 'valid', 'u_v', 'saturated', 'disturbance_n_per_s')
+              'innovation_n', 'outcome', 'valid', 'u_v', 'saturated', 'disturbance_n_per_s',
+              'sample')
 N_ROW = len(EpisodeData.COLUMNS)
 N_RING = N_ROW + len(RING_EXTRA)
 RING = {name: i for i, name in enumerate((*EpisodeData.COLUMNS, *RING_EXTRA))}
 _DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = (RING[c] for c in ('deadline_ns', 'wake_ns', 'valve_ns',
                                                          'param_seq', 'k1'))
-_TRUTH, _NU = RING['xp_m'], RING['innovation_n']
+_TRUTH, _NU, _K = RING['xp_m'], RING['innovation_n'], RING['sample']
 _N_TRUTH = 5  # the plant's first states: xp, vp, P1, P2, the valve's (dynamics.N_STATES)
 # A parameter set's columns: k1, k2, k3, the law's voltage limit [V], the supervisor's.
 _P_GAINS, _P_VOLTAGE_LIMIT, _P_COMMAND_LIMIT = 0, 3, 4
@@ -239,7 +241,7 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
         valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
         done = wake if injected else now_ns(ts)
         sample_out(ctl, ring, ts, out, truth, gains[0], (deadline, wake, done, seq),
-                   period_ns, count[0] == k + 1)
+                   period_ns, k, count[0] == k + 1)
         if not going:
             end = code[0]
             break
@@ -251,8 +253,8 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
 @njit(cache=True, inline='always')
 def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutputs,
                truth: np.ndarray, gains: np.ndarray, times: tuple[int, int, int, int],
-               period_ns: int, made_row: bool) -> None:
-    """A sample's lateness counted and, if it ``made_row``, its row out to the ring unless
+               period_ns: int, k: int, made_row: bool) -> None:
+    """Sample k's lateness counted and, if it ``made_row``, its row out to the ring unless
     the ring is full (then a drop is counted); ``times``: its deadline, wake-up and valve
     write [ns], and the number of the parameter set it used."""
     deadline, wake, done, seq = times
@@ -266,7 +268,7 @@ def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutp
     if head - ctl[Word.TAIL] < size:
         r = ring[head % size]
         _fill_row(r, out, truth, gains)
-        r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ] = deadline, wake, done, seq
+        r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ], r[_K] = deadline, wake, done, seq, k
         now_ns(ts)  # (the row is written before the head says so)
         ctl[Word.HEAD] = head + 1
     else:

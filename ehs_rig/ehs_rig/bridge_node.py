@@ -62,6 +62,9 @@ class BridgeNode(RigNode):
                             'reset_retries': 0})
         self.create_timer(o.heartbeat_s, self._heartbeat)
         self._stop = threading.Event()
+        # pause_io: the receiver leaves the socket to another reader (a compiled loop).
+        self._io_pause = threading.Event()
+        self._io_parked = threading.Event()
         self._thread = threading.Thread(target=self._receive_loop, name='rig-io', daemon=True)
         self._thread.start()
 
@@ -127,8 +130,23 @@ class BridgeNode(RigNode):
                 self._reset_sent = (first, now)
                 self.counts['reset_retries'] += 1
 
+    def pause_io(self, timeout_s: float = 1.0) -> bool:
+        """Have the receiver thread leave the socket alone until :meth:`resume_io`; True
+        once it does (it finishes the receive it is in, at most a period)."""
+        self._io_parked.clear()
+        self._io_pause.set()
+        return self._io_parked.wait(timeout_s)
+
+    def resume_io(self) -> None:
+        """The receiver thread reads the socket again."""
+        self._io_pause.clear()
+
     def _receive_loop(self) -> None:
         while not self._stop.is_set():
+            if self._io_pause.is_set():
+                self._io_parked.set()
+                self._stop.wait(self._period_s)
+                continue
             try:
                 sample = self.driver.receive(self._period_s)
             except OSError:

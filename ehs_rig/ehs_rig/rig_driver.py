@@ -41,6 +41,7 @@ class LinkState(NamedTuple):
     seen: int            # bit i: sequence highest - i was received
     offset_ns: int       # the device clock's offset from ours (the quickest delivery) [ns]
     sequence: int        # the number of the last packet sent
+    expect_reset: int = 0  # the number of the RESET whose acknowledgement is awaited (0: none)
 
 
 class RigDriver(Protocol):
@@ -163,17 +164,24 @@ class UdpDriver:
         until :meth:`take_back` (meanwhile nothing here may touch the socket)."""
         f = self._filter
         offset = f._offset.ns
+        with self._reset_lock:
+            awaited = self._reset[0] if self._reset is not None else 0
         return LinkState(self._sock.fileno(), f.key, -1 if math.isinf(f.max_age_s) else
                          round(f.max_age_s * 1e9), f._highest, f._seen,
-                         int(offset) if math.isfinite(offset) else 0, self._sender.sequence)
+                         int(offset) if math.isfinite(offset) else 0, self._sender.sequence,
+                         awaited)
 
     def take_back(self, state: LinkState, seen_by_loop: rp.LinkCounters, sent: int) -> None:
         """The link as the loop left it: its receiver's numbering and clock offset, its last
-        sequence number sent; what it received and sent is added to this driver's counts."""
+        sequence number sent, the RESET still awaited (or none); what it received and sent
+        is added to this driver's counts."""
         f = self._filter
         f._highest, f._seen = state.highest, state.seen
         f._offset.add(self._clock_ns(), state.offset_ns)
         self._sender.sequence = state.sequence
+        if not state.expect_reset:  # the loop took the acknowledgement
+            with self._reset_lock:
+                self._reset, f.expect_reset = None, 0
         for name, value in seen_by_loop.__dict__.items():
             setattr(f.counters, name, getattr(f.counters, name) + value)
         self.sent += sent

@@ -105,13 +105,14 @@ def add_graph_options(p: argparse.ArgumentParser, continuous: bool = False) -> N
     g = GraphOptions()  # the one source of the defaults
     p.set_defaults(realtime_deployment=g.deployment if continuous else Deployment.COMPILED)
     default = (f'{g.deployment.value}' if continuous else
-               f'{Deployment.COMPILED.value} for a realtime simulator, else {g.deployment.value}')
+               f'{Deployment.COMPILED.value} for realtime episodes and the bridge, else '
+               f'{g.deployment.value}')
     p.add_argument('--deployment', choices=DEPLOYMENTS,
                    default=None, help='one process per node; all in one; observer + '
                    'controller in one; rig + observer + controller in one; fused: those three '
                    "with the rig's loop thread calling the other two (realtime; no DDS hop in "
                    'the loop); compiled: those three, each realtime sample in compiled code '
-                   f'off the GIL (the simulator; docs/live.md) (default {default})')
+                   f'off the GIL (docs/live.md) (default {default})')
     p.add_argument('--composed', action='store_true', help='same as --deployment composed')
     p.add_argument('--plant', choices=PROFILES, default=g.plant,
                    help="the simulated plant: paper (eqs 1-5, Table 1) or rig (valve orifice "
@@ -167,13 +168,14 @@ def graph_options(a: argparse.Namespace) -> GraphOptions:
 
 
 def _deployment(a: argparse.Namespace, clock: str) -> Deployment:
-    """--deployment, --composed, or the default: the compiled loop for the simulator's
-    realtime episodes (a rig's PC runs more than the loop), one process per node otherwise."""
+    """--deployment, --composed, or the default: the compiled loop for realtime episodes, the
+    simulator's and the bridge's (a rig's PC runs more than the loop), one process per node
+    otherwise."""
     if a.composed:
         return Deployment.COMPOSED
     if a.deployment is not None:
         return Deployment(a.deployment)
-    if a.rig == Rig.SIM.value and clock == 'realtime':
+    if clock == 'realtime':  # (the bridge's always is)
         return Deployment(a.realtime_deployment)
     return GraphOptions().deployment
 

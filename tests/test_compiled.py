@@ -215,3 +215,42 @@ def test_a_safety_limit_ends_the_episode_as_in_the_twin_and_latches(ros, tmp_pat
     finally:
         runner.close()
         procs.stop()
+
+
+def test_a_bridge_episode_runs_in_the_loop_thread_and_hands_the_link_back(ros,
+                                                                          tmp_path: Path) -> None:
+    """The bridge to a simulated device, compiled: each episode's samples are the device's
+    readings answered from the loop thread (every sample a command, the last word 0 V), its
+    rows numbered by the device's own counter; between episodes the node's receiver has the
+    link again (the next reset is acknowledged, the numbering goes on with no replay)."""
+    watchdogs = tmp_path / 'watchdogs.yaml'
+    watchdogs.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
+        'command_timeout_periods': 1000, 'measurement_timeout_periods': 1000}}}}))
+    ns = '/compiled_bridge'
+    # (measured states: a simulated device in Python, on a loaded machine, holds an old
+    # command now and then, which a Kalman observer may take for a divergence)
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=0.3, period_s=SPEC.period_s,
+                       mode='measured', reference=SPEC.reference)
+    procs = GraphProcesses(namespace=ns, rig='bridge', deployment='compiled',
+                           params_file=str(watchdogs), rt_priority=RT_PRIORITY)
+    procs.start(spec)
+    runner = EpisodeRunner(procs, ns)
+    try:
+        runner.wait_ready(120.0)
+        sent = 0
+        for i in range(2):
+            res = runner.run_episode(spec, tmp_path / f'bag{i}')
+            d, rig = res.data, res.rig
+            assert d.end.ok and len(d) == spec.samples
+            assert rig['deployment'] == 'compiled'
+            assert int(rig['loop_packets_sent']) == spec.samples  # n - 1 commands, then 0 V
+            assert int(rig['loop_send_failed']) == 0
+            counter = d.rig_sample
+            assert np.all(np.diff(counter) >= 1) and counter[0] > 0  # the device's own count
+            assert np.isnan(d.true_force_n).all()  # (a rig has no ground truth)
+            assert (int(rig['replayed']), int(rig['forged'])) == (0, 0)
+            assert int(rig['packets_sent']) > sent + spec.samples  # the node's too: resets...
+            sent = int(rig['packets_sent'])
+    finally:
+        runner.close()
+        procs.stop()

@@ -85,6 +85,7 @@ ROS_FREE = [
     'ehs_episodes.graph_options',
     'ehs_episodes.node_parameters',
     'ehs_episodes.plots',
+    'ehs_episodes.rt_bridge',
     'ehs_episodes.rt_loop',
     'ehs_episodes.twin',
     'ehs_episodes.twin_bag',

@@ -217,3 +217,44 @@ def test_a_silent_device_ends_the_episode_on_the_watchdog_with_0_v() -> None:
     assert int(loop.ctl[Word.ZERO_SAMPLE]) == device.sent
     assert device.answers[-1].voltage_v == 0.0
     assert device.answers[-1].flags == rp.SAFE_HOLD
+
+
+def test_readings_before_the_resets_acknowledgement_are_not_samples() -> None:
+    """A RESET awaited when the episode starts: the loop takes no reading as a sample (nor as
+    a sign of life) until one acknowledges it (RESET_DONE, its number in ack); then the
+    driver awaits it no more."""
+    spec = EpisodeSpec(duration_s=0.05, mode='measured', reference='step:500')
+    records = _records()
+    want = run_twin(spec, records)
+    port = _free_port()
+    device = ScriptedDevice(_readings(want))
+    driver = UdpDriver(KEY, ('127.0.0.1', port), device.address, max_age_s=math.inf)
+    device.sock.connect(('127.0.0.1', port))
+    device._filter = rp.PacketFilter(KEY, ('127.0.0.1', port))
+    driver.reset(0.0)
+    reset = device._filter.accept(device.sock.recv(2048), device._filter.peer, _now())
+    assert reset is not None and reset.kind == rp.RESET
+    original = device.measurement
+    for k in range(3):  # before the device has come to rest: no acknowledgement yet
+        device.sock.send(original(k))
+
+    def acknowledged(k: int) -> bytes:
+        if k:
+            return original(k)
+        f, p1, p2, valve = device.readings[0]
+        return device._sender.packet(rp.MEASUREMENT, _now(), ref=1000, a=f, b=p1, c=p2,
+                                     d=valve, flags=rp.RESET_DONE, ack=reset.ref)
+
+    device.measurement = acknowledged  # type: ignore[method-assign]
+    device._thread.start()
+    loop = BridgeLoop(BatchEpisode(spec, records), driver)
+    loop.start()
+    loop.go()
+    assert loop.join(60.0)
+    loop.give_back()
+    device.join()
+    got = loop.result()
+    np.testing.assert_array_equal(got.force_n, want.force_n)
+    assert driver.hand_over().expect_reset == 0
+    assert driver.link.accepted == 3 + spec.samples  # (the early ones passed the receiver)
+    driver.close()

@@ -1168,3 +1168,43 @@
   effect: '`./ehs study --modes eso` runs every mode anyway: three times the sessions, rows the user did not ask for'
   tests:
   - tests/test_study.py::test_a_tiny_study_writes_its_tables_and_resumes
+- name: bridge-loop-end-without-safe-hold
+  area: bridge loop
+  file: ehs_episodes/ehs_episodes/rt_bridge.py
+  before: '    fault = end != End.COMPLETED.value and end != End.STOPPED.value'
+  after: '    fault = False'
+  effect: a fault in the compiled bridge loop puts 0 V on the valve but the device is not told it is a safe hold
+  tests:
+  - tests/test_rt_bridge.py::test_a_reading_beyond_the_limits_gets_0_v_with_safe_hold_in_its_period
+- name: bridge-loop-rate-on-episode-count
+  area: bridge loop
+  file: ehs_episodes/ehs_episodes/rt_bridge.py
+  before: '        commands = lane_answer(k, ref - origin, 0, 0, inp, out.rows, out.last, gains, lanes,'
+  after: '        commands = lane_answer(k, k + 1, 0, 0, inp, out.rows, out.last, gains, lanes,'
+  effect: the supervisor's force-rate check of the bridge loop runs on a numbering that is not the device's
+  tests:
+  - tests/test_rt_bridge.py::test_the_force_rate_is_judged_on_the_devices_own_count
+- name: bridge-loop-takes-readings-before-reset-ack
+  area: bridge loop
+  file: ehs_episodes/ehs_episodes/rt_bridge.py
+  before: '        if w[LinkWord.EXPECT_RESET] != 0:  # (as the bridge node: nothing before the RESET''s'
+  after: '        if False:  # (as the bridge node: nothing before the RESET''s'
+  effect: readings from before the device came to rest become the episode's first samples
+  tests:
+  - tests/test_rt_bridge.py::test_readings_before_the_resets_acknowledgement_are_not_samples
+- name: bridge-loop-applied-is-its-own-command
+  area: bridge loop
+  file: ehs_episodes/ehs_episodes/rt_bridge.py
+  before: '        applied[0] = fields[_D]  # what the valve held, as the device reports it'
+  after: '        applied[0] = applied[0]  # what the valve held, as the device reports it'
+  effect: the recorded valve drive is the loop's last command, not what the device says its valve held
+  tests:
+  - tests/test_rt_bridge.py::test_readings_before_the_resets_acknowledgement_are_not_samples
+- name: bridge-link-sequence-not-taken-back
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_driver.py
+  before: '        self._sender.sequence = state.sequence'
+  after: '        self._sender.sequence = self._sender.sequence'
+  effect: after a compiled bridge episode the node numbers its packets below the loop's, and the device drops them as replays
+  tests:
+  - tests/test_rt_bridge.py::test_the_loop_answers_the_devices_readings_with_the_twins_numbers

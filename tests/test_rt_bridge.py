@@ -65,11 +65,13 @@ class ScriptedDevice:
     reading k. Stops after ``stop_after`` readings (silence), or when a SAFE_HOLD came."""
 
     def __init__(self, readings: np.ndarray, extra: Callable | None = None,
-                 stop_after: int | None = None) -> None:
+                 stop_after: int | None = None, refs: np.ndarray | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(('127.0.0.1', 0))
         self.address = self.sock.getsockname()
         self.readings, self.extra, self.stop_after = readings, extra, stop_after
+        # the device's own counter at each reading
+        self.refs = 1000 + np.arange(len(readings)) if refs is None else refs
         self.answers: list[Answer] = []
         self.sent = 0
         self._sender = rp.Sender(KEY)
@@ -82,8 +84,8 @@ class ScriptedDevice:
 
     def measurement(self, k: int) -> bytes:
         f, p1, p2, valve = self.readings[k]
-        return self._sender.packet(rp.MEASUREMENT, _now(), ref=1000 + k, a=f, b=p1, c=p2,
-                                   d=valve)
+        return self._sender.packet(rp.MEASUREMENT, _now(), ref=int(self.refs[k]), a=f, b=p1,
+                                   c=p2, d=valve)
 
     def _run(self) -> None:
         n = len(self.readings) if self.stop_after is None else self.stop_after
@@ -92,7 +94,7 @@ class ScriptedDevice:
                 self.extra(k, self)
             self.sock.send(self.measurement(k))
             self.sent = k + 1
-            if not self._answer_to(1000 + k):
+            if not self._answer_to(int(self.refs[k])):
                 return
         if self.stop_after is not None:
             self._answer_to(-1)  # the loop's last word (0 V), after the silence
@@ -222,12 +224,15 @@ def test_a_silent_device_ends_the_episode_on_the_watchdog_with_0_v() -> None:
 def test_readings_before_the_resets_acknowledgement_are_not_samples() -> None:
     """A RESET awaited when the episode starts: the loop takes no reading as a sample (nor as
     a sign of life) until one acknowledges it (RESET_DONE, its number in ack); then the
-    driver awaits it no more."""
+    driver awaits it no more. Each row's valve drive is what the device said its valve
+    held."""
     spec = EpisodeSpec(duration_s=0.05, mode='measured', reference='step:500')
     records = _records()
     want = run_twin(spec, records)
     port = _free_port()
-    device = ScriptedDevice(_readings(want))
+    readings = _readings(want)
+    readings[5:8, 3] = -0.5  # the device says its valve held -0.5 V there (not the command)
+    device = ScriptedDevice(readings)
     driver = UdpDriver(KEY, ('127.0.0.1', port), device.address, max_age_s=math.inf)
     device.sock.connect(('127.0.0.1', port))
     device._filter = rp.PacketFilter(KEY, ('127.0.0.1', port))
@@ -255,6 +260,26 @@ def test_readings_before_the_resets_acknowledgement_are_not_samples() -> None:
     device.join()
     got = loop.result()
     np.testing.assert_array_equal(got.force_n, want.force_n)
+    np.testing.assert_array_equal(got.applied_v, readings[:, 3])  # what the device reported
     assert driver.hand_over().expect_reset == 0
     assert driver.link.accepted == 3 + spec.samples  # (the early ones passed the receiver)
     driver.close()
+
+
+def test_the_force_rate_is_judged_on_the_devices_own_count() -> None:
+    """The device's counter jumps by 100 at reading 50 (it dropped 99) and the force by
+    2000 N: over the 109 periods since the oldest reading of the rate's window that is
+    within the limit (5e4 N/s), so the episode goes on; over the 10 readings received it
+    would not be."""
+    spec = EpisodeSpec(duration_s=0.1, mode='measured', reference='step:1000')
+    records = _records()
+    readings = _readings(run_twin(spec, records))
+    readings[50:, 0] += 2000.0
+    refs = 1000 + np.arange(len(readings))
+    refs[50:] += 99
+    limit = records.safety.force_rate_limit_n_per_s * spec.period_s
+    assert 2000.0 > limit * 10 and 2000.0 < limit * 100  # (what the test judges)
+    device = ScriptedDevice(readings, refs=refs)
+    loop = _run(spec, records, device)
+    assert loop.end is End.COMPLETED, loop.end
+    np.testing.assert_array_equal(loop.result().rig_sample, refs)

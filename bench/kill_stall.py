@@ -11,7 +11,7 @@ compared. ``--deployments separate,compiled`` runs the same with the compiled lo
 (``--deployment compiled``: the loop's own figures from each deadline, which the publisher
 thread, the one that talks to the dead recorder, cannot delay).
 Run: ./ehs bench kill_stall [--episodes 10] [--transports default,UDPv4]
-     [--deployments separate,compiled] [--rt-priority 0]
+     [--deployments separate,compiled] [--rt-priority 0] [--rigs sim,bridge]
 """
 from __future__ import annotations
 
@@ -38,16 +38,17 @@ SLOW = {'safety.command_timeout_periods': 500, 'safety.measurement_timeout_perio
 
 
 def run(transport: str, episodes: int, out: Path, deployment: str = 'separate',
-        rt_priority: int = 0) -> dict[bool, list[dict[str, float]]]:
+        rt_priority: int = 0, rig: str = 'sim') -> dict[bool, list[dict[str, float]]]:
     """Episodes with and without a recorder kill; the rig's latency figures of each."""
     if transport == 'default':
         os.environ.pop('FASTDDS_BUILTIN_TRANSPORTS', None)
     else:
         os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = transport  # the node processes inherit it
-    ns = f'/stall_{transport.lower()}_{deployment}'
-    procs, runner = start_realtime_graph(ns, SPEC, watch_processes=False,
-                                         params={topics.PLANT_NODE: SLOW},
-                                         deployment=deployment, rt_priority=rt_priority)
+    ns = f'/stall_{transport.lower()}_{deployment}_{rig}'
+    node = topics.BRIDGE_NODE if rig == 'bridge' else topics.PLANT_NODE
+    procs, runner = start_realtime_graph(ns, SPEC, rig=rig, watch_processes=False,
+                                         params={node: SLOW}, deployment=deployment,
+                                         rt_priority=rt_priority)
     got: dict[bool, list[dict[str, float]]] = {True: [], False: []}
     try:
         for i in range(2 * episodes):
@@ -95,21 +96,25 @@ def main() -> None:
                     help='graph deployments to run (separate, compiled, ...)')
     ap.add_argument('--rt-priority', type=int, default=0,
                     help='SCHED_FIFO priority of the loop (default 0: normal scheduling)')
+    ap.add_argument('--rigs', default='sim',
+                    help='sim (the simulator), bridge (the bridge to a simulated device), or both')
     a = ap.parse_args()
     init_ros()
     sched = f'SCHED_FIFO {a.rt_priority}' if a.rt_priority else 'normal scheduling'
     print(f'realtime loop at {SPEC.period_s * 1e3:g} ms, {sched}, recorder killed at '
           f'sample {KILL_AT_SAMPLE} in every second episode ({a.episodes} of each):')
     with tempfile.TemporaryDirectory(prefix='ehs-stall-') as tmp:
-        for transport, deployment in ((t, d) for d in a.deployments.split(',')
-                                      for t in a.transports.split(',')):
-            got = run(transport, a.episodes, Path(tmp), deployment, a.rt_priority)
+        for rig, transport, deployment in ((r, t, d) for r in a.rigs.split(',')
+                                           for d in a.deployments.split(',')
+                                           for t in a.transports.split(',')):
+            got = run(transport, a.episodes, Path(tmp), deployment, a.rt_priority, rig)
             for kill in (False, True):
                 rows = got[kill]
                 worst = [r.get('latency_max_ms', float('nan')) for r in rows]
                 stalls = sum(r.get('latency_over_20_periods', 0) for r in rows)
                 failed = sum(r['failed'] for r in rows)
-                print(f'  {deployment:9s} {transport:8s} {"kill" if kill else "none":5s}: '
+                print(f'  {rig:6s} {deployment:9s} {transport:8s} '
+                      f'{"kill" if kill else "none":5s}: '
                       f'max latency median '
                       f'{statistics.median(worst):7.1f} ms, worst {max(worst):7.1f} ms; p99 '
                       f'median {statistics.median(r.get("latency_p99_ms", nan) for r in rows):6.2f}'

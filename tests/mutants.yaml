@@ -469,8 +469,8 @@
 - name: batch-truth-columns-swapped
   area: twin
   file: ehs_episodes/ehs_episodes/twin_batch.py
-  before: '        row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3'
-  after: '        row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx3, tx2'
+  before: '    row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3'
+  after: '    row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx3, tx2'
   effect: the batched twin records the true net force as the force rate and back
   tests:
   - tests/test_twin_batch.py::test_modes_plants_references_and_seeds_in_one_batch
@@ -533,8 +533,8 @@
 - name: rt-loop-ring-never-full
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
-  before: '            if head - ctl[Word.TAIL] < size:'
-  after: '            if True:'
+  before: '    if head - ctl[Word.TAIL] < size:'
+  after: '    if True:'
   effect: the realtime loop overwrites rows nobody has taken instead of counting drops
   tests:
   - tests/test_rt_loop.py::test_a_full_ring_counts_its_drops_and_the_loop_goes_on
@@ -613,7 +613,7 @@
 - name: compiled-rest-of-the-template
   area: realtime loop
   file: ehs_episodes/ehs_episodes/compiled.py
-  before: '        loop.inputs.x0[0] = self.sim.x'
+  before: '        loop.inputs.x0[0] = self.sim.x  # the rest the reset made'
   after: '        pass'
   effect: the compiled loop's plant starts at the reference's first force, not where the reset put it
   tests:
@@ -1082,8 +1082,8 @@
 - name: batch-law-ignores-the-eso-estimate
   area: twin
   file: ehs_episodes/ehs_episodes/twin_batch.py
-  before: '                                       d if ctl_comp[b] != 0.0 else 0.0)'
-  after: '                                       0.0)'
+  before: '                                   d if ctl_comp[b] != 0.0 else 0.0)'
+  after: '                                   0.0)'
   effect: the batched twin (and the compiled loop) tune an ESO loop without its cancellation
     while the nodes cancel it
   tests:
@@ -1139,8 +1139,8 @@
 - name: batch-compensates-when-told-not-to
   area: twin
   file: ehs_episodes/ehs_episodes/twin_batch.py
-  before: '                                       d if ctl_comp[b] != 0.0 else 0.0)'
-  after: '                                       d)'
+  before: '                                   d if ctl_comp[b] != 0.0 else 0.0)'
+  after: '                                   d)'
   effect: the batched twin and the compiled loop cancel the estimate with --compensate off
   tests:
   - tests/test_eso.py::test_on_a_rig_30_percent_off_the_eso_loop_holds_where_the_kalman_loop_fails

@@ -60,7 +60,7 @@ def run(transport: str, episodes: int, out: Path, deployment: str = 'separate',
                                   lambda pid=pid: os.kill(pid, signal.SIGKILL))
             failed = 0.0
             try:
-                runner.run_episode(SPEC, out / f'{transport}-{i}')
+                runner.run_episode(SPEC, out / f'{rig}-{deployment}-{transport}-{i}')
             except GraphError as exc:
                 # The dead recorder's bag cannot close; anything else is a failed episode.
                 failed = 0.0 if exc.end is None and kill else 1.0
@@ -69,11 +69,11 @@ def run(transport: str, episodes: int, out: Path, deployment: str = 'separate',
             finally:
                 if watch is not None:
                     watch.close()
-            rig = runner.diagnostics.get(procs.plant_node, {})
+            diag = runner.diagnostics.get(procs.plant_node, {})
             got[kill].append({'failed': failed, **{
-                k: float(rig[k]) for k in
+                k: float(diag[k]) for k in
                 ('latency_p99_ms', 'latency_max_ms', 'latency_over_20_periods',
-                 'deadline_latency_max_ms') if k in rig}})
+                 'deadline_latency_max_ms') if k in diag}})
             if kill:
                 if watch is not None and not watch.fired:  # ended before the kill sample
                     got[kill][-1]['failed'] = 1.0

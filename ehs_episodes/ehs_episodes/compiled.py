@@ -25,8 +25,10 @@ set, taken at a sample boundary (the rows say which set each sample used); every
 (reference, mode, physics, limits) is refused with the reason: the loop's tables were built
 for the episode. Continuous episodes and a start without a reset are refused (the loop starts
 from the rest the reset made and runs a known number of samples). Lockstep episodes run as in
-the fused deployment. The bridge's link is not in the compiled loop yet: realtime on the
-simulator only.
+the fused deployment. The bridge (:class:`CompiledBridgeNode`, ``bridge_compiled``) runs each
+episode the same way, its loop thread receiving and answering the device itself
+(:mod:`~ehs_episodes.rt_bridge`); its numbers are then the device's readings answered by the
+twin's code, not the twin's plant.
 
 The loop thread alone runs at ``EHS_RT_PRIORITY`` (SCHED_FIFO; the rest of the process at
 normal priority), pinned to ``EHS_RT_CPU`` if set, with ``mlockall`` when it is realtime.
@@ -447,9 +449,15 @@ class CompiledBridgeNode(_CompiledRig, BridgeNode):
                   res: StartEpisode.Response) -> StartEpisode.Response:
         # The receiver thread leaves the socket before the loop takes it (outside the lock:
         # the receiver takes it to hand on what it read).
-        paused = self._compiled and not self._running and self.pause_io()
+        if not self._compiled or self._running:
+            return super()._on_start(req, res)
+        if not self.pause_io():
+            self.resume_io()
+            res.success, res.message = False, ('the bridge\'s receiver thread did not leave '
+                                               'the socket to the compiled loop within 1 s')
+            return res
         res = super()._on_start(req, res)
-        if paused and not res.success:
+        if not res.success:
             self.resume_io()
         return res
 

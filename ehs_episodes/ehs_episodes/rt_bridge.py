@@ -125,12 +125,12 @@ class Link(NamedTuple):
         view = _filter_view(filt)
         if state.highest >= 0:
             view.highest, view.seen = state.highest, state.seen & (2**64 - 1)
-        # The offset so far as one bucket of the window's (the C receiver keeps buckets).
-        width = words[LinkWord.WINDOW_NS] // cd.OFFSET_BUCKETS
-        index = now // width
-        slot = index % cd.OFFSET_BUCKETS
-        view.bucket_used[slot], view.bucket_index[slot] = 1, index
-        view.bucket_min[slot] = view.offset_ns = state.offset_ns
+        if state.offset_ns is not None:  # the offset so far as one bucket of the window's
+            width = words[LinkWord.WINDOW_NS] // cd.OFFSET_BUCKETS
+            index = now // width
+            slot = index % cd.OFFSET_BUCKETS
+            view.bucket_used[slot], view.bucket_index[slot] = 1, index
+            view.bucket_min[slot] = view.offset_ns = state.offset_ns
         rx_packet = np.zeros(_PACKET_WORDS, dtype=np.int64)
         tx_packet = np.zeros(_PACKET_WORDS, dtype=np.int64)
         return cls(words, np.frombuffer(state.key, dtype=np.uint8).copy(), filt,
@@ -142,9 +142,10 @@ class Link(NamedTuple):
     def state(self, key: bytes) -> LinkState:
         """The link as the loop left it (for :meth:`UdpDriver.take_back`)."""
         view, w = _filter_view(self.filter), self.words
+        heard = any(view.bucket_used)  # (an offset only once a packet came, or was handed)
         return LinkState(int(w[LinkWord.FD]), key, int(w[LinkWord.MAX_AGE_NS]), view.highest,
-                         view.seen, view.offset_ns, int(w[LinkWord.SEQUENCE]),
-                         int(w[LinkWord.EXPECT_RESET]))
+                         view.seen, view.offset_ns if heard else None,
+                         int(w[LinkWord.SEQUENCE]), int(w[LinkWord.EXPECT_RESET]))
 
     def counters(self) -> rp.LinkCounters:
         """What the loop's receiver saw."""
@@ -317,7 +318,8 @@ def warm_up_bridge_loop(episode: BatchEpisode) -> None:
     episode stopped before its first sample, on no socket (its last 0 V goes nowhere)."""
     load_protocol_library()
     loop = RealtimeLoop(episode, 4)
-    link = Link.of(LinkState(-1, b'\0' * rp.MIN_KEY_BYTES, -1, -1, 0, 0, 0), time.monotonic_ns())
+    link = Link.of(LinkState(-1, b'\0' * rp.MIN_KEY_BYTES, -1, -1, 0, None, 0),
+                   time.monotonic_ns())
     loop.ctl[Word.GO] = loop.ctl[Word.STOP] = 1
     run_bridge_loop(loop.inputs, loop.out, loop.ctl, loop.params, loop.ring, loop.valve, link,
                     loop.period_ns, loop.watchdog_ns)

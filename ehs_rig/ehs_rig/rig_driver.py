@@ -39,7 +39,8 @@ class LinkState(NamedTuple):
     max_age_ns: int      # -1: no limit
     highest: int         # the receiver's highest sequence number passed (-1: none yet)
     seen: int            # bit i: sequence highest - i was received
-    offset_ns: int       # the device clock's offset from ours (the quickest delivery) [ns]
+    offset_ns: int | None  # the device clock's offset from ours (the quickest delivery) [ns]
+    #                        (None: nothing came yet)
     sequence: int        # the number of the last packet sent
     expect_reset: int = 0  # the number of the RESET whose acknowledgement is awaited (0: none)
 
@@ -168,7 +169,7 @@ class UdpDriver:
             awaited = self._reset[0] if self._reset is not None else 0
         return LinkState(self._sock.fileno(), f.key, -1 if math.isinf(f.max_age_s) else
                          round(f.max_age_s * 1e9), f._highest, f._seen,
-                         int(offset) if math.isfinite(offset) else 0, self._sender.sequence,
+                         int(offset) if math.isfinite(offset) else None, self._sender.sequence,
                          awaited)
 
     def take_back(self, state: LinkState, seen_by_loop: rp.LinkCounters, sent: int) -> None:
@@ -177,7 +178,8 @@ class UdpDriver:
         is added to this driver's counts."""
         f = self._filter
         f._highest, f._seen = state.highest, state.seen
-        f._offset.add(self._clock_ns(), state.offset_ns)
+        if state.offset_ns is not None:
+            f._offset.add(self._clock_ns(), state.offset_ns)
         self._sender.sequence = state.sequence
         if not state.expect_reset:  # the loop took the acknowledgement
             with self._reset_lock:

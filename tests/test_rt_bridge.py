@@ -45,10 +45,19 @@ def _records(timeout_periods: int = PATIENT, base: GraphRecords = RIG) -> GraphR
         base.safety, measurement_timeout_periods=timeout_periods))
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(('127.0.0.1', 0))
-        return int(s.getsockname()[1])
+def _driver(device: tuple[str, int]) -> tuple[UdpDriver, tuple[str, int]]:
+    """A driver on a free loopback port, connected to ``device``, and its address (the port
+    found free may be taken before the driver binds it: another one then)."""
+    for _ in range(20):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(('127.0.0.1', 0))
+            port = int(s.getsockname()[1])
+        try:
+            return UdpDriver(KEY, ('127.0.0.1', port), device, max_age_s=math.inf), \
+                ('127.0.0.1', port)
+        except OSError:
+            continue
+    raise RuntimeError('no free loopback port for the driver')
 
 
 class Answer(NamedTuple):
@@ -133,9 +142,8 @@ def _readings(data: EpisodeData) -> np.ndarray:
 
 
 def _run(spec: EpisodeSpec, records: GraphRecords, device: ScriptedDevice) -> BridgeLoop:
-    port = _free_port()
-    driver = UdpDriver(KEY, ('127.0.0.1', port), device.address, max_age_s=math.inf)
-    device.start(('127.0.0.1', port))
+    driver, bridge = _driver(device.address)
+    device.start(bridge)
     loop = BridgeLoop(BatchEpisode(spec, records), driver)
     loop.start()
     loop.go()
@@ -229,13 +237,12 @@ def test_readings_before_the_resets_acknowledgement_are_not_samples() -> None:
     spec = EpisodeSpec(duration_s=0.05, mode='measured', reference='step:500')
     records = _records()
     want = run_twin(spec, records)
-    port = _free_port()
     readings = _readings(want)
     readings[5:8, 3] = -0.5  # the device says its valve held -0.5 V there (not the command)
     device = ScriptedDevice(readings)
-    driver = UdpDriver(KEY, ('127.0.0.1', port), device.address, max_age_s=math.inf)
-    device.sock.connect(('127.0.0.1', port))
-    device._filter = rp.PacketFilter(KEY, ('127.0.0.1', port))
+    driver, bridge = _driver(device.address)
+    device.sock.connect(bridge)
+    device._filter = rp.PacketFilter(KEY, bridge)
     driver.reset(0.0)
     reset = device._filter.accept(device.sock.recv(2048), device._filter.peer, _now())
     assert reset is not None and reset.kind == rp.RESET

@@ -378,6 +378,9 @@ class _CompiledRig(RigNode):
     def _diag_values(self) -> dict:
         values = super()._diag_values()
         if self._compiled:
+            # (the fused loop's stage times: the compiled loop has no stages to time)
+            values = {k: v for k, v in values.items()
+                      if not k.startswith(('stage_', 'late_by_')) and k != 'late_periods'}
             values['deployment'] = 'compiled'
             values.update(self._loop_words)
         return values

@@ -128,6 +128,11 @@ class _CompiledRig(RigNode):
     def _row_published(self, row: np.ndarray, k: int, t_ns: int) -> None:
         """After a row's messages: what the rig adds (the simulator's ground truth)."""
 
+    def _silence(self, loop: RealtimeLoop) -> str:
+        """The watchdog's reason when the loop ended on it (the fault's words: the rig adds
+        that the valve is held)."""
+        return _note(loop).removeprefix('safety: ').removesuffix(': valve held at 0 V')
+
     def attach(self, observer: ObserverNode, controller: ControllerNode) -> None:
         """The process's observer and controller: their records make each episode; lockstep
         episodes call their steps (the fused deployment's loop)."""
@@ -365,8 +370,8 @@ class _CompiledRig(RigNode):
                 self.supervisor.trip(fault.kind, fault.reason, self._now())
             else:
                 self.supervisor.counts['watchdog_trips'] += 1
-                self.supervisor.trip(FaultKind.MEASUREMENT_WATCHDOG, _note(loop)
-                                     .removeprefix('safety: '), self._now())
+                self.supervisor.trip(FaultKind.MEASUREMENT_WATCHDOG, self._silence(loop),
+                                     self._now())
             self._fault_detected()
             return
         data = loop.result() if not self._drops else None
@@ -485,6 +490,10 @@ class CompiledBridgeNode(_CompiledRig, BridgeNode):
 
     def _warm_up_loop(self, episode: BatchEpisode) -> None:
         warm_up_bridge_loop(episode)
+
+    def _silence(self, loop: RealtimeLoop) -> str:
+        return (f'no fresh measurement from the device at {self.device} for more than '
+                f'{loop.watchdog_ns * 1e-6:.1f} ms before sample {int(loop.ctl[Word.COUNT])}')
 
 
 def _note(loop: RealtimeLoop) -> str:

@@ -86,9 +86,13 @@ class ScriptedDevice:
         self._sender = rp.Sender(KEY)
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def start(self, bridge: tuple[str, int]) -> None:
+    def connect(self, bridge: tuple[str, int]) -> None:
+        """To the bridge's address: only its packets are taken."""
         self.sock.connect(bridge)
         self._filter = rp.PacketFilter(KEY, bridge)
+
+    def start(self) -> None:
+        """Send the readings (on a thread of its own)."""
         self._thread.start()
 
     def measurement(self, k: int) -> bytes:
@@ -141,15 +145,23 @@ def _readings(data: EpisodeData) -> np.ndarray:
     return np.column_stack([data.force_n, data.p1_pa, data.p2_pa, data.applied_v])
 
 
-def _run(spec: EpisodeSpec, records: GraphRecords, device: ScriptedDevice) -> BridgeLoop:
-    driver, bridge = _driver(device.address)
-    device.start(bridge)
+def _episode(spec: EpisodeSpec, records: GraphRecords, driver: UdpDriver,
+             device: ScriptedDevice) -> BridgeLoop:
+    """One loop episode against the (connected) device, its link given back to the driver."""
+    device.start()
     loop = BridgeLoop(BatchEpisode(spec, records), driver)
     loop.start()
     loop.go()
     assert loop.join(60.0)
     loop.give_back()
     device.join()
+    return loop
+
+
+def _run(spec: EpisodeSpec, records: GraphRecords, device: ScriptedDevice) -> BridgeLoop:
+    driver, bridge = _driver(device.address)
+    device.connect(bridge)
+    loop = _episode(spec, records, driver, device)
     driver.close()
     return loop
 
@@ -241,8 +253,7 @@ def test_readings_before_the_resets_acknowledgement_are_not_samples() -> None:
     readings[5:8, 3] = -0.5  # the device says its valve held -0.5 V there (not the command)
     device = ScriptedDevice(readings)
     driver, bridge = _driver(device.address)
-    device.sock.connect(bridge)
-    device._filter = rp.PacketFilter(KEY, bridge)
+    device.connect(bridge)
     driver.reset(0.0)
     reset = device._filter.accept(device.sock.recv(2048), device._filter.peer, _now())
     assert reset is not None and reset.kind == rp.RESET
@@ -258,14 +269,7 @@ def test_readings_before_the_resets_acknowledgement_are_not_samples() -> None:
                                      d=valve, flags=rp.RESET_DONE, ack=reset.ref)
 
     device.measurement = acknowledged  # type: ignore[method-assign]
-    device._thread.start()
-    loop = BridgeLoop(BatchEpisode(spec, records), driver)
-    loop.start()
-    loop.go()
-    assert loop.join(60.0)
-    loop.give_back()
-    device.join()
-    got = loop.result()
+    got = _episode(spec, records, driver, device).result()
     np.testing.assert_array_equal(got.force_n, want.force_n)
     np.testing.assert_array_equal(got.applied_v, readings[:, 3])  # what the device reported
     assert driver.hand_over().expect_reset == 0

@@ -121,8 +121,8 @@ class Link(NamedTuple):
         words[LinkWord.SEQUENCE] = state.sequence
         words[LinkWord.EXPECT_RESET] = state.expect_reset
         filt = np.zeros(C.sizeof(cd.Filter) // 8, dtype=np.int64)
-        cd.library().ehs_filter_init(_filter_view(filt))
         view = _filter_view(filt)
+        cd.library().ehs_filter_init(view)
         if state.highest >= 0:
             view.highest, view.seen = state.highest, state.seen & (2**64 - 1)
         if state.offset_ns is not None:  # the offset so far as one bucket of the window's
@@ -139,12 +139,12 @@ class Link(NamedTuple):
                    tx_packet, tx_packet.view(np.float64),
                    np.array([state.fd, POLLIN], dtype=np.int32))
 
-    def state(self, key: bytes) -> LinkState:
+    def state(self) -> LinkState:
         """The link as the loop left it (for :meth:`UdpDriver.take_back`)."""
         view, w = _filter_view(self.filter), self.words
         heard = any(view.bucket_used)  # (an offset only once a packet came, or was handed)
-        return LinkState(int(w[LinkWord.FD]), key, int(w[LinkWord.MAX_AGE_NS]), view.highest,
-                         view.seen, view.offset_ns if heard else None,
+        return LinkState(int(w[LinkWord.FD]), self.key.tobytes(), int(w[LinkWord.MAX_AGE_NS]),
+                         view.highest, view.seen, view.offset_ns if heard else None,
                          int(w[LinkWord.SEQUENCE]), int(w[LinkWord.EXPECT_RESET]))
 
     def counters(self) -> rp.LinkCounters:
@@ -281,9 +281,7 @@ class BridgeLoop(RealtimeLoop):
         super().__init__(episode, ring_rows)
         load_protocol_library()
         self.driver = driver
-        state = driver.hand_over()
-        self._key = state.key
-        self.link = Link.of(state, time.monotonic_ns() if now is None else now)
+        self.link = Link.of(driver.hand_over(), time.monotonic_ns() if now is None else now)
         self._given_back = False
 
     @property
@@ -302,7 +300,7 @@ class BridgeLoop(RealtimeLoop):
             return
         self._given_back = True
         w = self.link.words
-        self.driver.take_back(self.link.state(self._key), self.link.counters(),
+        self.driver.take_back(self.link.state(), self.link.counters(),
                               int(w[LinkWord.SENT]))
 
     def link_words(self) -> dict[str, int]:

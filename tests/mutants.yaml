@@ -1208,3 +1208,19 @@
   effect: after a compiled bridge episode the node numbers its packets below the loop's, and the device drops them as replays
   tests:
   - tests/test_rt_bridge.py::test_the_loop_answers_the_devices_readings_with_the_twins_numbers
+- name: compiled-bridge-link-never-reclaimed
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '        if isinstance(loop, BridgeLoop) and not loop.given_back:'
+  after: '        if False:'
+  effect: after a compiled bridge episode the node never takes the link back, so its receiver stays parked and the next reset is never acknowledged
+  tests:
+  - tests/test_compiled.py::test_a_bridge_episode_runs_in_the_loop_thread_and_hands_the_link_back
+- name: compiled-diagnostics-keep-fused-stages
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '                      if not k.startswith((''stage_'', ''late_by_'')) and k != ''late_periods''}'
+  after: '                      if True}'
+  effect: every compiled episode reports fused-loop stage times of 0.000 ms that nothing measured
+  tests:
+  - tests/test_compiled.py::test_a_bridge_episode_runs_in_the_loop_thread_and_hands_the_link_back

@@ -243,6 +243,7 @@ def test_a_bridge_episode_runs_in_the_loop_thread_and_hands_the_link_back(ros,
             d, rig = res.data, res.rig
             assert d.end.ok and len(d) == spec.samples
             assert rig['deployment'] == 'compiled'
+            assert not [k for k in rig if k.startswith('stage_')]  # (no fused stages here)
             assert int(rig['loop_packets_sent']) == spec.samples  # n - 1 commands, then 0 V
             assert int(rig['loop_send_failed']) == 0
             counter = d.rig_sample

@@ -396,8 +396,8 @@
 - name: spool-damping-sign
   area: plant
   file: ehs_plant_sim/ehs_plant_sim/dynamics.py
-  before: '        out[5] = c[_WN] * (c[_WN] * (vcmd - veff) - 2.0 * c[_ZETA] * x[5])'
-  after: '        out[5] = c[_WN] * (c[_WN] * (vcmd - veff) - 1.0 * c[_ZETA] * x[5])'
+  before: '        out[5 * B + j] = wn * (wn * (vcmd[j] - veff) - 2.0 * c[_ZETA * B + j] * rate) \'
+  after: '        out[5 * B + j] = wn * (wn * (vcmd[j] - veff) - 1.0 * c[_ZETA * B + j] * rate) \'
   effect: the spool rings with half its stated damping
   tests:
   - tests/test_plant_dynamics.py::test_spool_is_the_second_order_step_response_of_its_frequency_and_damping
@@ -1224,3 +1224,55 @@
   effect: every compiled episode reports fused-loop stage times of 0.000 ms that nothing measured
   tests:
   - tests/test_compiled.py::test_a_bridge_episode_runs_in_the_loop_thread_and_hands_the_link_back
+- name: lanes-block-last-lane-left
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        n = min(B, lanes - first)'
+  after: '        n = min(B - 1, lanes - first)'
+  effect: the last lane of every full block of 8 never moves (the batched twin's 8th, 16th...
+    episode stands at rest)
+  tests:
+  - tests/test_plant_dynamics.py::test_lanes_advance_each_plant_exactly_as_alone
+- name: lanes-relief-opens-below-cracking
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        q1 = q1 - krel * (p1 - prel) if relief and p1 > prel else q1'
+  after: '        q1 = q1 - krel * (p1 - prel) if relief and p1 < prel else q1'
+  effect: the head side's relief valve is open below its cracking pressure and shut above it
+  tests:
+  - tests/test_rig_model.py::test_chamber_pressures_stay_between_vapour_and_relief
+  - tests/test_rig_model.py::test_the_whole_rig_model_matches_solve_ivp
+- name: exp-range-reduction-coarse
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/elementary.py
+  before: '    r = x - k * _LN2_HI - k * _LN2_LO'
+  after: '    r = x - k * _LN2_HI'
+  effect: the friction's exp is off by up to 1e-6 relative (ln 2's low part left out)
+  tests:
+  - tests/test_plant_dynamics.py::test_the_plants_exp_and_tanh_are_libms_within_two_ulps_in_lanes_and_alone
+- name: tanh-small-branch-too-narrow
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/elementary.py
+  before: '    small = a < _TANH_SMALL'
+  after: '    small = a < 0.0625'
+  effect: tanh near 0.1 from 1 - 2 / (e^2x + 1), which cancels (tens of ulp off)
+  tests:
+  - tests/test_plant_dynamics.py::test_the_plants_exp_and_tanh_are_libms_within_two_ulps_in_lanes_and_alone
+- name: fit-jacobian-lanes-unweighted
+  area: identification
+  file: ehs_identification/ehs_identification/fit.py
+  before: '            return [_weighted(e, keep, w) for e in self.errors_many(part, list(thetas))]'
+  after: '            return [_weighted(e, keep, np.ones_like(w)) for e in self.errors_many(part, list(thetas))]'
+  effect: the Jacobian's columns are differences of unweighted residuals from a weighted one,
+    so the fit steps nowhere near the minimum
+  tests:
+  - tests/test_identification.py::test_without_noise_the_fit_recovers_the_hidden_values_exactly
+- name: receiver-goes-on-without-the-offset
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_protocol.py
+  before: '        if offset_ns is not None:'
+  after: '        if False:'
+  effect: after a compiled episode the bridge forgets the device clock's offset, and a late
+    reading sets a new, too large one (late readings pass as fresh)
+  tests:
+  - tests/test_safety.py::test_a_receiver_goes_on_from_the_numbering_and_offset_another_left

@@ -113,6 +113,7 @@ ROS_FREE = [
     'ehs_plant_sim.c_device',
     'ehs_plant_sim.device_main',
     'ehs_plant_sim.dynamics',
+    'ehs_plant_sim.elementary',
     'ehs_plant_sim.options',
     'ehs_plant_sim.plant_file',
     'ehs_plant_sim.rig_effects',

@@ -133,20 +133,24 @@ def test_noise_is_seeded_and_switchable() -> None:
     assert first_readings(3, False) == [0.0] * 2000
 
 
-@pytest.mark.parametrize('plant', ['paper', 'paper+lag', 'rig'])
+@pytest.mark.parametrize('plant', ['paper', 'paper+lag', 'rig', 'rig+adiabatic'])
 def test_lanes_advance_each_plant_exactly_as_alone(plant: str) -> None:
-    """rk4_lanes (how the batched twin advances 8 episodes together) gives every lane the very
-    bits rk4_advance (what the plant node calls) gives it alone, whatever its neighbours do:
-    other coefficients, commands and step sizes, and one that leaves its stroke."""
+    """rk4_lanes (how the batched twin advances its episodes together, in blocks of 8) gives
+    every lane the very bits rk4_advance (what the plant node calls) gives it alone, whatever
+    its neighbours do: other coefficients, commands and step sizes, one that leaves its stroke,
+    and (rig+adiabatic) neighbours whose air is adiabatic while its own is isothermal."""
+    import dataclasses
+
     from ehs_plant_sim import dynamics as dyn
     from ehs_plant_sim.rig_effects import PAPER, profile_defaults
-    s, e = profile_defaults('rig') if plant == 'rig' else (SimulationSettings(), PAPER)
+    s, e = profile_defaults('rig') if plant.startswith('rig') else (SimulationSettings(), PAPER)
     if plant == 'paper+lag':
         s = SimulationSettings(valve_lag=True)
-    lanes, steps, fx = 8, s.substeps(), dyn.effect_flags(e)
+    lanes, steps, fx = dyn.LANE_BLOCK + 3, s.substeps(), dyn.effect_flags(e)
     c = np.array([dyn.pack_coefficients(
-        PlantParameters(bulk_modulus_pa=P.bulk_modulus_pa * (0.8 + 0.05 * j)), s, e)
-        for j in range(lanes)])
+        PlantParameters(bulk_modulus_pa=P.bulk_modulus_pa * (0.8 + 0.05 * j)), s,
+        dataclasses.replace(e, polytropic_index=1.4) if plant == 'rig+adiabatic' and j % 2
+        else e) for j in range(lanes)])
     x = np.array([rest_state(P, s, 500.0 + 100.0 * j) for j in range(lanes)])
     alone = x.copy()
     ints = np.zeros((lanes, 4), dtype=np.int64)
@@ -157,7 +161,7 @@ def test_lanes_advance_each_plant_exactly_as_alone(plant: str) -> None:
     floats[:, dyn.LANE_STROKE] = P.stroke_m
     floats[3, dyn.LANE_STROKE] = 1e-4 + abs(x[3, 0])  # lane 3 leaves this short stroke
     ok = np.ones(lanes, dtype=np.bool_)
-    scratch = np.empty((5, lanes, dyn.N_STATES))
+    scratch = dyn.lanes_scratch()
     left = set()
     for k in range(120):
         v = np.array([varied_command(k + 7 * j, s.period_s) for j in range(lanes)])
@@ -213,3 +217,47 @@ def test_spool_is_the_second_order_step_response_of_its_frequency_and_damping() 
     want = 4.0 * (1 - np.exp(-zeta * wn * t) * (np.cos(wd * t)
                                                 + zeta / math.sqrt(1 - zeta ** 2) * np.sin(wd * t)))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+
+
+def _ulps(ours: np.ndarray, libm: np.ndarray) -> np.ndarray:
+    """|ours - libm| in units of the last place of libm's result."""
+    return np.abs(ours - libm) / np.spacing(np.abs(libm))
+
+
+def test_the_plants_exp_and_tanh_are_libms_within_two_ulps_in_lanes_and_alone() -> None:
+    """elementary.exp and tanh (what the friction calls in every lane): within 2 ulp of libm
+    over the range the plant uses and well beyond, and the very same bits
+    from the compiled (vectorised) loop and from one call at a time."""
+    from numba import njit
+
+    from ehs_plant_sim import elementary
+
+    @njit
+    def each(f, xs: np.ndarray) -> np.ndarray:  # (a loop LLVM vectorises)
+        out = np.empty_like(xs)
+        for i in range(xs.size):
+            out[i] = f(xs[i])
+        return out
+
+    @njit
+    def one_exp(x: float) -> float:
+        return elementary.exp(x)
+
+    @njit
+    def one_tanh(x: float) -> float:
+        return elementary.tanh(x)
+
+    rng = np.random.default_rng(0)
+    xs = np.concatenate([np.linspace(-708.0, 709.0, 400_001), rng.uniform(-40.0, 1.0, 100_000),
+                         [0.0, -0.0, 1e-300, -1e-300, 0.5 * math.log(2.0)]])
+    ours = each(one_exp, xs)
+    assert _ulps(ours, np.exp(xs)).max() <= 2.0
+    assert each(one_exp, np.array([-1e4]))[0] == ours[0] > 0.0  # held at exp(-708), not 0
+    ts = np.concatenate([np.linspace(-30.0, 30.0, 400_001), rng.normal(0.0, 1.0, 100_000),
+                         np.geomspace(1e-300, 0.7, 2000), -np.geomspace(1e-300, 0.7, 2000),
+                         [0.625, -0.625, 400.0, -400.0, 1e300]])
+    ours_t = each(one_tanh, ts)
+    assert _ulps(ours_t, np.tanh(ts)).max() <= 2.0
+    few = ts[::997]
+    assert np.array_equal(ours_t[::997], [one_tanh(t) for t in few])  # scalar = vector bits
+    assert np.array_equal(ours[::997], [one_exp(x) for x in xs[::997]])

@@ -154,6 +154,28 @@ def test_lost_out_of_order_and_late_packets() -> None:
     assert f.counters.late == 1 and f.counters.accepted == 2
 
 
+def test_a_receiver_goes_on_from_the_numbering_and_offset_another_left() -> None:
+    """What a loop that took the link over hands back: the next receiver drops what the first
+    passed, counts only the real gap lost, and judges lateness on the first one's offset."""
+    first = rp.PacketFilter(KEY, PEER, max_age_s=1e-3)
+    assert first.numbering() == (-1, 0, None)
+    for seq in (1, 2, 4):
+        assert first.accept(_packet(seq, seq * 1_000_000), PEER, seq * 1_000_000 + 100_000)
+    highest, seen, offset = first.numbering()
+    assert (highest, offset) == (4, 100_000)
+    second = rp.PacketFilter(KEY, PEER, max_age_s=1e-3)
+    second.go_on_from(highest, seen, offset, 4_100_000)
+    assert second.accept(_packet(2, 2_000_000), PEER, 4_200_000) is None   # passed already
+    assert second.counters.duplicated == 1
+    assert second.accept(_packet(3, 3_000_000), PEER, 4_300_000) is None   # came after 4
+    assert second.counters.out_of_order == 1
+    assert second.accept(_packet(6, 6_000_000), PEER, 7_600_000) is None   # 1.5 ms late
+    # (3, counted lost by the first, came: -1 here; 5 is lost: +1)
+    assert (second.counters.late, second.counters.lost) == (1, 0)
+    assert second.accept(_packet(7, 7_000_000), PEER, 7_150_000) is not None
+    assert second.numbering()[0] == 7
+
+
 @pytest.mark.parametrize('ppm', [300.0, -300.0])
 def test_a_device_clock_300_ppm_off_runs_an_hour_with_no_packet_late(ppm: float) -> None:
     """The clock offset follows the drift: an hour of measurements (one every 10 ms; the

@@ -479,7 +479,11 @@ class CompiledBridgeNode(_CompiledRig, BridgeNode):
             loop.give_back()
             if loop.link.words[LinkWord.EXPECT_RESET] == 0:
                 self._awaiting_reset = False
-            self._last_heard = self._now()
+            # The loop's last fresh arrival (CLOCK_MONOTONIC) on the node's clock: the
+            # watchdog's quiet time goes on from it, not from now.
+            arrival = int(loop.link.words[LinkWord.ARRIVAL_NS])
+            if arrival > 0:
+                self._last_heard = self._now() - max(0, time.monotonic_ns() - arrival) * 1e-9
             self.resume_io()
 
     def _heartbeat(self) -> None:

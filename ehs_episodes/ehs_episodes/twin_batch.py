@@ -58,6 +58,7 @@ from ehs_plant_sim.dynamics import (
     LANE_STROKE,
     N_COEFFS,
     N_STATES,
+    lanes_scratch,
     rk4_lanes,
     sensor_outputs,
     true_forces,
@@ -567,7 +568,7 @@ def lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
     count = np.zeros(m, dtype=np.int64)
     running = np.ones(m, dtype=np.bool_)
     ok = np.ones(m, dtype=np.bool_)
-    scratch = np.empty((5, m, N_STATES))
+    scratch = lanes_scratch()
     return (x, c, lane_int, lane_f, ring_k, ring_f, ring_n, held, reading, dstate, kx, misses,
             diverged, applied, heard, code, count, running, ok, scratch, ex)
 

@@ -1,6 +1,6 @@
 """Fit plant parameters to recordings: simulation error over segments, by least squares.
 
-The model is the simulator's own (:func:`ehs_plant_sim.dynamics.simulate_commands`, the
+The model is the simulator's own (:func:`ehs_plant_sim.dynamics.simulate_lanes`, the
 kernel the plant node and the twin integrate with), driven by the recorded valve command.
 An electro-hydraulic actuator integrates its command, so one simulation of a whole record
 drifts with any error in the leakage; the record is cut into segments (1 s by default), each
@@ -33,11 +33,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 from scipy.stats import qmc
@@ -60,7 +60,7 @@ from ehs_plant_sim.dynamics import (
     Integrator,
     integrator_of,
     pack_coefficients,
-    simulate_commands,
+    simulate_lanes,
 )
 from ehs_plant_sim.plant_file import PlantRecords
 
@@ -167,18 +167,22 @@ class Identification:
 
 
 @njit(cache=True, parallel=True)
-def _simulate_segments(x0s: np.ndarray, volts: np.ndarray, readings: np.ndarray,
-                       starts: np.ndarray, lengths: np.ndarray, c: np.ndarray,
-                       integ: Integrator, nudge: int, gain: float,
-                       out: np.ndarray) -> np.ndarray:
-    """Every segment from its start state under its slice of the command (one per thread),
-    the readings pulling it during its warm-up; returns the samples each simulated (fewer
-    than its length if it left the stroke)."""
-    done = np.zeros(len(starts), dtype=np.int64)
-    for i in prange(len(starts)):
-        a, n = starts[i], lengths[i]
-        done[i] = simulate_commands(x0s[i], volts[a:a + n], c, integ, out[a:a + n],
-                                    readings[a:a + n], nudge, gain)
+def _simulate_runs(x0s: np.ndarray, c: np.ndarray, starts: np.ndarray, lengths: np.ndarray,
+                   volts: np.ndarray, readings: np.ndarray, integ: Integrator, nudge: int,
+                   gain: float, out: np.ndarray, out_of: np.ndarray,
+                   threads: int) -> np.ndarray:
+    """:func:`~ehs_plant_sim.dynamics.simulate_lanes` of every run (a segment under one
+    parameter set), the runs shared out over ``threads`` threads, each thread's advanced
+    together in lanes; returns the samples each simulated. (The thread count comes from the
+    caller: numba's get_num_threads in here would keep the function out of the cache.)"""
+    runs = len(starts)
+    chunks = max(1, min(threads, runs))
+    done = np.zeros(runs, dtype=np.int64)
+    for t in prange(chunks):
+        a, b = t * runs // chunks, (t + 1) * runs // chunks
+        done[a:b] = simulate_lanes(x0s[a:b].copy(), c[a:b].copy(), starts[a:b].copy(),
+                                   lengths[a:b].copy(), volts, readings, integ, nudge, gain,
+                                   out, out_of[a:b].copy())
     return done
 
 
@@ -202,15 +206,35 @@ class _Problem:
 
     def simulate(self, records: PlantRecords) -> tuple[np.ndarray, np.ndarray]:
         """The readings the model gives for every segment, and the samples each completed."""
-        p, s, e = records
-        s = dataclasses.replace(s, period_s=self.period_s,
-                                max_substep_s=self.max_substep_s or s.max_substep_s)
-        c = pack_coefficients(p, s, e)
-        x0s = self.start_states(p.spring_stiffness_n_per_m)
-        out = np.zeros_like(self.outputs)
-        done = _simulate_segments(x0s, self.volts, self.outputs, self.starts, self.lengths, c,
-                                  integrator_of(p, s, e), self.warmup, self.nudge_gain, out)
-        return out, done
+        outs, dones = self.simulate_many([records])
+        return outs[0], dones[0]
+
+    def simulate_many(self, sets: Sequence[PlantRecords]) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`simulate` of each parameter set (all of one structure: the same effects and
+        integrator), every segment of every set advanced together in lanes: (R, N, 3)
+        readings and (R, segments) samples completed."""
+        segments = len(self.starts)
+        x0s, coeffs, integ = [], [], None
+        for p, s, e in sets:
+            s = dataclasses.replace(s, period_s=self.period_s,
+                                    max_substep_s=self.max_substep_s or s.max_substep_s)
+            c = pack_coefficients(p, s, e)
+            this = integrator_of(p, s, e)
+            if integ is not None and this != integ:
+                raise ValueError('simulate_many: every set needs the same integrator')
+            integ = this
+            x0s.append(self.start_states(p.spring_stiffness_n_per_m))
+            coeffs.append(np.repeat(c[None, :], segments, axis=0))
+        out = np.zeros((len(sets), *self.outputs.shape))
+        if not sets:
+            return out, np.zeros((0, segments), dtype=np.int64)
+        assert integ is not None
+        done = _simulate_runs(np.concatenate(x0s), np.concatenate(coeffs),
+                              np.tile(self.starts, len(sets)), np.tile(self.lengths, len(sets)),
+                              self.volts, self.outputs, integ, self.warmup, self.nudge_gain,
+                              out, np.repeat(np.arange(len(sets)), segments),
+                              get_num_threads())
+        return out, done.reshape((len(sets), segments))
 
     def start_states(self, ks: float) -> np.ndarray:
         """Each segment's start: xp = F/ks, vp = F'/ks, pressures, the spool at the command
@@ -391,12 +415,33 @@ class _Fit:
 
     def errors_at(self, part: _Problem, th: np.ndarray) -> np.ndarray:
         """The simulation errors with the parameters at ``th`` (one simulation counted)."""
-        self.evaluations += 1
-        try:
-            recs = apply_theta(self.records, self.names, self.start, th)
-        except ParameterError:  # outside a record's own bounds: as a failed simulation
-            return np.full_like(part.outputs, np.nan)
-        return part.errors(recs)
+        return self.errors_many(part, [th])[0]
+
+    def errors_many(self, part: _Problem, thetas: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """:meth:`errors_at` of each theta, all simulated together (one simulation each)."""
+        self.evaluations += len(thetas)
+        sets: list[PlantRecords] = []
+        which: list[int] = []
+        for i, th in enumerate(thetas):
+            try:
+                sets.append(apply_theta(self.records, self.names, self.start, th))
+                which.append(i)
+            except ParameterError:  # outside a record's own bounds: as a failed simulation
+                pass
+        out = [np.full_like(part.outputs, np.nan) for _ in thetas]
+        sims, dones = part.simulate_many(sets)
+        for i, sim, done in zip(which, sims, dones, strict=True):
+            out[i] = part.errors_of(sim, done)
+        return out
+
+    def lanes(self, part: _Problem, keep: np.ndarray,
+              w: np.ndarray) -> Callable[[Callable[..., object], Iterable[np.ndarray]],
+                                         list[np.ndarray]]:
+        """least_squares' ``workers``: the finite-difference Jacobian's thetas (scipy's own
+        steps) simulated together in lanes, each the vector its ``fun`` would return."""
+        def run(_fun: Callable[..., object], thetas: Iterable[np.ndarray]) -> list[np.ndarray]:
+            return [_weighted(e, keep, w) for e in self.errors_many(part, list(thetas))]
+        return run
 
     def fit(self, part: _Problem, theta: np.ndarray, label: str,
             weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -412,7 +457,8 @@ class _Fit:
                 lambda th, ww=w: _weighted(self.errors_at(part, th), keep, ww), theta,
                 bounds=(-self.bound, self.bound), method='trf', x_scale='jac',
                 diff_step=1e-4, ftol=self.settings.ftol,
-                max_nfev=self.settings.max_evaluations // npass)
+                max_nfev=self.settings.max_evaluations // npass,
+                workers=self.lanes(part, keep, w))
             theta, jac = result.x, result.jac
             rms = np.sqrt(np.nanmean(self.errors_at(part, theta)[keep] ** 2, axis=0))
             w = 1.0 / np.maximum(rms, 1e-300)
@@ -426,7 +472,8 @@ class _Fit:
         r = least_squares(lambda th: _weighted(self.errors_at(part, th), part.scored, w),
                           th0, bounds=(-self.bound, self.bound), method='trf',
                           x_scale='jac', diff_step=1e-4, ftol=1e-3,
-                          max_nfev=4 * (len(self.names) + 1))
+                          max_nfev=4 * (len(self.names) + 1),
+                          workers=self.lanes(part, part.scored, w))
         return r.x, float(r.cost)
 
     def scout(self, part: _Problem) -> np.ndarray:

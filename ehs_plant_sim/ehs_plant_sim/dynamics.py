@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit
 
 from ehs_common.parameters import PlantParameters, SimulationSettings
+from ehs_plant_sim import elementary
 from ehs_plant_sim.rig_effects import PAPER, RigEffects
 
 # Indices into the packed coefficient vector handed to the compiled kernels.
@@ -113,18 +114,31 @@ def pack_coefficients(p: PlantParameters, s: SimulationSettings,
     return c
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model='numpy')
 def _orifice_factor(dp: float, dp_rated: float) -> float:
     """sqrt(dp/dp_rated) with the sign of dp, linear below the laminar threshold."""
     a = abs(dp)
-    if a < _DP_LAMINAR_PA:
-        f = a / math.sqrt(_DP_LAMINAR_PA * dp_rated)
-    else:
-        f = math.sqrt(a / dp_rated)
+    laminar = a < _DP_LAMINAR_PA
+    # a / sqrt(dp_laminar dp_rated) or sqrt(a / dp_rated): one division, on the operands the
+    # case selects (both cases are computed in the lanes' loop, which has no branch)
+    ratio = a / (math.sqrt(_DP_LAMINAR_PA * dp_rated) if laminar else dp_rated)
+    f = ratio if laminar else math.sqrt(ratio)
     return f if dp >= 0.0 else -f
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always', error_model='numpy')
+def _bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
+                  polytropic: bool) -> float:
+    """:func:`effective_bulk_modulus`; ``polytropic`` False: n is taken as 1 (isothermal) without
+    a ``pow`` in the code (a libm call would keep the lanes' loop from vectorising)."""
+    p = max(p_gauge_pa + ATMOSPHERE_PA, 1.0e3)
+    # (pow(x, 1) is x exactly: the isothermal default costs no pow, and its bits are the same)
+    r = math.pow(ATMOSPHERE_PA / p, 1.0 / n) if polytropic and n != 1.0 else ATMOSPHERE_PA / p
+    return beta_oil_pa * (1.0 + air_fraction * r) / (1.0 + air_fraction * r * beta_oil_pa
+                                                      / (n * p))
+
+
+@njit(cache=True, error_model='numpy')
 def effective_bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float,
                            n: float) -> float:
     """Bulk modulus of oil with entrained air at a gauge pressure [Pa].
@@ -133,105 +147,127 @@ def effective_bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: 
     (1 + a r) / (1 + a r beta_oil / (n p)), r = (p0 / p)^(1/n), p absolute, a the air fraction
     at p0 = one atmosphere.
     """
-    p = max(p_gauge_pa + ATMOSPHERE_PA, 1.0e3)
-    # (isothermal air, the default: pow(x, 1) is x exactly, and a pow costs as much as the
-    # rest of the right-hand side; the result is the same to the last bit)
-    r = ATMOSPHERE_PA / p if n == 1.0 else math.pow(ATMOSPHERE_PA / p, 1.0 / n)
-    return beta_oil_pa * (1.0 + air_fraction * r) / (1.0 + air_fraction * r * beta_oil_pa
-                                                      / (n * p))
+    return _bulk_modulus(beta_oil_pa, p_gauge_pa, air_fraction, n, True)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _friction(vp: float, fc: float, fs: float, vs: float, veps: float) -> float:
+    z = vp / vs
+    return (fc + (fs - fc) * elementary.exp(-(z * z))) * elementary.tanh(vp / veps)
+
+
+@njit(cache=True, error_model='numpy')
+def friction_force_n(vp: float, c: np.ndarray) -> float:
+    """Coulomb + Stribeck friction at piston velocity ``vp`` [N], smooth through v = 0 (exp and
+    tanh of :mod:`.elementary`)."""
+    return _friction(vp, c[_FC], c[_FS], c[_VS], c[_VEPS])
+
+
+# The lanes go through the integrator in blocks of LANE_BLOCK, each state and coefficient a
+# row of LANE_BLOCK values: with a row stride known to the compiler, the loop over a block's
+# lanes vectorises (with the stride a run-time number, the checks that the rows do not
+# overlap are too many for LLVM, and it keeps the loop scalar).
+LANE_BLOCK = 8
 
 
 @njit(cache=True)
-def friction_force_n(vp: float, c: np.ndarray) -> float:
-    """Coulomb + Stribeck friction at piston velocity ``vp`` [N], smooth through v = 0."""
-    level = c[_FC] + (c[_FS] - c[_FC]) * math.exp(-(vp / c[_VS]) ** 2)
-    return float(level * math.tanh(vp / c[_VEPS]))
+def lanes_scratch() -> tuple[np.ndarray, ...]:
+    """Work space for :func:`rk4_lanes` (any number of lanes): a block's states, coefficients,
+    commands, steps (each lane's in each state's row), the four stages and the stage's state
+    (arrays of their own, not slices of one: LLVM then checks their overlap once per loop
+    and vectorises it)."""
+    B = LANE_BLOCK
+    # (zeros: the lanes of a block past its last are stepped as zeros, never as leftovers
+    # that might be subnormal numbers, which cost a microcode assist each)
+    return (np.zeros(N_STATES * B), np.zeros(N_COEFFS * B), np.zeros(B), np.zeros(N_STATES * B),
+            np.zeros(N_STATES * B), np.zeros(N_STATES * B), np.zeros(N_STATES * B),
+            np.zeros(N_STATES * B), np.zeros(N_STATES * B))
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model='numpy')
+def _rhs_block(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, out: np.ndarray, n: int,
+               lag: bool, orifice: bool, fx: int, polytropic: bool) -> None:
+    """Time derivatives of lanes 0..n-1 of a block (state i of lane j at x[i * LANE_BLOCK + j],
+    coefficient k at c[k * LANE_BLOCK + j]) under the (saturated) commands ``vcmd`` [V].
+
+    Every effect's term is computed and kept or dropped by a select, in the order of the
+    paper's terms, so that the loop has no branch and a dropped term changes no bit: ``fx`` = 0
+    is the paper's model exactly (and with constant flags the compiler leaves the terms out).
+    """
+    B = LANE_BLOCK
+    spool = (fx & FX_SPOOL) != 0
+    overlap, cavitation = (fx & FX_OVERLAP) != 0, (fx & FX_CAVITATION) != 0
+    leak, relief = (fx & FX_VALVE_LEAK) != 0, (fx & FX_RELIEF) != 0
+    piston_leak, air = (fx & FX_PISTON_LEAK) != 0, (fx & FX_AIR) != 0
+    friction, sensors = (fx & FX_FRICTION) != 0, (fx & FX_SENSORS) != 0
+    for j in range(n):
+        xp, vp, p1_state, p2_state = x[j], x[B + j], x[2 * B + j], x[3 * B + j]
+        veff, rate = x[4 * B + j], x[5 * B + j]
+        vin = veff if (lag or spool) else vcmd[j]
+        d = abs(vin) - c[_OVL * B + j]
+        vin = (0.0 if d <= 0.0 else (d if vin > 0.0 else -d)) if overlap else vin
+        pvap = c[_PVAP * B + j]
+        # (the flows see no pressure below the vapour level)
+        p1 = max(p1_state, pvap) if cavitation else p1_state
+        p2 = max(p2_state, pvap) if cavitation else p2_state
+        gamma, kv, ps, pt = c[_GAMMA * B + j], c[_KV * B + j], c[_PS * B + j], c[_PT * B + j]
+        u = vin if vp >= 0.0 else gamma * vin
+        q1 = kv * u
+        q2 = kv * u / gamma
+        # The metering edges in use: supply to chamber 1 and chamber 2 to tank, or the other
+        # two (chosen before the square roots, so that each edge's is taken once).
+        opening = vin >= 0.0
+        f1 = _orifice_factor(ps - p1 if opening else p1 - pt,
+                             c[_DPR1S * B + j] if opening else c[_DPR1T * B + j])
+        f2 = _orifice_factor(p2 - pt if opening else ps - p2,
+                             c[_DPR2T * B + j] if opening else c[_DPR2S * B + j])
+        q1 = q1 * f1 if orifice else q1
+        q2 = q2 * f2 if orifice else q2
+        a1, a2, ks = c[_A1 * B + j], c[_A2 * B + j], c[_KS * B + j]
+        force = p1 * a1 - p2 * a2 - c[_C * B + j] * vp - ks * xp
+        kil = c[_KIL * B + j]  # into each chamber from supply, out of it to tank
+        q1 = q1 + kil * ((ps - p1) - (p1 - pt)) if leak else q1
+        q2 = q2 - kil * ((ps - p2) - (p2 - pt)) if leak else q2
+        prel, krel = c[_PREL * B + j], c[_KREL * B + j]
+        q1 = q1 - krel * (p1 - prel) if relief and p1 > prel else q1
+        q2 = q2 + krel * (p2 - prel) if relief and p2 > prel else q2
+        q_lp = c[_CLP * B + j] * (p1 - p2)
+        q1 = q1 - q_lp if piston_leak else q1
+        q2 = q2 - q_lp if piston_leak else q2
+        beta, fraction, npoly = c[_BETA * B + j], c[_AIR * B + j], c[_NPOLY * B + j]
+        beta1 = _bulk_modulus(beta, p1, fraction, npoly, polytropic) if air else beta
+        beta2 = _bulk_modulus(beta, p2, fraction, npoly, polytropic) if air else beta
+        ff = _friction(vp, c[_FC * B + j], c[_FS * B + j], c[_VS * B + j], c[_VEPS * B + j])
+        force = force - ff if friction else force
+        out[j] = vp
+        out[B + j] = force / c[_M * B + j]
+        d1 = beta1 / (c[_V01 * B + j] + a1 * xp) * (q1 - a1 * vp)
+        d2 = beta2 / (c[_V02 * B + j] - a2 * xp) * (a2 * vp - q2)
+        # (held at the vapour level, not integrated through it)
+        out[2 * B + j] = 0.0 if cavitation and p1_state <= pvap and d1 < 0.0 else d1
+        out[3 * B + j] = 0.0 if cavitation and p2_state <= pvap and d2 < 0.0 else d2
+        wn = c[_WN * B + j]
+        lagged = c[_WV * B + j] * (vcmd[j] - veff) if lag else 0.0
+        out[4 * B + j] = rate if spool else lagged
+        out[5 * B + j] = wn * (wn * (vcmd[j] - veff) - 2.0 * c[_ZETA * B + j] * rate) \
+            if spool else 0.0
+        wp = c[_WP * B + j]
+        out[6 * B + j] = c[_WF * B + j] * (ks * xp - x[6 * B + j]) if sensors else 0.0
+        out[7 * B + j] = wp * (p1_state - x[7 * B + j]) if sensors else 0.0
+        out[8 * B + j] = wp * (p2_state - x[8 * B + j]) if sensors else 0.0
+
+
+@njit(cache=True, error_model='numpy')
 def plant_rhs(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: bool,
               out: np.ndarray, fx: int = 0) -> None:
-    """Time derivative of the plant state ``x`` under the (saturated) command ``vcmd`` [V].
-
-    ``fx`` = 0 is the paper's model exactly (the terms of the effects are not even computed).
-    """
-    xp, vp, p1, p2, veff = x[0], x[1], x[2], x[3], x[4]
-    spool = (fx & FX_SPOOL) != 0
-    vin = veff if (lag or spool) else vcmd
-    if fx & FX_OVERLAP:
-        d = abs(vin) - c[_OVL]
-        vin = 0.0 if d <= 0.0 else (d if vin > 0.0 else -d)
-    if fx & FX_CAVITATION:  # the flows see no pressure below the vapour level
-        p1 = max(p1, c[_PVAP])
-        p2 = max(p2, c[_PVAP])
-    u = vin if vp >= 0.0 else c[_GAMMA] * vin
-    q1 = c[_KV] * u
-    q2 = c[_KV] * u / c[_GAMMA]
-    if orifice:
-        if vin >= 0.0:
-            q1 *= _orifice_factor(c[_PS] - p1, c[_DPR1S])
-            q2 *= _orifice_factor(p2 - c[_PT], c[_DPR2T])
-        else:
-            q1 *= _orifice_factor(p1 - c[_PT], c[_DPR1T])
-            q2 *= _orifice_factor(c[_PS] - p2, c[_DPR2S])
-    force = p1 * c[_A1] - p2 * c[_A2] - c[_C] * vp - c[_KS] * xp
-    beta1 = beta2 = c[_BETA]
-    if fx:
-        if fx & FX_VALVE_LEAK:  # into each chamber from supply, out of it to tank
-            q1 += c[_KIL] * ((c[_PS] - p1) - (p1 - c[_PT]))
-            q2 -= c[_KIL] * ((c[_PS] - p2) - (p2 - c[_PT]))
-        if fx & FX_RELIEF:
-            if p1 > c[_PREL]:
-                q1 -= c[_KREL] * (p1 - c[_PREL])
-            if p2 > c[_PREL]:
-                q2 += c[_KREL] * (p2 - c[_PREL])
-        if fx & FX_PISTON_LEAK:
-            q_lp = c[_CLP] * (p1 - p2)
-            q1 -= q_lp
-            q2 -= q_lp
-        if fx & FX_AIR:
-            beta1 = effective_bulk_modulus(c[_BETA], p1, c[_AIR], c[_NPOLY])
-            beta2 = effective_bulk_modulus(c[_BETA], p2, c[_AIR], c[_NPOLY])
-        if fx & FX_FRICTION:
-            force -= friction_force_n(vp, c)
-    out[0] = vp
-    out[1] = force / c[_M]
-    out[2] = beta1 / (c[_V01] + c[_A1] * xp) * (q1 - c[_A1] * vp)
-    out[3] = beta2 / (c[_V02] - c[_A2] * xp) * (c[_A2] * vp - q2)
-    if spool:
-        out[4] = x[5]
-        out[5] = c[_WN] * (c[_WN] * (vcmd - veff) - 2.0 * c[_ZETA] * x[5])
-    else:
-        out[4] = c[_WV] * (vcmd - veff) if lag else 0.0
-        out[5] = 0.0
-    if fx & FX_CAVITATION:  # held at the vapour level, not integrated through it
-        if x[2] <= c[_PVAP] and out[2] < 0.0:
-            out[2] = 0.0
-        if x[3] <= c[_PVAP] and out[3] < 0.0:
-            out[3] = 0.0
-    if fx & FX_SENSORS:
-        out[6] = c[_WF] * (c[_KS] * xp - x[6])
-        out[7] = c[_WP] * (x[2] - x[7])
-        out[8] = c[_WP] * (x[3] - x[8])
-    else:
-        out[6] = out[7] = out[8] = 0.0
-
-
-@njit(cache=True, inline='always')
-def _constrain(x: np.ndarray, c: np.ndarray, fx: int) -> None:
-    """Hold the states on their limits: pressures at the vapour level, the spool at its stroke."""
-    if fx & FX_CAVITATION:
-        if x[2] < c[_PVAP]:
-            x[2] = c[_PVAP]
-        if x[3] < c[_PVAP]:
-            x[3] = c[_PVAP]
-    if fx & FX_SPOOL:
-        if x[4] > c[_VLIM]:
-            x[4] = c[_VLIM]
-            x[5] = min(x[5], 0.0)
-        elif x[4] < -c[_VLIM]:
-            x[4] = -c[_VLIM]
-            x[5] = max(x[5], 0.0)
+    """Time derivative of the plant state ``x`` under the (saturated) command ``vcmd`` [V]: the
+    integrator's own right-hand side (:func:`_rhs_block`) for one lane, for references such as
+    solve_ivp. ``fx`` = 0 is the paper's model exactly."""
+    B = LANE_BLOCK
+    xb, cb, ob = np.zeros(N_STATES * B), np.zeros(N_COEFFS * B), np.zeros(N_STATES * B)
+    xb[::B], cb[::B] = x[:N_STATES], c[:N_COEFFS]
+    _rhs_block(xb, np.full(B, vcmd), cb, ob, 1, lag, orifice, fx, True)
+    out[:N_STATES] = ob[::B]
 
 
 # The columns of the lanes' settings (:func:`rk4_lanes`): integers, then floats.
@@ -239,23 +275,22 @@ LANE_LAG, LANE_ORIFICE, LANE_STEPS, LANE_FX = range(4)
 LANE_DT, LANE_STROKE = range(2)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
-              floats: np.ndarray, ok: np.ndarray, scratch: np.ndarray) -> None:
+              floats: np.ndarray, ok: np.ndarray, scratch: tuple[np.ndarray, ...]) -> None:
     """Advance each lane j of ``x`` (L, N_STATES) in place by ``ints[0, LANE_STEPS]`` classical
     RK4 steps of ``floats[j, LANE_DT]`` [s] at the constant command ``vcmd[j]`` [V], with lane
     j's coefficients ``c[j]``; the lag, orifice and effect flags and the step count (columns
     LANE_* of ``ints``) must be the same in every lane (ValueError if not).
 
     ``ok[j]`` becomes False if lane j's piston left +/- ``floats[j, LANE_STROKE]`` or a pressure
-    stopped being finite. ``scratch`` is (5, L, N_STATES) of work space. Each lane's arithmetic
-    is that of the lane run alone, operation for operation, so a lane's result never depends on
-    the other lanes. The lanes go stage by stage together, so the CPU overlaps (and the
-    compiler vectorises) their independent chains of divisions; for the paper's model the flags
-    are compiled in as constants, so that no effect's branch stands in the way. Measured for
-    the paper's plant: 26 ns a step and lane with 8 lanes, 70 ns with one, ~150 ns with the
-    flags at run time. (With the rig's effects on, their branches and libm calls keep the lanes
-    apart: ~260-300 ns a step either way.)
+    stopped being finite. ``scratch`` is :func:`lanes_scratch`. Each lane's arithmetic is that
+    of the lane run alone, operation for operation, so a lane's result never depends on the
+    other lanes. The lanes go in blocks of LANE_BLOCK, stage by stage together, each stage one
+    loop over the block's lanes with no branch in it (selects, and the exp and tanh of
+    :mod:`.elementary`), which the compiler vectorises; for the paper's model the flags are
+    compiled in as constants, so that no effect's term is computed. ``./ehs bench twin_rtf``
+    measures it.
     """
     lanes = x.shape[0]
     for j in range(1, lanes):
@@ -264,10 +299,33 @@ def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
                 raise ValueError('rk4_lanes: every lane needs the same flags and step count')
     lag, orifice = ints[0, LANE_LAG] != 0, ints[0, LANE_ORIFICE] != 0
     steps, fx = ints[0, LANE_STEPS], ints[0, LANE_FX]
-    if fx == 0 and not lag and not orifice:  # the paper's model, compiled with them as constants
-        _lockstep(x, vcmd, c, floats, steps, scratch, False, False, 0)
-    else:
-        _lockstep(x, vcmd, c, floats, steps, scratch, lag, orifice, fx)
+    polytropic = False
+    if fx & FX_AIR:
+        for j in range(lanes):
+            polytropic |= c[j, _NPOLY] != 1.0
+    B = LANE_BLOCK
+    for first in range(0, lanes, B):
+        n = min(B, lanes - first)
+        xb, cb, vb, db = scratch[0], scratch[1], scratch[2], scratch[3]
+        if n < B:  # (the lanes past n are stepped as numbers, never read: keep them zeros)
+            xb[:], db[:] = 0.0, 0.0
+        for j in range(n):
+            for i in range(N_STATES):
+                xb[i * B + j] = x[first + j, i]
+                db[i * B + j] = floats[first + j, LANE_DT]
+            for i in range(N_COEFFS):
+                cb[i * B + j] = c[first + j, i]
+            vb[j] = vcmd[first + j]
+        # Constant flags compile to bodies of their own: the paper's model, and the rest.
+        if fx == 0 and not lag and not orifice:
+            _lockstep(xb, vb, cb, db, steps, scratch, n, False, False, 0, False)
+        elif polytropic:
+            _lockstep(xb, vb, cb, db, steps, scratch, n, lag, orifice, fx, True)
+        else:
+            _lockstep(xb, vb, cb, db, steps, scratch, n, lag, orifice, fx, False)
+        for j in range(n):
+            for i in range(N_STATES):
+                x[first + j, i] = xb[i * B + j]
     for j in range(lanes):
         if not lag and not (fx & FX_SPOOL):
             x[j, 4] = vcmd[j]
@@ -275,44 +333,57 @@ def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
                  and math.isfinite(x[j, 3]))
 
 
-@njit(cache=True, inline='always')
-def _lockstep(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, floats: np.ndarray, steps: int,
-              scratch: np.ndarray, lag: bool, orifice: bool, fx: int) -> None:
-    """``steps`` RK4 steps of every lane of ``x``, stage by stage across the lanes (all with
-    these flags; inlined, so that constant flags compile to a body of their own)."""
-    lanes = x.shape[0]
-    k1, k2, k3, k4, y = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+@njit(cache=True, inline='always', error_model='numpy')
+def _stage(y: np.ndarray, x: np.ndarray, h: np.ndarray, half: bool, k: np.ndarray,
+           m: int) -> None:
+    """y = x + h k (h halved for the middle stages) over states 0..m-1 of every lane of the
+    block: one loop (``h`` holds each lane's step in each state's row), not one per state, as
+    each loop over a block's few lanes pays its overlap checks and its remainder."""
+    for t in range(m * LANE_BLOCK):
+        y[t] = x[t] + (0.5 * h[t] if half else h[t]) * k[t]
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _lockstep(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, dt: np.ndarray, steps: int,
+              scratch: tuple[np.ndarray, ...], n: int, lag: bool, orifice: bool, fx: int,
+              polytropic: bool) -> None:
+    """``steps`` RK4 steps of lanes 0..n-1 of a block, stage by stage (all with these flags;
+    inlined, so that constant flags compile to a body of their own)."""
+    B = LANE_BLOCK
+    k1, k2, k3, k4, y = scratch[4], scratch[5], scratch[6], scratch[7], scratch[8]
     # Without the spool and the sensors the last four states stand still: skip them.
-    n = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
-    for j in range(lanes):
-        y[j, :] = x[j]  # (states beyond n are read only when their effect is on)
+    m = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
+    y[:] = x  # (states beyond m are read only when their effect is on)
     for _ in range(steps):
-        for j in range(lanes):
-            plant_rhs(x[j], vcmd[j], c[j], lag, orifice, k1[j], fx)
-        for j in range(lanes):
-            h2 = 0.5 * floats[j, LANE_DT]
-            for i in range(n):
-                y[j, i] = x[j, i] + h2 * k1[j, i]
-        for j in range(lanes):
-            plant_rhs(y[j], vcmd[j], c[j], lag, orifice, k2[j], fx)
-        for j in range(lanes):
-            h2 = 0.5 * floats[j, LANE_DT]
-            for i in range(n):
-                y[j, i] = x[j, i] + h2 * k2[j, i]
-        for j in range(lanes):
-            plant_rhs(y[j], vcmd[j], c[j], lag, orifice, k3[j], fx)
-        for j in range(lanes):
-            dt = floats[j, LANE_DT]
-            for i in range(n):
-                y[j, i] = x[j, i] + dt * k3[j, i]
-        for j in range(lanes):
-            plant_rhs(y[j], vcmd[j], c[j], lag, orifice, k4[j], fx)
-        for j in range(lanes):
-            dt = floats[j, LANE_DT]
-            for i in range(n):
-                x[j, i] += dt / 6.0 * (k1[j, i] + 2.0 * k2[j, i] + 2.0 * k3[j, i] + k4[j, i])
-            if fx:
-                _constrain(x[j], c[j], fx)
+        _rhs_block(x, vcmd, c, k1, n, lag, orifice, fx, polytropic)
+        _stage(y, x, dt, True, k1, m)
+        _rhs_block(y, vcmd, c, k2, n, lag, orifice, fx, polytropic)
+        _stage(y, x, dt, True, k2, m)
+        _rhs_block(y, vcmd, c, k3, n, lag, orifice, fx, polytropic)
+        _stage(y, x, dt, False, k3, m)
+        _rhs_block(y, vcmd, c, k4, n, lag, orifice, fx, polytropic)
+        for t in range(m * B):
+            x[t] += dt[t] / 6.0 * (k1[t] + 2.0 * k2[t] + 2.0 * k3[t] + k4[t])
+        if fx:
+            _constrain(x, c, fx, n)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _constrain(x: np.ndarray, c: np.ndarray, fx: int, n: int) -> None:
+    """Hold a block's states on their limits: pressures at the vapour level, the spool at its
+    stroke (its rate toward the stop zeroed)."""
+    B = LANE_BLOCK
+    cavitation, spool = (fx & FX_CAVITATION) != 0, (fx & FX_SPOOL) != 0
+    for j in range(n):
+        pvap, limit = c[_PVAP * B + j], c[_VLIM * B + j]
+        p1, p2 = x[2 * B + j], x[3 * B + j]
+        x[2 * B + j] = pvap if cavitation and p1 < pvap else p1
+        x[3 * B + j] = pvap if cavitation and p2 < pvap else p2
+        pos, rate = x[4 * B + j], x[5 * B + j]
+        x[5 * B + j] = (min(rate, 0.0) if pos > limit else
+                        (max(rate, 0.0) if pos < -limit else rate)) if spool else rate
+        x[4 * B + j] = (limit if pos > limit else (-limit if pos < -limit else pos)) \
+            if spool else pos
 
 
 @njit(cache=True)
@@ -330,7 +401,7 @@ def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: b
     floats[0, LANE_DT], floats[0, LANE_STROKE] = dt, stroke_m
     ok = np.ones(1, dtype=np.bool_)
     rk4_lanes(x.reshape((1, N_STATES)), np.full(1, vcmd), c.reshape((1, c.shape[0])), ints,
-              floats, ok, np.empty((5, 1, N_STATES)))
+              floats, ok, lanes_scratch())
     return bool(ok[0])
 
 
@@ -395,30 +466,68 @@ def simulate_commands(x0: np.ndarray, volts: np.ndarray, c: np.ndarray, integ: I
     state in position and in the pressures' common level would otherwise never die away.
     Returns the number of samples simulated: ``len(volts)``, or fewer if the piston left its
     stroke or a state diverged (the rows after it are left as they were).
+    (:func:`simulate_lanes` with one lane.)
     """
-    x = x0.copy()
+    n = len(volts)
+    done = simulate_lanes(x0.reshape((1, N_STATES)), c.reshape((1, c.shape[0])),
+                          np.zeros(1, dtype=np.int64), np.full(1, n, dtype=np.int64), volts,
+                          readings, integ, nudge_samples, nudge_gain,
+                          out.reshape((1, out.shape[0], out.shape[1])),
+                          np.zeros(1, dtype=np.int64))
+    return int(done[0])
+
+
+@njit(cache=True)
+def simulate_lanes(x0s: np.ndarray, c: np.ndarray, starts: np.ndarray, lengths: np.ndarray,
+                   volts: np.ndarray, readings: np.ndarray, integ: Integrator,
+                   nudge_samples: int, nudge_gain: float, out: np.ndarray,
+                   out_of: np.ndarray) -> np.ndarray:
+    """:func:`simulate_commands` for many runs at once, advanced together by
+    :func:`rk4_lanes` (each lane's bits those of the lane alone): lane i starts from
+    ``x0s[i]`` with coefficients ``c[i]`` at sample ``starts[i]`` of ``volts`` and
+    ``readings`` and runs ``lengths[i]`` samples into ``out[out_of[i], starts[i]:...]``
+    (``out`` is (R, N, 3): R results, such as one per parameter set). Returns the samples
+    each lane simulated (fewer than its length if it left the stroke or diverged)."""
+    lanes = x0s.shape[0]
+    x = x0s.copy()
     fx = integ.effects
     limit_v = integ.voltage_limit_v
     sensors = (fx & FX_SENSORS) != 0
-    for k in range(len(volts)):
-        row = out[k]
-        sensor_outputs(x, c, fx, row)
-        if k < nudge_samples:
-            ef = nudge_gain * (readings[k, 0] - row[0])
-            e1 = nudge_gain * (readings[k, 1] - row[1])
-            e2 = nudge_gain * (readings[k, 2] - row[2])
-            x[0] += ef / c[_KS]
-            x[2] += e1
-            x[3] += e2
-            if sensors:
-                x[6] += ef
-                x[7] += e1
-                x[8] += e2
-        v = volts[k]
-        if not math.isfinite(v):
-            v = 0.0
-        v = min(max(v, -limit_v), limit_v)
-        if not rk4_advance(x, v, c, integ.lag, integ.orifice, integ.dt_s, integ.steps,
-                           integ.stroke_m, fx):
-            return k + 1
-    return len(volts)
+    ints = np.empty((lanes, 4), dtype=np.int64)
+    ints[:, LANE_LAG], ints[:, LANE_ORIFICE] = int(integ.lag), int(integ.orifice)
+    ints[:, LANE_STEPS], ints[:, LANE_FX] = integ.steps, fx
+    floats = np.empty((lanes, 2))
+    floats[:, LANE_DT], floats[:, LANE_STROKE] = integ.dt_s, integ.stroke_m
+    ok = np.ones(lanes, dtype=np.bool_)
+    live = np.ones(lanes, dtype=np.bool_)
+    v = np.zeros(lanes)
+    done = lengths.copy()
+    scratch = lanes_scratch()
+    for k in range(lengths.max() if lanes else 0):
+        for i in range(lanes):
+            if not live[i] or k >= lengths[i]:
+                v[i] = 0.0  # (stepped with the others, never read again)
+                continue
+            a = starts[i] + k
+            row = out[out_of[i], a]
+            sensor_outputs(x[i], c[i], fx, row)
+            if k < nudge_samples:
+                ef = nudge_gain * (readings[a, 0] - row[0])
+                e1 = nudge_gain * (readings[a, 1] - row[1])
+                e2 = nudge_gain * (readings[a, 2] - row[2])
+                x[i, 0] += ef / c[i, _KS]
+                x[i, 2] += e1
+                x[i, 3] += e2
+                if sensors:
+                    x[i, 6] += ef
+                    x[i, 7] += e1
+                    x[i, 8] += e2
+            vi = volts[a]
+            if not math.isfinite(vi):
+                vi = 0.0
+            v[i] = min(max(vi, -limit_v), limit_v)
+        rk4_lanes(x, v, c, ints, floats, ok, scratch)
+        for i in range(lanes):
+            if live[i] and k < lengths[i] and not ok[i]:
+                done[i], live[i] = k + 1, False
+    return done

@@ -164,12 +164,11 @@ class UdpDriver:
         """The link as it stands, for a loop that receives and sends on the socket itself
         until :meth:`take_back` (meanwhile nothing here may touch the socket)."""
         f = self._filter
-        offset = f._offset.ns
+        highest, seen, offset = f.numbering()
         with self._reset_lock:
             awaited = self._reset[0] if self._reset is not None else 0
         return LinkState(self._sock.fileno(), f.key, -1 if math.isinf(f.max_age_s) else
-                         round(f.max_age_s * 1e9), f._highest, f._seen,
-                         int(offset) if math.isfinite(offset) else None, self._sender.sequence,
+                         round(f.max_age_s * 1e9), highest, seen, offset, self._sender.sequence,
                          awaited)
 
     def take_back(self, state: LinkState, seen_by_loop: rp.LinkCounters, sent: int) -> None:
@@ -177,9 +176,7 @@ class UdpDriver:
         sequence number sent, the RESET still awaited (or none); what it received and sent
         is added to this driver's counts."""
         f = self._filter
-        f._highest, f._seen = state.highest, state.seen
-        if state.offset_ns is not None:
-            f._offset.add(self._clock_ns(), state.offset_ns)
+        f.go_on_from(state.highest, state.seen, state.offset_ns, self._clock_ns())
         self._sender.sequence = state.sequence
         if not state.expect_reset:  # the loop took the acknowledgement
             with self._reset_lock:

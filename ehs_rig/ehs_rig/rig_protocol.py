@@ -228,6 +228,20 @@ class PacketFilter:
         c.accepted += 1
         return packet
 
+    def numbering(self) -> tuple[int, int, int | None]:
+        """(highest sequence passed (-1: none), bit i: highest - i was received, the sender
+        clock's offset [ns] (None: nothing came yet)): what a loop that takes the link over
+        goes on from (:meth:`go_on_from`)."""
+        offset = self._offset.ns
+        return self._highest, self._seen, int(offset) if math.isfinite(offset) else None
+
+    def go_on_from(self, highest: int, seen: int, offset_ns: int | None, now_ns: int) -> None:
+        """Take the numbering and clock offset another receiver of this link left (the
+        offset as an arrival at ``now_ns``)."""
+        self._highest, self._seen = highest, seen
+        if offset_ns is not None:
+            self._offset.add(now_ns, offset_ns)
+
     def age_s(self, packet: Packet, now_ns: int) -> float:
         """How long ``packet`` took beyond the quickest delivery seen from this peer [s]."""
         return max(0.0, (now_ns - packet.timestamp_ns - self._offset.ns) * 1e-9)

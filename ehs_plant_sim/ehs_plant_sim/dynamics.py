@@ -152,6 +152,7 @@ def effective_bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: 
 
 @njit(cache=True, inline='always', error_model='numpy')
 def _friction(vp: float, fc: float, fs: float, vs: float, veps: float) -> float:
+    """Coulomb ``fc`` + Stribeck (``fs``, ``vs``) friction smoothed by tanh(vp / veps) [N]."""
     z = vp / vs
     return (fc + (fs - fc) * elementary.exp(-(z * z))) * elementary.tanh(vp / veps)
 
@@ -164,9 +165,12 @@ def friction_force_n(vp: float, c: np.ndarray) -> float:
 
 
 # The lanes go through the integrator in blocks of LANE_BLOCK, each state and coefficient a
-# row of LANE_BLOCK values: with a row stride known to the compiler, the loop over a block's
-# lanes vectorises (with the stride a run-time number, the checks that the rows do not
-# overlap are too many for LLVM, and it keeps the loop scalar).
+# row of LANE_BLOCK values in an array of its own. What LLVM needs to vectorise the loop over
+# a block's lanes (found by trying): a row stride it knows (with the stride of an (L, 9)
+# array, a run-time number, it would have to check every row against every other and keeps
+# the loop scalar), arrays it can check for overlap once each (slices of one work array are
+# not), and a trip count it does not know (a constant 8 gets the loop unrolled instead).
+# 8 measured fastest (4 and 16 slower).
 LANE_BLOCK = 8
 
 

@@ -26,11 +26,8 @@ def ns_per_step(plant: str, lanes: int) -> float:
     rest = d.rest_state(p, s, 1000.0)
     x = np.tile(rest, (lanes, 1))
     c = np.tile(d.pack_coefficients(p, s, e), (lanes, 1))
-    ints = np.zeros((lanes, 4), dtype=np.int64)
-    ints[:, d.LANE_LAG], ints[:, d.LANE_ORIFICE] = integ.lag, integ.orifice
-    ints[:, d.LANE_STEPS], ints[:, d.LANE_FX] = integ.steps, integ.effects
-    floats = np.zeros((lanes, 2))
-    floats[:, d.LANE_DT], floats[:, d.LANE_STROKE] = integ.dt_s, integ.stroke_m
+    ints, floats = d.lane_settings(integ.lag, integ.orifice, integ.dt_s, integ.steps,
+                                   integ.stroke_m, integ.effects, lanes)
     ok, v, scratch = np.ones(lanes, dtype=np.bool_), np.full(lanes, 0.05), d.lanes_scratch()
     d.rk4_lanes(x, v, c, ints, floats, ok, scratch)  # (compiled before timing)
     calls, best = max(20, 4000 // lanes), np.inf

@@ -1276,3 +1276,12 @@
     reading sets a new, too large one (late readings pass as fresh)
   tests:
   - tests/test_safety.py::test_a_receiver_goes_on_from_the_numbering_and_offset_another_left
+- name: lanes-adiabatic-air-taken-isothermal
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '            polytropic |= c[j, _NPOLY] != 1.0'
+  after: '            polytropic |= c[j, _NPOLY] == 0.0'
+  effect: a rig set to adiabatic air (n = 1.4) is integrated with the isothermal law; its
+    chambers are too soft near atmospheric pressure
+  tests:
+  - tests/test_rig_model.py::test_adiabatic_air_is_integrated_with_its_index_at_low_pressure

@@ -258,6 +258,34 @@ def test_the_whole_rig_model_matches_solve_ivp() -> None:
     assert worst[1] <= 1e-3 * 1e6
 
 
+def test_adiabatic_air_is_integrated_with_its_index_at_low_pressure() -> None:
+    """rk4_advance (the plant node's step) with n = 1.4 against solve_ivp on the model written
+    out again, from chambers near atmospheric pressure, where the air's index sets the oil's
+    stiffness: the isothermal law's pressures would be off by far more than the tolerance."""
+    e = dataclasses.replace(RIG, polytropic_index=1.4)
+    iso = dataclasses.replace(RIG, polytropic_index=1.0)
+    s = QUIET
+    c = dyn.pack_coefficients(P, s, e)
+    integ = dyn.integrator_of(P, s, e)
+    x = dyn.rest_state(P, s, 0.0)
+    x[2:4], x[7:9] = 2e5, 2e5
+    y, y_iso = x.copy(), x.copy()
+    atol = [1e-12, 1e-10, 1e-1, 1e-1, 1e-9, 1e-6, 1e-4, 1e-1, 1e-1]
+    worst = apart = 0.0
+    for k in range(20):
+        v = 0.3 * math.sin(2 * math.pi * 20 * k * s.period_s)
+        assert dyn.rk4_advance(x, v, c, integ.lag, integ.orifice, integ.dt_s, integ.steps,
+                               integ.stroke_m, integ.effects)
+        y = solve_ivp(reference_rig_rhs(e, s, v), (0.0, s.period_s), y, method='Radau',
+                      rtol=1e-10, atol=atol).y[:, -1]
+        y_iso = solve_ivp(reference_rig_rhs(iso, s, v), (0.0, s.period_s), y_iso,
+                          method='Radau', rtol=1e-10, atol=atol).y[:, -1]
+        worst = max(worst, abs(x[2] - y[2]), abs(x[3] - y[3]))
+        apart = max(apart, abs(y_iso[2] - y[2]), abs(y_iso[3] - y[3]))
+    print(f'P1, P2 worst error {worst:.3g} Pa; the isothermal law {apart:.3g} Pa away')
+    assert apart > 1e4 and worst < 1e-2 * apart
+
+
 def test_band_limited_noise_keeps_its_rms_and_is_correlated() -> None:
     pole = math.exp(-2 * math.pi * 200.0 * 1e-3)
     n = SensorNoise(3, 10.0, 4.25e4, True, pole)

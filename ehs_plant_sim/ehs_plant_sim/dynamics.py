@@ -279,6 +279,18 @@ LANE_LAG, LANE_ORIFICE, LANE_STEPS, LANE_FX = range(4)
 LANE_DT, LANE_STROKE = range(2)
 
 
+@njit(cache=True)
+def lane_settings(lag: bool, orifice: bool, dt: float, steps: int, stroke_m: float, fx: int,
+                  lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The settings ``ints`` and ``floats`` of :func:`rk4_lanes` for ``lanes`` lanes alike."""
+    ints = np.empty((lanes, 4), dtype=np.int64)
+    ints[:, LANE_LAG], ints[:, LANE_ORIFICE] = int(lag), int(orifice)
+    ints[:, LANE_STEPS], ints[:, LANE_FX] = steps, fx
+    floats = np.empty((lanes, 2))
+    floats[:, LANE_DT], floats[:, LANE_STROKE] = dt, stroke_m
+    return ints, floats
+
+
 @njit(cache=True, error_model='numpy')
 def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
               floats: np.ndarray, ok: np.ndarray, scratch: tuple[np.ndarray, ...]) -> None:
@@ -398,11 +410,7 @@ def rk4_advance(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: b
 
     Returns False if the piston left +/- ``stroke_m`` or a pressure stopped being finite.
     """
-    ints = np.empty((1, 4), dtype=np.int64)
-    ints[0, LANE_LAG], ints[0, LANE_ORIFICE] = int(lag), int(orifice)
-    ints[0, LANE_STEPS], ints[0, LANE_FX] = steps, fx
-    floats = np.empty((1, 2))
-    floats[0, LANE_DT], floats[0, LANE_STROKE] = dt, stroke_m
+    ints, floats = lane_settings(lag, orifice, dt, steps, stroke_m, fx, 1)
     ok = np.ones(1, dtype=np.bool_)
     rk4_lanes(x.reshape((1, N_STATES)), np.full(1, vcmd), c.reshape((1, c.shape[0])), ints,
               floats, ok, lanes_scratch())
@@ -497,11 +505,8 @@ def simulate_lanes(x0s: np.ndarray, c: np.ndarray, starts: np.ndarray, lengths: 
     fx = integ.effects
     limit_v = integ.voltage_limit_v
     sensors = (fx & FX_SENSORS) != 0
-    ints = np.empty((lanes, 4), dtype=np.int64)
-    ints[:, LANE_LAG], ints[:, LANE_ORIFICE] = int(integ.lag), int(integ.orifice)
-    ints[:, LANE_STEPS], ints[:, LANE_FX] = integ.steps, fx
-    floats = np.empty((lanes, 2))
-    floats[:, LANE_DT], floats[:, LANE_STROKE] = integ.dt_s, integ.stroke_m
+    ints, floats = lane_settings(integ.lag, integ.orifice, integ.dt_s, integ.steps,
+                                 integ.stroke_m, fx, lanes)
     ok = np.ones(lanes, dtype=np.bool_)
     live = np.ones(lanes, dtype=np.bool_)
     v = np.zeros(lanes)

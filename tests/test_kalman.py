@@ -145,3 +145,39 @@ def test_divergence_needs_its_misses_in_a_row() -> None:
         obs.update(far)
         assert obs.misses == (1 if k % 2 == 0 else 0), k
     assert not obs.diverged
+
+
+def test_the_observers_discretisation_is_scipy_signals() -> None:
+    """zero_order_hold and bilinear_low_pass (written out: scipy.signal costs a node 0.9 s to
+    import) against cont2discrete: the Kalman's and the ESO's models to the bit, the
+    derivative's low-pass (unit gain at DC) over corners up to Nyquist."""
+    from scipy.signal import cont2discrete
+
+    from ehs_observer.discretise import bilinear_low_pass, zero_order_hold
+    from ehs_observer.eso import EsoSettings
+    from ehs_observer.eso import design as eso_design
+    from ehs_observer.kalman import linearise
+    p = PlantParameters()
+    a, b, c = linearise(p, KalmanSettings())
+    for period in (1e-3, 5e-4, 2e-3):
+        want = cont2discrete((a, b, c, np.zeros((1, 1))), period, method='zoh')
+        got = zero_order_hold(a, b, period)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        es = EsoSettings()
+        e = eso_design(p, es, period)
+        a3, b3, _ = linearise(p, KalmanSettings(operating_force_n=es.operating_force_n))
+        a4 = np.zeros((4, 4))
+        a4[:3, :3], a4[2, 3] = a3, 1.0
+        b4 = np.vstack((b3, [[0.0]]))
+        want4 = cont2discrete((a4, b4, e.c, np.zeros((e.c.shape[0], 1))), period, method='zoh')
+        assert np.array_equal(e.ad, want4[0]) and np.array_equal(e.bu, want4[1].ravel())
+        for fc in (0.3, 20.0, 50.0, 0.49 / period):
+            num, den, _ = cont2discrete(([1.0], [1 / (2 * np.pi * fc), 1.0]), period,
+                                        method='bilinear')
+            n, d = num.ravel(), den.ravel()
+            b0, b1, a1 = bilinear_low_pass(fc, period)
+            # (cont2discrete goes through a state-space form, which loses digits at low
+            # corners: its b0 and b1, equal in exact arithmetic, differ there by 1e-13)
+            assert (b0, b1, a1) == pytest.approx((n[0] / d[0], n[1] / d[0], d[1] / d[0]),
+                                                 rel=1e-12, abs=0)
+            assert b0 == b1 and (b0 + b1) / (1.0 + a1) == pytest.approx(1.0, rel=1e-14)

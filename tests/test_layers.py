@@ -102,6 +102,7 @@ ROS_FREE = [
     'ehs_identification.run',
     'ehs_identification.stand_in',
     'ehs_observer',
+    'ehs_observer.discretise',
     'ehs_observer.differentiator',
     'ehs_observer.eso',
     'ehs_observer.kalman',

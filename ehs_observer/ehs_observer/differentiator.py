@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from ehs_common.parameters import ParameterError
+from ehs_observer.discretise import bilinear_low_pass
 
 # The differentiator's state vector: F[k-1], F[k-2], raw and filtered derivative at k-1.
 N_DERIVATIVE_STATE = 4
@@ -64,14 +65,7 @@ class FilteredDerivative:
         self.cutoff_hz = cutoff_hz
         b0, b1, a1 = 1.0, 0.0, 0.0
         if cutoff_hz > 0:
-            tau = 1.0 / (2.0 * math.pi * cutoff_hz)
-            # (imported here: scipy.signal takes 0.6 s to import, which every process that
-            # never designs a filter, the recorder and the CLI among them, would pay at start)
-            from scipy.signal import cont2discrete
-            num, den, _ = cont2discrete(([1.0], [tau, 1.0]), period_s, method='bilinear')
-            b = [float(v) for v in num.ravel()]
-            a = [float(v) for v in den.ravel()]
-            b0, b1, a1 = b[0] / a[0], b[1] / a[0], a[1] / a[0]
+            b0, b1, a1 = bilinear_low_pass(cutoff_hz, period_s)
         self.coeffs = np.array([b0, b1, a1, 1.0 / (2.0 * period_s)])
         self.state = np.zeros(N_DERIVATIVE_STATE)
 

@@ -28,6 +28,7 @@ from numba import njit
 
 from ehs_common.model import ReducedModel, u_from_voltage_of
 from ehs_common.parameters import ParameterError, PlantParameters, setting
+from ehs_observer.discretise import zero_order_hold
 from ehs_observer.kalman import KalmanSettings, count_misses, linearise
 from ehs_observer.measured import StateEstimate, net_force
 
@@ -93,9 +94,7 @@ def design(params: PlantParameters, s: EsoSettings, period_s: float) -> EsoDesig
     b[:3] = b3
     rows = [[1.0, 0.0, 0.0, 0.0]] + ([[0.0, 0.0, 1.0, 0.0]] if s.uses_pressures else [])
     c = np.array(rows)
-    # (imported here, as the Kalman's design does: scipy.signal takes 0.6 s to import)
-    from scipy.signal import cont2discrete
-    ad, bd, *_ = cont2discrete((a, b, c, np.zeros((len(rows), 1))), period_s, method='zoh')
+    ad, bd = zero_order_hold(a, b, period_s)
     q = s.process_noise_v ** 2 * (bd @ bd.T)
     q[3, 3] += s.disturbance_noise ** 2 * period_s  # the random walk's increment per period
     r = np.diag([s.measurement_noise_n ** 2] + ([s.pressure_noise_n ** 2]

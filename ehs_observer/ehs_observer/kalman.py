@@ -31,6 +31,7 @@ from numba import njit
 
 from ehs_common.model import ReducedModel, u_from_voltage_of
 from ehs_common.parameters import ParameterError, PlantParameters, setting
+from ehs_observer.discretise import zero_order_hold
 from ehs_observer.measured import StateEstimate
 
 LINEARISATIONS = ('exact', 'eq13')
@@ -141,10 +142,7 @@ def design(params: PlantParameters, s: KalmanSettings, period_s: float) -> Obser
     try:
         p = la.solve_continuous_are(a.T, c.T, q, r2)
         k = p @ c.T / r2[0, 0]
-        # (imported here: scipy.signal takes 0.6 s to import, which every process that
-        # never designs a filter, the recorder and the CLI among them, would pay at start)
-        from scipy.signal import cont2discrete
-        ad, bd, *_ = cont2discrete((a, b, c, np.zeros((1, 1))), period_s, method='zoh')
+        ad, bd = zero_order_hold(a, b, period_s)
         qd = s.process_noise_v ** 2 * (bd @ bd.T)
         p_prior = la.solve_discrete_are(ad.T, c.T, qd, r2)
     except (np.linalg.LinAlgError, ValueError) as exc:

@@ -38,9 +38,6 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-# (the designs import scipy.signal lazily; the node loads it here, before its process freezes
-# the start-up objects out of the collector's reach, and not in the loop's time)
-import scipy.signal  # noqa: F401
 from diagnostic_msgs.msg import DiagnosticStatus
 from ehs_interfaces.msg import Measurement, State, ValveCommand
 from ehs_interfaces.srv import Reset

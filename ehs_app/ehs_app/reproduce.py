@@ -113,7 +113,7 @@ def run(out: Path, *, graph: bool = False, iterations: int = 250, workers: int =
     condition = REPRODUCE_PROFILES[profile].condition
     out.mkdir(parents=True, exist_ok=True)
     nodes = condition_graph(condition, out)  # one process per node (the confirmations)
-    tuned, confirmations = [], []
+    tuned, specs = [], []
     init_ros()
     for mode in PAPER_MODES:
         settings = TuningSettings(
@@ -132,25 +132,33 @@ def run(out: Path, *, graph: bool = False, iterations: int = 250, workers: int =
         log(f'  best {r.best_fitness:.3f} with k = {r.best_gains}, {r.evaluations} evaluations, '
             f'{wall:.0f} s')
         tuned.append(TunedMode(mode, r, wall, write_report(session)))
-        for reference in (DEFAULT_REFERENCE, 'square:200:1000:1'):
-            c = _confirm(replace(settings.spec(Gains(*r.best_gains)), reference=reference),
-                         mode, out, nodes)
-            confirmations.append(c)
-            log(f'  graph {reference}: ITAE {c.metrics.itae_n_s2:.3f} (twin gap '
-                f'{c.twin_gap:.2e})')
+        specs += [replace(settings.spec(Gains(*r.best_gains)), reference=reference)
+                  for reference in (DEFAULT_REFERENCE, 'square:200:1000:1')]
+    log(f'confirming the best gains of both modes over the graph ({len(specs)} episodes) ...')
+    confirmations = _confirm(specs, out, nodes)
+    for c in confirmations:
+        log(f'  graph {c.mode}, {c.reference}: ITAE {c.metrics.itae_n_s2:.3f} (twin gap '
+            f'{c.twin_gap:.2e})')
     return ReproduceRun(profile, graph, iterations, tuned=tuple(tuned),
                         confirmations=tuple(confirmations))
 
 
-def _confirm(spec: EpisodeSpec, mode: str, out: Path, nodes: GraphOptions) -> Confirmation:
-    """One graph episode of ``spec``, recorded under ``out/confirm`` and scored from its bag,
-    beside the twin's episode on the same parameter files."""
-    from ehs_episodes.graph import run_graph_episode
-    bag = out / 'confirm' / f'{mode}-{spec.reference.split(":")[0]}'
-    shutil.rmtree(bag, ignore_errors=True)
-    g = run_graph_episode(spec, bag, options=nodes).data.metrics()
-    tw = run_twin(spec, GraphRecords.for_graph(nodes)).metrics()
-    return Confirmation(mode, spec.reference, g, abs(g.itae_n_s2 - tw.itae_n_s2))
+def _confirm(specs: list[EpisodeSpec], out: Path, nodes: GraphOptions) -> list[Confirmation]:
+    """The graph episodes of ``specs`` on one graph, each recorded under ``out/confirm`` and
+    scored from its bag, beside the twin's episode on the same parameter files."""
+    from ehs_episodes.graph import run_graph_episodes
+    bags = [out / 'confirm' / f'{s.mode}-{s.reference.split(":")[0]}' for s in specs]
+    for bag in bags:
+        shutil.rmtree(bag, ignore_errors=True)
+    records = GraphRecords.for_graph(nodes)
+    results = run_graph_episodes(list(zip(specs, bags, strict=True)), options=nodes)
+    out_list = []
+    for spec, result in zip(specs, results, strict=True):
+        g = result.data.metrics()
+        tw = run_twin(spec, records).metrics()
+        out_list.append(Confirmation(spec.mode, spec.reference, g,
+                                     abs(g.itae_n_s2 - tw.itae_n_s2)))
+    return out_list
 
 
 def render(done: ReproduceRun, out: Path) -> list[str]:

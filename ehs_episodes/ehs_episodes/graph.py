@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -386,16 +386,28 @@ def run_graph_episode(spec: EpisodeSpec, bag: Path, *, namespace: str = '',
 
     ``graph``: :class:`GraphProcesses` options (``options=GraphOptions(...)``, or one by one).
     """
+    (result,) = run_graph_episodes([(spec, bag)], namespace=namespace,
+                                   ready_timeout_s=ready_timeout_s, **graph)
+    return result
+
+
+def run_graph_episodes(episodes: Sequence[tuple[EpisodeSpec, Path]], *, namespace: str = '',
+                       ready_timeout_s: float = 90.0, **graph: Any) -> list[EpisodeResult]:
+    """:func:`run_graph_episode` for each (spec, bag) in turn, on one graph started once for
+    all (each episode's options set on the nodes before it; the period, fixed at the start,
+    must be the same for all: ValueError)."""
+    if len({spec.period_s for spec, _ in episodes}) != 1:
+        raise ValueError('one graph runs one period: give episodes of one period_s')
     procs = GraphProcesses(namespace=namespace, **graph)
     runner = None
     ok = False
     try:
-        procs.start(spec)
+        procs.start(episodes[0][0])
         runner = EpisodeRunner(procs, namespace, clear_faults=not procs.device)
         runner.wait_ready(ready_timeout_s)
-        result = runner.run_episode(spec, bag)
+        results = [runner.run_episode(spec, bag) for spec, bag in episodes]
         ok = True
-        return result
+        return results
     finally:
         if runner is not None:
             runner.close()

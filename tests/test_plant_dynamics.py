@@ -1,4 +1,5 @@
-"""The plant simulator against an independent solution of eqs 1-5 (scipy solve_ivp, Radau)."""
+"""The plant simulator against an independent solution of eqs 1-5 (scipy solve_ivp: DOP853,
+eighth order, at rtol 1e-10; Radau gives the same to 1e-6 N at 15 times the cost)."""
 from __future__ import annotations
 
 import math
@@ -57,7 +58,7 @@ def test_trajectory_matches_solve_ivp(period_s: float) -> None:
     for k in range(n):
         v = varied_command(k, period_s)
         sim.advance(v)
-        sol = solve_ivp(reference_rhs(P, s, v), (0.0, period_s), y, method='Radau',
+        sol = solve_ivp(reference_rhs(P, s, v), (0.0, period_s), y, method='DOP853',
                         rtol=1e-10, atol=[1e-12, 1e-10, 1e-2, 1e-2])
         assert sol.success, sol.message
         y = sol.y[:, -1]

@@ -1,5 +1,6 @@
-"""The rig effects against independent solutions: closed forms, and solve_ivp (Radau) on the
-whole rig model written out again here from its equations."""
+"""The rig effects against independent solutions: closed forms, and solve_ivp (DOP853 at rtol
+1e-10 on the whole rig model, Radau on the held chambers) on the model written out again here
+from its equations."""
 from __future__ import annotations
 
 import dataclasses
@@ -241,7 +242,7 @@ def test_the_whole_rig_model_matches_solve_ivp() -> None:
     for k in range(250):
         v = varied_command(k, period)
         sim.advance(v)
-        sol = solve_ivp(reference_rig_rhs(e, s, v), (0.0, period), y, method='Radau',
+        sol = solve_ivp(reference_rig_rhs(e, s, v), (0.0, period), y, method='DOP853',
                         rtol=1e-10, atol=[1e-12, 1e-10, 1e-1, 1e-1, 1e-9, 1e-6, 1e-4, 1e-1,
                                           1e-1])
         assert sol.success, sol.message
@@ -276,10 +277,10 @@ def test_adiabatic_air_is_integrated_with_its_index_at_low_pressure() -> None:
         v = 0.3 * math.sin(2 * math.pi * 20 * k * s.period_s)
         assert dyn.rk4_advance(x, v, c, integ.lag, integ.orifice, integ.dt_s, integ.steps,
                                integ.stroke_m, integ.effects)
-        y = solve_ivp(reference_rig_rhs(e, s, v), (0.0, s.period_s), y, method='Radau',
+        y = solve_ivp(reference_rig_rhs(e, s, v), (0.0, s.period_s), y, method='DOP853',
                       rtol=1e-10, atol=atol).y[:, -1]
         y_iso = solve_ivp(reference_rig_rhs(iso, s, v), (0.0, s.period_s), y_iso,
-                          method='Radau', rtol=1e-10, atol=atol).y[:, -1]
+                          method='DOP853', rtol=1e-10, atol=atol).y[:, -1]
         worst = max(worst, abs(x[2] - y[2]), abs(x[3] - y[3]))
         apart = max(apart, abs(y_iso[2] - y[2]), abs(y_iso[3] - y[3]))
     print(f'P1, P2 worst error {worst:.3g} Pa; the isothermal law {apart:.3g} Pa away')

@@ -34,9 +34,17 @@ def main() -> None:
         predict(recordings.from_episode(data, e.spec.period_s),
                 PlantRecords(r.plant, r.simulation, r.effects))
     run_twin_batch(episodes)
-    # the realtime loop's core, on an injected clock (no waiting)
+    # the plant's right-hand side alone: the solve_ivp references' (the tests' check of it)
     import numpy as np
 
+    from ehs_plant_sim import dynamics
+    for e in episodes[:2]:
+        r = e.records
+        dynamics.plant_rhs(dynamics.rest_state(r.plant, r.simulation, 0.0), 0.0,
+                           dynamics.pack_coefficients(r.plant, r.simulation, r.effects),
+                           bool(r.simulation.valve_lag), bool(r.simulation.orifice_valve),
+                           np.empty(dynamics.N_STATES), dynamics.effect_flags(r.effects))
+    # the realtime loop's core, on an injected clock (no waiting)
     from ehs_episodes.rt_loop import RealtimeLoop
     spec = episodes[0].spec
     loop = RealtimeLoop(episodes[0], wake_ns=np.arange(spec.samples, dtype=np.int64) * 10**6)

@@ -453,8 +453,8 @@
 - name: reproduce-confirms-default-gains
   area: reproduce
   file: ehs_app/ehs_app/reproduce.py
-  before: '            c = _confirm(replace(settings.spec(Gains(*r.best_gains)), reference=reference),'
-  after: '            c = _confirm(replace(settings.spec(Gains()), reference=reference),'
+  before: '        specs += [replace(settings.spec(Gains(*r.best_gains)), reference=reference)'
+  after: '        specs += [replace(settings.spec(Gains()), reference=reference)'
   effect: reproduce confirms Table 2's default gains over the graph, not the tuned ones
   tests:
   - tests/test_cli.py::test_reproduce_end_to_end_writes_table3_and_every_figure
@@ -1285,3 +1285,21 @@
     chambers are too soft near atmospheric pressure
   tests:
   - tests/test_rig_model.py::test_adiabatic_air_is_integrated_with_its_index_at_low_pressure
+- name: observer-zoh-over-half-a-period
+  area: observer
+  file: ehs_observer/ehs_observer/discretise.py
+  before: '    ms = la.expm(period_s * em)[:n, :]'
+  after: '    ms = la.expm(0.5 * period_s * em)[:n, :]'
+  effect: the Kalman and ESO models step half a period per sample; their estimates lag the
+    rig
+  tests:
+  - tests/test_kalman.py::test_the_observers_discretisation_is_scipy_signals
+- name: derivative-low-pass-corner-doubled
+  area: observer
+  file: ehs_observer/ehs_observer/discretise.py
+  before: '    gain = period_s / (2.0 * tau + period_s)'
+  after: '    gain = period_s / (tau + period_s)'
+  effect: the force derivative's low-pass lets through twice the bandwidth asked for, and its
+    DC gain is no longer 1
+  tests:
+  - tests/test_kalman.py::test_the_observers_discretisation_is_scipy_signals

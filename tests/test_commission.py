@@ -34,16 +34,18 @@ RT_PRIORITY = 20  # the loop's processes under SCHED_FIFO, as a rig runs them
 # With a busy core, of six runs on 2026-12-18 three failed, each a different way: the bulk
 # modulus 8 % off (3 % allowed) and not identifiable (+/-25 % at 1 sigma) after a 10 s
 # excitation, the flow gain 3.5 % off after 20 s (one of three). What moves is the Python
-# loop deployments' jitter (issue 25); the compiled loop's bridge is meant to end it, and
-# this rerun with it.
+# loop deployments' jitter (issue 25). So the rig's link here is the compiled loop's (its
+# thread outside the GIL): on 2026-12-22 the Python loop's run needed its rerun once in four
+# idle runs, the compiled loop's passed two of two first time (idle; not yet measured with a
+# core busy), so the rerun stays.
 @pytest.mark.flaky(reruns=2)
 def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> None:
     """The issue's hidden rig (every value identification frees drawn from a seed) as the
-    simulated device behind the realtime bridge (1 kHz, the loop under SCHED_FIFO, watchdogs
-    relaxed to 1 s: a loaded 2-core machine misses deadlines, which the fit survives because
-    the rig reports what the valve held, but the supervisor would not), commissioned end to
-    end: each freed value near the hidden one (its interval over
-    the link: measured, not asserted, below); a square not used in the fit predicted with
+    simulated device behind the realtime bridge (1 kHz, the compiled loop under SCHED_FIFO,
+    watchdogs relaxed to 1 s: a loaded 2-core machine misses deadlines, which the fit survives
+    because the rig reports what the valve held, but the supervisor would not), commissioned
+    end to end: each freed value near the hidden one (its interval over the link: measured,
+    not asserted, below); a square not used in the fit predicted with
     force NRMSE <= 5 %, a step (the baseline gains' confirmation) <= 6 %; the twin-tuned gains
     within 10 % of gains tuned on the hidden rig itself, both measured on the hidden rig; a
     lost stage resumed alone."""
@@ -55,7 +57,7 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
     # watchdog tripped in the excitation); what is tested here is the commissioning.
     relaxed.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'safety': {
         'command_timeout_periods': 1000, 'measurement_timeout_periods': 1000}}}}))
-    graph = GraphOptions(rig='bridge', deployment='loop', plant='rig',
+    graph = GraphOptions(rig='bridge', deployment='compiled', plant='rig',
                          device_params_file=str(device), params_file=str(relaxed),
                          rt_priority=RT_PRIORITY)
     pso = PsoSettings(particles=4, iterations=4, seed=1)
@@ -66,7 +68,10 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
                                   namespace=ns)
     out = tmp_path / 'run'
     lines: list[str] = []
-    state = commission(out, settings, say=lines.append)
+    def say(message: str) -> None:  # (printed too: pytest shows it beside a failure)
+        lines.append(message)
+        print(message)
+    state = commission(out, settings, say=say)
     done = state['done']
     assert list(done) == ['excite', 'identify', 'tune', 'confirm']
     assert [m for m in lines if m.startswith('[')][::2] == [
@@ -108,7 +113,7 @@ def test_commissioning_a_hidden_rig_behind_the_bridge(ros, tmp_path: Path) -> No
     # rig in lockstep. (One realtime episode each over the bridge is too noisy a judge: the
     # same comparison there gave ratios of 0.9-1.26 over runs, the loop's jitter, not the
     # gains.)
-    hidden_rig = dataclasses.replace(graph, rig='sim', rt_priority=0)
+    hidden_rig = dataclasses.replace(graph, rig='sim', rt_priority=0, deployment='separate')
     direct = run_session(tmp_path / 'rig-tuned', TuningSettings(
         episode=episode, pso=pso, backend=BackendOptions(kind='twin', graph=hidden_rig)),
         TwinEvaluator)

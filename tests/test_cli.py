@@ -20,6 +20,24 @@ def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
+def ehs_refusal(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    """``./ehs ARGS`` run in this process (for input refused before any work: a process start
+    costs 1.2 s of CPU, and what is tested is the message): its exit code and its output."""
+    import signal
+
+    from ehs_app.cli import main
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        code = main(list(args))
+    except SystemExit as exc:  # argparse's refusals
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    out = capsys.readouterr()
+    return code, out.err + out.out
+
+
 def test_the_top_level_help_lists_the_commands() -> None:
     """Through a new process, as a user starts it (every command's own --help:
     tests/test_cli_options.py)."""
@@ -92,11 +110,16 @@ def test_excite_then_identify_then_design_on_the_file(tmp_path: Path) -> None:
      '--screen', 2),
     (('run', 'no_such_package', 'x'), 'error', 2),
 ])
-def test_bad_input_is_an_error_message(args: tuple, words: str, code: int) -> None:
-    out = ehs(*args)
-    assert out.returncode == code, out.stdout + out.stderr
-    assert words in out.stderr + out.stdout
-    assert 'Traceback' not in out.stderr
+def test_bad_input_is_an_error_message(args: tuple, words: str, code: int,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    if args[0] == 'run':  # (it would run the node in this process: a process of its own)
+        out = ehs(*args)
+        got, text = out.returncode, out.stdout + out.stderr
+    else:  # (an exception, which would be a traceback, fails the test here)
+        got, text = ehs_refusal(capsys, *args)
+    assert got == code, text
+    assert words in text
+    assert 'Traceback' not in text
 
 
 def test_a_study_of_one_condition_in_one_mode(tmp_path: Path) -> None:
@@ -123,7 +146,8 @@ def test_resume_of_a_missing_session_and_reuse_of_a_full_one(tmp_path: Path) -> 
     assert again.returncode == 2 and 'use --resume' in again.stderr
 
 
-def test_a_bad_parameter_file_is_one_line_on_every_command(tmp_path: Path) -> None:
+def test_a_bad_parameter_file_is_one_line_on_every_command(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     typo = tmp_path / 'typo.yaml'
     typo.write_text('/**:\n  ros__parameters:\n    safety.force_limt_n: 100.0\n')
     broken = tmp_path / 'broken.yaml'
@@ -132,13 +156,17 @@ def test_a_bad_parameter_file_is_one_line_on_every_command(tmp_path: Path) -> No
                  ('tune', '--twin', '--params', str(typo), '--session', str(tmp_path / 's')),
                  ('design', '--params', str(typo)), ('episode', '--params', str(broken)),
                  ('episode', '--params', str(tmp_path / 'missing.yaml'))):
-        out = ehs(*args)
-        assert out.returncode == 2, args
-        errors = [line for line in out.stderr.splitlines() if line.startswith('error:')]
-        assert len(errors) == 1 and 'Traceback' not in out.stderr, out.stderr
+        code, text = ehs_refusal(capsys, *args)
+        assert code == 2, args
+        errors = [line for line in text.splitlines() if line.startswith('error:')]
+        assert len(errors) == 1 and 'Traceback' not in text, text
         assert str(tmp_path) in errors[0]
     assert not (tmp_path / 's').exists()  # refused before a session was made
-    assert "'safety.force_limt_n'" in ehs('episode', '--twin', '--params', str(typo)).stderr
+    assert "'safety.force_limt_n'" in ehs_refusal(capsys, 'episode', '--twin', '--params',
+                                                  str(typo))[1]
+    # and as a process of its own, from the command line
+    out = ehs('episode', '--twin', '--params', str(typo))
+    assert out.returncode == 2 and "'safety.force_limt_n'" in out.stderr
 
 
 def test_the_twin_loads_the_parameter_file_the_graph_would(tmp_path: Path) -> None:

@@ -302,3 +302,14 @@ def test_free_ports_come_from_the_domains_slice_above_the_kernels_own(monkeypatc
         again = {processes.free_udp_port() for _ in range(2 * processes.PORTS_PER_DOMAIN)}
         assert held.getsockname()[1] not in again
         assert len(again) == processes.PORTS_PER_DOMAIN - 1
+
+
+def test_episodes_of_two_periods_are_refused_before_a_graph_starts(tmp_path: Path) -> None:
+    """One graph runs one period (fixed at its start): run_graph_episodes refuses a list of
+    two, by type, before it starts any process."""
+    from ehs_episodes.graph import run_graph_episodes
+    fast = dataclasses.replace(SPEC, period_s=5e-4)
+    with pytest.raises(ValueError, match='one period'):
+        run_graph_episodes([(SPEC, tmp_path / 'a'), (fast, tmp_path / 'b')],
+                           namespace='/two_periods')
+    assert not list(tmp_path.iterdir())

@@ -29,7 +29,8 @@ def bilinear_low_pass(cutoff_hz: float, period_s: float) -> tuple[float, float, 
     """(b0, b1, a1) of y[k] = b0 u[k] + b1 u[k-1] - a1 y[k-1]: 1 / (tau s + 1), tau = 1 / (2 pi
     fc), through the bilinear (Tustin) transform s = (2 / T) (z - 1) / (z + 1), in closed
     form: b0 = b1 = T / (2 tau + T), a1 = (T - 2 tau) / (2 tau + T) (cont2discrete's
-    'bilinear' to within a few ulps: it goes through a state-space form)."""
+    'bilinear' to 1e-12 relative: it goes through a state-space form, which loses digits at
+    low corners)."""
     tau = 1.0 / (2.0 * math.pi * cutoff_hz)
     gain = period_s / (2.0 * tau + period_s)
     return gain, gain, (period_s - 2.0 * tau) / (2.0 * tau + period_s)

@@ -22,11 +22,17 @@ def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
 
 def ehs_refusal(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
     """``./ehs ARGS`` run in this process (for input refused before any work: a process start
-    costs 1.2 s of CPU, and what is tested is the message): its exit code and its output."""
+    costs 1.2 s of CPU, and what is tested is the message): its exit code and its output.
+    What the call changed in the process is put back: the signal handlers, and rclpy (a graph
+    command initialises it before its graph refuses the file), which the session's ``ros``
+    fixture initialises once."""
     import signal
+
+    import rclpy
 
     from ehs_app.cli import main
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    ros_before = rclpy.ok()
     try:
         code = main(list(args))
     except SystemExit as exc:  # argparse's refusals
@@ -34,6 +40,8 @@ def ehs_refusal(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, st
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
+        if rclpy.ok() and not ros_before:
+            rclpy.shutdown()
     out = capsys.readouterr()
     return code, out.err + out.out
 

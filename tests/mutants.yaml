@@ -1303,3 +1303,46 @@
     DC gain is no longer 1
   tests:
   - tests/test_kalman.py::test_the_observers_discretisation_is_scipy_signals
+- name: retraction-flow-without-the-area-ratio
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        u = vin if vp >= 0.0 else gamma * vin'
+  after: '        u = vin'
+  effect: retracting, the valve's flow is taken as if extending (the area ratio of eq. 3
+    left out); the piston pulls back at the wrong speed
+  tests:
+  - tests/test_plant_dynamics.py::test_trajectory_matches_solve_ivp
+- name: misspelled-parameter-key-accepted
+  area: parameters
+  file: ehs_episodes/ehs_episodes/node_parameters.py
+  before: '            if key not in known and key not in ROS_BUILTIN:'
+  after: '            if key not in known and key not in ROS_BUILTIN and False:'
+  effect: a parameter file's misspelled key is passed over in silence; the value the user
+    meant is never set
+  tests:
+  - tests/test_cli.py::test_a_bad_parameter_file_is_one_line_on_every_command
+- name: zero-particles-accepted
+  area: pso
+  file: ehs_pso_tuner/ehs_pso_tuner/pso.py
+  before: '        if self.particles < 1 or self.iterations < 1:'
+  after: '        if self.particles < 0 or self.iterations < 1:'
+  effect: a swarm of 0 particles is taken; the session tunes nothing
+  tests:
+  - tests/test_cli.py::test_bad_input_is_an_error_message
+- name: graph-episodes-of-two-periods-run
+  area: graph
+  file: ehs_episodes/ehs_episodes/graph.py
+  before: '    if len({spec.period_s for spec, _ in episodes}) != 1:'
+  after: '    if len({spec.period_s for spec, _ in episodes}) > 2:'
+  effect: a second episode at another period runs at the first's, silently
+  tests:
+  - tests/test_graph.py::test_episodes_of_two_periods_are_refused_before_a_graph_starts
+- name: commission-resume-redoes-identification
+  area: identification
+  file: ehs_app/ehs_app/commission.py
+  before: '        if stage in done:'
+  after: "        if stage in done and stage != 'identify':"
+  effect: a resumed commissioning fits the model again (tens of seconds) though its stage
+    was done
+  tests:
+  - tests/test_commission.py::test_commissioning_a_hidden_rig_behind_the_bridge

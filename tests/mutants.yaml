@@ -1346,3 +1346,38 @@
     was done
   tests:
   - tests/test_commission.py::test_commissioning_a_hidden_rig_behind_the_bridge
+- name: paper-plant-multiplies-by-reciprocals
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        q2 = kv * u / gamma if exact else kv * u * c[_INV_GAMMA * B + j]'
+  after: '        q2 = kv * u * c[_INV_GAMMA * B + j]'
+  effect: the paper plant's rod-side flow an ulp off, so ./ehs reproduce's Table 3 is no longer
+    the paper model's to the last bit
+  tests:
+  - tests/test_plant_dynamics.py::test_the_paper_plant_is_integrated_as_the_paper_divides_to_the_last_bit
+- name: rig-chambers-fold-swapped
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        d2 = beta / v2 * (a2 * vp - q2) if exact else num2 * (a2 * vp - q2) * (g1 * inv)'
+  after: '        d2 = beta / v2 * (a2 * vp - q2) if exact else num2 * (a2 * vp - q2) * (g2 * inv)'
+  effect: the rig's rod-side pressure rate divided by the head side's volume and bulk modulus
+  tests:
+  - tests/test_rig_model.py::test_the_rig_right_hand_side_is_its_equations_within_a_few_ulps
+- name: rig-orifice-laminar-reciprocal-without-the-band
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '        c[lam], c[turb] = 1.0 / math.sqrt(_DP_LAMINAR_PA * c[ref]), 1.0 / c[ref]'
+  after: '        c[lam], c[turb] = 1.0 / math.sqrt(c[ref]), 1.0 / c[ref]'
+  effect: a metering edge within 1 kPa of its drop passes 30 times its flow (the laminar line
+    no longer meets the sqrt law)
+  tests:
+  - tests/test_rig_model.py::test_the_rig_right_hand_side_is_its_equations_within_a_few_ulps
+- name: rig-isothermal-air-denominator-without-the-air
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '    iso = p * p + air_fraction * ATMOSPHERE_PA * beta_oil_pa'
+  after: '    iso = p * p + ATMOSPHERE_PA * beta_oil_pa'
+  effect: the entrained air softens the oil as if the chambers were all air
+  tests:
+  - tests/test_rig_model.py::test_entrained_air_softens_the_oil_at_low_pressure_only
+  - tests/test_rig_model.py::test_the_rig_right_hand_side_is_its_equations_within_a_few_ulps

@@ -134,6 +134,41 @@ def test_noise_is_seeded_and_switchable() -> None:
     assert first_readings(3, False) == [0.0] * 2000
 
 
+def test_the_paper_plant_is_integrated_as_the_paper_divides_to_the_last_bit() -> None:
+    """rk4_advance on the paper's model is classical RK4 of eqs 1-5 written with the paper's
+    divisions (Q2 = Kv u / gamma, (forces) / m, beta / V (flows)), operation for operation: the
+    same bits as this Python RK4. The rig's right-hand side multiplies by reciprocals instead
+    (a few ulp apart); the paper's must not, or ./ehs reproduce's Table 3 moves."""
+    from ehs_plant_sim import dynamics as dyn
+    s = SimulationSettings()
+    c = dyn.pack_coefficients(P, s)
+    gamma, kv = P.area_ratio, P.valve_flow_gain_m3_per_s_v
+    a1, a2, m, ks = P.area_head_m2, P.area_rod_m2, P.piston_mass_kg, P.spring_stiffness_n_per_m
+
+    def rhs(y: list[float], vin: float) -> list[float]:
+        xp, vp, p1, p2 = y
+        u = vin if vp >= 0.0 else gamma * vin
+        q1, q2 = kv * u, kv * u / gamma
+        force = p1 * a1 - p2 * a2 - P.viscous_damping_n_s_per_m * vp - ks * xp
+        return [vp, force / m, P.bulk_modulus_pa / (P.volume_head_m3 + a1 * xp) * (q1 - a1 * vp),
+                P.bulk_modulus_pa / (P.volume_rod_m3 - a2 * xp) * (a2 * vp - q2)]
+
+    dt, steps = s.period_s / s.substeps(), s.substeps()
+    x = rest_state(P, s, 800.0)
+    y = [float(v) for v in x[:4]]
+    for k in range(40):
+        vin = (0.4 if k < 20 else -0.3) * (1.0 + 0.01 * k)  # extending, then retracting
+        assert dyn.rk4_advance(x, vin, c, False, False, dt, steps, P.stroke_m)
+        for _ in range(steps):
+            k1 = rhs(y, vin)
+            k2 = rhs([y[i] + 0.5 * dt * k1[i] for i in range(4)], vin)
+            k3 = rhs([y[i] + 0.5 * dt * k2[i] for i in range(4)], vin)
+            k4 = rhs([y[i] + dt * k3[i] for i in range(4)], vin)
+            y = [y[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(4)]
+        assert list(x[:4]) == y, f'sample {k}'  # every bit
+    assert x[1] < 0.0  # the retracting branch was taken
+
+
 @pytest.mark.parametrize('plant', ['paper', 'paper+lag', 'rig', 'rig+adiabatic'])
 def test_lanes_advance_each_plant_exactly_as_alone(plant: str) -> None:
     """rk4_lanes (how the batched twin advances its episodes together, in blocks of 8) gives

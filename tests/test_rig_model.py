@@ -231,6 +231,43 @@ def varied_command(k: int, period_s: float) -> float:
         + (2.0 if 0.10 < t < 0.15 else 0.0)
 
 
+def test_the_rig_right_hand_side_is_its_equations_within_a_few_ulps() -> None:
+    """The kernel's derivative of the whole rig (which multiplies by reciprocals of its
+    coefficients and folds the two chambers' divisions into one) against the model written
+    out again with its divisions, at states that reach every branch: each metering edge in
+    its laminar band (|dp| < 1 kPa) and beyond, both directions of the spool and the piston,
+    inside the overlap, at the vapour level, over the relief's cracking pressure."""
+    e, s = RIG, QUIET
+    ps, pt = s.supply_pressure_pa, s.tank_pressure_pa
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    laminar = 0
+    for k in range(400):
+        x = dyn.rest_state(P, s, 1000.0)
+        x[0] = rng.uniform(-0.3, 0.3) * P.stroke_m
+        x[1] = rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-5, -1)
+        x[2], x[3] = rng.uniform(0.0, ps, 2)
+        if k % 4 == 0:  # an edge's drop within the laminar band
+            x[2] = ps - rng.uniform(-900.0, 900.0) if k % 8 == 0 else pt + rng.uniform(0, 900)
+            laminar += 1
+        if k % 10 == 1:
+            x[3] = e.vapour_pressure_pa - 1.0
+        if k % 10 == 2:
+            x[2] = e.relief_pressure_pa + 1e5
+        x[4] = rng.choice([-1.0, 1.0]) * (rng.uniform(0, e.overlap_v) if k % 5 == 0
+                                          else rng.uniform(e.overlap_v, 8.0))
+        x[5] = rng.uniform(-100.0, 100.0)
+        x[6:] = x[[0, 2, 3]] * [P.spring_stiffness_n_per_m, 1.0, 1.0] + rng.normal(0, 10, 3)
+        v = rng.uniform(-8.0, 8.0)
+        got = _rhs(x, v, e)
+        want = reference_rig_rhs(e, s, v)(0.0, x)
+        scale = np.array([1.0, 1e4, 1e8, 1e8, 10.0, 1e5, 1e5, 1e8, 1e8])  # each state's rate
+        err = np.abs(got - want) / np.maximum(np.abs(want), scale * 1e-6)
+        worst = max(worst, float(err.max()))
+    print(f'worst relative error {worst:.2g} ({laminar} states with a laminar edge)')
+    assert worst < 1e-11
+
+
 def test_the_whole_rig_model_matches_solve_ivp() -> None:
     e, s = RIG, QUIET
     sim = PlantSimulator(P, s, e)

@@ -38,8 +38,15 @@ from ehs_plant_sim.rig_effects import PAPER, RigEffects
 # Indices into the packed coefficient vector handed to the compiled kernels.
 (_BETA, _C, _A1, _A2, _V01, _V02, _M, _KV, _KS, _GAMMA, _PS, _PT, _DPR, _WV,
  _DPR1S, _DPR1T, _DPR2S, _DPR2T, _WN, _ZETA, _VLIM, _OVL, _KIL, _PVAP, _PREL, _KREL, _AIR,
- _NPOLY, _CLP, _FC, _FS, _VS, _VEPS, _WF, _WP) = range(35)
-N_COEFFS = 35
+ _NPOLY, _CLP, _FC, _FS, _VS, _VEPS, _WF, _WP,
+ # Reciprocals, so that the rig's right-hand side multiplies where it would divide (a division
+ # costs a vector unit ~5x a multiplication). The paper's model keeps its divisions (its
+ # bits, and with them ./ehs reproduce, stay as they were).
+ _INV_GAMMA, _INV_M, _INV_VS, _INV_VEPS,
+ # each metering edge's 1 / sqrt(dp_laminar dp_ref) and 1 / dp_ref (supply-1, 1-tank,
+ # supply-2, 2-tank)
+ _LAM1S, _LAM1T, _LAM2S, _LAM2T, _TURB1S, _TURB1T, _TURB2S, _TURB2T) = range(47)
+N_COEFFS = 47
 N_STATES = 9  # xp, vp, P1, P2, valve (lag output or spool position), spool rate, sensors F, P1, P2
 # Below this pressure drop [Pa] the orifice law is linearised, so that sqrt stays smooth.
 _DP_LAMINAR_PA = 1.0e3
@@ -68,7 +75,8 @@ def operating_pressures(p: PlantParameters, s: SimulationSettings,
 
 def pack_coefficients(p: PlantParameters, s: SimulationSettings,
                       e: RigEffects = PAPER) -> np.ndarray:
-    """The plant, valve and rig-effect coefficients as one float64 vector for the kernels."""
+    """The plant, valve and rig-effect coefficients as one float64 vector for the kernels, with
+    the reciprocals the rig's right-hand side multiplies by."""
     c = np.zeros(N_COEFFS)
     c[_BETA] = p.bulk_modulus_pa
     c[_C] = p.viscous_damping_n_s_per_m
@@ -111,31 +119,54 @@ def pack_coefficients(p: PlantParameters, s: SimulationSettings,
     c[_VEPS] = e.friction_smoothing_m_per_s
     c[_WF] = 2.0 * math.pi * e.force_sensor_bandwidth_hz
     c[_WP] = 2.0 * math.pi * e.pressure_sensor_bandwidth_hz
+    c[_INV_GAMMA], c[_INV_M] = 1.0 / c[_GAMMA], 1.0 / c[_M]
+    c[_INV_VS], c[_INV_VEPS] = 1.0 / c[_VS], 1.0 / c[_VEPS]
+    for lam, turb, ref in ((_LAM1S, _TURB1S, _DPR1S), (_LAM1T, _TURB1T, _DPR1T),
+                           (_LAM2S, _TURB2S, _DPR2S), (_LAM2T, _TURB2T, _DPR2T)):
+        c[lam], c[turb] = 1.0 / math.sqrt(_DP_LAMINAR_PA * c[ref]), 1.0 / c[ref]
     return c
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def _orifice_factor(dp: float, dp_rated: float) -> float:
-    """sqrt(dp/dp_rated) with the sign of dp, linear below the laminar threshold."""
+def _orifice_factor(dp: float, inv_laminar: float, inv_rated: float) -> float:
+    """sqrt(dp / dp_rated) with the sign of dp, linear below the laminar threshold: ``dp`` [Pa]
+    times the edge's reciprocals ``inv_laminar`` = 1 / sqrt(dp_laminar dp_rated) and
+    ``inv_rated`` = 1 / dp_rated [1/Pa] (both cases are computed in the lanes' loop, which has
+    no branch; a multiplication each, not a division)."""
     a = abs(dp)
     laminar = a < _DP_LAMINAR_PA
-    # a / sqrt(dp_laminar dp_rated) or sqrt(a / dp_rated): one division, on the operands the
-    # case selects (both cases are computed in the lanes' loop, which has no branch)
-    ratio = a / (math.sqrt(_DP_LAMINAR_PA * dp_rated) if laminar else dp_rated)
+    ratio = a * (inv_laminar if laminar else inv_rated)
     f = ratio if laminar else math.sqrt(ratio)
     return f if dp >= 0.0 else -f
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def _bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
-                  polytropic: bool) -> float:
-    """:func:`effective_bulk_modulus`; ``polytropic`` False: n is taken as 1 (isothermal) without
-    a ``pow`` in the code (a libm call would keep the lanes' loop from vectorising)."""
+def _bulk_numerator(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
+                    polytropic: bool) -> float:
+    """:func:`effective_bulk_modulus`'s numerator [Pa^3] (:func:`_bulk_denominator`), so that
+    the caller can fold its division into its own; ``polytropic`` False: n is taken as 1
+    (isothermal), with no ``pow`` and no division in the code (a libm call would keep the
+    lanes' loop from vectorising, and a division costs ~5 multiplications there).
+
+    Isothermal: beta (1 + a p0/p) / (1 + a p0 beta / p^2) = beta p (p + a p0) / (p^2 + a p0
+    beta), the same number written without dividing by p. Polytropic: beta (1 + a r) n p /
+    (n p + a r beta), r = (p0/p)^(1/n); a lane with n = 1 keeps the isothermal form (its bits
+    are then those of the isothermal body it runs in alone).
+    """
     p = max(p_gauge_pa + ATMOSPHERE_PA, 1.0e3)
-    # (pow(x, 1) is x exactly: the isothermal default costs no pow, and its bits are the same)
-    r = math.pow(ATMOSPHERE_PA / p, 1.0 / n) if polytropic and n != 1.0 else ATMOSPHERE_PA / p
-    return beta_oil_pa * (1.0 + air_fraction * r) / (1.0 + air_fraction * r * beta_oil_pa
-                                                      / (n * p))
+    iso = beta_oil_pa * p * (p + air_fraction * ATMOSPHERE_PA)
+    r = math.pow(ATMOSPHERE_PA / p, 1.0 / n) if polytropic else 1.0
+    return beta_oil_pa * (1.0 + air_fraction * r) * (n * p) if polytropic and n != 1.0 else iso
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _bulk_denominator(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
+                      polytropic: bool) -> float:
+    """:func:`effective_bulk_modulus`'s denominator [Pa^2] (:func:`_bulk_numerator`)."""
+    p = max(p_gauge_pa + ATMOSPHERE_PA, 1.0e3)
+    iso = p * p + air_fraction * ATMOSPHERE_PA * beta_oil_pa
+    r = math.pow(ATMOSPHERE_PA / p, 1.0 / n) if polytropic else 1.0
+    return n * p + air_fraction * r * beta_oil_pa if polytropic and n != 1.0 else iso
 
 
 @njit(cache=True, error_model='numpy')
@@ -147,21 +178,23 @@ def effective_bulk_modulus(beta_oil_pa: float, p_gauge_pa: float, air_fraction: 
     (1 + a r) / (1 + a r beta_oil / (n p)), r = (p0 / p)^(1/n), p absolute, a the air fraction
     at p0 = one atmosphere.
     """
-    return _bulk_modulus(beta_oil_pa, p_gauge_pa, air_fraction, n, True)
+    return (_bulk_numerator(beta_oil_pa, p_gauge_pa, air_fraction, n, True)
+            / _bulk_denominator(beta_oil_pa, p_gauge_pa, air_fraction, n, True))
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def _friction(vp: float, fc: float, fs: float, vs: float, veps: float) -> float:
-    """Coulomb ``fc`` + Stribeck (``fs``, ``vs``) friction smoothed by tanh(vp / veps) [N]."""
-    z = vp / vs
-    return (fc + (fs - fc) * elementary.exp(-(z * z))) * elementary.tanh(vp / veps)
+def _friction(vp: float, fc: float, fs: float, inv_vs: float, inv_veps: float) -> float:
+    """Coulomb ``fc`` + Stribeck (``fs``, vs = 1 / ``inv_vs``) friction smoothed by
+    tanh(vp / veps), veps = 1 / ``inv_veps`` [N]."""
+    z = vp * inv_vs
+    return (fc + (fs - fc) * elementary.exp(-(z * z))) * elementary.tanh(vp * inv_veps)
 
 
 @njit(cache=True, error_model='numpy')
 def friction_force_n(vp: float, c: np.ndarray) -> float:
     """Coulomb + Stribeck friction at piston velocity ``vp`` [N], smooth through v = 0 (exp and
     tanh of :mod:`.elementary`)."""
-    return _friction(vp, c[_FC], c[_FS], c[_VS], c[_VEPS])
+    return _friction(vp, c[_FC], c[_FS], c[_INV_VS], c[_INV_VEPS])
 
 
 # The lanes go through the integrator in blocks of LANE_BLOCK, each state and coefficient a
@@ -177,26 +210,31 @@ LANE_BLOCK = 8
 @njit(cache=True)
 def lanes_scratch() -> tuple[np.ndarray, ...]:
     """Work space for :func:`rk4_lanes` (any number of lanes): a block's states, coefficients,
-    commands, steps (each lane's in each state's row), the four stages and the stage's state
-    (arrays of their own, not slices of one: LLVM then checks their overlap once per loop
-    and vectorises it)."""
+    commands, steps (each lane's in each state's row), the four stages, the stage's state and
+    the steps over 6 (arrays of their own, not slices of one: LLVM then checks their overlap
+    once per loop and vectorises it)."""
     B = LANE_BLOCK
     # (zeros: the lanes of a block past its last are stepped as zeros, never as leftovers
     # that might be subnormal numbers, which cost a microcode assist each)
     return (np.zeros(N_STATES * B), np.zeros(N_COEFFS * B), np.zeros(B), np.zeros(N_STATES * B),
             np.zeros(N_STATES * B), np.zeros(N_STATES * B), np.zeros(N_STATES * B),
-            np.zeros(N_STATES * B), np.zeros(N_STATES * B))
+            np.zeros(N_STATES * B), np.zeros(N_STATES * B), np.zeros(N_STATES * B))
 
 
 @njit(cache=True, inline='always', error_model='numpy')
 def _rhs_block(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, out: np.ndarray, n: int,
-               lag: bool, orifice: bool, fx: int, polytropic: bool) -> None:
+               lag: bool, orifice: bool, fx: int, polytropic: bool, exact: bool) -> None:
     """Time derivatives of lanes 0..n-1 of a block (state i of lane j at x[i * LANE_BLOCK + j],
     coefficient k at c[k * LANE_BLOCK + j]) under the (saturated) commands ``vcmd`` [V].
 
     Every effect's term is computed and kept or dropped by a select, in the order of the
     paper's terms, so that the loop has no branch and a dropped term changes no bit: ``fx`` = 0
     is the paper's model exactly (and with constant flags the compiler leaves the terms out).
+    ``exact`` (a constant of each body; for the paper's model, ``fx`` = 0 without lag and
+    orifice): the paper's terms divided as they always were, to the last bit. Else the
+    divisions by coefficients are multiplications by their reciprocals, and the two chambers'
+    divisions (by volume and bulk modulus) are one: the rig's numbers within a few ulp of the
+    divided form, at a quarter of the divisions.
     """
     B = LANE_BLOCK
     spool = (fx & FX_SPOOL) != 0
@@ -217,14 +255,19 @@ def _rhs_block(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, out: np.ndarray, 
         gamma, kv, ps, pt = c[_GAMMA * B + j], c[_KV * B + j], c[_PS * B + j], c[_PT * B + j]
         u = vin if vp >= 0.0 else gamma * vin
         q1 = kv * u
-        q2 = kv * u / gamma
+        q2 = kv * u / gamma if exact else kv * u * c[_INV_GAMMA * B + j]
         # The metering edges in use: supply to chamber 1 and chamber 2 to tank, or the other
         # two (chosen before the square roots, so that each edge's is taken once).
         opening = vin >= 0.0
-        f1 = _orifice_factor(ps - p1 if opening else p1 - pt,
-                             c[_DPR1S * B + j] if opening else c[_DPR1T * B + j])
-        f2 = _orifice_factor(p2 - pt if opening else ps - p2,
-                             c[_DPR2T * B + j] if opening else c[_DPR2S * B + j])
+        dp1, dp2 = (ps - p1 if opening else p1 - pt), (p2 - pt if opening else ps - p2)
+        # (each coefficient loaded, then one selected: a load in a select's arm is a branch
+        # that LLVM will not vectorise)
+        l1s, l1t, l2s, l2t = (c[_LAM1S * B + j], c[_LAM1T * B + j], c[_LAM2S * B + j],
+                              c[_LAM2T * B + j])
+        t1s, t1t, t2s, t2t = (c[_TURB1S * B + j], c[_TURB1T * B + j], c[_TURB2S * B + j],
+                              c[_TURB2T * B + j])
+        f1 = _orifice_factor(dp1, l1s if opening else l1t, t1s if opening else t1t)
+        f2 = _orifice_factor(dp2, l2t if opening else l2s, t2t if opening else t2s)
         q1 = q1 * f1 if orifice else q1
         q2 = q2 * f2 if orifice else q2
         a1, a2, ks = c[_A1 * B + j], c[_A2 * B + j], c[_KS * B + j]
@@ -238,15 +281,23 @@ def _rhs_block(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, out: np.ndarray, 
         q_lp = c[_CLP * B + j] * (p1 - p2)
         q1 = q1 - q_lp if piston_leak else q1
         q2 = q2 - q_lp if piston_leak else q2
-        beta, fraction, npoly = c[_BETA * B + j], c[_AIR * B + j], c[_NPOLY * B + j]
-        beta1 = _bulk_modulus(beta, p1, fraction, npoly, polytropic) if air else beta
-        beta2 = _bulk_modulus(beta, p2, fraction, npoly, polytropic) if air else beta
-        ff = _friction(vp, c[_FC * B + j], c[_FS * B + j], c[_VS * B + j], c[_VEPS * B + j])
+        ff = _friction(vp, c[_FC * B + j], c[_FS * B + j], c[_INV_VS * B + j],
+                       c[_INV_VEPS * B + j])
         force = force - ff if friction else force
         out[j] = vp
-        out[B + j] = force / c[_M * B + j]
-        d1 = beta1 / (c[_V01 * B + j] + a1 * xp) * (q1 - a1 * vp)
-        d2 = beta2 / (c[_V02 * B + j] - a2 * xp) * (a2 * vp - q2)
+        v1, v2 = c[_V01 * B + j] + a1 * xp, c[_V02 * B + j] - a2 * xp
+        beta = c[_BETA * B + j]
+        out[B + j] = force / c[_M * B + j] if exact else force * c[_INV_M * B + j]
+        # beta_i = num_i / den_i (entrained air) or beta; d_i = num_i / (den_i v_i) q_i,
+        # both from the one reciprocal 1 / (den_1 v_1 den_2 v_2) (exact: as the paper divides)
+        fraction, npoly = c[_AIR * B + j], c[_NPOLY * B + j]
+        num1 = _bulk_numerator(beta, p1, fraction, npoly, polytropic) if air else beta
+        num2 = _bulk_numerator(beta, p2, fraction, npoly, polytropic) if air else beta
+        g1 = _bulk_denominator(beta, p1, fraction, npoly, polytropic) * v1 if air else v1
+        g2 = _bulk_denominator(beta, p2, fraction, npoly, polytropic) * v2 if air else v2
+        inv = 1.0 / (g1 * g2)
+        d1 = beta / v1 * (q1 - a1 * vp) if exact else num1 * (q1 - a1 * vp) * (g2 * inv)
+        d2 = beta / v2 * (a2 * vp - q2) if exact else num2 * (a2 * vp - q2) * (g1 * inv)
         # (held at the vapour level, not integrated through it)
         out[2 * B + j] = 0.0 if cavitation and p1_state <= pvap and d1 < 0.0 else d1
         out[3 * B + j] = 0.0 if cavitation and p2_state <= pvap and d2 < 0.0 else d2
@@ -270,7 +321,8 @@ def plant_rhs(x: np.ndarray, vcmd: float, c: np.ndarray, lag: bool, orifice: boo
     B = LANE_BLOCK
     xb, cb, ob = np.zeros(N_STATES * B), np.zeros(N_COEFFS * B), np.zeros(N_STATES * B)
     xb[::B], cb[::B] = x[:N_STATES], c[:N_COEFFS]
-    _rhs_block(xb, np.full(B, vcmd), cb, ob, 1, lag, orifice, fx, True)
+    _rhs_block(xb, np.full(B, vcmd), cb, ob, 1, lag, orifice, fx, True,
+               fx == 0 and not lag and not orifice)
     out[:N_STATES] = ob[::B]
 
 
@@ -332,13 +384,14 @@ def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
             for i in range(N_COEFFS):
                 cb[i * B + j] = c[first + j, i]
             vb[j] = vcmd[first + j]
-        # Constant flags compile to bodies of their own: the paper's model, and the rest.
+        # Constant flags compile to bodies of their own: the paper's model (divided as ever:
+        # its bits stay), and the rest (the valve's lag or orifice, the rig's effects).
         if fx == 0 and not lag and not orifice:
-            _lockstep(xb, vb, cb, db, steps, scratch, n, False, False, 0, False)
+            _lockstep(xb, vb, cb, db, steps, scratch, n, False, False, 0, False, True)
         elif polytropic:
-            _lockstep(xb, vb, cb, db, steps, scratch, n, lag, orifice, fx, True)
+            _lockstep(xb, vb, cb, db, steps, scratch, n, lag, orifice, fx, True, False)
         else:
-            _lockstep(xb, vb, cb, db, steps, scratch, n, lag, orifice, fx, False)
+            _lockstep(xb, vb, cb, db, steps, scratch, n, lag, orifice, fx, False, False)
         for j in range(n):
             for i in range(N_STATES):
                 x[first + j, i] = xb[i * B + j]
@@ -362,24 +415,27 @@ def _stage(y: np.ndarray, x: np.ndarray, h: np.ndarray, half: bool, k: np.ndarra
 @njit(cache=True, inline='always', error_model='numpy')
 def _lockstep(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, dt: np.ndarray, steps: int,
               scratch: tuple[np.ndarray, ...], n: int, lag: bool, orifice: bool, fx: int,
-              polytropic: bool) -> None:
+              polytropic: bool, exact: bool) -> None:
     """``steps`` RK4 steps of lanes 0..n-1 of a block, stage by stage (all with these flags;
     inlined, so that constant flags compile to a body of their own)."""
     B = LANE_BLOCK
-    k1, k2, k3, k4, y = scratch[4], scratch[5], scratch[6], scratch[7], scratch[8]
+    k1, k2, k3, k4, y, sixth = (scratch[4], scratch[5], scratch[6], scratch[7], scratch[8],
+                                scratch[9])
     # Without the spool and the sensors the last four states stand still: skip them.
     m = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
     y[:] = x  # (states beyond m are read only when their effect is on)
+    for t in range(m * B):
+        sixth[t] = dt[t] / 6.0  # (once, not every step: the same number, a division saved)
     for _ in range(steps):
-        _rhs_block(x, vcmd, c, k1, n, lag, orifice, fx, polytropic)
+        _rhs_block(x, vcmd, c, k1, n, lag, orifice, fx, polytropic, exact)
         _stage(y, x, dt, True, k1, m)
-        _rhs_block(y, vcmd, c, k2, n, lag, orifice, fx, polytropic)
+        _rhs_block(y, vcmd, c, k2, n, lag, orifice, fx, polytropic, exact)
         _stage(y, x, dt, True, k2, m)
-        _rhs_block(y, vcmd, c, k3, n, lag, orifice, fx, polytropic)
+        _rhs_block(y, vcmd, c, k3, n, lag, orifice, fx, polytropic, exact)
         _stage(y, x, dt, False, k3, m)
-        _rhs_block(y, vcmd, c, k4, n, lag, orifice, fx, polytropic)
+        _rhs_block(y, vcmd, c, k4, n, lag, orifice, fx, polytropic, exact)
         for t in range(m * B):
-            x[t] += dt[t] / 6.0 * (k1[t] + 2.0 * k2[t] + 2.0 * k3[t] + k4[t])
+            x[t] += sixth[t] * (k1[t] + 2.0 * k2[t] + 2.0 * k3[t] + k4[t])
         if fx:
             _constrain(x, c, fx, n)
 

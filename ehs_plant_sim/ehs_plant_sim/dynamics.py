@@ -141,6 +141,19 @@ def _orifice_factor(dp: float, inv_laminar: float, inv_rated: float) -> float:
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def _edge(c: np.ndarray, j: int, dp: float, opening: bool, lam_open: int, lam_shut: int,
+          turb_open: int, turb_shut: int) -> float:
+    """:func:`_orifice_factor` of the metering edge in use (``opening``: the one whose
+    coefficients' rows are ``*_open``) for lane j of a block, at its drop ``dp`` [Pa]. Each
+    coefficient is loaded, then one selected: a load in a select's arm is a branch, and LLVM
+    would not vectorise the loop."""
+    B = LANE_BLOCK
+    lo, ls = c[lam_open * B + j], c[lam_shut * B + j]
+    to, ts = c[turb_open * B + j], c[turb_shut * B + j]
+    return _orifice_factor(dp, lo if opening else ls, to if opening else ts)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def _bulk_numerator(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
                     polytropic: bool) -> float:
     """:func:`effective_bulk_modulus`'s numerator [Pa^3] (:func:`_bulk_denominator`), so that
@@ -228,14 +241,11 @@ def _rhs_block(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, out: np.ndarray, 
     coefficient k at c[k * LANE_BLOCK + j]) under the (saturated) commands ``vcmd`` [V].
 
     Every effect's term is computed and kept or dropped by a select, in the order of the
-    paper's terms, so that the loop has no branch and a dropped term changes no bit: ``fx`` = 0
-    is the paper's model exactly (and with constant flags the compiler leaves the terms out).
-    ``exact`` (a constant of each body; for the paper's model, ``fx`` = 0 without lag and
-    orifice): the paper's terms divided as they always were, to the last bit. Else the
-    divisions by coefficients are multiplications by their reciprocals, and the two chambers'
-    divisions (by volume and bulk modulus) are one: the rig's numbers within a few ulp of the
-    divided form, at a quarter of the divisions.
-    """
+    paper's terms: the loop has no branch, a dropped term changes no bit, and with constant
+    flags the compiler leaves it out. ``exact`` (the paper's model, a constant of its body):
+    its terms divided as ever, to the last bit; else multiplied by the coefficients'
+    reciprocals, the chambers' divisions (volume, bulk modulus) one: a few ulp apart, a
+    quarter of the divisions."""
     B = LANE_BLOCK
     spool = (fx & FX_SPOOL) != 0
     overlap, cavitation = (fx & FX_OVERLAP) != 0, (fx & FX_CAVITATION) != 0
@@ -259,15 +269,10 @@ def _rhs_block(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, out: np.ndarray, 
         # The metering edges in use: supply to chamber 1 and chamber 2 to tank, or the other
         # two (chosen before the square roots, so that each edge's is taken once).
         opening = vin >= 0.0
-        dp1, dp2 = (ps - p1 if opening else p1 - pt), (p2 - pt if opening else ps - p2)
-        # (each coefficient loaded, then one selected: a load in a select's arm is a branch
-        # that LLVM will not vectorise)
-        l1s, l1t, l2s, l2t = (c[_LAM1S * B + j], c[_LAM1T * B + j], c[_LAM2S * B + j],
-                              c[_LAM2T * B + j])
-        t1s, t1t, t2s, t2t = (c[_TURB1S * B + j], c[_TURB1T * B + j], c[_TURB2S * B + j],
-                              c[_TURB2T * B + j])
-        f1 = _orifice_factor(dp1, l1s if opening else l1t, t1s if opening else t1t)
-        f2 = _orifice_factor(dp2, l2t if opening else l2s, t2t if opening else t2s)
+        f1 = _edge(c, j, ps - p1 if opening else p1 - pt, opening, _LAM1S, _LAM1T, _TURB1S,
+                   _TURB1T)
+        f2 = _edge(c, j, p2 - pt if opening else ps - p2, opening, _LAM2T, _LAM2S, _TURB2T,
+                   _TURB2S)
         q1 = q1 * f1 if orifice else q1
         q2 = q2 * f2 if orifice else q2
         a1, a2, ks = c[_A1 * B + j], c[_A2 * B + j], c[_KS * B + j]

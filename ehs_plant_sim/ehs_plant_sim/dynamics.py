@@ -39,9 +39,9 @@ from ehs_plant_sim.rig_effects import PAPER, RigEffects
 (_BETA, _C, _A1, _A2, _V01, _V02, _M, _KV, _KS, _GAMMA, _PS, _PT, _DPR, _WV,
  _DPR1S, _DPR1T, _DPR2S, _DPR2T, _WN, _ZETA, _VLIM, _OVL, _KIL, _PVAP, _PREL, _KREL, _AIR,
  _NPOLY, _CLP, _FC, _FS, _VS, _VEPS, _WF, _WP,
- # Reciprocals, so that the rig's right-hand side multiplies where it would divide (a division
- # costs a vector unit ~5x a multiplication). The paper's model keeps its divisions (its
- # bits, and with them ./ehs reproduce, stay as they were).
+ # Reciprocals, so that the rig's right-hand side multiplies where it would divide (a vector
+ # division takes many times a multiplication's cycles). The paper's model keeps its
+ # divisions (its bits, and with them ./ehs reproduce, stay as they were).
  _INV_GAMMA, _INV_M, _INV_VS, _INV_VEPS,
  # each metering edge's 1 / sqrt(dp_laminar dp_ref) and 1 / dp_ref (supply-1, 1-tank,
  # supply-2, 2-tank)
@@ -156,10 +156,11 @@ def _edge(c: np.ndarray, j: int, dp: float, opening: bool, lam_open: int, lam_sh
 @njit(cache=True, inline='always', error_model='numpy')
 def _bulk_numerator(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
                     polytropic: bool) -> float:
-    """:func:`effective_bulk_modulus`'s numerator [Pa^3] (:func:`_bulk_denominator`), so that
-    the caller can fold its division into its own; ``polytropic`` False: n is taken as 1
-    (isothermal), with no ``pow`` and no division in the code (a libm call would keep the
-    lanes' loop from vectorising, and a division costs ~5 multiplications there).
+    """:func:`effective_bulk_modulus`'s numerator (:func:`_bulk_denominator`; Pa^3 over Pa^2
+    isothermal, Pa^2 over Pa polytropic), so that the caller can fold its division into its
+    own. ``polytropic`` False: n is taken as 1 (isothermal), with no ``pow`` and no division
+    in the code (a libm call would keep the lanes' loop from vectorising, and a vector
+    division takes many times a multiplication's cycles).
 
     Isothermal: beta (1 + a p0/p) / (1 + a p0 beta / p^2) = beta p (p + a p0) / (p^2 + a p0
     beta), the same number written without dividing by p. Polytropic: beta (1 + a r) n p /
@@ -175,7 +176,7 @@ def _bulk_numerator(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, 
 @njit(cache=True, inline='always', error_model='numpy')
 def _bulk_denominator(beta_oil_pa: float, p_gauge_pa: float, air_fraction: float, n: float,
                       polytropic: bool) -> float:
-    """:func:`effective_bulk_modulus`'s denominator [Pa^2] (:func:`_bulk_numerator`)."""
+    """:func:`effective_bulk_modulus`'s denominator (:func:`_bulk_numerator`)."""
     p = max(p_gauge_pa + ATMOSPHERE_PA, 1.0e3)
     iso = p * p + air_fraction * ATMOSPHERE_PA * beta_oil_pa
     r = math.pow(ATMOSPHERE_PA / p, 1.0 / n) if polytropic else 1.0

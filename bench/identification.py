@@ -2,7 +2,7 @@
 
 For each seed: a stand-in rig (ehs_identification.stand_in), a 10 s excitation on it in the
 twin (bit-exact with the lockstep graph), the fit with the rig model and with the paper model
-as the structure (wall time of each: the target is <= 30 s for 10 s of excitation), the
+as the structure (wall time of each: the target is <= 10 s for 10 s of excitation, issue 28), the
 prediction of unseen step and square episodes, and the transfer: gains tuned (PSO) on each
 identified twin against gains tuned on the stand-in itself, both measured on the stand-in.
 Run: ./ehs bench identification [--seeds 0,1,2] [--particles 5] [--iterations 20]
@@ -107,7 +107,7 @@ def main() -> None:
         w = [x for s, x in walls if s == structure]
         if w:
             print(f'fit wall time, {structure} structure, 10 s of excitation: median '
-                  f'{sorted(w)[len(w) // 2]:.1f} s over {len(w)} fits (target <= 30 s)')
+                  f'{sorted(w)[len(w) // 2]:.1f} s over {len(w)} fits (target <= 10 s)')
 
 
 if __name__ == '__main__':

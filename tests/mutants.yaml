@@ -1381,3 +1381,12 @@
   tests:
   - tests/test_rig_model.py::test_entrained_air_softens_the_oil_at_low_pressure_only
   - tests/test_rig_model.py::test_the_rig_right_hand_side_is_its_equations_within_a_few_ulps
+- name: fit-blas-threads-unlimited
+  area: identification
+  file: ehs_identification/ehs_identification/fit.py
+  before: '    with threadpool_limits(limits=1, user_api=''blas''):'
+  after: '    with threadpool_limits(limits=None, user_api=''blas''):'
+  effect: OpenBLAS's idle threads spin on the cores the fit's simulations need; a 10 s rig fit
+    takes twice as long
+  tests:
+  - tests/test_identification.py::test_without_noise_the_fit_recovers_the_hidden_values_exactly

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info
 
 from ehs_common.parameters import ParameterError
 from ehs_controller.backstepping import Gains
@@ -82,12 +83,22 @@ def test_the_open_loop_kernel_is_the_simulator_sample_by_sample() -> None:
     assert np.all(np.abs(out - np.array(expect)) <= np.array(lsb))
 
 
+def _blas_threads() -> int:
+    return max(p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas')
+
+
 def test_without_noise_the_fit_recovers_the_hidden_values_exactly() -> None:
+    """... and fits with BLAS on one thread (OpenBLAS's idle threads spin on the cores the
+    simulations need: twice the time), giving the threads back after."""
     hidden = {k: v for k, v in hidden_rig(7).items()
               if k in ('bulk_modulus_pa', 'valve_flow_gain_m3_per_s_v',
                        'spool_natural_frequency_hz')}
     rec = excite(records_with(hidden), 4.0, noise=False)
-    res = identify([rec], NOMINAL, list(hidden), FAST)
+    before, seen = _blas_threads(), []
+    res = identify([rec], NOMINAL, list(hidden), FAST,
+                   progress=lambda _m: seen.append(_blas_threads()))
+    assert seen and set(seen) == {1}
+    assert _blas_threads() == before
     for e in res.estimates:
         assert e.value == pytest.approx(hidden[e.name], rel=2e-3), e
         assert e.start != pytest.approx(hidden[e.name], rel=0.05)  # it had to move

@@ -42,6 +42,7 @@ from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 from scipy.stats import qmc
 from scipy.stats import t as student_t
+from threadpoolctl import threadpool_limits
 
 from ehs_common.parameters import ParameterError
 from ehs_identification.errors import IdentificationError, MissingData, NotIdentifiable
@@ -365,6 +366,18 @@ def identify(recordings: Sequence[Recording], records: PlantRecords, free: Seque
     sensitivity, or a relative 1-sigma beyond ``settings.max_relative_std``), MissingData for
     unusable recordings, UnknownParameter for a name that cannot be fitted.
     """
+    # BLAS on one thread: OpenBLAS's idle threads busy-wait after each call (its
+    # blas_thread_server, OpenMathLib/OpenBLAS#5171), here after every least_squares step's
+    # SVD of the Jacobian, on the cores the simulations' numba threads need next. A 10 s rig
+    # fit took 16.9 s so and 8.2 s with one BLAS thread (docs/identification.md); the
+    # Jacobian is a few columns wide, where a second thread gains nothing.
+    with threadpool_limits(limits=1, user_api='blas'):
+        return _identify(recordings, records, free, settings, progress)
+
+
+def _identify(recordings: Sequence[Recording], records: PlantRecords, free: Sequence[str],
+              settings: FitSettings, progress: Callable[[str], None] | None) -> Identification:
+    """:func:`identify`'s stages."""
     t0 = time.perf_counter()
     names = check_free(free, records)
     check_doubts([n for n, _r in settings.doubts], names, records)

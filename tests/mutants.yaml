@@ -1390,3 +1390,29 @@
     takes twice as long
   tests:
   - tests/test_identification.py::test_without_noise_the_fit_recovers_the_hidden_values_exactly
+- name: forked-node-keeps-the-servers-alive-pipe
+  area: graph processes
+  file: ehs_episodes/ehs_episodes/forked.py
+  before: '        os.close(server._forkserver_alive_fd)'
+  after: '        pass'
+  effect: a tuner killed with SIGKILL leaves its graph's nodes running (the forkserver lives on
+    while they hold its pipe), and a resumed session finds a second plant on its topics
+  tests:
+  - tests/test_forked.py::test_no_forked_node_outlives_the_process_that_started_it
+- name: forked-node-without-parent-death-signal
+  area: graph processes
+  file: ehs_episodes/ehs_episodes/forked.py
+  before: '    ctypes.CDLL(''libc.so.6'', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)'
+  after: '    pass'
+  effect: the nodes outlive the forkserver, and with it the tuner that started them
+  tests:
+  - tests/test_forked.py::test_no_forked_node_outlives_the_process_that_started_it
+- name: forked-node-in-its-parents-session
+  area: graph processes
+  file: ehs_episodes/ehs_episodes/forked.py
+  before: '    os.setsid()'
+  after: '    pass'
+  effect: the graph's stop (killpg of each node) signals the wrong process group; Ctrl-C at the
+    terminal reaches the nodes before the runner has put the valve at 0 V
+  tests:
+  - tests/test_forked.py::test_a_forked_node_leads_its_own_session_and_dies_by_the_signal_sent

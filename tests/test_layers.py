@@ -82,6 +82,7 @@ ROS_FREE = [
     'ehs_episodes.bag_io',
     'ehs_episodes.dds_shm',
     'ehs_episodes.episode',
+    'ehs_episodes.forked',
     'ehs_episodes.graph_options',
     'ehs_episodes.node_parameters',
     'ehs_episodes.plots',

@@ -2,7 +2,9 @@
 parameter files, their scheduling, their logs, and stopping them.
 
 A unit is one process: a node (``ros2 run`` style) or several nodes composed in one
-(:data:`UNITS`). Either way the same node classes, topics and bags. The rig is the simulator
+(:data:`UNITS`). Either way the same node classes, topics and bags. Each is its executable's
+entry point in a fork of a server that has imported them all (:mod:`.forked`: no 0.6-1.0 s
+of imports a node), or the executable itself (``EHS_FORKSERVER=0``). The rig is the simulator
 (``lockstep`` or ``realtime``) or the hardware bridge in front of a device on the UDP
 protocol (a simulated device process, or an external one).
 """
@@ -25,6 +27,7 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from ehs_common import topics
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.scheduling import fifo_refusal
+from ehs_episodes import forked
 from ehs_episodes.dds_shm import clean_dead_segments
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph_options import Deployment, GraphOptions, Rig
@@ -174,7 +177,7 @@ class GraphProcesses:
         self.options = replace(options or GraphOptions(), **graph)  # type: ignore[arg-type]
         self.params = params or {}
         self.device_args = device_args or []
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen[bytes] | forked.ForkedProcess] = {}
         self._argv: dict[str, list[str]] = {}
         self.log_dir = Path(tempfile.mkdtemp(prefix='ehs-graph-'))
 
@@ -263,8 +266,11 @@ class GraphProcesses:
             env['EHS_RT_PRIORITY'] = str(self.options.rt_priority)
         if self.options.rt_cpu >= 0 and name != topics.RECORDER_NODE:
             env['EHS_RT_CPU'] = str(self.options.rt_cpu)
-        log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
         self._argv[name] = argv
+        if forked.available():  # the same executable's entry point, without its imports
+            self.procs[name] = forked.ForkedProcess(argv, env, str(self.log_dir / f'{name}.log'))
+            return
+        log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
         self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
                                             start_new_session=True, env=env,
                                             preexec_fn=_die_with_parent)
@@ -306,7 +312,7 @@ class GraphProcesses:
 
     def dead(self) -> dict[str, int]:
         """Processes that have exited, with their return codes."""
-        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+        return {n: code for n, p in self.procs.items() if (code := p.poll()) is not None}
 
     def log_tail(self, name: str, lines: int = 8) -> str:
         """The end of a process's output, for error messages."""

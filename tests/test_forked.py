@@ -47,8 +47,8 @@ def test_a_forked_node_runs_its_executables_entry_with_its_argv_log_and_exit_cod
 
 def test_a_forked_node_leads_its_own_session_and_dies_by_the_signal_sent(
         tmp_path: Path) -> None:
-    p = forked.ForkedProcess(_device(tmp_path, '--bind', f'127.0.0.1:{free_udp_port()}'), dict(os.environ),
-                             str(tmp_path / 'device.log'))
+    p = forked.ForkedProcess(_device(tmp_path, '--bind', f'127.0.0.1:{free_udp_port()}'),
+                             dict(os.environ), str(tmp_path / 'device.log'))
     try:
         deadline = time.monotonic() + 60.0
         while 'simulated device' not in (tmp_path / 'device.log').read_text():  # it runs

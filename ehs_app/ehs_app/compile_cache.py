@@ -13,7 +13,7 @@ import time
 def main() -> None:
     """Run one short episode of each kind (every mode, both plants, batched and not, and one
     in the realtime loop's core), and predict each with identification's segment simulator
-    (it needs >= 100 samples)."""
+    (it needs >= 100 samples), and load the bridge's loop."""
     t0 = time.monotonic()
     from ehs_episodes.episode import EpisodeSpec
     from ehs_episodes.graph_options import GraphOptions
@@ -51,6 +51,10 @@ def main() -> None:
     loop.start()
     loop.go()
     loop.join()
+    # ... and the bridge's (on no socket): else the first compiled bridge episode of a fresh
+    # set-up compiled it, some 20 s, 60 s with both cores busy (a test's window ran out on it)
+    from ehs_episodes.rt_bridge import warm_up_bridge_loop
+    warm_up_bridge_loop(episodes[0])
     print(f'numba cache ready ({time.monotonic() - t0:.1f} s)')
 
 

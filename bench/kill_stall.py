@@ -94,7 +94,7 @@ def run(transport: str, episodes: int, out: Path, deployment: str = 'separate',
                                   lambda pid=pid: os.kill(pid, signal.SIGKILL))
             failed = 0.0
             try:
-                runner.run_episode(SPEC, out / f'{rig}-{deployment}-{transport}-{i}')
+                runner.run_episode(SPEC, out / f'{rig}-{deployment}-{transport}-{victim}-{i}')
             except GraphError as exc:
                 # The dead recorder's bag cannot close; anything else is a failed episode.
                 failed = 0.0 if exc.end is None and kill and victim == 'recorder' else 1.0

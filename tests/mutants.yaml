@@ -1402,7 +1402,7 @@
 - name: forked-node-without-parent-death-signal
   area: graph processes
   file: ehs_episodes/ehs_episodes/forked.py
-  before: '    ctypes.CDLL(''libc.so.6'', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)'
+  before: '    die_with_parent()'
   after: '    pass'
   effect: the nodes outlive the forkserver, and with it the tuner that started them
   tests:

@@ -59,9 +59,17 @@ def _context() -> ForkServerContext:
     return ctx
 
 
+def die_with_parent() -> None:
+    """SIGKILL to this process when the one that started it dies (Linux's parent-death
+    signal): a tuner killed with SIGKILL must not leave its graph running, or a resumed
+    session would find a second plant on its topics."""
+    ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
 def _run(entry: str, argv: list[str], env: dict[str, str], log_path: str) -> None:
     """In the fork: what ``Popen(argv, env=env, stdout=log, stderr=STDOUT,
     start_new_session=True)`` of the console script would do, then its entry point."""
+    server_pid = os.getppid()
     os.setsid()
     # SIGKILL when the server dies, which it does when the process that started the graph
     # does: the server exits once no process holds its "alive" pipe. Each fork is handed
@@ -72,8 +80,8 @@ def _run(entry: str, argv: list[str], env: dict[str, str], log_path: str) -> Non
     if server._forkserver_alive_fd is not None:
         os.close(server._forkserver_alive_fd)
         server._forkserver_alive_fd = None
-    ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    if os.getppid() == 1:  # the server was gone before the line above
+    die_with_parent()
+    if os.getppid() != server_pid:  # the server was gone before the line above
         os._exit(1)
     os.environ.clear()
     os.environ.update(env)

@@ -87,17 +87,6 @@ class RealtimeRightsError(GraphError):
     """``rt_priority`` asked for SCHED_FIFO and the OS refuses it to this user."""
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: get SIGKILL when the process that started it dies (Linux).
-
-    A tuner killed with SIGKILL must not leave its graph running: a resumed session would
-    find a second plant on the same topics.
-    """
-    import ctypes
-    pr_set_pdeathsig = 1
-    ctypes.CDLL('libc.so.6', use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-
-
 def executable(package: str, name: str) -> str:
     """Path of a node executable through the ament index, as ``ros2 run`` finds it."""
     path = Path(get_package_prefix(package)) / 'lib' / package / name
@@ -273,7 +262,7 @@ class GraphProcesses:
         log = open(self.log_dir / f'{name}.log', 'ab')  # noqa: SIM115 (kept for the process)
         self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
                                             start_new_session=True, env=env,
-                                            preexec_fn=_die_with_parent)
+                                            preexec_fn=forked.die_with_parent)
 
     def respawn(self, name: str) -> None:
         """Start process ``name`` again, as it was started (after it died)."""

@@ -133,9 +133,20 @@ class _Bench:
 WATCHDOG_S = 0.0205
 
 
+def _kernel_port() -> int:
+    """A UDP port the kernel picked (an ephemeral one), free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
 def _devices(bench: _Bench) -> list[SimulatedDevice]:
-    """A Python and a C device with the same plant, noise seed and first sequence number."""
-    devs = [kind(KEY, ('127.0.0.1', free_udp_port()), bench.address, WATCHDOG_S)
+    """A Python and a C device with the same plant, noise seed and first sequence number, on
+    ports the kernel picks. A fresh clone's run once counted a datagram from elsewhere on one
+    device alone (``wrong_source``): every test of the process shares this domain's slice of
+    ports (free_udp_port goes round 19 of them), so a sender an earlier test left behind is
+    the likely source; the kernel never hands those ports out itself."""
+    devs = [kind(KEY, ('127.0.0.1', _kernel_port()), bench.address, WATCHDOG_S)
             for kind in (SimulatedDevice, cd.CDevice)]
     first = devs[0]._sender.sequence
     devs[1]._dev.sequence = first

@@ -72,6 +72,7 @@ def test_no_forked_node_outlives_the_process_that_started_it(tmp_path: Path) -> 
     parent = subprocess.Popen([sys.executable, '-c', start,
                                *_device(tmp_path, '--bind', f'127.0.0.1:{free_udp_port()}'),
                                str(tmp_path / 'device.log')], stdout=subprocess.PIPE)
+    node = 0
     try:
         assert parent.stdout is not None
         node = int(parent.stdout.readline())
@@ -87,3 +88,5 @@ def test_no_forked_node_outlives_the_process_that_started_it(tmp_path: Path) -> 
             time.sleep(0.01)
     finally:
         parent.kill()
+        if node and not _gone(node):  # (the test failed: no process of it is left behind)
+            os.kill(node, signal.SIGKILL)

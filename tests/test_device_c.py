@@ -17,6 +17,7 @@ import pytest
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from udp_ports import kernel_udp_port
 
 from ehs_episodes.processes import free_udp_port
 from ehs_plant_sim import c_device as cd
@@ -133,20 +134,13 @@ class _Bench:
 WATCHDOG_S = 0.0205
 
 
-def _kernel_port() -> int:
-    """A UDP port the kernel picked (an ephemeral one), free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(('127.0.0.1', 0))
-        return int(s.getsockname()[1])
-
-
 def _devices(bench: _Bench) -> list[SimulatedDevice]:
     """A Python and a C device with the same plant, noise seed and first sequence number, on
     ports the kernel picks. A fresh clone's run once counted a datagram from elsewhere on one
     device alone (``wrong_source``): every test of the process shares this domain's slice of
     ports (free_udp_port goes round 19 of them), so a sender an earlier test left behind is
     the likely source; the kernel never hands those ports out itself."""
-    devs = [kind(KEY, ('127.0.0.1', _kernel_port()), bench.address, WATCHDOG_S)
+    devs = [kind(KEY, ('127.0.0.1', kernel_udp_port()), bench.address, WATCHDOG_S)
             for kind in (SimulatedDevice, cd.CDevice)]
     first = devs[0]._sender.sequence
     devs[1]._dev.sequence = first

@@ -14,9 +14,12 @@ if (_worker := os.environ.get('PYTEST_XDIST_WORKER', '')).startswith('gw'):
     os.environ['ROS_DOMAIN_ID'] = str(int(os.environ['ROS_DOMAIN_ID']) + 1 + int(_worker[2:]))
 
 # (imported only now: the DDS settings above come first)
+from ehs_episodes import forked
 from ehs_episodes.dds_shm import clean_dead_segments
 
 clean_dead_segments()  # what earlier runs' killed processes left
+# The CLI too, forked from the server the graphs' nodes are (tests/cli_process.py).
+forked.preload('ehs_app.cli')
 
 
 @pytest.fixture(scope='session')

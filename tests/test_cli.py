@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cli_process
 import numpy as np
 import pytest
 
@@ -16,8 +17,8 @@ COMMANDS = ('episode', 'tune', 'score', 'report', 'replay', 'reestimate', 'repro
 
 
 def ehs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'ehs_app.cli', *args],
-                          capture_output=True, text=True, timeout=timeout)
+    """``./ehs ARGS`` in a process of its own (tests/cli_process.py)."""
+    return cli_process.run(*args, timeout=timeout)
 
 
 def ehs_refusal(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:

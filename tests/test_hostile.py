@@ -6,10 +6,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
+import cli_process
 import pytest
 import rclpy
 from ehs_interfaces.msg import EpisodeStatus, Measurement, State, ValveCommand
@@ -242,12 +241,9 @@ def test_a_cut_bag_is_read_by_score_replay_and_report(long_bag: Path, tmp_path: 
     best = min(read_log(session), key=lambda e: e.fitness)
     mcap = next((session / best.bag).glob('*.mcap'))
     mcap.write_bytes(mcap.read_bytes()[:int(mcap.stat().st_size * 0.9)])  # a killed recorder
-    cli = [sys.executable, '-m', 'ehs_app.cli']
-    score = subprocess.run([*cli, 'score', str(session / best.bag)], capture_output=True,
-                           text=True, timeout=120)
+    score = cli_process.run('score', str(session / best.bag))
     assert score.returncode == 0 and 'cut short' in score.stdout, score.stdout + score.stderr
-    rescore = subprocess.run([*cli, 'score', str(session)], capture_output=True, text=True,
-                             timeout=120)
+    rescore = cli_process.run('score', str(session))
     assert 'cut short' in rescore.stdout and rescore.returncode == 1  # fewer samples now
     from ehs_app.replay import BagPlayer
     ctx = Context()

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import cli_process
 import numpy as np
 import pytest
 import yaml
@@ -312,7 +313,5 @@ def test_a_twin_session_replays_episode_by_episode(ros, tmp_path: Path) -> None:
                                         pso=PsoSettings(particles=2, iterations=2, seed=5)),
                 TwinEvaluator)
     check_session_replay(session, '/replay_twin_session')
-    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'replay', str(session),
-                          '--rate', '50', '--namespace', '/replay_cli'],
-                         capture_output=True, text=True, timeout=120)
+    out = cli_process.run('replay', str(session), '--rate', '50', '--namespace', '/replay_cli')
     assert out.returncode == 0 and 'replayed 4 episodes' in out.stdout, out.stdout + out.stderr

@@ -6,11 +6,10 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
+import cli_process
 import numpy as np
 import pytest
 from dask_kill import KillsOneMidTask
@@ -92,8 +91,7 @@ def test_graph_session_equals_the_twin_and_dask_workers_equal_serial(
         for key, (gains, fitness) in ref.items():
             assert got[key][0] == gains
             assert got[key][1] == pytest.approx(fitness, rel=1e-9, abs=1e-9)
-    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'score', str(serial)],
-                         capture_output=True, text=True, timeout=120)
+    out = cli_process.run('score', str(serial))
     assert out.returncode == 0 and '6 re-scored' in out.stdout, out.stdout + out.stderr
     from test_replay import check_session_replay
     check_session_replay(serial, '/replay_graph_session')
@@ -165,24 +163,22 @@ def test_score_exits_1_on_a_tampered_session(bagged_twin_session: Path, tmp_path
     import shutil
     session = tmp_path / 'tampered'
     shutil.copytree(bagged_twin_session, session)
-    ok = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'score', str(session)],
-                        capture_output=True, text=True, timeout=120)
+    ok = cli_process.run('score', str(session))
     assert ok.returncode == 0 and '0 problems' in ok.stdout, ok.stdout + ok.stderr
     _tamper(session, 'fitness and bag')
-    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'score', str(session)],
-                         capture_output=True, text=True, timeout=120)
+    out = cli_process.run('score', str(session))
     assert out.returncode == 1 and 'no bag, but' in out.stdout, out.stdout + out.stderr
 
 
 def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: Path) -> None:
     """Kill the tuner (and with it its graph) in the middle of an episode, resume, compare."""
     session = tmp_path / 'killed'
-    args = [sys.executable, '-m', 'ehs_app.cli', 'tune', '--particles', '3',
+    args = ['tune', '--particles', '3',
             '--iterations', '2', '--duration', '0.3', '--mode', 'kalman', '--seed', '2',
             '--pso-seed', '11', '--session', str(session)]
     env = {**os.environ, 'ROS_DOMAIN_ID': str((int(os.environ['ROS_DOMAIN_ID']) + 7) % 90 + 10)}
-    out_file = (tmp_path / 'tuner.log').open('wb')  # a file: a full pipe would block the tuner
-    proc = subprocess.Popen(args, env=env, stdout=out_file, stderr=subprocess.STDOUT)
+    # (its output to a file: a full pipe would block the tuner)
+    proc = cli_process.start(args, tmp_path / 'tuner.log', env=env)
     try:
         deadline = time.monotonic() + 120
         # Wait for two logged evaluations and the third episode's bag being written.
@@ -200,8 +196,7 @@ def test_resume_after_sigkill_mid_episode(ros, tmp_path: Path, twin_reference: P
             proc.kill()
     before = read_log(session)
     assert 2 <= len(before) < 6
-    out = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'tune', '--resume',
-                          str(session)], env=env, capture_output=True, text=True, timeout=300)
+    out = cli_process.run('tune', '--resume', str(session), env=env, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     after = read_log(session)
     assert len(after) == 6
@@ -295,16 +290,15 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     args = ['--twin', '--particles', '5', '--iterations', '6', '--duration', '0.2',
             '--mode', 'kalman', '--pso-seed', '3']
     whole = tmp_path / 'whole'
-    ref = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'tune', *args,
-                          '--session', str(whole)], capture_output=True, timeout=300)
+    ref = cli_process.run('tune', *args, '--session', str(whole), timeout=300)
     assert ref.returncode == 0, ref.stderr
     session = tmp_path / 'killed'
     rng = random.Random(5)
     for kill in range(3):
-        cmd = ['tune', '--resume', str(session)] if kill else ['tune', *args, '--session',
-                                                                str(session)]
-        proc = subprocess.Popen([sys.executable, '-m', 'ehs_app.cli', *cmd],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # (a resume runs on this run's backend: the twin's, as the session was)
+        cmd = ['tune', '--twin', '--resume', str(session)] if kill else \
+            ['tune', *args, '--session', str(session)]
+        proc = cli_process.start(cmd, tmp_path / f'tuner{kill}.log')
         before = len(read_log(session)) if (session / 'evaluations.jsonl').exists() else 0
         target = before + rng.randint(1, 6)
         deadline = time.monotonic() + 120
@@ -317,8 +311,7 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
         proc.wait(10)
         text = (session / 'evaluations.jsonl').read_text()
         assert text.endswith('\n') and len(read_log(session)) == text.count('\n')
-    done = subprocess.run([sys.executable, '-m', 'ehs_app.cli', 'tune', '--resume',
-                           str(session)], capture_output=True, timeout=300)
+    done = cli_process.run('tune', '--twin', '--resume', str(session), timeout=300)
     assert done.returncode == 0, done.stderr
     assert _results(session) == _results(whole)
 

@@ -50,12 +50,24 @@ def node_entry_points() -> dict[str, str]:
             if e.module.startswith('ehs_') and e.module != 'ehs_app.cli'}
 
 
+_extra_preload: list[str] = []
+
+
+def preload(*modules: str) -> None:
+    """Have the server import ``modules`` too (before its first fork: an upper layer's entry
+    point to fork, say the CLI for the tests). RuntimeError once the server is set up."""
+    if _context.cache_info().currsize:
+        raise RuntimeError('the forkserver is already set up: preload before the first fork')
+    _extra_preload.extend(modules)
+
+
 @cache
 def _context() -> ForkServerContext:
     ctx = multiprocessing.get_context('forkserver')
     assert isinstance(ctx, ForkServerContext)
     ctx.set_forkserver_preload(sorted({v.partition(':')[0]
-                                       for v in node_entry_points().values()}))
+                                       for v in node_entry_points().values()}
+                                      | set(_extra_preload)))
     return ctx
 
 
@@ -66,8 +78,9 @@ def die_with_parent() -> None:
     ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
-def _run(entry: str, argv: list[str], env: dict[str, str], log_path: str) -> None:
-    """In the fork: what ``Popen(argv, env=env, stdout=log, stderr=STDOUT,
+def _run(entry: str, argv: list[str], env: dict[str, str], log_path: str,
+         err_path: str | None) -> None:
+    """In the fork: what ``Popen(argv, env=env, stdout=log, stderr=err or STDOUT,
     start_new_session=True)`` of the console script would do, then its entry point."""
     server_pid = os.getppid()
     os.setsid()
@@ -81,14 +94,20 @@ def _run(entry: str, argv: list[str], env: dict[str, str], log_path: str) -> Non
         os.close(server._forkserver_alive_fd)
         server._forkserver_alive_fd = None
     die_with_parent()
+    # A process on its own now, as an executable started by Popen is: one that starts
+    # processes of its own (a forked CLI's graph, its Dask workers) may, which multiprocessing
+    # refuses a daemonic one. (The parent's handle stays daemonic: ended at its exit.)
+    multiprocessing.current_process().daemon = False
     if os.getppid() != server_pid:  # the server was gone before the line above
         os._exit(1)
     os.environ.clear()
     os.environ.update(env)
-    fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    os.dup2(fd, 1)
-    os.dup2(fd, 2)
-    os.close(fd)
+    for path, targets in ((log_path, (1,) if err_path else (1, 2)), (err_path, (2,))):
+        if path:
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            for target in targets:
+                os.dup2(fd, target)
+            os.close(fd)
     sys.argv = list(argv)
     module, _, name = entry.partition(':')
     sys.exit(getattr(importlib.import_module(module), name)())
@@ -97,14 +116,21 @@ def _run(entry: str, argv: list[str], env: dict[str, str], log_path: str) -> Non
 class ForkedProcess:
     """A node process forked from the server, seen as a ``subprocess.Popen``."""
 
-    def __init__(self, argv: list[str], env: dict[str, str], log_path: str) -> None:
+    def __init__(self, argv: list[str], env: dict[str, str], log_path: str, *,
+                 entry: str | None = None, err_path: str | None = None) -> None:
+        """``argv[0]``'s entry point (a node executable's; or ``entry``, 'module:function',
+        a module :func:`preload` named), its output to ``log_path`` (stderr to ``err_path``
+        if given)."""
         exe = os.path.basename(argv[0])
-        entry = node_entry_points().get(exe)
+        entry = entry or node_entry_points().get(exe)
         if entry is None:
             raise ValueError(f'{exe} is not a node executable of this project')
         self.args = argv
-        open(log_path, 'ab').close()  # there from the start, as a Popen's log file is
-        self._proc = _context().Process(target=_run, args=(entry, argv, env, log_path),
+        for path in (log_path, err_path):
+            if path:
+                open(path, 'ab').close()  # there from the start, as a Popen's log file is
+        self._proc = _context().Process(target=_run,
+                                        args=(entry, argv, env, log_path, err_path),
                                         name=exe, daemon=True)
         self._proc.start()
         assert self._proc.pid is not None

@@ -1416,3 +1416,11 @@
     terminal reaches the nodes before the runner has put the valve at 0 V
   tests:
   - tests/test_forked.py::test_a_forked_node_leads_its_own_session_and_dies_by_the_signal_sent
+- name: fused-echo-counted-as-repeat
+  area: rig protocol
+  file: ehs_rig/ehs_rig/rig_node.py
+  before: "        self.counts['commands_echoed'] += 1"
+  after: "        self.counts['commands_repeated'] += 1"
+  effect: a fused loop reports every command it sent as a controller repeating itself
+  tests:
+  - tests/test_compiled.py::test_a_compiled_episode_is_the_twins_to_the_last_bit

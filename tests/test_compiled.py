@@ -96,6 +96,8 @@ def test_a_compiled_episode_is_the_twins_to_the_last_bit(graph, tmp_path: Path, 
     assert res.rig['deployment'] == 'compiled'
     assert int(res.rig['deadline_periods']) == spec.samples == int(res.rig['periods'])
     assert int(res.rig['ring_drops']) == 0
+    # The loop's own commands, heard back on the topic for the recorder, are echoes.
+    assert int(res.rig['commands_repeated']) == 0 < int(res.rig['commands_echoed'])
     if mode == 'eso':
         _assert_published_disturbance(tmp_path / 'bag', res.data, spec, records)
 

@@ -108,7 +108,8 @@ class RigNode(Node):
         self._samples = 0
         self._episode_samples = 0
         self.counts = {'samples_published': 0, 'commands_applied': 0,
-                       'commands_unexpected': 0, 'commands_repeated': 0, 'episodes': 0}
+                       'commands_unexpected': 0, 'commands_repeated': 0, 'commands_echoed': 0,
+                       'episodes': 0}
         # (sample, voltage [V]) of the last command applied: a copy of it is a repeat.
         self._last_command: tuple[int, float] = (-1, math.nan)
         self._diag = Diagnostics(self, self._diag_values)
@@ -336,8 +337,9 @@ class RigNode(Node):
         if self.fused is None:
             self._on_command(msg)
             return
-        # (no lock for the usual case: the loop thread must not wait on this one)
-        self.counts['commands_repeated'] += 1
+        # (no lock for the usual case: the loop thread must not wait on this one) Its own
+        # command coming back is an echo, not a controller repeating itself.
+        self.counts['commands_echoed'] += 1
         if self._running and self._sub_cmd.get_publisher_count() > 1:
             with self._lock:
                 if not self._running:

@@ -1424,3 +1424,20 @@
   effect: a fused loop reports every command it sent as a controller repeating itself
   tests:
   - tests/test_compiled.py::test_a_compiled_episode_is_the_twins_to_the_last_bit
+- name: forked-child-stays-daemonic
+  area: graph processes
+  file: ehs_episodes/ehs_episodes/forked.py
+  before: '    multiprocessing.current_process().daemon = False'
+  after: '    pass'
+  effect: a forked CLI starts its graph's nodes as fresh interpreters, and its Dask workers
+    fail (a daemonic process may not have children)
+  tests:
+  - tests/test_forked.py::test_an_entry_point_forked_with_stderr_apart_is_a_process_that_may_start_its_own
+- name: forked-stderr-with-stdout
+  area: graph processes
+  file: ehs_episodes/ehs_episodes/forked.py
+  before: '    for path, targets in ((log_path, (1,) if err_path else (1, 2)), (err_path, (2,))):'
+  after: '    for path, targets in ((log_path, (1, 2)), (err_path, ())):'
+  effect: a forked CLI's error messages land in its stdout, where no test of a refusal looks
+  tests:
+  - tests/test_forked.py::test_an_entry_point_forked_with_stderr_apart_is_a_process_that_may_start_its_own

@@ -45,6 +45,19 @@ def test_a_forked_node_runs_its_executables_entry_with_its_argv_log_and_exit_cod
         forked.ForkedProcess(['/bin/true'], {}, str(log))
 
 
+def test_an_entry_point_forked_with_stderr_apart_is_a_process_that_may_start_its_own(
+        tmp_path: Path) -> None:
+    """Any module's entry point (the tests fork the CLI so), stdout and stderr to their
+    files, and not multiprocessing's daemon in the child: a forked CLI forks its graph's nodes
+    and starts Dask workers, which a daemonic process may not."""
+    out, err = tmp_path / 'out', tmp_path / 'err'
+    p = forked.ForkedProcess(['probe', 'one'], {**os.environ, 'FORKED_PROBE': 'yes'},
+                             str(out), entry='forked_probe:main', err_path=str(err))
+    assert p.wait(60) == 3
+    assert out.read_text() == 'argv probe one; FORKED_PROBE=yes; may fork nodes: True\n'
+    assert err.read_text() == 'to stderr\n'
+
+
 def test_a_forked_node_leads_its_own_session_and_dies_by_the_signal_sent(
         tmp_path: Path) -> None:
     p = forked.ForkedProcess(_device(tmp_path, '--bind', f'127.0.0.1:{free_udp_port()}'),

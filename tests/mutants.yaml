@@ -1441,3 +1441,28 @@
   effect: a forked CLI's error messages land in its stdout, where no test of a refusal looks
   tests:
   - tests/test_forked.py::test_an_entry_point_forked_with_stderr_apart_is_a_process_that_may_start_its_own
+- name: failed-episode-bag-waits-for-the-planned-samples
+  area: bag writing
+  file: ehs_episodes/ehs_episodes/graph.py
+  before: '            counts, complete = self._stop_recording(status.samples, force=False,'
+  after: '            counts, complete = self._stop_recording(n, force=False,'
+  effect: every failed episode waits for samples that never come, then closes its bag forced
+    and marked incomplete
+  tests:
+  - tests/test_graph.py::test_a_diverging_candidate_ends_the_same_way_in_the_graph_and_the_twin
+- name: bag-never-settles
+  area: bag writing
+  file: ehs_episodes/ehs_episodes/graph.py
+  before: '            elif settle_s is not None and now() - moved >= settle_s:'
+  after: '            elif False:'
+  effect: an episode whose node died waits 10 s for that node's samples before the next one
+  tests:
+  - tests/test_nodes.py::test_a_failed_episodes_bag_closes_once_its_per_sample_counts_stop_moving
+- name: bag-settles-on-every-topic
+  area: bag writing
+  file: ehs_episodes/ehs_episodes/graph.py
+  before: '                          if t in topics.PER_SAMPLE_TOPICS]  # (diagnostics go on)'
+  after: '                          ]  # (diagnostics go on)'
+  effect: the diagnostics' messages keep the bag from settling, and a failed episode waits 10 s
+  tests:
+  - tests/test_nodes.py::test_a_failed_episodes_bag_closes_once_its_per_sample_counts_stop_moving

@@ -200,6 +200,8 @@ def test_a_diverging_candidate_ends_the_same_way_in_the_graph_and_the_twin(separ
                                          rf'{len(twin) - 1}.*observer diverged') as err:
         separate[1].run_episode(spec, tmp_path / 'diverged')
     assert err.value.end is EpisodeEnd.SAFE_HOLD and err.value.end.candidate_caused
+    # Every node answered every sample that went out: the bag is whole up to the hold.
+    assert err.value.bag_complete is True
     _assert_equals_twin(separate[1], tmp_path / 'after', SPEC)  # the next episode is clean
 
 
@@ -215,9 +217,10 @@ def test_silent_controller_is_named_and_nothing_hangs(separate, tmp_path: Path) 
 
     t0 = time.monotonic()
     with pytest.raises(GraphError, match=r'no valve command for sample \d+ within 2 s.*'
-                                         r'silent node: /sep/controller'):
+                                         r'silent node: /sep/controller') as err:
         runner.run_episode(SPEC, tmp_path / 'silent', on_started=kill_controller)
     assert time.monotonic() - t0 < 30.0
+    assert err.value.bag_complete is False  # the commands stopped at the kill
 
 
 def _one_episode(procs: GraphProcesses, spec: EpisodeSpec, bag: Path):

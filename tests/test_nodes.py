@@ -348,3 +348,36 @@ def test_a_realtime_observer_takes_the_voltage_the_rig_reports(context) -> None:
     finally:
         for n in (obs, ctl, probe):
             n.destroy_node()
+
+
+@pytest.mark.parametrize('settle_s, forced_at', [(0.5, 9), (None, 17)])
+def test_a_failed_episodes_bag_closes_once_its_per_sample_counts_stop_moving(
+        ros, monkeypatch: pytest.MonkeyPatch, settle_s: float | None, forced_at: int) -> None:
+    """The runner against scripted recorder answers on an injected clock (1/8 s a call): the
+    measurements stop at 5 of 10, the states at 3 (their node died), the diagnostics go on.
+    With a settle time the bag is closed (forced) once the per-sample counts stood still that
+    long, whatever the diagnostics do; without one, only at the 2 s deadline."""
+    from ehs_interfaces.srv import StopRecording
+
+    from ehs_episodes.graph import EpisodeRunner
+    runner = EpisodeRunner(namespace='/settle')
+    clock = [0.0]
+    forced: list[bool] = []
+
+    def answer(_client, req, timeout_s: float = 10.0):
+        clock[0] += 0.125
+        forced.append(req.force)
+        k = len(forced)
+        return StopRecording.Response(
+            success=req.force, complete=False,
+            topics=[topics.MEASUREMENT, topics.STATE, topics.DIAGNOSTICS],
+            counts=[min(k, 5), min(k, 3), k])
+    try:
+        monkeypatch.setattr(runner, '_call', answer)
+        monkeypatch.setattr(runner._executor, 'spin_once', lambda timeout_sec: None)
+        counts, complete = runner._stop_recording(10, force=False, wait_s=2.0,
+                                                  settle_s=settle_s, now=lambda: clock[0])
+    finally:
+        runner.close()
+    assert forced.index(True) == forced_at == len(forced) - 1
+    assert counts[topics.MEASUREMENT] == 5 and counts[topics.STATE] == 3 and not complete

@@ -34,6 +34,11 @@ from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import Deployment
 from ehs_episodes.processes import GraphError, GraphProcesses
 
+# A failed episode's bag is closed once no per-sample topic's count has moved for this long
+# [s]: a dead node's topics stay short for ever (it waited the whole 10 s for them), and what
+# the living ones still had in flight is in by then (the host's stalls are ~0.1 s).
+BAG_SETTLE_S = 0.5
+
 
 @dataclass
 class EpisodeResult:
@@ -271,9 +276,14 @@ class EpisodeRunner(Node):
         except GraphError:
             pass  # diagnostics are best effort; the episode's outcome is the status
         rig = dict(self.diagnostics.get(self.plant_node, {}))
-        counts = self._stop_recording(n, force=False)
         if status.status == EpisodeStatus.FAILED:
-            raise GraphError(self._explain(status, counts), end=EpisodeEnd(status.end))
+            # Ended early: the bag is whole with the samples that went out, not the planned
+            # ones; a node that died leaves its topics short, so once nothing moves, close.
+            counts, complete = self._stop_recording(status.samples, force=False,
+                                                    settle_s=BAG_SETTLE_S)
+            raise GraphError(self._explain(status, counts), end=EpisodeEnd(status.end),
+                             bag_complete=complete)
+        counts, _ = self._stop_recording(n, force=False)
         data = read_episode(bag)
         return EpisodeResult(bag, data, n, time.monotonic() - t_start, loop_wall, counts, rig)
 
@@ -315,16 +325,31 @@ class EpisodeRunner(Node):
                 raise GraphError(f'{client.srv_name} refused to {what}: {res.message}')
             self._executor.spin_once(timeout_sec=0.05)
 
-    def _stop_recording(self, n: int, force: bool, wait_s: float = 10.0) -> dict[str, int]:
-        deadline = time.monotonic() + wait_s
+    def _stop_recording(self, n: int, force: bool, wait_s: float = 10.0,
+                        settle_s: float | None = None,
+                        now: Callable[[], float] = time.monotonic) -> tuple[dict[str, int], bool]:
+        """Close the bag once each per-sample topic has ``n`` samples; at once with ``force``,
+        after ``wait_s`` [s] anyway, and with ``settle_s`` [s] once no count has moved for that
+        long. Returns the recorded counts by topic, and whether every per-sample one reached
+        ``n``."""
+        deadline = now() + wait_s
+        seen: list[int] | None = None
+        moved = now()
         while True:
-            late = force or time.monotonic() > deadline
+            late = force or now() > deadline
             res = self._call(self._rec_stop, StopRecording.Request(expected_samples=n,
                                                                    force=late))
             if res.success:
-                return dict(zip(res.topics, res.counts, strict=True))
+                return dict(zip(res.topics, res.counts, strict=True)), bool(res.complete)
             if late:
                 raise GraphError(f'recorder could not close the bag: {res.message}')
+            per_sample = [c for t, c in zip(res.topics, res.counts, strict=True)
+                          if t in topics.PER_SAMPLE_TOPICS]  # (diagnostics go on)
+            if per_sample != seen:
+                seen, moved = per_sample, now()
+            elif settle_s is not None and now() - moved >= settle_s:
+                force = True
+                continue
             self._executor.spin_once(timeout_sec=0.05)
 
     def _explain(self, status: EpisodeStatus, counts: dict[str, int]) -> str:

@@ -74,13 +74,16 @@ class GraphError(RuntimeError):
     ``end``: the rig ended the episode (its code; ``end.candidate_caused`` says whether the
     gains did it); None when the graph itself failed (a node died, a service timed out).
     ``fault_latched``: the rig refuses to go on until an operator clears its safety fault.
+    ``bag_complete``: for an episode the rig ended, whether its bag holds every sample that
+    went out on every per-sample topic (False: a node stopped answering); None otherwise.
     """
 
     def __init__(self, message: str, end: EpisodeEnd | None = None,
-                 fault_latched: bool = False) -> None:
+                 fault_latched: bool = False, bag_complete: bool | None = None) -> None:
         super().__init__(message)
         self.end = end
         self.fault_latched = fault_latched
+        self.bag_complete = bag_complete
 
 
 class RealtimeRightsError(GraphError):

@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import cli_process
 import pytest
 import yaml
 
@@ -201,8 +202,7 @@ def test_a_killed_tuner_leaves_the_valve_safe_and_its_session_resumes(ros, tmp_p
         assert events[0][0] > t_kill  # held at 0 V by the device, after the kill
         # ... and not before it: at the kill the valve followed the tuner's graph.
         assert device_valve_at(device_log, t_kill) != 'at 0 V', device_log.read_text()
-        out = subprocess.run([*args[:4], '--resume', str(session)], env=env,
-                             capture_output=True, text=True, timeout=300)
+        out = cli_process.run('tune', '--resume', str(session), env=env, timeout=300)
         assert out.returncode == 0, out.stdout + out.stderr
         after = read_log(session)
         assert len(after) == 4

@@ -70,23 +70,18 @@ WHOLE_MODULE_TIER = {'test_cli': 'graph', 'test_faults': 'graph', 'test_graph': 
                      'test_nodes': 'node'}
 ROS_TIER = {'test_replay': 'graph', 'test_tuning': 'graph'}  # their ROS tests start processes
 # Judged on what a realtime link delivered (pytest.ini's ``serial``): ./ehs test runs them
-# in its one-process run, after the rest, never beside a second worker (the commissioning's
-# fit over the bridge came out 8 % off once with two workers and a busy core; it allows 3 %).
+# alone, after the rest, not beside a second worker (the commissioning's fit over the bridge
+# came out 8 % off once with two workers and a busy core; it allows 3 %).
 SERIAL_MODULES = {'test_commission', 'test_realtime'}
 
 
-def _module(item: pytest.Item) -> str:
-    return item.module.__name__.rpartition('.')[2]  # type: ignore[attr-defined]
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    items.sort(key=lambda item: _module(item) in SERIAL_MODULES)  # (stable: modules stay whole)
     for item in items:
-        module = _module(item)
-        if module in SERIAL_MODULES:
+        if item.module.__name__.rpartition('.')[2] in SERIAL_MODULES:  # type: ignore[attr-defined]
             item.add_marker(pytest.mark.serial)
         if any(item.get_closest_marker(t) for t in TIERS):
             continue
+        module = item.module.__name__.rpartition('.')[2]  # type: ignore[attr-defined]
         tier = WHOLE_MODULE_TIER.get(module)
         if tier is None:
             uses_ros = {'ros', 'nodes'} & set(getattr(item, 'fixturenames', ()))

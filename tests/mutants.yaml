@@ -1466,3 +1466,30 @@
   effect: the diagnostics' messages keep the bag from settling, and a failed episode waits 10 s
   tests:
   - tests/test_nodes.py::test_a_failed_episodes_bag_closes_once_its_per_sample_counts_stop_moving
+- name: failed-episode-bag-always-complete
+  area: bag writing
+  file: ehs_episodes/ehs_episodes/graph.py
+  before: '                             bag_complete=complete)'
+  after: '                             bag_complete=True)'
+  effect: a failed episode whose node died reports a bag that holds every sample
+  tests:
+  - tests/test_graph.py::test_silent_controller_is_named_and_nothing_hangs
+- name: resume-forgets-the-partial-iteration
+  area: session checks
+  file: ehs_pso_tuner/ehs_pso_tuner/session.py
+  before: '            results: dict[int, float] = {p: e.fitness for (i, p), e in partial.items()
+    if i == it}'
+  after: '            results: dict[int, float] = {}'
+  effect: a session killed mid-iteration cannot be resumed (the logged candidates of that
+    iteration have no fitness)
+  tests:
+  - tests/test_tuning.py::test_resume_after_sigkill_mid_episode
+- name: resume-runs-the-logged-again
+  area: session checks
+  file: ehs_pso_tuner/ehs_pso_tuner/session.py
+  before: '                    for k, p in enumerate(p for p in range(n) if (it, p) not in logged)]'
+  after: '                    for k, p in enumerate(p for p in range(n))]'
+  effect: a resumed session runs again the episodes it had logged before the kill
+  tests:
+  - tests/test_tuning.py::test_resume_after_sigkill_mid_episode
+  - tests/test_tuning.py::test_a_killed_tuner_leaves_every_log_line_whole

@@ -283,9 +283,12 @@ def test_each_log_line_is_one_write_call(tmp_path: Path, monkeypatch: pytest.Mon
     assert [e.fitness for e in read_log(tmp_path)] == [10.0, 9.0, 8.0]
 
 
+@pytest.mark.graph
 def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     """SIGKILL of a twin session at random moments: each evaluation line is whole or absent,
-    and the resumed session ends as an uninterrupted one."""
+    and the resumed session ends as an uninterrupted one. The resumes run on the graph (this
+    run's backend): it logs one candidate at a time, so the kills land inside iterations,
+    where the twin logs a whole swarm at once."""
     import random
     args = ['--twin', '--particles', '5', '--iterations', '6', '--duration', '0.2',
             '--mode', 'kalman', '--pso-seed', '3']
@@ -295,8 +298,7 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
     session = tmp_path / 'killed'
     rng = random.Random(5)
     for kill in range(3):
-        # (a resume runs on this run's backend: the twin's, as the session was)
-        cmd = ['tune', '--twin', '--resume', str(session)] if kill else \
+        cmd = ['tune', '--resume', str(session)] if kill else \
             ['tune', *args, '--session', str(session)]
         proc = cli_process.start(cmd, tmp_path / f'tuner{kill}.log')
         before = len(read_log(session)) if (session / 'evaluations.jsonl').exists() else 0
@@ -308,12 +310,14 @@ def test_a_killed_tuner_leaves_every_log_line_whole(tmp_path: Path) -> None:
                 break
             time.sleep(rng.uniform(0.0, 0.01))
         proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
+        # ended by the kill (or done before it), never by an error of its own
+        assert proc.wait(10) in (0, -signal.SIGKILL), (tmp_path / f'tuner{kill}.log').read_text()
         text = (session / 'evaluations.jsonl').read_text()
         assert text.endswith('\n') and len(read_log(session)) == text.count('\n')
-    done = cli_process.run('tune', '--twin', '--resume', str(session), timeout=300)
+    done = cli_process.run('tune', '--resume', str(session), timeout=300)
     assert done.returncode == 0, done.stderr
     assert _results(session) == _results(whole)
+    assert len(read_log(session)) == len(read_log(whole))  # nothing run twice
 
 
 def test_a_resumed_session_keeps_what_decides_its_result_and_takes_how_to_run() -> None:

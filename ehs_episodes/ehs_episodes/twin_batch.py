@@ -59,6 +59,7 @@ from ehs_plant_sim.dynamics import (
     N_COEFFS,
     N_STATES,
     lanes_scratch,
+    njit_no_runtime,
     rk4_lanes,
     sensor_outputs,
     true_forces,
@@ -426,17 +427,27 @@ def _run_lanes(b0: int, m: int, inp: BatchInputs, out: BatchOutputs) -> None:
     observes and commands as alone; then their plants advance together (:func:`rk4_lanes`).
     An episode that ends idles in its lane; the others go on as if it never ran."""
     lanes = lanes_at_rest(b0, m, inp)
-    for k in range(len(inp.t_s)):
-        if not lanes_sample(k, b0, inp, out.rows, out.last, inp.gains, lanes):
-            break
+    _samples(b0, inp, out, lanes)
     count, code = lanes[LANES_COUNT], lanes[LANES_CODE]
     out.counts[b0:b0 + m] = count
     out.ends[b0:b0 + m] = code
 
 
-# (The sample unpacks the records and the lanes' tuple each time it is inlined: measured with
-# bench/twin_rtf.py against unpacking once per block, the paper plant's batch on one thread
-# took 2.08 ms an episode against 2.00, min of 5; on two threads the same 1.47 ms.)
+# Compiled without numba's runtime (NRT): the samples allocate nothing, and with NRT each
+# array the inlined steps bind (a row, a field of the records or of the lanes' tuple) costs an
+# atomic incref and decref that numba's refcount pruning leaves in branchy code. perf put 40% of
+# the rig batch's time in NRT_incref/NRT_decref; without them an episode of 2 s took 1.6 ms of
+# the kernel, against 3.0 ms (one thread; docs/tuning.md, "Without numba's reference counts").
+@njit_no_runtime(cache=True)
+def _samples(b0: int, inp: BatchInputs, out: BatchOutputs, lanes: tuple[Any, ...]) -> None:
+    """The block's samples (:func:`lanes_sample`), until no episode runs on."""
+    for k in range(len(inp.t_s)):
+        if not lanes_sample(k, b0, inp, out.rows, out.last, inp.gains, lanes):
+            break
+
+
+# (The sample unpacks the records and the lanes' tuple each time it is inlined: without NRT
+# (:func:`_samples`) an unpacking is free.)
 @njit(cache=True, inline='always')
 def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.ndarray,
                  gains: np.ndarray, lanes: tuple[Any, ...]) -> bool:
@@ -683,5 +694,6 @@ def _end_strokes(x: np.ndarray, x0: np.ndarray, applied: np.ndarray, ok: np.ndar
             last[j, LAST_XP] = x[j, 0]
             code[j], running[j] = End.STROKE, False
         if not running[j]:
-            x[j, :] = x0[j]
+            for i in range(x.shape[1]):  # (a loop: a slice's assignment needs NRT)
+                x[j, i] = x0[j, i]
             applied[j] = 0.0

@@ -26,7 +26,8 @@ period then needs ~20-50 steps: far too many for interpreted Python in the loop.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 from numba import njit
@@ -349,7 +350,22 @@ def lane_settings(lag: bool, orifice: bool, dt: float, steps: int, stroke_m: flo
     return ints, floats
 
 
-@njit(cache=True, error_model='numpy')
+_F = TypeVar('_F', bound=Callable[..., Any])
+
+
+def njit_no_runtime(**options: Any) -> Callable[[_F], _F]:
+    """numba's ``njit(**options)`` without its runtime (NRT): the function may allocate
+    nothing (an allocation does not compile), and it takes no atomic reference on the arrays
+    it binds. (``_nrt`` is numba's private flag, which its stubs do not know; numba is pinned
+    in requirements.lock.)"""
+    flags: dict[str, Any] = {'_nrt': False, **options}
+    return cast(Callable[[_F], _F], njit(**flags))
+
+
+# (Without the runtime, as the batched twin's samples are, and for the same reason: with NRT
+# each call took and dropped 17 atomic references to its arguments (gdb on NRT_incref); see
+# ehs_episodes.twin_batch._samples.)
+@njit_no_runtime(cache=True, error_model='numpy')
 def rk4_lanes(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, ints: np.ndarray,
               floats: np.ndarray, ok: np.ndarray, scratch: tuple[np.ndarray, ...]) -> None:
     """Advance each lane j of ``x`` (L, N_STATES) in place by ``ints[0, LANE_STEPS]`` classical
@@ -429,7 +445,8 @@ def _lockstep(x: np.ndarray, vcmd: np.ndarray, c: np.ndarray, dt: np.ndarray, st
                                 scratch[9])
     # Without the spool and the sensors the last four states stand still: skip them.
     m = N_STATES if fx & (FX_SPOOL | FX_SENSORS) else 5
-    y[:] = x  # (states beyond m are read only when their effect is on)
+    for t in range(len(x)):  # (states beyond m are read only when their effect is on)
+        y[t] = x[t]
     for t in range(m * B):
         sixth[t] = dt[t] / 6.0  # (once, not every step: the same number, a division saved)
     for _ in range(steps):
@@ -510,7 +527,7 @@ def rest_state(p: PlantParameters, s: SimulationSettings, force_n: float) -> np.
 
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def sensor_outputs(x: np.ndarray, c: np.ndarray, fx: int, out: np.ndarray) -> None:
     """The noise-free readings (F [N], P1 [Pa], P2 [Pa]) of state ``x`` into ``out[0:3]``:
     the sensor states with sensor dynamics, else the true values (what ``measure`` reads)."""

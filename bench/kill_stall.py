@@ -50,14 +50,22 @@ OUTSIDE = {'view': lambda ns: ['view', '--port', '0', '--namespace', ns],
            'echo': lambda ns: ['topic', 'echo', f'{ns}/{topics.MEASUREMENT}', '--timeout', '600']}
 
 
+def measurement_readers(runner) -> set[tuple[int, ...]]:  # noqa: ANN001
+    """The endpoint GIDs of the measurements' subscriptions that the runner's node knows of."""
+    return {tuple(info.endpoint_gid)
+            for info in runner.get_subscriptions_info_by_topic(topics.MEASUREMENT)}
+
+
 def start_outside(runner, victim: str, ns: str) -> subprocess.Popen:  # noqa: ANN001
-    """``victim``'s process, returned once it subscribes to the measurements (counted by
-    the runner's node: discovery, not a sleep)."""
-    before = runner.count_subscribers(topics.MEASUREMENT)
+    """``victim``'s process, returned once it subscribes to the measurements (seen by the
+    runner's node: discovery, not a sleep). A new subscription is one whose GID discovery did
+    not know before: a count would not do, as the victim killed before stays known until its
+    lease runs out, and its leaving while the new one comes leaves the count as it was."""
+    before = measurement_readers(runner)
     proc = subprocess.Popen([sys.executable, '-m', 'ehs_app.cli', *OUTSIDE[victim](ns)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60.0
-    while runner.count_subscribers(topics.MEASUREMENT) <= before:
+    while not measurement_readers(runner) - before:
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
             raise GraphError(f'the {victim} process never subscribed (exit {proc.poll()})')

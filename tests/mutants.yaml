@@ -1493,3 +1493,19 @@
   tests:
   - tests/test_tuning.py::test_resume_after_sigkill_mid_episode
   - tests/test_tuning.py::test_a_killed_tuner_leaves_every_log_line_whole
+- name: batch-samples-with-numbas-runtime
+  area: batched twin
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '@njit_no_runtime(cache=True)'
+  after: '@njit(cache=True)'
+  effect: every array a batch's sample binds takes and drops an atomic reference count again, and a rig batch runs at half the speed with no result changed
+  tests:
+  - tests/test_twin_batch.py::test_the_batchs_samples_and_the_plant_step_compile_without_numbas_runtime
+- name: plant-step-with-numbas-runtime
+  area: plant
+  file: ehs_plant_sim/ehs_plant_sim/dynamics.py
+  before: '@njit_no_runtime(cache=True, error_model=''numpy'')'
+  after: '@njit(cache=True, error_model=''numpy'')'
+  effect: each rk4_lanes call takes and drops 17 atomic references to its arguments again, a cost no result shows
+  tests:
+  - tests/test_twin_batch.py::test_the_batchs_samples_and_the_plant_step_compile_without_numbas_runtime

@@ -8,6 +8,7 @@ the same against the running graph.)
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numba
 import numpy as np
@@ -16,12 +17,14 @@ import pytest
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import replace_validated
 from ehs_controller.backstepping import Gains
+from ehs_episodes import twin_batch
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode, run_twin_batch
 from ehs_observer.sources import MODES
+from ehs_plant_sim import dynamics
 
 pytestmark = pytest.mark.pure
 
@@ -115,3 +118,12 @@ def test_episodes_of_different_lengths_come_back_in_order() -> None:
     batch = run_twin_batch([BatchEpisode(s) for s in specs])
     assert [len(d) for d in batch] == [s.samples for s in specs]
     _assert_identical(batch, [BatchEpisode(s) for s in specs])
+
+
+def test_the_batchs_samples_and_the_plant_step_compile_without_numbas_runtime() -> None:
+    """A batch's sample loop and rk4_lanes are compiled without numba's runtime (NRT): with
+    it, its atomic reference counts took 40 % of a rig batch's time (docs/tuning.md,
+    "Without numba's reference counts"), which no result shows and only the bench would."""
+    dispatchers: tuple[Any, ...] = (twin_batch._samples, dynamics.rk4_lanes)
+    for function in dispatchers:
+        assert function.targetoptions.get('_nrt') is False, function.__name__

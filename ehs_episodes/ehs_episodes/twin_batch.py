@@ -694,6 +694,6 @@ def _end_strokes(x: np.ndarray, x0: np.ndarray, applied: np.ndarray, ok: np.ndar
             last[j, LAST_XP] = x[j, 0]
             code[j], running[j] = End.STROKE, False
         if not running[j]:
-            for i in range(x.shape[1]):  # (a loop: a slice's assignment needs NRT)
+            for i in range(x.shape[1]):  # (a loop: a slice copy may allocate, which needs NRT)
                 x[j, i] = x0[j, i]
             applied[j] = 0.0

@@ -64,6 +64,7 @@ ROS_FREE = [
     'ehs_app.reproduce',
     'ehs_app.study',
     'ehs_common',
+    'ehs_common.compiled',
     'ehs_common.metrics',
     'ehs_common.model',
     'ehs_common.outcomes',

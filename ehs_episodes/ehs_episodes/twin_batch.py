@@ -34,6 +34,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from ehs_common.compiled import njit_no_runtime
 from ehs_common.model import N_MODEL, ReducedModel
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.topics import sample_time_ns
@@ -59,7 +60,6 @@ from ehs_plant_sim.dynamics import (
     N_COEFFS,
     N_STATES,
     lanes_scratch,
-    njit_no_runtime,
     rk4_lanes,
     sensor_outputs,
     true_forces,
@@ -446,8 +446,8 @@ def _samples(b0: int, inp: BatchInputs, out: BatchOutputs, lanes: tuple[Any, ...
             break
 
 
-# (The sample unpacks the records and the lanes' tuple each time it is inlined: without NRT
-# (:func:`_samples`) an unpacking is free.)
+# (The sample unpacks the records and the lanes' tuple each time it is inlined: free in
+# :func:`_samples`, without NRT; the realtime loop, compiled with NRT, pays its counts.)
 @njit(cache=True, inline='always')
 def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.ndarray,
                  gains: np.ndarray, lanes: tuple[Any, ...]) -> bool:

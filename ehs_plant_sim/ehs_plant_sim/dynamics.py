@@ -26,12 +26,12 @@ period then needs ~20-50 steps: far too many for interpreted Python in the loop.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, NamedTuple, TypeVar, cast
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from ehs_common.compiled import njit_no_runtime
 from ehs_common.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim import elementary
 from ehs_plant_sim.rig_effects import PAPER, RigEffects
@@ -348,18 +348,6 @@ def lane_settings(lag: bool, orifice: bool, dt: float, steps: int, stroke_m: flo
     floats = np.empty((lanes, 2))
     floats[:, LANE_DT], floats[:, LANE_STROKE] = dt, stroke_m
     return ints, floats
-
-
-_F = TypeVar('_F', bound=Callable[..., Any])
-
-
-def njit_no_runtime(**options: Any) -> Callable[[_F], _F]:
-    """numba's ``njit(**options)`` without its runtime (NRT): the function may allocate
-    nothing (an allocation does not compile), and it takes no atomic reference on the arrays
-    it binds. (``_nrt`` is numba's private flag, which its stubs do not know; numba is pinned
-    in requirements.lock.)"""
-    flags: dict[str, Any] = {'_nrt': False, **options}
-    return cast(Callable[[_F], _F], njit(**flags))
 
 
 # (Without the runtime, as the batched twin's samples are, and for the same reason: with NRT

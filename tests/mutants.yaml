@@ -1179,8 +1179,8 @@
 - name: bridge-loop-rate-on-episode-count
   area: bridge loop
   file: ehs_episodes/ehs_episodes/rt_bridge.py
-  before: '        commands = lane_answer(k, ref - origin, 0, 0, inp, out.rows, out.last, gains, lanes,'
-  after: '        commands = lane_answer(k, k + 1, 0, 0, inp, out.rows, out.last, gains, lanes,'
+  before: '        commands = lane_answer(k, ref - origin, kt, 0, 0, inp, out.rows, out.last, gains, lanes,'
+  after: '        commands = lane_answer(k, k + 1, kt, 0, 0, inp, out.rows, out.last, gains, lanes,'
   effect: the supervisor's force-rate check of the bridge loop runs on a numbering that is not the device's
   tests:
   - tests/test_rt_bridge.py::test_the_force_rate_is_judged_on_the_devices_own_count
@@ -1509,3 +1509,59 @@
   effect: each rk4_lanes call takes and drops 17 atomic references to its arguments again, a cost no result shows
   tests:
   - tests/test_twin_batch.py::test_the_batchs_samples_and_the_plant_step_compile_without_numbas_runtime
+- name: continuous-noise-not-refilled
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '            self.inputs.noise[0, index] = self._noise.rows(k1 - k0)'
+  after: '            self._noise.rows(k1 - k0)'
+  effect: a continuous episode's sensor noise repeats the first table's once the tables wrap
+  tests:
+  - tests/test_rt_loop.py::test_a_continuous_episode_is_the_twins_for_as_long_as_it_runs
+- name: continuous-tables-never-starve
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '    if k >= ctl[Word.FILLED]:'
+  after: '    if False:'
+  effect: a continuous loop whose tables Python stopped filling reads old rows as new ones and runs on
+  tests:
+  - tests/test_rt_loop.py::test_a_continuous_episode_whose_tables_nobody_fills_ends_at_0_v
+- name: reference-slot-not-taken
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '        inp.ref_index[0] = int(p[_P_REF_SLOT])'
+  after: '        pass'
+  effect: a reference set mid-episode never reaches the law (the gains of its set do)
+  tests:
+  - tests/test_rt_loop.py::test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample
+- name: finite-episode-without-last-sample
+  area: twin batch
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '    packed.last_sample[:] = n - 1'
+  after: '    packed.last_sample[:] = -1'
+  effect: an episode of known length runs past its end in the realtime loop (its tables run out)
+  tests:
+  - tests/test_rt_loop.py::test_the_loop_gives_the_twins_numbers
+- name: noise-row-by-sample-not-table-row
+  area: twin batch
+  file: ehs_episodes/ehs_episodes/twin_batch.py
+  before: '        readings = _measure(x[j], c[j], plant_int[b], noise[noise_index[b], kt], adc[b],'
+  after: '        readings = _measure(x[j], c[j], plant_int[b], noise[noise_index[b], k % 64], adc[b],'
+  effect: a continuous episode reads its noise from the wrong row of the ring once the tables wrap
+  tests:
+  - tests/test_rt_loop.py::test_a_continuous_episode_is_the_twins_for_as_long_as_it_runs
+- name: continuous-keeps-every-row
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '        while self.continuous and self._kept - len(self._rows[0]) >= len(self.inputs.t_s):'
+  after: '        while False:'
+  effect: a continuous episode keeps every row it ever took (a gigabyte an hour at 1 kHz)
+  tests:
+  - tests/test_rt_loop.py::test_a_continuous_episode_is_the_twins_for_as_long_as_it_runs
+- name: compiled-reference-refused-mid-episode
+  area: compiled deployment
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '                reference=current.reference) == current:'
+  after: '                reference=candidate.reference) == current:'
+  effect: a reference set mid-episode in the compiled deployment is refused
+  tests:
+  - tests/test_compiled.py::test_gains_set_mid_episode_land_whole_at_one_sample

@@ -94,12 +94,11 @@ def test_the_shared_episode_and_graph_options_reach_their_records(command: str,
         ('compiled', 1, True)
     assert not graph_options(build_parser().parse_args([command])).allow_normal_scheduling
     # The default: the compiled loop for realtime episodes, the simulator's and the bridge's
-    # (not for up's continuous ones), one process per node otherwise.
+    # (up's continuous ones too), one process per node otherwise.
     defaults = {clock: graph_options(build_parser().parse_args([command, *clock.split()]))
                 for clock in ('', '--clock realtime', '--rig bridge')}
     assert {c: g.deployment for c, g in defaults.items()} == {
-        '': 'separate', '--clock realtime': 'separate' if command == 'up' else 'compiled',
-        '--rig bridge': 'separate' if command == 'up' else 'compiled'}
+        '': 'separate', '--clock realtime': 'compiled', '--rig bridge': 'compiled'}
 
 
 def test_the_tuning_options_reach_the_session_settings(tmp_path: Path) -> None:

@@ -1,24 +1,32 @@
 """The compiled deployment end to end: realtime episodes whose every sample runs in the
 compiled loop, recorded through the nodes' topics, equal to the twin to the last bit; the
-controller's gains taken at runtime at one sample boundary; what the loop cannot take refused."""
+controller's gains and reference taken at runtime at one sample boundary; what the loop cannot
+take refused; a continuous episode run until it is stopped."""
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from ehs_interfaces.msg import EpisodeStatus
+from ehs_interfaces.msg import Reference as ReferenceMsg
+from std_srvs.srv import Trigger
 
 from ehs_common import topics
 from ehs_common.model import ReducedModel
 from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import PlantParameters
+from ehs_common.ros_shell import LOOP_QOS
 from ehs_controller.backstepping import BacksteppingController, Gains, Reference
 from ehs_episodes.bag_io import bag_topic, read_episode, typestore
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, GraphError
 from ehs_episodes.node_parameters import GraphRecords
 from ehs_episodes.processes import GraphProcesses
+from ehs_episodes.rt_loop import TABLE_ROWS
 from ehs_episodes.twin import run_twin
 
 pytestmark = pytest.mark.graph
@@ -122,8 +130,10 @@ def _assert_published_disturbance(bag: Path, data: EpisodeData, spec: EpisodeSpe
 def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -> None:
     """The controller's gains, set while the compiled loop runs, reach it as one set at a
     sample boundary: every recorded command is the law's for its state with the old gains up
-    to one sample and with the new ones from it (never a mix). A reference change mid-episode
-    is refused (the loop's tables were built for the episode), and the episode goes on."""
+    to one sample and with the new ones from it (never a mix). So does a reference set after
+    them: the recorded reference is the old one up to one sample and the new one from it. A
+    mode change mid-episode is refused (the loop's observer was built for the episode), and
+    the episode goes on."""
     runner, _ = graph
     old, new = Gains(2681.0, 500.0, 100.0), Gains(1800.0, 350.0, 70.0)
     spec = EpisodeSpec(gains=old, duration_s=1.0, period_s=SPEC.period_s, mode='kalman',
@@ -132,17 +142,21 @@ def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -
 
     def change(_samples: int) -> None:
         runner.set_gains(new.k1, new.k2, new.k3)
+        runner.set_node_parameters(topics.CONTROLLER_NODE, {'reference': 'step:500'},
+                                   'reference step:500')
         try:
-            runner.set_node_parameters(topics.CONTROLLER_NODE, {'reference': 'step:500'},
-                                       'reference step:500')
+            runner.set_node_parameters(topics.OBSERVER_NODE, {'mode': 'measured'},
+                                       'mode measured')
         except GraphError as exc:
             refused.append(exc)
 
     res = runner.run_episode(spec, tmp_path / 'bag', on_started=change)
     d = res.data
     assert d.end.ok and len(d) == spec.samples
-    assert len(refused) == 1
-    assert np.all(d.reference_n[-10:] == 1000.0)  # the reference stayed
+    assert len(refused) == 1 and 'mid-episode' in str(refused[0])
+    moved = int(np.argmax(d.reference_n == 500.0))  # the first sample of the new reference
+    assert 0 < moved < len(d) - 10, moved
+    assert np.all(d.reference_n[:moved] == 1000.0) and np.all(d.reference_n[moved:] == 500.0)
     model = ReducedModel.from_parameters(PlantParameters())
 
     def law(g: Gains) -> np.ndarray:
@@ -154,6 +168,50 @@ def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -
     switch = int(np.argmin(by_old))  # the first sample the old gains did not make
     assert 0 < switch < len(d) - 10, switch
     assert by_old[:switch].all() and by_new[switch:].all()
+
+
+def _spin_until(runner: EpisodeRunner, done: Callable[[], bool], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, 'timed out'
+        runner.spin_once(0.02)
+
+
+def test_a_continuous_episode_runs_past_its_tables_and_takes_a_new_reference(graph) -> None:
+    """duration 0 in the compiled loop: it runs on past its tables' length (the publisher
+    thread tops them up), takes a reference set after that at one sample (as published:
+    1000 N up to one sample, 500 N from it), and ends at the rig's stop: completed, stopped
+    by a service call, the valve at 0 V."""
+    runner, _ = graph
+    spec = EpisodeSpec(gains=SPEC.gains, duration_s=1.0, period_s=SPEC.period_s, mode='kalman',
+                       reference='step:1000', noise=True)
+    heard: list[tuple[int, float]] = []
+    sub = runner.create_subscription(ReferenceMsg, topics.REFERENCE,
+                                     lambda m: heard.append((m.sample, m.force_n)), LOOP_QOS)
+    stop = runner.create_client(Trigger, topics.PLANT_STOP)
+    try:
+        runner.prepare(spec)
+        assert runner.start(0.0) == 0
+        _spin_until(runner, lambda: bool(heard) and heard[-1][0] > TABLE_ROWS + 200, 120.0)
+        runner.set_node_parameters(topics.CONTROLLER_NODE, {'reference': 'step:500'},
+                                   'reference step:500')
+        _spin_until(runner, lambda: heard[-1][1] == 500.0, 30.0)
+        asked = heard[-1][0]
+        _spin_until(runner, lambda: heard[-1][0] > asked + 100, 30.0)
+        future = stop.call_async(Trigger.Request())
+        _spin_until(runner, lambda: future.done() and runner.status is not None and
+                    runner.status.status != EpisodeStatus.RUNNING, 30.0)
+    finally:
+        runner.destroy_subscription(sub)
+        runner.destroy_client(stop)
+    status = runner.status
+    assert status is not None and status.status == EpisodeStatus.COMPLETED, status
+    assert status.reason == 'stopped by a service call' and status.samples > asked
+    samples, forces = zip(*heard, strict=True)
+    assert list(samples) == sorted(samples)
+    moved = forces.index(500.0)
+    assert set(forces[:moved]) == {1000.0} and set(forces[moved:]) == {500.0}
+    assert samples[moved - 1] > TABLE_ROWS
 
 
 def test_the_loop_starts_from_the_rest_the_reset_made(graph, tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import replace_validated
 from ehs_common.rt_os import FUTEX_WAIT, SYS_FUTEX
 from ehs_controller.backstepping import Gains
+from ehs_controller.reference import ReferenceSignal
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
@@ -34,7 +35,7 @@ from ehs_episodes.rt_loop import (
     Word,
 )
 from ehs_episodes.twin import run_twin
-from ehs_episodes.twin_batch import BatchEpisode
+from ehs_episodes.twin_batch import BatchEpisode, End, reference_rows
 from ehs_observer.sources import MODES
 
 pytestmark = pytest.mark.pure
@@ -44,6 +45,7 @@ PAPER = GraphRecords()
 RIG = GraphRecords.for_graph(GraphOptions(plant='rig'))
 PERIOD_NS = 1_000_000
 SEQ, K1 = N_ROW + RING_EXTRA.index('param_seq'), N_ROW + RING_EXTRA.index('k1')
+REF_D = N_ROW + RING_EXTRA.index('reference_rate_n_per_s')
 
 
 def _on_time(spec: EpisodeSpec) -> np.ndarray:
@@ -228,6 +230,90 @@ def test_a_gain_set_lands_whole_at_one_sample() -> None:
     assert np.all(np.diff(seq) >= 0)
     for s, gains in zip(seq, rows[:, K1:K1 + 3], strict=True):
         assert tuple(gains) == sets[s]
+
+
+def _serve(loop: RealtimeLoop, until_head: int | None = None) -> list[np.ndarray]:
+    """Python's side of an episode as the compiled deployment's publisher thread does it: the
+    rows taken, the tables topped up, until the loop ends (or has written ``until_head`` rows)."""
+    rows = []
+    while not loop.done and (until_head is None or loop.ctl[Word.HEAD] < until_head):
+        rows.append(loop.take())
+        loop.fill()
+        loop.join(1e-4)  # (a poll interval: the loop's words decide)
+    rows.append(loop.take())
+    return rows
+
+
+@pytest.mark.parametrize('records, mode', [(PAPER, 'measured'), (RIG, 'kalman')],
+                         ids=['paper', 'rig'])
+def test_a_continuous_episode_is_the_twins_for_as_long_as_it_runs(records: GraphRecords,
+                                                                  mode: str) -> None:
+    """Tables of 64 rows (rings) that Python tops up as the loop reads them: 300 samples,
+    the tables wrapped four times, every column the twin's 300-sample episode's to the last
+    bit, the reference's derivatives too; then the injected clock runs out: STOPPED, 0 V."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=mode, duration_s=0.299, seed=3,
+                       reference='sine:600:300:7')
+    loop = RealtimeLoop(BatchEpisode(spec, records), wake_ns=_on_time(spec), continuous=True,
+                        table_rows=64)
+    loop.start()
+    loop.go()
+    rows = np.concatenate(_serve(loop))
+    want = run_twin(spec, records)
+    assert len(rows) == spec.samples == 300
+    for i, column in enumerate(EpisodeData.COLUMNS):
+        np.testing.assert_array_equal(rows[:, i], getattr(want, column), err_msg=column)
+    derivatives = reference_rows(ReferenceSignal.parse(spec.reference), 0, 300, spec.period_s)
+    np.testing.assert_array_equal(rows[:, REF_D:REF_D + 3], derivatives[:, 1:])
+    got = loop.result()  # (its last rows alone)
+    assert loop.end is End.STOPPED and loop.valve[0] == 0.0
+    assert got.notes == ['stopped at sample 300: valve at 0 V'] and 64 <= len(got) < 300
+    np.testing.assert_array_equal(got.force_n, want.force_n[-len(got):])
+
+
+def test_a_continuous_episode_whose_tables_nobody_fills_ends_at_0_v() -> None:
+    """On its own clock, nobody topping its 16-row tables up: the loop ends the episode at
+    sample 16 (STARVED), valve at 0 V, instead of reading a row twice."""
+    records = _changed(safety={'measurement_timeout_periods': 1_000_000})  # (the machine's)
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=1.0)
+    loop = RealtimeLoop(BatchEpisode(spec, records), continuous=True, table_rows=16)
+    loop.start()
+    loop.go()
+    assert loop.join(60.0)
+    got = loop.result()
+    assert loop.end is End.STARVED and got.end is EpisodeEnd.ABORTED
+    assert (loop.ctl[Word.ZERO_SAMPLE], len(got), loop.valve[0]) == (16, 16, 0.0)
+    assert 'tables ran out before sample 16' in got.notes[0]
+
+
+def test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample() -> None:
+    """A continuous episode (tables of 64 rows) given new gains and a new reference as one
+    set: every row before one sample has the old gains and the old reference at its time,
+    every row from it the new ones (the new reference at the episode's time, as the
+    controller evaluates it)."""
+    old, new = ReferenceSignal.parse('step:1000'), ReferenceSignal.parse('sine:500:100:3')
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.599, seed=2,
+                       reference=old.spec)
+    loop = RealtimeLoop(BatchEpisode(spec, RIG), wake_ns=_on_time(spec), continuous=True,
+                        table_rows=64)
+    loop.start()
+    loop.go()
+    before = _serve(loop, until_head=150)
+    assert not loop.done
+    seq = loop.set_parameters(dataclasses.replace(loop.parameters(), reference=new,
+                                                  gains=Gains(1800.0, 400.0, 90.0)))
+    rows = np.concatenate(before + _serve(loop))
+    assert len(rows) == spec.samples and loop.parameters().reference == new
+    switch = int(np.argmax(rows[:, SEQ] == seq))
+    assert 150 <= switch < 200 and np.all(rows[switch:, SEQ] == seq)
+    np.testing.assert_array_equal(rows[:switch, K1:K1 + 3], [[2000.0, 500.0, 100.0]] * switch)
+    np.testing.assert_array_equal(rows[switch:, K1:K1 + 3], [[1800.0, 400.0, 90.0]] *
+                                  (len(rows) - switch))
+    for signal, part in ((old, slice(0, switch)), (new, slice(switch, len(rows)))):
+        k = rows[part, N_ROW + RING_EXTRA.index('sample')].astype(int)
+        want = reference_rows(signal, int(k[0]), int(k[-1]) + 1, spec.period_s)
+        np.testing.assert_array_equal(rows[part, EpisodeData.COLUMNS.index('reference_n')],
+                                      want[:, 0])
+        np.testing.assert_array_equal(rows[part, REF_D:REF_D + 3], want[:, 1:])
 
 
 def hold_the_gil_while_the_loop_runs() -> None:

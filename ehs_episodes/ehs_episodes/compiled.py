@@ -20,13 +20,15 @@ ROS clock; it feeds the rig's latency figures (wake-up to valve write, deadline 
 from the loop's own timestamps. A full ring counts drops, never waits (``ring_drops`` in the
 diagnostics).
 
-While an episode runs, the controller's gains and ``voltage_limit_v`` go to the loop as one
-set, taken at a sample boundary (the rows say which set each sample used); every other change
-(reference, mode, physics, limits) is refused with the reason: the loop's tables were built
-for the episode. Continuous episodes and a start without a reset are refused (the loop starts
-from the rest the reset made and runs a known number of samples). Lockstep episodes run as in
-the fused deployment. The bridge (:class:`CompiledBridgeNode`, ``bridge_compiled``) runs each
-episode the same way, its loop thread receiving and answering the device itself
+While an episode runs, the controller's gains, ``voltage_limit_v`` and reference go to the
+loop as one set, taken at a sample boundary (the rows say which set each sample used; a new
+reference is evaluated at the episode's time, as the controller's is); every other change
+(mode, physics, limits) is refused with the reason: the loop's episode was built from it. A
+continuous episode (``duration_s`` 0) runs until it is stopped: its tables (noise, reference,
+stamps) are rings that the publisher thread tops up as it empties the sample ring. A start
+without a reset is refused (the loop starts from the rest the reset made). Lockstep episodes
+run as in the fused deployment. The bridge (:class:`CompiledBridgeNode`, ``bridge_compiled``)
+runs each episode the same way, its loop thread receiving and answering the device itself
 (:mod:`~ehs_episodes.rt_bridge`); its numbers are then the device's readings answered by the
 twin's code, not the twin's plant.
 
@@ -56,6 +58,7 @@ from ehs_controller.backstepping import Gains
 from ehs_controller.command_step import state_usable
 from ehs_controller.controller_node import ControllerNode
 from ehs_controller.options import ControllerOptions
+from ehs_controller.reference import ReferenceSignal
 from ehs_episodes.composed import _Fused
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.node_parameters import GraphRecords
@@ -70,7 +73,7 @@ from ehs_plant_sim.plant_node import PlantNode
 from ehs_plant_sim.rig_effects import RigEffects
 from ehs_rig.bridge_node import BridgeNode
 from ehs_rig.rig_driver import UdpDriver
-from ehs_rig.rig_node import RigNode
+from ehs_rig.rig_node import CONTINUOUS, RigNode
 from ehs_rig.safety import BRIDGE_STAGES, SIM_STAGES
 
 PUBLISH_PERIOD_S = 0.005  # how often the publisher thread empties the ring [s]
@@ -153,10 +156,7 @@ class _CompiledRig(RigNode):
         if self._compiled and not self._running:
             why = None
             period = self._sim_params.value.period_s
-            if req.duration_s == 0:
-                why = ('a continuous episode cannot run in the compiled loop (it runs a known '
-                       'number of samples): give a duration, or use deployment fused')
-            elif math.isfinite(req.duration_s) and 0 < req.duration_s < 0.5 * period:
+            if math.isfinite(req.duration_s) and 0 < req.duration_s < 0.5 * period:
                 why = f'duration {req.duration_s:g} s is shorter than one period'
             else:
                 why = self._not_startable()
@@ -196,6 +196,7 @@ class _CompiledRig(RigNode):
             loop.join(1.0)
         if loop is not None and loop.done:
             self._reclaim(loop)
+            self._episode_samples = int(loop.ctl[Word.COUNT])  # (the status says how many)
         super()._finish(status, reason, end)
 
     def destroy_node(self) -> None:
@@ -214,8 +215,11 @@ class _CompiledRig(RigNode):
         _, gains, ctl = self._controller.records()
         _, _, obs, _ = self._observer.records()
         sim = self._sim_params.value
+        # (a continuous episode's spec holds any valid duration: the loop runs until it is
+        # stopped, its tables RealtimeLoop's own length)
+        samples = 2 if self._continuous else self._samples
         return EpisodeSpec(gains=gains, reference=ctl.reference,
-                           duration_s=(self._samples - 1) * sim.period_s, period_s=sim.period_s,
+                           duration_s=(samples - 1) * sim.period_s, period_s=sim.period_s,
                            noise=sim.noise, seed=sim.seed, mode=obs.mode,
                            derivative_cutoff_hz=obs.derivative_cutoff_hz,
                            compensate_disturbance=ctl.compensate_disturbance)
@@ -237,6 +241,11 @@ class _CompiledRig(RigNode):
                            period_s=self._sim_params.value.period_s, noise=False)
         self._warm_up_loop(BatchEpisode(spec, self._records()))
 
+    @property
+    def _continuous(self) -> bool:
+        """The episode starting or running has no end of its own."""
+        return self._samples == CONTINUOUS
+
     # -- runtime changes ----------------------------------------------------------------
     def _refuse_mid_episode(self, candidate: Any, current: Any) -> str | None:
         """Why a change cannot be taken now: the compiled loop runs an episode built from it."""
@@ -246,20 +255,23 @@ class _CompiledRig(RigNode):
         if isinstance(candidate, Gains):
             return None
         if isinstance(candidate, ControllerOptions) and dataclasses.replace(
-                candidate, voltage_limit_v=current.voltage_limit_v) == current:
+                candidate, voltage_limit_v=current.voltage_limit_v,
+                reference=current.reference) == current:
             return None
         return ('the compiled loop runs an episode built from this setting: change it between '
-                'episodes (mid-episode only the gains and voltage_limit_v change)')
+                'episodes (mid-episode only the gains, voltage_limit_v and reference change)')
 
     def _send_parameters(self) -> None:
-        """The controller's gains or limit changed: to the loop as one set, if it runs."""
+        """The controller's gains, limit or reference changed: to the loop as one set, if it
+        runs."""
         loop = self._loop
         if loop is None or loop.done or self._controller is None:
             return
         _, gains, ctl = self._controller.records()
         try:
             loop.set_parameters(LoopParameters(gains, ctl.voltage_limit_v,
-                                               self._limits.value.command_limit_v))
+                                               self._limits.value.command_limit_v,
+                                               ReferenceSignal.parse(ctl.reference)))
         except TimeoutError as exc:  # (the loop ended meanwhile, or is stuck: say so)
             self.get_logger().error(str(exc))
 
@@ -279,6 +291,7 @@ class _CompiledRig(RigNode):
                 self._publish(loop, rows, offset_ns, source)
             if done:
                 break
+            loop.fill()  # (a continuous episode's tables: what the loop has read is free)
             time.sleep(PUBLISH_PERIOD_S)
         with self._lock:
             self._drops = int(loop.ctl[Word.DROPS])
@@ -311,7 +324,6 @@ class _CompiledRig(RigNode):
         pub_cmd, pub_ref = self._controller.loop_publishers
         m, clock = self._msg, self._clock_msg
         st, cmd, ref = State(), ValveCommand(), ReferenceMsg()
-        reference = loop.inputs.reference[loop.inputs.ref_index[0]]
         t_ns = 0
         for r in rows:
             k = int(r[_COL['sample']])
@@ -344,7 +356,8 @@ class _CompiledRig(RigNode):
             ref.header, ref.sample = m.header, k
             ref.force_n = float(r[_COL['reference_n']])
             (ref.force_rate_n_per_s, ref.force_accel_n_per_s2,
-             ref.force_jerk_n_per_s3) = (float(v) for v in reference[k, 1:4])
+             ref.force_jerk_n_per_s3) = (float(r[_COL[c]]) for c in (
+                'reference_rate_n_per_s', 'reference_accel_n_per_s2', 'reference_jerk_n_per_s3'))
             pub_ref.publish(ref)
             wake, valve = r[_COL['wake_ns']] * 1e-9, r[_COL['valve_ns']] * 1e-9
             self.latency.sent(k, wake)
@@ -408,7 +421,8 @@ class CompiledPlantNode(_CompiledRig, PlantNode):
     def _make_loop(self) -> RealtimeLoop:
         self._fresh = False
         self._episode_id += 1
-        loop = RealtimeLoop(BatchEpisode(self._episode_spec(), self._records()), RING_ROWS)
+        loop = RealtimeLoop(BatchEpisode(self._episode_spec(), self._records()), RING_ROWS,
+                            continuous=self._continuous)
         loop.inputs.x0[0] = self.sim.x  # the rest the reset made
         return loop
 
@@ -472,7 +486,7 @@ class CompiledBridgeNode(_CompiledRig, BridgeNode):
     def _make_loop(self) -> RealtimeLoop:
         assert isinstance(self.driver, UdpDriver)
         return BridgeLoop(BatchEpisode(self._episode_spec(), self._records()), self.driver,
-                          RING_ROWS)
+                          RING_ROWS, continuous=self._continuous)
 
     def _reclaim(self, loop: RealtimeLoop) -> None:
         if isinstance(loop, BridgeLoop) and not loop.given_back:

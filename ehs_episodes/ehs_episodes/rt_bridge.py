@@ -44,6 +44,7 @@ from ehs_episodes.rt_loop import (
     now_ns,
     sample_out,
     sleep_until,
+    table_row,
     take_parameters,
 )
 from ehs_episodes.twin_batch import (
@@ -234,12 +235,16 @@ def run_bridge_loop(inp: Any, out: Any, ctl: np.ndarray, params: np.ndarray, rin
         sleep_until(ts, now_ns(ts) + 100_000)
     last_heard = now_ns(ts)
     origin = -1
-    end, k_end = End.COMPLETED.value, 0
-    for k in range(len(inp.t_s)):
-        k_end = k
+    end, k = End.COMPLETED.value, 0
+    while True:  # (a continuous episode has no last sample: its tables are rings)
+        ctl[Word.SAMPLE] = k
         got = _next_measurement(link, ctl, ts, last_heard + watchdog_ns)
         if got <= 0:
             end = End.STOPPED.value if got < 0 else End.WATCHDOG.value
+            break
+        kt = table_row(ctl, ts, k, len(inp.t_s))
+        if kt < 0:
+            end = End.STARVED.value
             break
         wake = last_heard = w[LinkWord.ARRIVAL_NS]
         ref = link.rx_packet[_REF]
@@ -250,7 +255,7 @@ def run_bridge_loop(inp: Any, out: Any, ctl: np.ndarray, params: np.ndarray, rin
         w[LinkWord.DEVICE_SAMPLE] = ref
         seq = take_parameters(ctl, params, gains, inp, ts)
         applied[0] = fields[_D]  # what the valve held, as the device reports it
-        commands = lane_answer(k, ref - origin, 0, 0, inp, out.rows, out.last, gains, lanes,
+        commands = lane_answer(k, ref - origin, kt, 0, 0, inp, out.rows, out.last, gains, lanes,
                                (fields[_A], fields[_B], fields[_C]),
                                (no_truth[0], no_truth[1], no_truth[2]))
         if count[0] == k + 1:  # the row's rig sample: the device's own counter
@@ -259,17 +264,18 @@ def run_bridge_loop(inp: Any, out: Any, ctl: np.ndarray, params: np.ndarray, rin
             _send(link, ts, rp.COMMAND, 0, ref, applied[0])
         valve[0] = applied[0] if commands else 0.0
         done = now_ns(ts)
-        sample_out(ctl, ring, ts, out, no_truth, gains[0],
+        sample_out(ctl, ring, ts, out, no_truth, gains[0], inp.reference[inp.ref_index[0], kt],
                    (wake - w[LinkWord.AGE_NS], wake, done, seq), period_ns, k,
                    count[0] == k + 1)
         if not commands:
             end = code[0]
             break
+        k += 1
     # Whatever ended the episode: 0 V from here, in the period it was seen.
     fault = end != End.COMPLETED.value and end != End.STOPPED.value
     _send(link, ts, rp.COMMAND, rp.SAFE_HOLD if fault else 0, w[LinkWord.DEVICE_SAMPLE], 0.0)
     valve[0] = applied[0] = 0.0
-    loop_ended(ctl, ts, end, k_end, count[0], now_ns(ts))
+    loop_ended(ctl, ts, end, k, count[0], now_ns(ts))
 
 
 class BridgeLoop(RealtimeLoop):
@@ -277,8 +283,8 @@ class BridgeLoop(RealtimeLoop):
     (:func:`run_bridge_loop`); the driver's socket is the loop's until :meth:`give_back`."""
 
     def __init__(self, episode: BatchEpisode, driver: UdpDriver, ring_rows: int = 8192,
-                 now: int | None = None) -> None:
-        super().__init__(episode, ring_rows)
+                 now: int | None = None, continuous: bool = False) -> None:
+        super().__init__(episode, ring_rows, continuous=continuous)
         load_protocol_library()
         self.driver = driver
         self.link = Link.of(driver.hand_over(), time.monotonic_ns() if now is None else now)

@@ -53,6 +53,7 @@ from ehs_common.rt_os import (
 from ehs_common.scheduling import fifo_this_thread
 from ehs_controller.backstepping import Gains
 from ehs_controller.options import ControllerOptions
+from ehs_controller.reference import ReferenceSignal
 from ehs_episodes.episode import EpisodeData
 from ehs_episodes.twin_batch import (
     COMMAND_LIMIT,
@@ -74,8 +75,11 @@ from ehs_episodes.twin_batch import (
     lanes_at_rest,
     lanes_sample,
     pack,
+    reference_rows,
     replay_supervisor,
+    sample_stamps,
 )
+from ehs_plant_sim.simulator import SensorNoise
 from ehs_rig.safety import Fault, SafetyLimits
 
 
@@ -99,6 +103,9 @@ class Word(IntEnum):
     #                  deadline
     LATE_NS = 13     # loop: the latest valve write after its deadline [ns]
     READY = 14       # loop: 1 once it is in compiled code, waiting for GO
+    FILLED = 15      # Python: the samples whose rows of the tables (noise, reference, stamps)
+    #                  are in (a continuous episode's tables are rings Python fills ahead)
+    SAMPLE = 16      # loop: the sample it is at (the tables' rows before it are free)
 
 
 N_WORDS = len(Word)
@@ -108,31 +115,39 @@ N_WORDS = len(Word)
 # voltage [V] at the reading; the observer's innovation [N], outcome (StateOutcome) and
 # validity; the law's u [V] and whether it saturated; the lumped error an ESO estimated [N/s]
 # (what the nodes' messages carry); the sample's number in the episode (its rig_sample is the
-# rig's own counter: a device's may start anywhere).
+# rig's own counter: a device's may start anywhere); the reference's derivatives.
 RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3',
               'xp_m', 'vp_m_per_s', 'true_p1_pa', 'true_p2_pa', 'true_valve_v',
               'innovation_n', 'outcome', 'valid', 'u_v', 'saturated', 'disturbance_n_per_s',
-              'sample')
+              'sample', 'reference_rate_n_per_s', 'reference_accel_n_per_s2',
+              'reference_jerk_n_per_s3')
 N_ROW = len(EpisodeData.COLUMNS)
 N_RING = N_ROW + len(RING_EXTRA)
 RING = {name: i for i, name in enumerate((*EpisodeData.COLUMNS, *RING_EXTRA))}
 _DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = (RING[c] for c in ('deadline_ns', 'wake_ns', 'valve_ns',
                                                          'param_seq', 'k1'))
 _TRUTH, _NU, _K = RING['xp_m'], RING['innovation_n'], RING['sample']
+_REF_D = RING['reference_rate_n_per_s']
 _N_TRUTH = 5  # the plant's first states: xp, vp, P1, P2, the valve's (dynamics.N_STATES)
-# A parameter set's columns: k1, k2, k3, the law's voltage limit [V], the supervisor's.
-_P_GAINS, _P_VOLTAGE_LIMIT, _P_COMMAND_LIMIT = 0, 3, 4
-_N_PARAMS = 5
+# A parameter set's columns: k1, k2, k3, the law's voltage limit [V], the supervisor's, the
+# reference's slot (the loop's reference table has two: Python fills the one not in use).
+_P_GAINS, _P_VOLTAGE_LIMIT, _P_COMMAND_LIMIT, _P_REF_SLOT = 0, 3, 4, 5
+_N_PARAMS = 6
+# A continuous episode's tables [rows]: 8.2 s at 1 kHz that Python fills ahead (the publisher
+# thread tops them up every few ms); a Python side stalled that long ends it (End.STARVED).
+TABLE_ROWS = 8192
 
 
 @dataclass(frozen=True)
 class LoopParameters:
-    """What changes at runtime, as one set: the gains, the law's output limit [V] and the
-    supervisor's command limit [V] (a command beyond it latches a fault)."""
+    """What changes at runtime, as one set: the gains, the law's output limit [V], the
+    supervisor's command limit [V] (a command beyond it latches a fault) and the reference
+    (None: the one in use), evaluated at the episode's time as the controller's is."""
 
     gains: Gains
     voltage_limit_v: float
     command_limit_v: float
+    reference: ReferenceSignal | None = None
 
     def problems(self) -> list[str]:
         """Why the loop must refuse the set (empty: take it), by the ranges the nodes declare
@@ -141,10 +156,10 @@ class LoopParameters:
                 *_out_of_range(ControllerOptions, 'voltage_limit_v', self.voltage_limit_v),
                 *_out_of_range(SafetyLimits, 'command_limit_v', self.command_limit_v)]
 
-    def vector(self) -> tuple[float, ...]:
-        """The set's columns (_P_*)."""
+    def vector(self, ref_slot: int) -> tuple[float, ...]:
+        """The set's columns (_P_*), its reference in table ``ref_slot``."""
         g = self.gains
-        return (g.k1, g.k2, g.k3, self.voltage_limit_v, self.command_limit_v)
+        return (g.k1, g.k2, g.k3, self.voltage_limit_v, self.command_limit_v, float(ref_slot))
 
 
 @njit(cache=True, inline='always')
@@ -163,11 +178,13 @@ def sleep_until(ts: np.ndarray, t_ns: int) -> None:
 
 
 @njit(cache=True, inline='always')
-def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.ndarray) -> None:
+def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.ndarray,
+              reference: np.ndarray) -> None:
     """A ring row of the sample just run: its episode row, its gains, the plant's truth at
-    the reading and the observer's and the law's words (RING_EXTRA); the times are the
-    caller's."""
+    the reading, the observer's and the law's words and the reference's derivatives (the
+    sample's row of the reference table) (RING_EXTRA); the times are the caller's."""
     r[:N_ROW] = out.rows[0, 0]
+    r[_REF_D], r[_REF_D + 1], r[_REF_D + 2] = reference[1], reference[2], reference[3]
     r[_K1:_K1 + 3] = gains
     r[_TRUTH:_TRUTH + _N_TRUTH] = truth
     last = out.last[0]
@@ -187,6 +204,7 @@ def take_parameters(ctl: np.ndarray, params: np.ndarray, gains: np.ndarray, inp:
         gains[0, :] = p[_P_GAINS:_P_GAINS + 3]
         inp.ctl_limit[0] = p[_P_VOLTAGE_LIMIT]
         inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]
+        inp.ref_index[0] = int(p[_P_REF_SLOT])
         ctl[Word.PARAM_ACK] = seq
     return int(seq)
 
@@ -200,8 +218,11 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
 
     ``valve[0]`` is the valve's command [V] as written each period (0 V from the sample the
     episode ended at). A wake-up more than ``watchdog_ns`` after the previous one ends the
-    episode (End.WATCHDOG). ``wake_ns``: the injected clock (each sample's wake-up [ns]) of a
-    test; empty, the loop sleeps on CLOCK_MONOTONIC.
+    episode (End.WATCHDOG); so does a sample whose rows of the tables Python has not filled
+    (End.STARVED: a continuous episode's, ``inp.last_sample`` -1). ``wake_ns``: the injected
+    clock (each sample's wake-up [ns]) of a test, which ends the episode (End.STOPPED) when
+    it runs out and waits for the tables instead of starving; empty, the loop sleeps on
+    CLOCK_MONOTONIC.
     """
     ts = np.zeros(2, dtype=np.int64)
     lanes = lanes_at_rest(0, 1, inp)
@@ -218,12 +239,17 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
     t0 = wake_ns[0] if injected else now_ns(ts)
     last_wake = t0
     end = End.COMPLETED.value
-    k_end = 0
-    for k in range(len(inp.t_s)):
-        k_end = k
+    k = 0
+    while True:  # (a continuous episode has no last sample: its tables are rings)
+        ctl[Word.SAMPLE] = k
         deadline = t0 + k * period_ns
         if injected:
+            if k == len(wake_ns):
+                end = End.STOPPED.value
+                break
             wake = wake_ns[k]
+            while k >= ctl[Word.FILLED] and ctl[Word.STOP] == 0:  # (a test's clock only)
+                sleep_until(ts, now_ns(ts) + 100_000)
         else:
             if k > 0:
                 sleep_until(ts, deadline)
@@ -235,28 +261,46 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
             end = End.WATCHDOG.value
             break
         last_wake = wake
+        kt = table_row(ctl, ts, k, len(inp.t_s))
+        if kt < 0:
+            end = End.STARVED.value
+            break
         seq = take_parameters(ctl, params, gains, inp, ts)
         truth[:] = plant[:_N_TRUTH]  # (the sample advances the plant to the next one)
-        going = lanes_sample(k, 0, inp, out.rows, out.last, gains, lanes)
+        going = lanes_sample(k, kt, 0, inp, out.rows, out.last, gains, lanes)
         valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
         done = wake if injected else now_ns(ts)
-        sample_out(ctl, ring, ts, out, truth, gains[0], (deadline, wake, done, seq),
-                   period_ns, k, count[0] == k + 1)
+        sample_out(ctl, ring, ts, out, truth, gains[0], inp.reference[inp.ref_index[0], kt],
+                   (deadline, wake, done, seq), period_ns, k, count[0] == k + 1)
         if not going:
             end = code[0]
             break
+        k += 1
     valve[0] = 0.0  # whatever ended the episode: in the period it was seen
     applied[0] = 0.0
-    loop_ended(ctl, ts, end, k_end, count[0], wake_ns[k_end] if injected else now_ns(ts))
+    loop_ended(ctl, ts, end, k, count[0],
+               wake_ns[min(k, len(wake_ns) - 1)] if injected else now_ns(ts))
+
+
+@njit(cache=True, inline='always')
+def table_row(ctl: np.ndarray, ts: np.ndarray, k: int, n: int) -> int:
+    """Sample k's row of the loop's tables (``n`` rows: rings in a continuous episode), or
+    -1 when Python has not filled it yet."""
+    if k >= ctl[Word.FILLED]:
+        return -1
+    now_ns(ts)  # (the rows are read after FILLED, which Python stores after them)
+    return k % n
 
 
 @njit(cache=True, inline='always')
 def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutputs,
-               truth: np.ndarray, gains: np.ndarray, times: tuple[int, int, int, int],
-               period_ns: int, k: int, made_row: bool) -> None:
+               truth: np.ndarray, gains: np.ndarray, reference: np.ndarray,
+               times: tuple[int, int, int, int], period_ns: int, k: int,
+               made_row: bool) -> None:
     """Sample k's lateness counted and, if it ``made_row``, its row out to the ring unless
-    the ring is full (then a drop is counted); ``times``: its deadline, wake-up and valve
-    write [ns], and the number of the parameter set it used."""
+    the ring is full (then a drop is counted); ``reference``: its row of the reference table;
+    ``times``: its deadline, wake-up and valve write [ns], and the number of the parameter
+    set it used."""
     deadline, wake, done, seq = times
     late = done - deadline
     if late > period_ns:
@@ -267,7 +311,7 @@ def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutp
     head, size = ctl[Word.HEAD], len(ring)
     if head - ctl[Word.TAIL] < size:
         r = ring[head % size]
-        _fill_row(r, out, truth, gains)
+        _fill_row(r, out, truth, gains, reference)
         r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ], r[_K] = deadline, wake, done, seq, k
         now_ns(ts)  # (the row is written before the head says so)
         ctl[Word.HEAD] = head + 1
@@ -314,24 +358,39 @@ class RealtimeLoop:
     ``ring_rows``: the sample ring's size (a full ring drops rows, counted, never waits).
     The silence that ends the episode is the records' ``safety.measurement_timeout_periods``
     (the supervisor's measurement watchdog). ``wake_ns``: an injected clock for tests (see
-    :func:`run_loop`).
+    :func:`run_loop`). ``continuous``: the episode runs until it is stopped (its spec's
+    duration unused), its tables rings of ``table_rows`` that :meth:`fill` tops up; only its
+    last ``table_rows`` rows are kept for :meth:`result` and :meth:`fault`.
     """
 
     def __init__(self, episode: BatchEpisode, ring_rows: int = 8192,
-                 wake_ns: np.ndarray | None = None) -> None:
+                 wake_ns: np.ndarray | None = None, continuous: bool = False,
+                 table_rows: int = TABLE_ROWS) -> None:
         spec = episode.spec
-        self.inputs, setups, _order, _bounds = pack([episode], spec.samples, spec.period_s)
+        n = table_rows if continuous else spec.samples
+        inputs, setups, _order, _bounds = pack([episode], n, spec.period_s)
         self.setup: EpisodeSetup = setups[0]
+        # Two reference tables: a reference changed mid-episode goes into the one not in use.
+        self.inputs = inputs._replace(reference=np.concatenate([inputs.reference] * 2))
+        self.continuous = continuous
+        if continuous:
+            self.inputs.last_sample[0] = -1
+        self._signals = [self.setup.reference] * 2  # each table's reference
+        self._noise = SensorNoise(*self.setup.noise_key)
+        self._noise.rows(n)  # (the draws pack put in the table)
+        self._lock = threading.Lock()  # (Python's writers of the tables: fill, set_parameters)
         self.period_ns = round(spec.period_s * NS_PER_S)
         safety = episode.records.safety
         self.watchdog_ns = safety.measurement_timeout_periods * self.period_ns
         self.out = BatchOutputs.zeros(1, 1)  # one row: the loop keeps the current sample's
         self.ctl = np.zeros(N_WORDS, dtype=np.int64)
+        self.ctl[Word.FILLED] = n
         self.params = np.zeros((2, _N_PARAMS))
         self.ring = np.zeros((ring_rows, N_RING))
         self.valve = np.zeros(1)
         self._wake = np.zeros(0, dtype=np.int64) if wake_ns is None else wake_ns
         self._rows: list[np.ndarray] = []
+        self._kept = 0  # the rows in _rows
         self._thread: threading.Thread | None = None
         self.warnings: list[str] = []
 
@@ -381,7 +440,8 @@ class RealtimeLoop:
         """Hand the loop a parameter set, taken whole at its next sample boundary; returns the
         set's number (``param_seq`` in the rows that use it). Refused whole (ValueError, every
         reason) when a value is out of range. Waits for the previous set's acknowledgement
-        first (the slot it would write may still be read before that)."""
+        first (the slot it would write may still be read before that). A new reference goes
+        into the reference table not in use, from the loop's sample on, before the set."""
         if why := p.problems():
             raise ValueError('parameter set refused: ' + '; '.join(why))
         ctl = self.ctl
@@ -391,15 +451,50 @@ class RealtimeLoop:
             if time.monotonic() > give_up:
                 raise TimeoutError(f'the realtime loop took no parameter set in {timeout_s:g} s')
             time.sleep(1e-4)
-        self.params[(seq + 1) % 2] = p.vector()
-        ctl[Word.PARAM_SEQ] = seq + 1  # (after the slot: one aligned int64 store)
+        with self._lock:
+            slot = int(self.inputs.ref_index[0])  # (the last set's: it was taken)
+            if p.reference is not None and p.reference != self._signals[slot]:
+                slot = 1 - slot
+                self._signals[slot] = p.reference
+                k0, k1 = int(ctl[Word.SAMPLE]), int(ctl[Word.FILLED])
+                self._write_references(slot, k0, k1)
+            self.params[(seq + 1) % 2] = p.vector(slot)
+            ctl[Word.PARAM_SEQ] = seq + 1  # (after the slot: one aligned int64 store)
         return seq + 1
 
     def parameters(self) -> LoopParameters:
-        """The set the episode started with (from its packed inputs)."""
-        g = self.inputs.gains[0]
+        """The set in use: the episode's first, or the last the loop took."""
+        g = self.inputs.gains[0] if self.ctl[Word.PARAM_ACK] == 0 else \
+            self.params[self.ctl[Word.PARAM_ACK] % 2, _P_GAINS:_P_GAINS + 3]
         return LoopParameters(Gains(*map(float, g)), float(self.inputs.ctl_limit[0]),
-                              float(self.inputs.safety_f[0, COMMAND_LIMIT]))
+                              float(self.inputs.safety_f[0, COMMAND_LIMIT]),
+                              self._signals[int(self.inputs.ref_index[0])])
+
+    def fill(self) -> int:
+        """A continuous episode's tables topped up: the rows of the samples from the last
+        filled to the loop's sample plus the tables' length (what the loop has read is
+        free); returns the rows written (0 for an episode of known length: its tables are
+        whole)."""
+        if not self.continuous:
+            return 0
+        with self._lock:
+            ctl, n = self.ctl, len(self.inputs.t_s)
+            k0, k1 = int(ctl[Word.FILLED]), int(ctl[Word.SAMPLE]) + n
+            if k1 <= k0:
+                return 0
+            index = np.arange(k0, k1) % n
+            self.inputs.t_s[index] = sample_stamps(k0, k1, self.setup.episode.spec.period_s)
+            self.inputs.noise[0, index] = self._noise.rows(k1 - k0)
+            for slot in (0, 1):
+                self._write_references(slot, k0, k1)
+            ctl[Word.FILLED] = k1  # (after the rows: one aligned int64 store)
+            return k1 - k0
+
+    def _write_references(self, slot: int, k0: int, k1: int) -> None:
+        """Table ``slot``'s rows of samples k0 to k1 (exclusive), from its reference."""
+        n = len(self.inputs.t_s)
+        self.inputs.reference[slot, np.arange(k0, k1) % n] = reference_rows(
+            self._signals[slot], k0, k1, self.setup.episode.spec.period_s)
 
     def take(self) -> np.ndarray:
         """The rows the loop wrote since the last call (copies; the ring's slots freed)."""
@@ -409,20 +504,28 @@ class RealtimeLoop:
         rows = self.ring[index].copy()
         ctl[Word.TAIL] = head  # (after the copy)
         self._rows.append(rows)
+        self._kept += len(rows)
+        # A continuous episode keeps its tail alone (the supervisor's replay looks back over
+        # its force-rate window, much shorter).
+        while self.continuous and self._kept - len(self._rows[0]) >= len(self.inputs.t_s):
+            self._kept -= len(self._rows.pop(0))
         return rows
 
     def taken(self) -> np.ndarray:
-        """Every row taken so far, and what is left in the ring (the ring's columns)."""
+        """Every row taken so far (a continuous episode's: its last ones), and what is left in
+        the ring (the ring's columns)."""
         self.take()
         return np.concatenate(self._rows)
 
     def result(self) -> EpisodeData:
         """The episode as the twin reports it (its rows from every :meth:`take`, its end and
-        note); call after the loop ended, with no row dropped."""
+        note; a continuous episode's last rows); call after the loop ended, with no row
+        dropped."""
         rows = self.taken()
         if self.ctl[Word.DROPS]:
             raise RuntimeError(f'{int(self.ctl[Word.DROPS])} rows dropped by the full ring')
-        return finish(self._final_setup(), rows[:, :N_ROW], self.end, self.out.last[0])
+        return finish(self._final_setup(), rows[:, :N_ROW], self.end, self.out.last[0],
+                      _first(rows))
 
     @property
     def end(self) -> End:
@@ -434,8 +537,9 @@ class RealtimeLoop:
         have latched it (replayed from the rows taken); None after any other end."""
         if self.end not in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND):
             return None
-        rows = self.taken()[:, :N_ROW]
-        return replay_supervisor(self._final_setup(), rows, self.out.last[0]).fault
+        rows = self.taken()
+        return replay_supervisor(self._final_setup(), rows[:, :N_ROW], self.out.last[0],
+                                 _first(rows)).fault
 
     def _final_setup(self) -> EpisodeSetup:
         """The episode as it ended: with the command limit of the last set taken (the
@@ -445,6 +549,11 @@ class RealtimeLoop:
         records = dataclasses.replace(e.records, safety=dataclasses.replace(
             e.records.safety, command_limit_v=limit))
         return dataclasses.replace(self.setup, episode=BatchEpisode(e.spec, records))
+
+
+def _first(rows: np.ndarray) -> int:
+    """The sample number of the first of ring rows (0 for none)."""
+    return int(rows[0, _K]) if len(rows) else 0
 
 
 def _schedule_this_thread(s: LoopScheduling) -> list[str]:

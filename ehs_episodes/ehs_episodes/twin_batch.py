@@ -85,6 +85,7 @@ class End(IntEnum):
     STROKE = 4
     STOPPED = 5   # the realtime loop: stopped from outside (an operator, the episode runner)
     WATCHDOG = 6  # the realtime loop: woke later than the measurement watchdog allows
+    STARVED = 7   # the realtime loop, continuous: the tables Python fills ahead ran out
 
 
 class _Observer(IntEnum):
@@ -165,6 +166,8 @@ class BatchInputs(NamedTuple):
     initial: np.ndarray      # (B,) the force the rig rests at [N]
     noise_index: np.ndarray  # (B,) int: the episode's row of ``noise``
     ref_index: np.ndarray    # (B,) int: the episode's row of ``reference``
+    last_sample: np.ndarray  # (B,) int: the episode's last sample (-1: none, the realtime
+    #                          loop's continuous episode, whose tables are rings)
     noise: np.ndarray        # (noises, N, 3) sensor noise per sample [N, Pa, Pa]
     reference: np.ndarray    # (references, N, 4) the _R* columns per sample
     t_s: np.ndarray          # (N,) each sample's stamp [s]
@@ -183,7 +186,8 @@ class BatchInputs(NamedTuple):
                    coeffs=z((count, N_COEFFS)), x0=z((count, N_STATES)),
                    plant_int=i((count, 5)), plant_f=z((count, 3)), adc=z((count, 5)),
                    safety_f=z((count, 7)), window=i(count), initial=z(count),
-                   noise_index=i(count), ref_index=i(count), noise=z((0, 0, 3)),
+                   noise_index=i(count), ref_index=i(count), last_sample=i(count),
+                   noise=z((0, 0, 3)),
                    reference=z((0, 0, 4)), t_s=z(0))
 
 
@@ -238,7 +242,7 @@ def pack(episodes: list[BatchEpisode], n: int,
     noises: dict[tuple[Any, ...], int] = {}
     refs: dict[str, int] = {}
     setups = []
-    t_s = np.array([sample_time_ns(k, period_s) * 1e-9 for k in range(n)])
+    t_s = sample_stamps(0, n, period_s)
     # Episodes whose plants integrate alike sit next to each other, so that they share lanes.
     templates = [_template_of(e) for e in episodes]
     keys = [_integrator(row) for row, _ in templates]
@@ -256,6 +260,7 @@ def pack(episodes: list[BatchEpisode], n: int,
         setups.append(setup)
         packed.noise_index[b] = noises.setdefault(setup.noise_key, len(noises))
         packed.ref_index[b] = refs.setdefault(setup.reference.spec, len(refs))
+    packed.last_sample[:] = n - 1
     inputs = packed._replace(
         noise=np.stack([_noise_rows(key, n) for key in noises]),
         reference=np.stack([_reference_rows(spec, n, period_s) for spec in refs]), t_s=t_s)
@@ -361,42 +366,58 @@ def _noise_rows(key: tuple[Any, ...], n: int) -> np.ndarray:
 @functools.lru_cache(maxsize=64)
 def _reference_rows(spec: str, n: int, period_s: float) -> np.ndarray:
     """The reference and its derivatives at each sample's stamp, as the controller takes it."""
-    ref = ReferenceSignal.parse(spec)
-    return np.array([ref.at((sample_time_ns(k, period_s) - sample_time_ns(0, period_s))
-                            * 1e-9) for k in range(n)])
+    return reference_rows(ReferenceSignal.parse(spec), 0, n, period_s)
 
 
-def replay_supervisor(setup: EpisodeSetup, rows: np.ndarray, last: np.ndarray) -> Supervisor:
+def reference_rows(ref: ReferenceSignal, k0: int, k1: int, period_s: float) -> np.ndarray:
+    """The reference's rows (the _R* columns) of samples k0 to k1 (exclusive), at their stamps
+    from sample 0's, as the controller takes it."""
+    t0 = sample_time_ns(0, period_s)
+    return np.array([ref.at((sample_time_ns(k, period_s) - t0) * 1e-9)
+                     for k in range(k0, k1)]).reshape(k1 - k0, 4)
+
+
+def sample_stamps(k0: int, k1: int, period_s: float) -> np.ndarray:
+    """The stamps [s] of samples k0 to k1 (exclusive), as the plant stamps them."""
+    return np.array([sample_time_ns(k, period_s) * 1e-9 for k in range(k0, k1)])
+
+
+def replay_supervisor(setup: EpisodeSetup, rows: np.ndarray, last: np.ndarray,
+                      first: int = 0) -> Supervisor:
     """The supervisor of an episode that ended on a safety fault (End.SAFETY_*), in its own
-    words: the readings it passed replayed, then what it refused; its fault is latched."""
+    words: the readings it passed replayed, then what it refused; its fault is latched.
+    ``rows``: the episode's, or its last ones from sample ``first`` on (a continuous
+    episode's tail: the supervisor's checks look back over its force-rate window alone)."""
     spec, r = setup.episode.spec, setup.episode.records
-    count = len(rows)
     sup = Supervisor(r.safety, spec.period_s)
-    times = [sample_time_ns(k, spec.period_s) * 1e-9 for k in range(count + 1)]
-    for k in range(count):
-        sup.measurement(k, float(rows[k, _FORCE]), float(rows[k, _P1]), float(rows[k, _P2]),
-                        times[k])
+    for i, row in enumerate(rows):
+        k = first + i
+        sup.measurement(k, float(row[_FORCE]), float(row[_P1]), float(row[_P2]),
+                        sample_time_ns(k, spec.period_s) * 1e-9)
+    count = first + len(rows)
+    t = sample_time_ns(count, spec.period_s) * 1e-9
     if sup.measurement(count, float(last[LAST_F]), float(last[LAST_P1]), float(last[LAST_P2]),
-                       times[count]):
-        sup.command(float(last[LAST_V]), times[count])
+                       t):
+        sup.command(float(last[LAST_V]), t)
     return sup
 
 
-def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray) -> EpisodeData:
-    """The episode's data, its end and the note the per-sample twin would have written."""
+def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray,
+           first: int = 0) -> EpisodeData:
+    """The episode's data, its end and the note the per-sample twin would have written
+    (``rows``: the episode's, or a continuous episode's tail from sample ``first`` on)."""
     arrays: dict[str, Any] = dict(zip(EpisodeData.COLUMNS, rows.T.copy(), strict=True))
     notes: list[str] = []
     end = EpisodeEnd.COMPLETED
     spec, r = setup.episode.spec, setup.episode.records
-    count = len(rows)
+    count = first + len(rows)
     if code in (End.SAFETY_MEASUREMENT, End.SAFETY_COMMAND):
-        end = safety_end(replay_supervisor(setup, rows, last), notes)
+        end = safety_end(replay_supervisor(setup, rows, last, first), notes)
     elif code == End.SAFE_HOLD:
-        k = count - 1
         outcome = StateOutcome(int(last[LAST_OUTCOME]))
-        problem = reading_problem(float(rows[k, _FORCE]), float(rows[k, _P1]),
-                                  float(rows[k, _P2])) or ''
-        notes.append(safe_hold_note(k, outcome, float(last[LAST_NU]), problem))
+        problem = reading_problem(float(rows[-1, _FORCE]), float(rows[-1, _P1]),
+                                  float(rows[-1, _P2])) or ''
+        notes.append(safe_hold_note(count - 1, outcome, float(last[LAST_NU]), problem))
         end = EpisodeEnd.SAFE_HOLD
     elif code == End.STROKE:
         notes.append(str(stroke_fault(count * spec.period_s, float(last[LAST_XP]),
@@ -409,6 +430,10 @@ def finish(setup: EpisodeSetup, rows: np.ndarray, code: End, last: np.ndarray) -
         end = EpisodeEnd.WATCHDOG
     elif code == End.STOPPED:
         notes.append(f'stopped at sample {count}: valve at 0 V')
+    elif code == End.STARVED:
+        notes.append(f'the realtime loop\'s tables ran out before sample {count}: the process '
+                     'filled none for their whole length (its Python side stalled): valve at 0 V')
+        end = EpisodeEnd.ABORTED
     return EpisodeData(**arrays, notes=notes, end=end)
 
 
@@ -442,24 +467,26 @@ def _run_lanes(b0: int, m: int, inp: BatchInputs, out: BatchOutputs) -> None:
 def _samples(b0: int, inp: BatchInputs, out: BatchOutputs, lanes: tuple[Any, ...]) -> None:
     """The block's samples (:func:`lanes_sample`), until no episode runs on."""
     for k in range(len(inp.t_s)):
-        if not lanes_sample(k, b0, inp, out.rows, out.last, inp.gains, lanes):
+        if not lanes_sample(k, k, b0, inp, out.rows, out.last, inp.gains, lanes):
             break
 
 
 # (The sample unpacks the records and the lanes' tuple each time it is inlined: free in
 # :func:`_samples`, without NRT; the realtime loop, compiled with NRT, pays its counts.)
 @njit(cache=True, inline='always')
-def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.ndarray,
-                 gains: np.ndarray, lanes: tuple[Any, ...]) -> bool:
+def lanes_sample(k: int, kt: int, b0: int, inp: BatchInputs, rows: np.ndarray,
+                 last: np.ndarray, gains: np.ndarray, lanes: tuple[Any, ...]) -> bool:
     """Sample k of the block's episodes (lane j: episode b0 + j; ``lanes`` from
     :func:`lanes_at_rest`): each running one measures, its supervisor checks, its observer
     and its law answer, its supervisor passes the command; then the plants advance one period
-    together. Row k of an episode goes to ``rows[b, k % len(rows[b])]`` (the realtime loop
-    keeps one), its gains are ``gains[b]``. False when no episode runs on."""
+    together. ``kt``: the sample's row of the noise, reference and stamp tables (k, but in
+    the realtime loop's continuous episode, whose tables are rings). Row k of an episode goes
+    to ``rows[b, k % len(rows[b])]`` (the realtime loop keeps one), its gains are
+    ``gains[b]``. False when no episode runs on."""
     (_gains, _ctl_model, _ctl_limit, _ctl_comp, _obs_kind, _obs_areas, _deriv, _kal_ad,
      _kal_bd, _kal_gain, _kal_model, _kal_limit, _kal_need, _eso_ad, _eso_bu, _eso_gain,
      _coeffs, x0, plant_int, _plant_f, adc, _safety_f, _window, _initial, noise_index,
-     _ref_index, noise, _reference, _t_s) = inp
+     _ref_index, _last_sample, noise, _reference, _t_s) = inp
     (x, c, lane_int, lane_f, _ring_k, _ring_f, _ring_n, held, reading, _dstate, _kx, _misses,
      _diverged, applied, _heard, code, _count, running, ok, scratch, _ex) = lanes
     m = len(running)
@@ -467,9 +494,10 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
         if not running[j]:
             continue
         b = b0 + j
-        readings = _measure(x[j], c[j], plant_int[b], noise[noise_index[b]], adc[b], held[j],
-                            reading, k)
-        lane_answer(k, k, b, j, inp, rows, last, gains, lanes, readings, true_forces(x[j], c[j]))
+        readings = _measure(x[j], c[j], plant_int[b], noise[noise_index[b], kt], adc[b],
+                            held[j], reading, k)
+        lane_answer(k, k, kt, b, j, inp, rows, last, gains, lanes, readings,
+                    true_forces(x[j], c[j]))
     if not running.any():
         return False
     # The plants of the running episodes advance one period together.
@@ -479,23 +507,24 @@ def lanes_sample(k: int, b0: int, inp: BatchInputs, rows: np.ndarray, last: np.n
 
 
 @njit(cache=True, inline='always')
-def lane_answer(k: int, k_rate: int, b: int, j: int, inp: BatchInputs, rows: np.ndarray,
-                last: np.ndarray, gains: np.ndarray, lanes: tuple[Any, ...],
+def lane_answer(k: int, k_rate: int, kt: int, b: int, j: int, inp: BatchInputs,
+                rows: np.ndarray, last: np.ndarray, gains: np.ndarray, lanes: tuple[Any, ...],
                 readings: tuple[float, float, float],
                 truth: tuple[float, float, float]) -> bool:
     """Sample k's answer of episode b (lane j) to its readings (force [N], P1, P2 [Pa]): the
     supervisor's checks (the force rate over ``k_rate``, the sample's number on the rig's
-    own count), the observer, the law, the command check, the row (``truth``: the plant's
-    true x1, x2, x3, NaN on a real rig; its applied column is ``applied[j]`` as it stands:
-    what the valve held over the period that ends here). True when the lane commands: then
+    own count; ``kt``: its row of the tables, as :func:`lanes_sample` says), the observer,
+    the law, the command check, the row (``truth``: the plant's true x1, x2, x3, NaN on a
+    real rig; its applied column is ``applied[j]`` as it stands: what the valve held over the
+    period that ends here). True when the lane commands: then
     ``applied[j]`` is the valve's drive for the coming period [V]; False when its episode
     ended at this sample (``code[j]`` says how, ``count[j]`` whether the row was made).
     The simulator's sample (:func:`lanes_sample`) and the bridge's loop
     (:mod:`ehs_episodes.rt_bridge`) both answer through here."""
     (_gains, ctl_model, ctl_limit, ctl_comp, _obs_kind, _obs_areas, _deriv, _kal_ad, _kal_bd,
      _kal_gain, _kal_model, _kal_limit, _kal_need, _eso_ad, _eso_bu, _eso_gain, _coeffs, _x0,
-     _plant_int, plant_f, _adc, safety_f, window, _initial, _noise_index, ref_index, _noise,
-     reference, t_s) = inp
+     _plant_int, plant_f, _adc, safety_f, window, _initial, _noise_index, ref_index,
+     last_sample, _noise, reference, t_s) = inp
     (_x, _c, _lane_int, _lane_f, ring_k, ring_f, ring_n, _held, _reading, _dstate, _kx,
      _misses, _diverged, applied, heard, code, count, running, _ok, _scratch, _ex) = lanes
     f, p1, p2 = readings
@@ -514,7 +543,7 @@ def lane_answer(k: int, k_rate: int, b: int, j: int, inp: BatchInputs, rows: np.
     ref_b = reference[ref_index[b]]
     if not safe_hold:
         v, u, sat = control_output(ctl_model[b], gains[b, 0], gains[b, 1],
-                                   gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[k],
+                                   gains[b, 2], ctl_limit[b], x1, x2, x3, ref_b[kt],
                                    d if ctl_comp[b] != 0.0 else 0.0)
     last[b, LAST_V], last[b, LAST_NU], last[b, LAST_OUTCOME] = v, nu, outcome
     last[b, LAST_VALID], last[b, LAST_U], last[b, LAST_SATURATED] = valid, u, sat
@@ -524,16 +553,16 @@ def lane_answer(k: int, k_rate: int, b: int, j: int, inp: BatchInputs, rows: np.
         code[j], running[j] = End.SAFETY_COMMAND, False
         return False
     row = rows[b, k % rows.shape[1]]
-    row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[k], f, p1, p2
+    row[_T], row[_FORCE], row[_P1], row[_P2] = t_s[kt], f, p1, p2
     row[_X1], row[_X2], row[_X3], row[_REFERENCE], row[_VOLTAGE] = \
-        x1, x2, x3, ref_b[k, _R], v
+        x1, x2, x3, ref_b[kt, _R], v
     row[_TRUE_F], row[_TRUE_X2], row[_TRUE_X3] = tx1, tx2, tx3
     row[_APPLIED], row[_SAMPLE] = applied[j], k
     count[j] = k + 1
     if safe_hold:
         code[j], running[j] = End.SAFE_HOLD, False
         return False
-    if k == len(t_s) - 1:
+    if k == last_sample[b]:
         running[j] = False
         return False
     heard[j] = heard_command(v)
@@ -588,11 +617,12 @@ def lanes_at_rest(b0: int, m: int, inp: BatchInputs) -> tuple[Any, ...]:
 def _measure(x: np.ndarray, c: np.ndarray, plant_int: np.ndarray, noise: np.ndarray,
              adc: np.ndarray, held: np.ndarray, reading: np.ndarray,
              k: int) -> tuple[float, float, float]:
-    """One plant's readings of sample k: sensors, noise, converter, delay [N, Pa, Pa]."""
+    """One plant's readings of sample k: sensors, ``noise`` (the sample's row), converter,
+    delay [N, Pa, Pa]."""
     sensor_outputs(x, c, plant_int[LANE_FX], reading)
-    f = reading[0] + noise[k, 0]
-    p1 = reading[1] + noise[k, 1]
-    p2 = reading[2] + noise[k, 2]
+    f = reading[0] + noise[0]
+    p1 = reading[1] + noise[1]
+    p2 = reading[2] + noise[2]
     if adc[_ADC_ON] != 0.0:
         f = adc_reading(f, adc[_ADC_LSB_F], -adc[_ADC_RANGE_F], adc[_ADC_RANGE_F])
         p1 = adc_reading(p1, adc[_ADC_LSB_P], 0.0, adc[_ADC_RANGE_P])

@@ -99,13 +99,11 @@ def progress_printer(stream: TextIO = sys.stderr) -> Callable[[int, int, float, 
     return show
 
 
-def add_graph_options(p: argparse.ArgumentParser, continuous: bool = False) -> None:
-    """The graph's options; ``continuous``: the command runs continuous episodes (``up``),
-    which the compiled loop cannot, so that its realtime default stays separate."""
+def add_graph_options(p: argparse.ArgumentParser) -> None:
+    """The graph's options."""
     g = GraphOptions()  # the one source of the defaults
-    p.set_defaults(realtime_deployment=g.deployment if continuous else Deployment.COMPILED)
-    default = (f'{g.deployment.value}' if continuous else
-               f'{Deployment.COMPILED.value} for realtime episodes and the bridge, else '
+    p.set_defaults(realtime_deployment=Deployment.COMPILED)
+    default = (f'{Deployment.COMPILED.value} for realtime episodes and the bridge, else '
                f'{g.deployment.value}')
     p.add_argument('--deployment', choices=DEPLOYMENTS,
                    default=None, help='one process per node; all in one; observer + '

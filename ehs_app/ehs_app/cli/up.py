@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     u.add_argument('--view', type=int, nargs='?', const=DEFAULT_PORT, metavar='PORT',
                    help='also serve the graph to Foxglove on ws://127.0.0.1:PORT '
                    f'({DEFAULT_PORT}), as ./ehs view does')
-    add_graph_options(u, continuous=True)
+    add_graph_options(u)
     u.set_defaults(func=cmd_up)
 
 

@@ -589,7 +589,7 @@
 - name: compiled-gains-never-sent
   area: realtime loop
   file: ehs_episodes/ehs_episodes/compiled.py
-  before: '        if loop is None or loop.done or self._controller is None:'
+  before: '        if loop is None or loop.done or self._controller is None or self._observer is None:'
   after: '        if True:'
   effect: the compiled loop never gets the gains the controller's parameters change to mid-episode
   tests:
@@ -1565,3 +1565,19 @@
   effect: a reference set mid-episode in the compiled deployment is refused
   tests:
   - tests/test_compiled.py::test_gains_set_mid_episode_land_whole_at_one_sample
+- name: compiled-mode-not-sent
+  area: compiled deployment
+  file: ehs_episodes/ehs_episodes/compiled.py
+  before: '                                               self._observer.records()[2].mode))'
+  after: '                                               None))'
+  effect: a mode set mid-episode in the compiled deployment is accepted by the observer node but never reaches the loop
+  tests:
+  - tests/test_compiled.py::test_gains_set_mid_episode_land_whole_at_one_sample
+- name: mode-switch-without-start-from
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '    if k > 0 and out.last[0, LAST_VALID] != 0.0:  # (start_from: the last state)'
+  after: '    if False:'
+  effect: a Kalman or an ESO switched on mid-episode starts from rest, not from the last state (a transient the observer node would not make)
+  tests:
+  - tests/test_rt_loop.py::test_a_mode_changed_mid_episode_switches_as_the_observer_node_does

@@ -21,7 +21,7 @@ from ehs_common.outcomes import EpisodeEnd
 from ehs_common.parameters import PlantParameters
 from ehs_common.ros_shell import LOOP_QOS
 from ehs_controller.backstepping import BacksteppingController, Gains, Reference
-from ehs_episodes.bag_io import bag_topic, read_episode, typestore
+from ehs_episodes.bag_io import _messages_rosbags, bag_topic, read_episode, typestore
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, GraphError
 from ehs_episodes.node_parameters import GraphRecords
@@ -131,22 +131,25 @@ def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -
     """The controller's gains, set while the compiled loop runs, reach it as one set at a
     sample boundary: every recorded command is the law's for its state with the old gains up
     to one sample and with the new ones from it (never a mix). So does a reference set after
-    them: the recorded reference is the old one up to one sample and the new one from it. A
-    mode change mid-episode is refused (the loop's observer was built for the episode), and
-    the episode goes on."""
+    them: the recorded reference is the old one up to one sample and the new one from it, and
+    the observer's mode after that: the recorded states are the Kalman observer's (its
+    variance) up to one sample and the ESO's from it. A design change mid-episode is refused
+    (the loop's estimators were built for the episode), and the episode goes on."""
     runner, _ = graph
     old, new = Gains(2681.0, 500.0, 100.0), Gains(1800.0, 350.0, 70.0)
+    # (the ESO's lumped error not cancelled: every command is the bare law's)
     spec = EpisodeSpec(gains=old, duration_s=1.0, period_s=SPEC.period_s, mode='kalman',
-                       reference=SPEC.reference, noise=True)
+                       reference=SPEC.reference, noise=True, compensate_disturbance=False)
     refused: list[Exception] = []
 
     def change(_samples: int) -> None:
         runner.set_gains(new.k1, new.k2, new.k3)
         runner.set_node_parameters(topics.CONTROLLER_NODE, {'reference': 'step:500'},
                                    'reference step:500')
+        runner.set_node_parameters(topics.OBSERVER_NODE, {'mode': 'eso'}, 'mode eso')
         try:
-            runner.set_node_parameters(topics.OBSERVER_NODE, {'mode': 'measured'},
-                                       'mode measured')
+            runner.set_node_parameters(topics.OBSERVER_NODE, {'derivative_cutoff_hz': 30.0},
+                                       'derivative_cutoff_hz 30')
         except GraphError as exc:
             refused.append(exc)
 
@@ -157,6 +160,12 @@ def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -
     moved = int(np.argmax(d.reference_n == 500.0))  # the first sample of the new reference
     assert 0 < moved < len(d) - 10, moved
     assert np.all(d.reference_n[:moved] == 1000.0) and np.all(d.reference_n[moved:] == 500.0)
+    variance = [tuple(m.variance) for _t, m in
+                _messages_rosbags(tmp_path / 'bag', {'/ehs/state': topics.STATE})]
+    assert len(variance) == len(d)
+    switched = next(k for k, v in enumerate(variance) if v != variance[0])
+    assert moved <= switched < len(d) - 10, (moved, switched)
+    assert set(variance[switched:]) == {variance[switched]}
     model = ReducedModel.from_parameters(PlantParameters())
 
     def law(g: Gains) -> np.ndarray:

@@ -36,7 +36,10 @@ from ehs_episodes.rt_loop import (
 )
 from ehs_episodes.twin import run_twin
 from ehs_episodes.twin_batch import BatchEpisode, End, reference_rows
-from ehs_observer.sources import MODES
+from ehs_observer.eso import EsoStates
+from ehs_observer.kalman import KalmanStates
+from ehs_observer.sources import MODES, make_source
+from ehs_observer.state_step import heard_command
 
 pytestmark = pytest.mark.pure
 
@@ -46,6 +49,7 @@ RIG = GraphRecords.for_graph(GraphOptions(plant='rig'))
 PERIOD_NS = 1_000_000
 SEQ, K1 = N_ROW + RING_EXTRA.index('param_seq'), N_ROW + RING_EXTRA.index('k1')
 REF_D = N_ROW + RING_EXTRA.index('reference_rate_n_per_s')
+OBS = N_ROW + RING_EXTRA.index('observer')
 
 
 def _on_time(spec: EpisodeSpec) -> np.ndarray:
@@ -314,6 +318,47 @@ def test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample() ->
         np.testing.assert_array_equal(rows[part, EpisodeData.COLUMNS.index('reference_n')],
                                       want[:, 0])
         np.testing.assert_array_equal(rows[part, REF_D:REF_D + 3], want[:, 1:])
+
+
+@pytest.mark.parametrize('before, after', [('kalman', 'eso'), ('measured', 'kalman'),
+                                           ('eso', 'measured')])
+def test_a_mode_changed_mid_episode_switches_as_the_observer_node_does(before: str,
+                                                                       after: str) -> None:
+    """The observer's mode set mid-episode lands at one sample: the rows before it are the
+    twin's in the old mode; from it on every state is the new estimator's as the observer
+    node builds it on a switch (reset at the rest force, then a Kalman or an ESO started from
+    the last valid state), replayed in Python on the recorded readings and commands, to the
+    last bit."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=before, duration_s=0.4, seed=4,
+                       reference='square:200:1000:5')
+    loop = RealtimeLoop(BatchEpisode(spec, RIG), wake_ns=_on_time(spec), continuous=True,
+                        table_rows=64)
+    loop.start()
+    loop.go()
+    first = _serve(loop, until_head=100)
+    seq = loop.set_parameters(dataclasses.replace(loop.parameters(), mode=after))
+    rows = np.concatenate(first + _serve(loop))
+    assert len(rows) == spec.samples and loop.parameters().mode == after
+    switch = int(np.argmax(rows[:, SEQ] == seq))
+    assert 100 <= switch < 170 and np.all(rows[switch:, SEQ] == seq)
+    kinds = {mode: kind for kind, mode in loop.observer_modes.items()}
+    assert set(rows[:switch, OBS]) == {kinds[before]} and set(rows[switch:, OBS]) == {kinds[after]}
+    want = run_twin(spec, RIG)
+    for i, column in enumerate(EpisodeData.COLUMNS):
+        np.testing.assert_array_equal(rows[:switch, i], getattr(want, column)[:switch],
+                                      err_msg=column)
+    col = {c: i for i, c in enumerate(EpisodeData.COLUMNS)}
+    states = rows[:, [col['x1_n'], col['x2_n_per_s'], col['x3_n']]]
+    source = make_source(after, RIG.observer_plant, spec.period_s, spec.derivative_cutoff_hz,
+                         RIG.kalman, RIG.eso)
+    source.reset(0.0)  # (the rest the episode started from)
+    assert rows[switch - 1, N_ROW + RING_EXTRA.index('valid')] == 1.0
+    if isinstance(source, (KalmanStates, EsoStates)):
+        source.start_from(*states[switch - 1])
+    for k in range(switch, len(rows)):
+        est = source.update(rows[k, col['force_n']], rows[k, col['p1_pa']],
+                            rows[k, col['p2_pa']], heard_command(rows[k - 1, col['voltage_v']]))
+        assert tuple(states[k]) == est[:3], k
 
 
 def hold_the_gil_while_the_loop_runs() -> None:

@@ -20,10 +20,11 @@ ROS clock; it feeds the rig's latency figures (wake-up to valve write, deadline 
 from the loop's own timestamps. A full ring counts drops, never waits (``ring_drops`` in the
 diagnostics).
 
-While an episode runs, the controller's gains, ``voltage_limit_v`` and reference go to the
-loop as one set, taken at a sample boundary (the rows say which set each sample used; a new
-reference is evaluated at the episode's time, as the controller's is); every other change
-(mode, physics, limits) is refused with the reason: the loop's episode was built from it. A
+While an episode runs, the controller's gains, ``voltage_limit_v`` and reference and the
+observer's mode go to the loop as one set, taken at a sample boundary (the rows say which set
+each sample used; a new reference is evaluated at the episode's time, as the controller's is;
+a new mode switches as the observer node switches it); every other change (designs, physics,
+limits) is refused with the reason: the loop's episode was built from it. A
 continuous episode (``duration_s`` 0) runs until it is stopped: its tables (noise, reference,
 stamps) are rings that the publisher thread tops up as it empties the sample ring. A start
 without a reset is refused (the loop starts from the rest the reset made). Lockstep episodes
@@ -68,6 +69,8 @@ from ehs_episodes.twin_batch import BatchEpisode, End
 from ehs_observer.eso import EsoStates
 from ehs_observer.kalman import KalmanStates
 from ehs_observer.observer_node import ObserverNode
+from ehs_observer.options import ObserverOptions
+from ehs_observer.sources import make_source
 from ehs_observer.state_step import StateOutcome
 from ehs_plant_sim.plant_node import PlantNode
 from ehs_plant_sim.rig_effects import RigEffects
@@ -145,7 +148,7 @@ class _CompiledRig(RigNode):
                   BRIDGE_STAGES if isinstance(self, BridgeNode) else SIM_STAGES)
         observer.guard(self._refuse_mid_episode)
         controller.guard(self._refuse_mid_episode)
-        controller.on_loop_change = self._send_parameters
+        controller.on_loop_change = observer.on_loop_change = self._send_parameters
         self._warm_up()
 
     # -- start and end ------------------------------------------------------------------
@@ -258,20 +261,25 @@ class _CompiledRig(RigNode):
                 candidate, voltage_limit_v=current.voltage_limit_v,
                 reference=current.reference) == current:
             return None
+        if isinstance(candidate, ObserverOptions) and dataclasses.replace(
+                candidate, mode=current.mode) == current:
+            return None
         return ('the compiled loop runs an episode built from this setting: change it between '
-                'episodes (mid-episode only the gains, voltage_limit_v and reference change)')
+                'episodes (mid-episode only the gains, voltage_limit_v, reference and mode '
+                'change)')
 
     def _send_parameters(self) -> None:
-        """The controller's gains, limit or reference changed: to the loop as one set, if it
-        runs."""
+        """The controller's gains, limit or reference or the observer's mode changed: to the
+        loop as one set, if it runs."""
         loop = self._loop
-        if loop is None or loop.done or self._controller is None:
+        if loop is None or loop.done or self._controller is None or self._observer is None:
             return
         _, gains, ctl = self._controller.records()
         try:
             loop.set_parameters(LoopParameters(gains, ctl.voltage_limit_v,
                                                self._limits.value.command_limit_v,
-                                               ReferenceSignal.parse(ctl.reference)))
+                                               ReferenceSignal.parse(ctl.reference),
+                                               self._observer.records()[2].mode))
         except TimeoutError as exc:  # (the loop ended meanwhile, or is stuck: say so)
             self.get_logger().error(str(exc))
 
@@ -283,7 +291,7 @@ class _CompiledRig(RigNode):
         # value is its own).
         with contextlib.suppress(OSError):
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PUBLISHER_NICE)
-        source = self._state_source()
+        source = self._state_sources(loop)
         while True:
             done = loop.done
             rows = loop.take()
@@ -306,20 +314,25 @@ class _CompiledRig(RigNode):
             if self._loop is loop and self._running:
                 self._ended(loop)
 
-    def _state_source(self) -> tuple[bool, tuple[float, float, float]]:
-        """(estimated, variance) of the states the loop's observer makes: the observer
-        node's own source's (built from the same records the episode was)."""
+    def _state_sources(self, loop: RealtimeLoop) -> dict[int, tuple[bool, tuple[float, ...]]]:
+        """(estimated, variance) of the states each of the loop's observers makes, by its
+        kind (the rows' ``observer``): the sources the observer node builds from its records
+        (those the episode was built from)."""
         assert self._observer is not None
-        source = self._observer.step.source
-        if isinstance(source, (KalmanStates, EsoStates)):
-            return True, source.variance
-        return False, (0.0, 0.0, 0.0)
+        plant, kalman, obs, eso = self._observer.records()
+        out: dict[int, tuple[bool, tuple[float, ...]]] = {}
+        for kind, mode in loop.observer_modes.items():
+            source = make_source(mode, plant, obs.period_s, obs.derivative_cutoff_hz, kalman,
+                                 eso)
+            out[kind] = ((True, source.variance) if isinstance(source, (KalmanStates, EsoStates))
+                         else (False, (0.0, 0.0, 0.0)))
+        return out
 
     def _publish(self, loop: RealtimeLoop, rows: np.ndarray, offset_ns: int,
-                 source: tuple[bool, tuple[float, float, float]]) -> None:
-        """Each row's messages, as the fused nodes publish them, and its latency figures."""
+                 sources: dict[int, tuple[bool, tuple[float, ...]]]) -> None:
+        """Each row's messages, as the fused nodes publish them, and its latency figures
+        (``sources``: :meth:`_state_sources`)."""
         assert self._observer is not None and self._controller is not None
-        estimated, variance = source
         pub_state = self._observer.state_publisher
         pub_cmd, pub_ref = self._controller.loop_publishers
         m, clock = self._msg, self._clock_msg
@@ -337,6 +350,7 @@ class _CompiledRig(RigNode):
             set_time(clock.clock, t_ns)
             self._pub_clock.publish(clock)
             self._row_published(r, k, t_ns)
+            estimated, variance = sources[int(r[_COL['observer']])]
             valid = bool(r[_COL['valid']])
             rejected = int(r[_COL['outcome']]) == StateOutcome.REJECTED
             st.header, st.sample, st.valid = m.header, k, valid

@@ -253,7 +253,7 @@ def run_bridge_loop(inp: Any, out: Any, ctl: np.ndarray, params: np.ndarray, rin
         if (link.rx_packet[_KIND] >> _FLAGS_SHIFT) & rp.DEVICE_WATCHDOG:
             w[LinkWord.DEVICE_WATCHDOG] += 1
         w[LinkWord.DEVICE_SAMPLE] = ref
-        seq = take_parameters(ctl, params, gains, inp, ts)
+        seq = take_parameters(ctl, params, gains, inp, lanes, out, k, ts)
         applied[0] = fields[_D]  # what the valve held, as the device reports it
         commands = lane_answer(k, ref - origin, kt, 0, 0, inp, out.rows, out.last, gains, lanes,
                                (fields[_A], fields[_B], fields[_C]),
@@ -264,7 +264,7 @@ def run_bridge_loop(inp: Any, out: Any, ctl: np.ndarray, params: np.ndarray, rin
             _send(link, ts, rp.COMMAND, 0, ref, applied[0])
         valve[0] = applied[0] if commands else 0.0
         done = now_ns(ts)
-        sample_out(ctl, ring, ts, out, no_truth, gains[0], inp.reference[inp.ref_index[0], kt],
+        sample_out(ctl, ring, ts, out, no_truth, gains[0], inp, kt,
                    (wake - w[LinkWord.AGE_NS], wake, done, seq), period_ns, k,
                    count[0] == k + 1)
         if not commands:

@@ -17,7 +17,8 @@ RealtimePublisher keep it:
 - **samples out**: a single-producer single-consumer ring (:class:`SampleRing`); the loop
   writes a row, then advances the head; a full ring counts a drop and never waits.
 - **parameters in**: a double buffer of parameter sets (:class:`LoopParameters`: the gains,
-  the law's and the supervisor's voltage limits; :meth:`RealtimeLoop.set_parameters`); Python
+  the law's and the supervisor's voltage limits, the reference, the observer's mode;
+  :meth:`RealtimeLoop.set_parameters`); Python
   writes the slot the loop is not reading, then publishes its sequence number; the loop takes
   the whole set at a sample boundary and acknowledges it; Python writes the next set only
   after the acknowledgement. A set lands whole at one sample, never half.
@@ -35,6 +36,7 @@ import threading
 import time
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -60,6 +62,11 @@ from ehs_episodes.twin_batch import (
     LANES_APPLIED,
     LANES_CODE,
     LANES_COUNT,
+    LANES_DIVERGED,
+    LANES_DSTATE,
+    LANES_EX,
+    LANES_KX,
+    LANES_MISSES,
     LAST_D,
     LAST_NU,
     LAST_OUTCOME,
@@ -79,6 +86,7 @@ from ehs_episodes.twin_batch import (
     replay_supervisor,
     sample_stamps,
 )
+from ehs_observer.sources import MODES
 from ehs_plant_sim.simulator import SensorNoise
 from ehs_rig.safety import Fault, SafetyLimits
 
@@ -115,24 +123,29 @@ N_WORDS = len(Word)
 # voltage [V] at the reading; the observer's innovation [N], outcome (StateOutcome) and
 # validity; the law's u [V] and whether it saturated; the lumped error an ESO estimated [N/s]
 # (what the nodes' messages carry); the sample's number in the episode (its rig_sample is the
-# rig's own counter: a device's may start anywhere); the reference's derivatives.
+# rig's own counter: a device's may start anywhere); the reference's derivatives; the
+# observer that made the state (its kind, BatchInputs.obs_kind).
 RING_EXTRA = ('deadline_ns', 'wake_ns', 'valve_ns', 'param_seq', 'k1', 'k2', 'k3',
               'xp_m', 'vp_m_per_s', 'true_p1_pa', 'true_p2_pa', 'true_valve_v',
               'innovation_n', 'outcome', 'valid', 'u_v', 'saturated', 'disturbance_n_per_s',
               'sample', 'reference_rate_n_per_s', 'reference_accel_n_per_s2',
-              'reference_jerk_n_per_s3')
+              'reference_jerk_n_per_s3', 'observer')
 N_ROW = len(EpisodeData.COLUMNS)
 N_RING = N_ROW + len(RING_EXTRA)
 RING = {name: i for i, name in enumerate((*EpisodeData.COLUMNS, *RING_EXTRA))}
 _DEADLINE, _WAKE, _VALVE, _SEQ, _K1 = (RING[c] for c in ('deadline_ns', 'wake_ns', 'valve_ns',
                                                          'param_seq', 'k1'))
 _TRUTH, _NU, _K = RING['xp_m'], RING['innovation_n'], RING['sample']
-_REF_D = RING['reference_rate_n_per_s']
+_REF_D, _OBS = RING['reference_rate_n_per_s'], RING['observer']
+_X1 = RING['x1_n']  # (then x2, x3)
 _N_TRUTH = 5  # the plant's first states: xp, vp, P1, P2, the valve's (dynamics.N_STATES)
 # A parameter set's columns: k1, k2, k3, the law's voltage limit [V], the supervisor's, the
-# reference's slot (the loop's reference table has two: Python fills the one not in use).
+# reference's slot (the loop's reference table has two: Python fills the one not in use),
+# the observer's kind, the innovation a miss exceeds [N] and the misses that declare a
+# divergence (the estimators' own: BatchInputs.kal_limit, kal_need).
 _P_GAINS, _P_VOLTAGE_LIMIT, _P_COMMAND_LIMIT, _P_REF_SLOT = 0, 3, 4, 5
-_N_PARAMS = 6
+_P_OBSERVER, _P_MISS_LIMIT, _P_MISS_NEED = 6, 7, 8
+_N_PARAMS = 9
 # A continuous episode's tables [rows]: 8.2 s at 1 kHz that Python fills ahead (the publisher
 # thread tops them up every few ms); a Python side stalled that long ends it (End.STARVED).
 TABLE_ROWS = 8192
@@ -141,13 +154,16 @@ TABLE_ROWS = 8192
 @dataclass(frozen=True)
 class LoopParameters:
     """What changes at runtime, as one set: the gains, the law's output limit [V], the
-    supervisor's command limit [V] (a command beyond it latches a fault) and the reference
-    (None: the one in use), evaluated at the episode's time as the controller's is."""
+    supervisor's command limit [V] (a command beyond it latches a fault), the reference
+    (None: the one in use), evaluated at the episode's time as the controller's is, and the
+    observer's mode (None: the one in use), switched as the observer node switches it: the
+    new estimator reset at the rest force, then started from the last valid state."""
 
     gains: Gains
     voltage_limit_v: float
     command_limit_v: float
     reference: ReferenceSignal | None = None
+    mode: str | None = None
 
     def problems(self) -> list[str]:
         """Why the loop must refuse the set (empty: take it), by the ranges the nodes declare
@@ -156,10 +172,13 @@ class LoopParameters:
                 *_out_of_range(ControllerOptions, 'voltage_limit_v', self.voltage_limit_v),
                 *_out_of_range(SafetyLimits, 'command_limit_v', self.command_limit_v)]
 
-    def vector(self, ref_slot: int) -> tuple[float, ...]:
-        """The set's columns (_P_*), its reference in table ``ref_slot``."""
+    def vector(self, ref_slot: int, observer: tuple[int, float, int]) -> tuple[float, ...]:
+        """The set's columns (_P_*), its reference in table ``ref_slot``, its observer's
+        (kind, miss limit [N], misses to diverge)."""
         g = self.gains
-        return (g.k1, g.k2, g.k3, self.voltage_limit_v, self.command_limit_v, float(ref_slot))
+        kind, limit, need = observer
+        return (g.k1, g.k2, g.k3, self.voltage_limit_v, self.command_limit_v, float(ref_slot),
+                float(kind), limit, float(need))
 
 
 @njit(cache=True, inline='always')
@@ -179,12 +198,13 @@ def sleep_until(ts: np.ndarray, t_ns: int) -> None:
 
 @njit(cache=True, inline='always')
 def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.ndarray,
-              reference: np.ndarray) -> None:
+              reference: np.ndarray, kind: int) -> None:
     """A ring row of the sample just run: its episode row, its gains, the plant's truth at
     the reading, the observer's and the law's words and the reference's derivatives (the
     sample's row of the reference table) (RING_EXTRA); the times are the caller's."""
     r[:N_ROW] = out.rows[0, 0]
     r[_REF_D], r[_REF_D + 1], r[_REF_D + 2] = reference[1], reference[2], reference[3]
+    r[_OBS] = kind
     r[_K1:_K1 + 3] = gains
     r[_TRUTH:_TRUTH + _N_TRUTH] = truth
     last = out.last[0]
@@ -194,9 +214,10 @@ def _fill_row(r: np.ndarray, out: BatchOutputs, truth: np.ndarray, gains: np.nda
 
 @njit(cache=True, inline='always')
 def take_parameters(ctl: np.ndarray, params: np.ndarray, gains: np.ndarray, inp: BatchInputs,
-                     ts: np.ndarray) -> int:
-    """The parameter set waiting, if one is, into the loop's gains and limits, acknowledged;
-    returns the number of the set in use."""
+                    lanes: tuple[Any, ...], out: BatchOutputs, k: int, ts: np.ndarray) -> int:
+    """The parameter set waiting at sample k, if one is, into the loop's gains, limits,
+    reference and observer (``out``: sample k - 1's row and word), acknowledged; returns the
+    number of the set in use."""
     seq = ctl[Word.PARAM_SEQ]
     if seq != ctl[Word.PARAM_ACK]:
         now_ns(ts)  # (the set's numbers are read after its sequence word)
@@ -205,8 +226,31 @@ def take_parameters(ctl: np.ndarray, params: np.ndarray, gains: np.ndarray, inp:
         inp.ctl_limit[0] = p[_P_VOLTAGE_LIMIT]
         inp.safety_f[0, COMMAND_LIMIT] = p[_P_COMMAND_LIMIT]
         inp.ref_index[0] = int(p[_P_REF_SLOT])
+        if int(p[_P_OBSERVER]) != inp.obs_kind[0]:
+            switch_observer(inp, lanes, int(p[_P_OBSERVER]), p[_P_MISS_LIMIT],
+                            int(p[_P_MISS_NEED]), k, out)
         ctl[Word.PARAM_ACK] = seq
     return int(seq)
+
+
+@njit(cache=True, inline='always')
+def switch_observer(inp: BatchInputs, lanes: tuple[Any, ...], kind: int, miss_limit: float,
+                    miss_need: int, k: int, out: BatchOutputs) -> None:
+    """The observer of kind ``kind`` from sample k on, as the observer node switches its
+    mode (``ObserverNode._rebuild_source``): the new estimator reset at the rest force, then,
+    a Kalman or an ESO, started from the last state if it was valid (``out``: the previous
+    sample's row and word); its misses forgotten."""
+    inp.obs_kind[0], inp.kal_limit[0], inp.kal_need[0] = kind, miss_limit, miss_need
+    f0 = inp.initial[0]
+    dstate, kx, ex = lanes[LANES_DSTATE][0], lanes[LANES_KX][0], lanes[LANES_EX][0]
+    lanes[LANES_MISSES][0], lanes[LANES_DIVERGED][0] = 0, False
+    dstate[0], dstate[1], dstate[2], dstate[3] = f0, f0, 0.0, 0.0  # (FilteredDerivative.reset)
+    x1, x2, x3 = f0, 0.0, f0  # (reset: at rest)
+    row = out.rows[0, 0]
+    if k > 0 and out.last[0, LAST_VALID] != 0.0:  # (start_from: the last state)
+        x1, x2, x3 = row[_X1], row[_X1 + 1], row[_X1 + 2]
+    kx[0], kx[1], kx[2] = x1, x2, x3
+    ex[0], ex[1], ex[2], ex[3] = x1, x2, x3, 0.0
 
 
 @njit(cache=True, nogil=True)
@@ -265,13 +309,13 @@ def run_loop(inp: BatchInputs, out: BatchOutputs, ctl: np.ndarray, params: np.nd
         if kt < 0:
             end = End.STARVED.value
             break
-        seq = take_parameters(ctl, params, gains, inp, ts)
+        seq = take_parameters(ctl, params, gains, inp, lanes, out, k, ts)
         truth[:] = plant[:_N_TRUTH]  # (the sample advances the plant to the next one)
         going = lanes_sample(k, kt, 0, inp, out.rows, out.last, gains, lanes)
         valve[0] = applied[0]  # the valve write (an end's 0 V follows the loop at once)
         done = wake if injected else now_ns(ts)
-        sample_out(ctl, ring, ts, out, truth, gains[0], inp.reference[inp.ref_index[0], kt],
-                   (deadline, wake, done, seq), period_ns, k, count[0] == k + 1)
+        sample_out(ctl, ring, ts, out, truth, gains[0], inp, kt, (deadline, wake, done, seq),
+                   period_ns, k, count[0] == k + 1)
         if not going:
             end = code[0]
             break
@@ -294,13 +338,12 @@ def table_row(ctl: np.ndarray, ts: np.ndarray, k: int, n: int) -> int:
 
 @njit(cache=True, inline='always')
 def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutputs,
-               truth: np.ndarray, gains: np.ndarray, reference: np.ndarray,
+               truth: np.ndarray, gains: np.ndarray, inp: BatchInputs, kt: int,
                times: tuple[int, int, int, int], period_ns: int, k: int,
                made_row: bool) -> None:
     """Sample k's lateness counted and, if it ``made_row``, its row out to the ring unless
-    the ring is full (then a drop is counted); ``reference``: its row of the reference table;
-    ``times``: its deadline, wake-up and valve write [ns], and the number of the parameter
-    set it used."""
+    the ring is full (then a drop is counted); ``kt``: its row of the tables; ``times``: its
+    deadline, wake-up and valve write [ns], and the number of the parameter set it used."""
     deadline, wake, done, seq = times
     late = done - deadline
     if late > period_ns:
@@ -311,7 +354,7 @@ def sample_out(ctl: np.ndarray, ring: np.ndarray, ts: np.ndarray, out: BatchOutp
     head, size = ctl[Word.HEAD], len(ring)
     if head - ctl[Word.TAIL] < size:
         r = ring[head % size]
-        _fill_row(r, out, truth, gains, reference)
+        _fill_row(r, out, truth, gains, inp.reference[inp.ref_index[0], kt], inp.obs_kind[0])
         r[_DEADLINE], r[_WAKE], r[_VALVE], r[_SEQ], r[_K] = deadline, wake, done, seq, k
         now_ns(ts)  # (the row is written before the head says so)
         ctl[Word.HEAD] = head + 1
@@ -376,6 +419,9 @@ class RealtimeLoop:
         if continuous:
             self.inputs.last_sample[0] = -1
         self._signals = [self.setup.reference] * 2  # each table's reference
+        # Every mode's estimator in the inputs, for a switch mid-episode (their columns do
+        # not overlap but for the miss limits, which the parameter set carries).
+        self._observers, self._unavailable = _pack_observers(self.inputs, episode)
         self._noise = SensorNoise(*self.setup.noise_key)
         self._noise.rows(n)  # (the draws pack put in the table)
         self._lock = threading.Lock()  # (Python's writers of the tables: fill, set_parameters)
@@ -391,6 +437,10 @@ class RealtimeLoop:
         self._wake = np.zeros(0, dtype=np.int64) if wake_ns is None else wake_ns
         self._rows: list[np.ndarray] = []
         self._kept = 0  # the rows in _rows
+        r = episode.records
+        self._sets = {0: LoopParameters(spec.gains, r.controller.voltage_limit_v,
+                                        r.safety.command_limit_v, self.setup.reference,
+                                        spec.mode)}  # by number (the last two kept)
         self._thread: threading.Thread | None = None
         self.warnings: list[str] = []
 
@@ -442,7 +492,12 @@ class RealtimeLoop:
         reason) when a value is out of range. Waits for the previous set's acknowledgement
         first (the slot it would write may still be read before that). A new reference goes
         into the reference table not in use, from the loop's sample on, before the set."""
-        if why := p.problems():
+        why = p.problems()
+        if p.mode is not None and p.mode in self._unavailable:
+            why.append(f'mode {p.mode}: {self._unavailable[p.mode]}')
+        elif p.mode is not None and p.mode not in self._observers:
+            why.append(f'mode must be one of {", ".join(self._observers)}, got {p.mode!r}')
+        if why:
             raise ValueError('parameter set refused: ' + '; '.join(why))
         ctl = self.ctl
         seq = int(ctl[Word.PARAM_SEQ])
@@ -458,17 +513,24 @@ class RealtimeLoop:
                 self._signals[slot] = p.reference
                 k0, k1 = int(ctl[Word.SAMPLE]), int(ctl[Word.FILLED])
                 self._write_references(slot, k0, k1)
-            self.params[(seq + 1) % 2] = p.vector(slot)
+            current = self._sets[seq]
+            p = dataclasses.replace(p, reference=self._signals[slot],
+                                    mode=current.mode if p.mode is None else p.mode)
+            assert p.mode is not None
+            self.params[(seq + 1) % 2] = p.vector(slot, self._observers[p.mode])
+            self._sets = {seq: current, seq + 1: p}
             ctl[Word.PARAM_SEQ] = seq + 1  # (after the slot: one aligned int64 store)
         return seq + 1
 
     def parameters(self) -> LoopParameters:
         """The set in use: the episode's first, or the last the loop took."""
-        g = self.inputs.gains[0] if self.ctl[Word.PARAM_ACK] == 0 else \
-            self.params[self.ctl[Word.PARAM_ACK] % 2, _P_GAINS:_P_GAINS + 3]
-        return LoopParameters(Gains(*map(float, g)), float(self.inputs.ctl_limit[0]),
-                              float(self.inputs.safety_f[0, COMMAND_LIMIT]),
-                              self._signals[int(self.inputs.ref_index[0])])
+        ack = int(self.ctl[Word.PARAM_ACK])
+        return self._sets.get(ack, self._sets[max(self._sets)])
+
+    @property
+    def observer_modes(self) -> dict[int, str]:
+        """The observers' modes by their kind (the ring's ``observer`` column)."""
+        return {kind: mode for mode, (kind, _limit, _need) in self._observers.items()}
 
     def fill(self) -> int:
         """A continuous episode's tables topped up: the rows of the samples from the last
@@ -549,6 +611,36 @@ class RealtimeLoop:
         records = dataclasses.replace(e.records, safety=dataclasses.replace(
             e.records.safety, command_limit_v=limit))
         return dataclasses.replace(self.setup, episode=BatchEpisode(e.spec, records))
+
+
+def _pack_observers(inputs: BatchInputs, episode: BatchEpisode
+                    ) -> tuple[dict[str, tuple[int, float, int]], dict[str, str]]:
+    """Every mode's estimator packed into ``inputs`` (one episode's) beside the episode's
+    own, by the batch's own packing: each mode's (kind, miss limit [N], misses to diverge),
+    and why a mode cannot run (its design fails on these records)."""
+    observers, unavailable = {}, {}
+    own = episode.spec.mode
+    for mode in MODES:
+        try:
+            m = inputs if mode == own else pack(
+                [BatchEpisode(dataclasses.replace(episode.spec, mode=mode), episode.records)],
+                2, episode.spec.period_s)[0]
+        except (ValueError, np.linalg.LinAlgError) as exc:  # (ParameterError is a ValueError)
+            unavailable[mode] = str(exc)
+            continue
+        observers[mode] = (int(m.obs_kind[0]), float(m.kal_limit[0]), int(m.kal_need[0]))
+        if mode == own:
+            continue
+        for name in _OBSERVER_COLUMNS[mode]:
+            getattr(inputs, name)[0] = getattr(m, name)[0]
+    return observers, unavailable
+
+
+# The inputs' columns of each mode's estimator alone (BatchInputs; the miss limits, which a
+# Kalman and an ESO share, are the parameter set's).
+_OBSERVER_COLUMNS = {'measured': ('deriv', 'obs_areas'),
+                     'kalman': ('kal_ad', 'kal_bd', 'kal_gain', 'kal_model'),
+                     'eso': ('eso_ad', 'eso_bu', 'eso_gain', 'kal_model', 'obs_areas')}
 
 
 def _first(rows: np.ndarray) -> int:

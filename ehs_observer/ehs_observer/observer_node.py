@@ -69,6 +69,8 @@ class ObserverNode(Node):
     def __init__(self, fused: bool = False, **kwargs: Any) -> None:
         super().__init__(topics.OBSERVER_NODE, **kwargs)
         self.fused = fused
+        # Called after a design or the options changed (a compiled loop takes the mode then).
+        self.on_loop_change: Callable[[], None] | None = None
         # The fused loop's thread steps the estimator: a rebuild waits for its sample.
         self.loop_lock: contextlib.AbstractContextManager[Any] = threading.RLock()
         self._plant = RecordParameters(self, PlantParameters())
@@ -163,6 +165,8 @@ class ObserverNode(Node):
     def _rebuild(self, _record: object) -> None:
         with self.loop_lock:
             self._rebuild_source()
+        if self.on_loop_change is not None:
+            self.on_loop_change()
 
     def _rebuild_source(self) -> None:
         last = self._out

@@ -1581,3 +1581,11 @@
   effect: a Kalman or an ESO switched on mid-episode starts from rest, not from the last state (a transient the observer node would not make)
   tests:
   - tests/test_rt_loop.py::test_a_mode_changed_mid_episode_switches_as_the_observer_node_does
+- name: bridge-loop-tables-not-rings
+  area: bridge loop
+  file: ehs_episodes/ehs_episodes/rt_bridge.py
+  before: '        kt = table_row(ctl, ts, k, len(inp.t_s))'
+  after: '        kt = min(k, len(inp.t_s) - 1)'
+  effect: a continuous bridge episode reads the tables' last row again and again once it is past their length
+  tests:
+  - tests/test_rt_bridge.py::test_a_continuous_episode_answers_with_the_twins_numbers_past_its_tables

@@ -211,6 +211,43 @@ def test_the_loop_answers_the_devices_readings_with_the_twins_numbers(mode: str)
     assert loop.driver.hand_over().sequence == loop.link.words[LinkWord.SEQUENCE]
 
 
+def test_a_continuous_episode_answers_with_the_twins_numbers_past_its_tables() -> None:
+    """A continuous episode whose tables (64 rows) Python tops up, here before each reading
+    (the publisher thread does it every few ms): 300 readings of a twin episode answered
+    with the twin's numbers, the tables wrapped four times; stopped after them, the loop
+    ends STOPPED with 0 V."""
+    spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode='kalman', duration_s=0.299,
+                       seed=3, reference='sine:600:300:7')
+    records = _records()
+    want = run_twin(spec, records)
+    rows: list[np.ndarray] = []
+    loops: list[BridgeLoop] = []
+
+    def top_up(_k: int, _device: ScriptedDevice) -> None:
+        rows.append(loops[0].take())
+        loops[0].fill()
+
+    device = ScriptedDevice(_readings(want), extra=top_up)
+    driver, bridge = _driver(device.address)
+    device.connect(bridge)
+    loops.append(BridgeLoop(BatchEpisode(spec, records), driver, continuous=True,
+                            table_rows=64))
+    loop = loops[0]
+    loop.start()
+    loop.go()
+    device.start()
+    device.join()  # (all 300 answered)
+    loop.stop()
+    assert loop.join(60.0)
+    loop.give_back()
+    driver.close()
+    got = np.concatenate([*rows, loop.take()])
+    assert len(got) == spec.samples and loop.end is End.STOPPED and loop.valve[0] == 0.0
+    for i, column in enumerate(EpisodeData.COLUMNS):
+        if column not in TRUTH and column != 'rig_sample':
+            np.testing.assert_array_equal(got[:, i], getattr(want, column), err_msg=column)
+
+
 def test_a_reading_beyond_the_limits_gets_0_v_with_safe_hold_in_its_period() -> None:
     """A force beyond the supervisor's bound at sample 40: that reading is answered by 0 V
     with SAFE_HOLD (no other command answers it), and the loop ends on the fault."""

@@ -291,12 +291,12 @@ class _CompiledRig(RigNode):
         # value is its own).
         with contextlib.suppress(OSError):
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PUBLISHER_NICE)
-        source = self._state_sources(loop)
+        sources = self._state_sources(loop)
         while True:
             done = loop.done
             rows = loop.take()
             if len(rows):
-                self._publish(loop, rows, offset_ns, source)
+                self._publish(loop, rows, offset_ns, sources)
             if done:
                 break
             loop.fill()  # (a continuous episode's tables: what the loop has read is free)

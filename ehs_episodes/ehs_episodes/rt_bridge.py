@@ -38,6 +38,7 @@ from numba import njit, types
 from ehs_common.rt_os import ADDRESS, MSG_DONTWAIT, POLLIN, extern, poll, recv, send
 from ehs_episodes.episode import EpisodeData
 from ehs_episodes.rt_loop import (
+    TABLE_ROWS,
     RealtimeLoop,
     Word,
     loop_ended,
@@ -283,8 +284,9 @@ class BridgeLoop(RealtimeLoop):
     (:func:`run_bridge_loop`); the driver's socket is the loop's until :meth:`give_back`."""
 
     def __init__(self, episode: BatchEpisode, driver: UdpDriver, ring_rows: int = 8192,
-                 now: int | None = None, continuous: bool = False) -> None:
-        super().__init__(episode, ring_rows, continuous=continuous)
+                 now: int | None = None, continuous: bool = False,
+                 table_rows: int = TABLE_ROWS) -> None:
+        super().__init__(episode, ring_rows, continuous=continuous, table_rows=table_rows)
         load_protocol_library()
         self.driver = driver
         self.link = Link.of(driver.hand_over(), time.monotonic_ns() if now is None else now)

@@ -419,8 +419,9 @@ class RealtimeLoop:
         if continuous:
             self.inputs.last_sample[0] = -1
         self._signals = [self.setup.reference] * 2  # each table's reference
-        # Every mode's estimator in the inputs, for a switch mid-episode (their columns do
-        # not overlap but for the miss limits, which the parameter set carries).
+        # Every mode's estimator in the inputs, for a switch mid-episode (each has columns of
+        # its own but for the observer's plant, the same for all, and the miss limits, which
+        # the parameter set carries).
         self._observers, self._unavailable = _pack_observers(self.inputs, episode)
         self._noise = SensorNoise(*self.setup.noise_key)
         self._noise.rows(n)  # (the draws pack put in the table)

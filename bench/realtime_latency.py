@@ -13,11 +13,9 @@ Targets (fused): SCHED_FIFO p99 <= 0.5 ms and <= 5 misses per 10 000; normal sch
 p99 <= 2 ms and no period past the 20-period watchdog.
 With --views 0,1 each row is also run with the Foxglove live view serving the graph (in the
 benchmark's process, every message forwarded) to a WebSocket client subscribed to every
-channel: what watching the loop costs it; --view-nice 0,10 runs each such row with the view's
-threads at each nice value (the view's default: 10; 0: the loop's own).
+channel: what watching the loop costs it.
 Run: ./ehs bench realtime_latency [--periods 10000] [--rigs sim,bridge]
      [--deployments separate,rig_loop,fused] [--rt-priority 0,20] [--views 0,1]
-     [--view-nice 10]
 """
 from __future__ import annotations
 
@@ -34,7 +32,6 @@ from pathlib import Path
 
 import yaml
 
-from ehs_app.live_view import VIEW_NICE
 from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, init_ros
@@ -45,13 +42,12 @@ RELAXED = {'/**': {'ros__parameters': {'safety': {'command_timeout_periods': 10_
 
 
 @contextlib.contextmanager
-def watched(namespace: str, nice: int) -> Iterator[None]:
-    """The live view of ``namespace`` (its threads at ``nice``) with a WebSocket client
-    subscribed to every channel (at this process's own priority, as a Foxglove app's)."""
+def watched(namespace: str) -> Iterator[None]:
+    """The live view of ``namespace`` with a WebSocket client subscribed to every channel."""
     from websockets.sync.client import connect
 
     from ehs_app.live_view import LiveView
-    view = LiveView(namespace, port=0, nice=nice)
+    view = LiveView(namespace, port=0)
     ws = connect(f'ws://127.0.0.1:{view.port}', subprotocols=['foxglove.sdk.v1'], legacy=True)
 
     def read() -> None:
@@ -71,12 +67,11 @@ def watched(namespace: str, nice: int) -> Iterator[None]:
 
 
 def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
-        tmp: Path, view: int | None = None) -> dict[str, str]:
-    """One realtime episode (``view``: with the live view, its threads at this nice value);
-    the rig's diagnostics at its end."""
+        tmp: Path, view: bool = False) -> dict[str, str]:
+    """One realtime episode; the rig's diagnostics at its end."""
     params = tmp / 'relaxed.yaml'
     params.write_text(yaml.safe_dump(RELAXED))
-    name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}_{"no" if view is None else view}'
+    name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}_{int(view)}'
     procs = GraphProcesses(namespace=name, rig=rig, clock_mode='realtime', deployment=deployment,
                            rt_priority=rt, params_file=str(params))
     procs.start(spec)
@@ -85,7 +80,7 @@ def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
     try:
         runner.wait_ready(120.0)
         # (the view joins the graph before the warm-up: its discovery is not measured)
-        with watched(name, view) if view is not None else contextlib.nullcontext():
+        with watched(name) if view else contextlib.nullcontext():
             runner.run_episode(dataclasses.replace(spec, duration_s=0.5),
                                tmp / f'{name[1:]}-warmup')
             if loaded:
@@ -108,12 +103,7 @@ def main() -> None:
     ap.add_argument('--rt-priority', default='0,20',
                     help='SCHED_FIFO priorities to try (0 = normal scheduling)')
     ap.add_argument('--views', default='0', help='without (0) and/or with (1) the live view')
-    ap.add_argument('--view-nice', default=str(VIEW_NICE),
-                    help='the view\'s threads\' nice values to try (default %(default)s)')
     a = ap.parse_args()
-    views: list[int | None] = [
-        nice for v in a.views.split(',')
-        for nice in ([None] if not int(v) else [int(n) for n in a.view_nice.split(',')])]
     init_ros()
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,
                        mode='kalman', reference='sine:1000:300:2')
@@ -124,11 +114,11 @@ def main() -> None:
         for rig in a.rigs.split(','):
             for deployment in a.deployments.split(','):
                 for rt in (int(v) for v in a.rt_priority.split(',')):
-                    for loaded, view in ((ld, v) for ld in (False, True) for v in views):
+                    for loaded, view in ((ld, v) for ld in (False, True)
+                                         for v in (bool(int(x)) for x in a.views.split(','))):
                         sched = f'fifo {rt}' if rt else 'normal'
-                        seen = 'no' if view is None else f'n{view}'
                         row = (f'{rig:6s} {deployment:10s} {sched:8s} '
-                               f'{"1 core" if loaded else "none":6s} {seen:4s}')
+                               f'{"1 core" if loaded else "none":6s} {"yes" if view else "no":4s}')
                         try:
                             r = run(rig, deployment, rt, loaded, spec, Path(tmp), view)
                         except GraphError as exc:
@@ -144,8 +134,7 @@ def main() -> None:
                               f'{float(r["deadline_misses_per_10k"]):9.0f} '
                               f'{r.get("deadline_latency_over_20_periods", "?"):>8s}  '
                               f'{f"{worst} ({late[worst]})" if worst else "-"}', flush=True)
-    print('view: no, or nN: the live view with its threads at nice N. '
-          'Latency from each sample\'s start (the tick\'s deadline; the device\'s reading) to '
+    print('Latency from each sample\'s start (the tick\'s deadline; the device\'s reading) to '
           'its command reaching the valve; "> 20 ms" counts the periods that would have '
           'tripped the default 20-period watchdog; late stage: fused only, the stage that made '
           'the most late periods late (and how many).')

@@ -1589,11 +1589,3 @@
   effect: a continuous bridge episode reads the tables' last row again and again once it is past their length
   tests:
   - tests/test_rt_bridge.py::test_a_continuous_episode_answers_with_the_twins_numbers_past_its_tables
-- name: view-threads-at-the-loops-priority
-  area: live view
-  file: ehs_app/ehs_app/live_view.py
-  before: '        lower_threads(self.threads, nice)'
-  after: '        pass'
-  effect: under normal scheduling the live view's threads compete with the loop's at the same priority
-  tests:
-  - tests/test_live_view.py::test_the_views_threads_run_below_the_loops_priority

@@ -7,16 +7,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import threading
 from pathlib import Path
 
 import pytest
 from foxglove_ws import FoxgloveClient
 
-from ehs_app.live_view import UNPLOTTED, VIEW_NICE, VIEW_TOPICS, LiveView, layout_json
-from ehs_common.scheduling import thread_ids
+from ehs_app.live_view import UNPLOTTED, VIEW_TOPICS, LiveView, layout_json
 from ehs_episodes.bag_io import typestore
 from ehs_episodes.episode import EpisodeSpec
 from ehs_pso_tuner.evaluators import TwinEvaluator
@@ -55,20 +52,6 @@ def test_a_followed_session_reaches_the_client_as_it_is_logged(ros, tmp_path: Pa
             assert m.fitness_kind == settings.fitness and math.isfinite(m.fitness)
     finally:
         client.close()
-        view.close()
-
-
-def test_the_views_threads_run_below_the_loops_priority(ros) -> None:
-    """Every thread the view starts (its server's, its executor's) at nice 10, below a loop
-    thread's 0 under normal scheduling; the calling thread's own priority unchanged."""
-    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    view = LiveView('/view_nice', port=0)
-    try:
-        alive = view.threads & thread_ids()
-        assert alive  # (foxglove's server starts threads of its own)
-        assert {os.getpriority(os.PRIO_PROCESS, t) for t in alive} == {VIEW_NICE} == {10}
-        assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own
-    finally:
         view.close()
 
 

@@ -29,7 +29,6 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from ehs_app.replay import message_class
 from ehs_common import topics
 from ehs_common.ros_shell import DIAGNOSTICS_QOS, LATCHED_QOS, LOOP_QOS, SpinThread
-from ehs_common.scheduling import lower_threads, thread_ids
 from ehs_episodes.bag_io import bag_topic, typestore
 from ehs_pso_tuner.session_bag import EVALUATION_TOPIC, EVALUATION_TYPE, evaluation_cdr
 from ehs_pso_tuner.session_log import read_log
@@ -41,9 +40,6 @@ if TYPE_CHECKING:  # (imported where used: every ./ehs start builds the parser, 
     import foxglove.layouts as fl
 
 DEFAULT_PORT = 8765  # foxglove_bridge's
-# The view's threads' nice value: a viewer is not realtime, so under normal scheduling the
-# loop's threads (nice 0) go first when both want a core (the recorder's process: 10 too).
-VIEW_NICE = 10
 # The graph topics served: all the bags have but the clock (1 kHz of nothing a view shows).
 # Every message is received (10 % of a core for three topics at 1 kHz, docs/live.md), so by
 # default only the per-sample topics the layout plots; ``all_topics`` adds the state and the
@@ -75,18 +71,14 @@ class LiveView:
     process (docs/live.md) is the same whatever ``every`` is. ``all_topics``: the state and
     the ground truth too. ``session``: a tuning session directory whose evaluations are
     followed as they are logged.
-    ``port`` 0 picks a free one (:attr:`port` says which). ``nice``: the nice value of every
-    thread the view starts (its server's, its executor's), below the loop's under normal
-    scheduling as the recorder's process is (0: this process's own).
+    ``port`` 0 picks a free one (:attr:`port` says which).
     """
 
     def __init__(self, namespace: str = '', *, host: str = '127.0.0.1',
                  port: int = DEFAULT_PORT, every: int = 1, all_topics: bool = False,
-                 session: Path | None = None, context: Any = None,
-                 nice: int = VIEW_NICE) -> None:
+                 session: Path | None = None, context: Any = None) -> None:
         if every < 1:
             raise ValueError(f'every must be at least 1 (got {every})')
-        before = thread_ids()
         import foxglove
         self._fg = foxglove.Context()
         ts = typestore()
@@ -120,8 +112,6 @@ class LiveView:
                                               daemon=True)
             self._follower.start()
         self._spinner = SpinThread(self.node, 0.1, events=True)
-        self.threads = thread_ids() - before  # (the server's, the executor's, the follower's)
-        lower_threads(self.threads, nice)
 
     @property
     def port(self) -> int:

@@ -1,10 +1,8 @@
 """Process scheduling asked for through the environment (pure: no rclpy)."""
 from __future__ import annotations
 
-import contextlib
 import os
 import threading
-from collections.abc import Iterable
 
 
 def apply_process_priority() -> str | None:
@@ -46,18 +44,3 @@ def fifo_refusal(priority: int) -> str | None:
     thread.start()
     thread.join()
     return refused[0] if refused else None
-
-
-def thread_ids() -> set[int]:
-    """The native ids of this process's threads (Linux: /proc/self/task)."""
-    return {int(t) for t in os.listdir('/proc/self/task')}
-
-
-def lower_threads(tids: Iterable[int], nice: int) -> None:
-    """Nice value ``nice`` for each of this process's threads ``tids`` that runs at a lower one
-    (Linux keeps a nice value per thread; raising it needs no privilege, lowering it would);
-    a thread that ended meanwhile is skipped. Threads they start later inherit it."""
-    for tid in tids:
-        with contextlib.suppress(ProcessLookupError):
-            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
-                os.setpriority(os.PRIO_PROCESS, tid, nice)

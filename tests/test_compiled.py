@@ -138,7 +138,7 @@ def test_gains_set_mid_episode_land_whole_at_one_sample(graph, tmp_path: Path) -
     runner, _ = graph
     old, new = Gains(2681.0, 500.0, 100.0), Gains(1800.0, 350.0, 70.0)
     # (the ESO's lumped error not cancelled: every command is the bare law's)
-    spec = EpisodeSpec(gains=old, duration_s=1.0, period_s=SPEC.period_s, mode='kalman',
+    spec = EpisodeSpec(gains=old, duration_s=2.0, period_s=SPEC.period_s, mode='kalman',
                        reference=SPEC.reference, noise=True, compensate_disturbance=False)
     refused: list[Exception] = []
 

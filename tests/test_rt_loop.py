@@ -303,12 +303,13 @@ def test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample() ->
     loop.go()
     before = _serve(loop, until_head=150)
     assert not loop.done
+    filled = int(loop.ctl[Word.FILLED])  # (the loop waits there until this thread fills on)
     seq = loop.set_parameters(dataclasses.replace(loop.parameters(), reference=new,
                                                   gains=Gains(1800.0, 400.0, 90.0)))
     rows = np.concatenate(before + _serve(loop))
     assert len(rows) == spec.samples and loop.parameters().reference == new
     switch = int(np.argmax(rows[:, SEQ] == seq))
-    assert 150 <= switch < 200 and np.all(rows[switch:, SEQ] == seq)
+    assert 150 <= switch <= filled and np.all(rows[switch:, SEQ] == seq)
     np.testing.assert_array_equal(rows[:switch, K1:K1 + 3], [[2000.0, 500.0, 100.0]] * switch)
     np.testing.assert_array_equal(rows[switch:, K1:K1 + 3], [[1800.0, 400.0, 90.0]] *
                                   (len(rows) - switch))
@@ -336,11 +337,12 @@ def test_a_mode_changed_mid_episode_switches_as_the_observer_node_does(before: s
     loop.start()
     loop.go()
     first = _serve(loop, until_head=100)
+    filled = int(loop.ctl[Word.FILLED])  # (the loop waits there until this thread fills on)
     seq = loop.set_parameters(dataclasses.replace(loop.parameters(), mode=after))
     rows = np.concatenate(first + _serve(loop))
     assert len(rows) == spec.samples and loop.parameters().mode == after
     switch = int(np.argmax(rows[:, SEQ] == seq))
-    assert 100 <= switch < 170 and np.all(rows[switch:, SEQ] == seq)
+    assert 100 <= switch <= filled and np.all(rows[switch:, SEQ] == seq)
     kinds = {mode: kind for kind, mode in loop.observer_modes.items()}
     assert set(rows[:switch, OBS]) == {kinds[before]} and set(rows[switch:, OBS]) == {kinds[after]}
     want = run_twin(spec, RIG)

@@ -1,7 +1,7 @@
 """The compiled deployment end to end: realtime episodes whose every sample runs in the
 compiled loop, recorded through the nodes' topics, equal to the twin to the last bit; the
-controller's gains and reference taken at runtime at one sample boundary; what the loop cannot
-take refused; a continuous episode run until it is stopped."""
+controller's gains and reference and the observer's mode taken at runtime at one sample
+boundary; what the loop cannot take refused; a continuous episode run until it is stopped."""
 from __future__ import annotations
 
 import time

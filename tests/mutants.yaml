@@ -1589,3 +1589,11 @@
   effect: a continuous bridge episode reads the tables' last row again and again once it is past their length
   tests:
   - tests/test_rt_bridge.py::test_a_continuous_episode_answers_with_the_twins_numbers_past_its_tables
+- name: fill-skips-the-pending-reference
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '            live.add(int(self.params[ctl[Word.PARAM_SEQ] % 2, _P_REF_SLOT]))'
+  after: '            pass'
+  effect: a reference handed over but not taken yet is not topped up, so the loop reads stale rows of it once it takes the set
+  tests:
+  - tests/test_rt_loop.py::test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample

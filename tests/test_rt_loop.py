@@ -248,6 +248,27 @@ def _serve(loop: RealtimeLoop, until_head: int | None = None) -> list[np.ndarray
     return rows
 
 
+def _continuous(episode: BatchEpisode) -> RealtimeLoop:
+    """A continuous episode on tables of 64 rows, started on the injected clock (it waits for
+    the rows :func:`_serve` fills)."""
+    loop = RealtimeLoop(episode, wake_ns=_on_time(episode.spec), continuous=True,
+                        table_rows=64)
+    loop.start()
+    loop.go()
+    return loop
+
+
+def _set_midway(loop: RealtimeLoop, head: int, p: LoopParameters) -> tuple[np.ndarray, int, int]:
+    """Serve ``loop`` until it has written ``head`` rows, hand it ``p``, serve it to its end:
+    every row, the set's number and the last row filled when it was handed over (the loop
+    waits there until this thread fills on, so the set lands by then)."""
+    before = _serve(loop, until_head=head)
+    assert not loop.done
+    filled = int(loop.ctl[Word.FILLED])
+    seq = loop.set_parameters(p)
+    return np.concatenate(before + _serve(loop)), seq, filled
+
+
 @pytest.mark.parametrize('records, mode', [(PAPER, 'measured'), (RIG, 'kalman')],
                          ids=['paper', 'rig'])
 def test_a_continuous_episode_is_the_twins_for_as_long_as_it_runs(records: GraphRecords,
@@ -257,10 +278,7 @@ def test_a_continuous_episode_is_the_twins_for_as_long_as_it_runs(records: Graph
     bit, the reference's derivatives too; then the injected clock runs out: STOPPED, 0 V."""
     spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=mode, duration_s=0.299, seed=3,
                        reference='sine:600:300:7')
-    loop = RealtimeLoop(BatchEpisode(spec, records), wake_ns=_on_time(spec), continuous=True,
-                        table_rows=64)
-    loop.start()
-    loop.go()
+    loop = _continuous(BatchEpisode(spec, records))
     rows = np.concatenate(_serve(loop))
     want = run_twin(spec, records)
     assert len(rows) == spec.samples == 300
@@ -297,16 +315,9 @@ def test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample() ->
     old, new = ReferenceSignal.parse('step:1000'), ReferenceSignal.parse('sine:500:100:3')
     spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), duration_s=0.599, seed=2,
                        reference=old.spec)
-    loop = RealtimeLoop(BatchEpisode(spec, RIG), wake_ns=_on_time(spec), continuous=True,
-                        table_rows=64)
-    loop.start()
-    loop.go()
-    before = _serve(loop, until_head=150)
-    assert not loop.done
-    filled = int(loop.ctl[Word.FILLED])  # (the loop waits there until this thread fills on)
-    seq = loop.set_parameters(dataclasses.replace(loop.parameters(), reference=new,
-                                                  gains=Gains(1800.0, 400.0, 90.0)))
-    rows = np.concatenate(before + _serve(loop))
+    loop = _continuous(BatchEpisode(spec, RIG))
+    rows, seq, filled = _set_midway(loop, 150, dataclasses.replace(
+        loop.parameters(), reference=new, gains=Gains(1800.0, 400.0, 90.0)))
     assert len(rows) == spec.samples and loop.parameters().reference == new
     switch = int(np.argmax(rows[:, SEQ] == seq))
     assert 150 <= switch <= filled and np.all(rows[switch:, SEQ] == seq)
@@ -332,14 +343,9 @@ def test_a_mode_changed_mid_episode_switches_as_the_observer_node_does(before: s
     last bit."""
     spec = EpisodeSpec(gains=Gains(2000.0, 500.0, 100.0), mode=before, duration_s=0.4, seed=4,
                        reference='square:200:1000:5')
-    loop = RealtimeLoop(BatchEpisode(spec, RIG), wake_ns=_on_time(spec), continuous=True,
-                        table_rows=64)
-    loop.start()
-    loop.go()
-    first = _serve(loop, until_head=100)
-    filled = int(loop.ctl[Word.FILLED])  # (the loop waits there until this thread fills on)
-    seq = loop.set_parameters(dataclasses.replace(loop.parameters(), mode=after))
-    rows = np.concatenate(first + _serve(loop))
+    loop = _continuous(BatchEpisode(spec, RIG))
+    rows, seq, filled = _set_midway(loop, 100, dataclasses.replace(loop.parameters(),
+                                                                    mode=after))
     assert len(rows) == spec.samples and loop.parameters().mode == after
     switch = int(np.argmax(rows[:, SEQ] == seq))
     assert 100 <= switch <= filled and np.all(rows[switch:, SEQ] == seq)

@@ -441,7 +441,7 @@ class RealtimeLoop:
         r = episode.records
         self._sets = {0: LoopParameters(spec.gains, r.controller.voltage_limit_v,
                                         r.safety.command_limit_v, self.setup.reference,
-                                        spec.mode)}  # by number (the last two kept)
+                                        spec.mode)}  # by number, from the last taken on
         self._thread: threading.Thread | None = None
         self.warnings: list[str] = []
 
@@ -519,14 +519,16 @@ class RealtimeLoop:
                                     mode=current.mode if p.mode is None else p.mode)
             assert p.mode is not None
             self.params[(seq + 1) % 2] = p.vector(slot, self._observers[p.mode])
-            self._sets = {seq: current, seq + 1: p}
+            # (the sets the loop may still be using: from the last it took on)
+            ack = int(ctl[Word.PARAM_ACK])
+            self._sets = {k: v for k, v in self._sets.items() if k >= ack} | {seq + 1: p}
             ctl[Word.PARAM_SEQ] = seq + 1  # (after the slot: one aligned int64 store)
         return seq + 1
 
     def parameters(self) -> LoopParameters:
         """The set in use: the episode's first, or the last the loop took."""
         ack = int(self.ctl[Word.PARAM_ACK])
-        return self._sets.get(ack, self._sets[max(self._sets)])
+        return self._sets[ack]
 
     @property
     def observer_modes(self) -> dict[int, str]:
@@ -548,10 +550,22 @@ class RealtimeLoop:
             index = np.arange(k0, k1) % n
             self.inputs.t_s[index] = sample_stamps(k0, k1, self.setup.episode.spec.period_s)
             self.inputs.noise[0, index] = self._noise.rows(k1 - k0)
-            for slot in (0, 1):
+            for slot in self._live_slots():
                 self._write_references(slot, k0, k1)
             ctl[Word.FILLED] = k1  # (after the rows: one aligned int64 store)
             return k1 - k0
+
+    def _live_slots(self) -> set[int]:
+        """The reference tables the loop reads or may read next: the one in use, and the
+        one of a set handed over and not taken yet (the other is written whole, from the
+        loop's sample on, when a set next names it). Called under the lock, so no set is
+        handed over meanwhile."""
+        ctl, live = self.ctl, set()
+        # (pending first: a set the loop takes after this read is in use by the next one)
+        if ctl[Word.PARAM_SEQ] != ctl[Word.PARAM_ACK]:
+            live.add(int(self.params[ctl[Word.PARAM_SEQ] % 2, _P_REF_SLOT]))
+        live.add(int(self.inputs.ref_index[0]))
+        return live
 
     def _write_references(self, slot: int, k0: int, k1: int) -> None:
         """Table ``slot``'s rows of samples k0 to k1 (exclusive), from its reference."""

@@ -637,11 +637,28 @@
 - name: compiled-short-slice-never-asked
   area: realtime loop
   file: ehs_episodes/ehs_episodes/rt_loop.py
-  before: '    if s.rt_priority == 0 and s.short_slice_ns and (why := request_short_slice(s.short_slice_ns)):'
-  after: '    if False:'
+  before: '        for asked, request in ((s.short_slice_ns, request_short_slice),'
+  after: '        for asked, request in ((0, request_short_slice),'
   effect: under normal scheduling the loop thread keeps the fair scheduler's default slice
   tests:
   - tests/test_rt_loop.py::test_under_normal_scheduling_the_loop_thread_asks_for_a_short_slice
+- name: compiled-timer-slack-never-asked
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '                               (s.timer_slack_ns, request_timer_slack)):'
+  after: '                               (0, request_timer_slack)):'
+  effect: under normal scheduling every wake-up of the loop thread may come 50 us late (the default timer slack)
+  tests:
+  - tests/test_rt_loop.py::test_under_normal_scheduling_the_loop_thread_sleeps_without_timer_slack
+  - tests/test_rt_loop.py::test_a_loop_refused_sched_fifo_sleeps_as_one_at_normal_scheduling
+- name: refused-fifo-keeps-fifo-settings
+  area: realtime loop
+  file: ehs_episodes/ehs_episodes/rt_loop.py
+  before: '            fifo = False'
+  after: '            pass'
+  effect: a loop thread refused SCHED_FIFO runs at normal priority without normal scheduling's slice and slack
+  tests:
+  - tests/test_rt_loop.py::test_a_loop_refused_sched_fifo_sleeps_as_one_at_normal_scheduling
 - name: compiled-not-the-realtime-default
   area: cli
   file: ehs_app/ehs_app/cli/common.py

@@ -6,13 +6,17 @@ what, never how fast the machine is.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
+import errno
+import os
 import platform
 import re
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +27,7 @@ from ehs_common.parameters import replace_validated
 from ehs_common.rt_os import FUTEX_WAIT, SYS_FUTEX
 from ehs_controller.backstepping import Gains
 from ehs_controller.reference import ReferenceSignal
+from ehs_episodes import rt_loop
 from ehs_episodes.episode import EpisodeData, EpisodeSpec
 from ehs_episodes.graph_options import GraphOptions
 from ehs_episodes.node_parameters import GraphRecords
@@ -409,20 +414,53 @@ def _slice_ns(tid: int) -> int | None:
     return None
 
 
+def _slack_ns(tid: int) -> int:
+    """Thread ``tid``'s timer slack [ns] (procfs shows a thread's own under its id)."""
+    return int(Path(f'/proc/{tid}/timerslack_ns').read_text())
+
+
+@contextlib.contextmanager
+def _waiting_loop_thread(scheduling: LoopScheduling | None = None,
+                         warnings: int = 0) -> Iterator[int]:
+    """The id of a loop thread (normal scheduling, or ``scheduling`` without mlockall) waiting
+    in compiled code for go(); it warned ``warnings`` times."""
+    spec = EpisodeSpec(duration_s=0.01)
+    loop = RealtimeLoop(BatchEpisode(spec, PAPER), wake_ns=_on_time(spec))
+    loop.start(scheduling and dataclasses.replace(scheduling, lock_memory=False))
+    try:
+        assert loop._thread is not None and loop._thread.native_id is not None
+        yield loop._thread.native_id
+        assert len(loop.warnings) == warnings, loop.warnings
+    finally:
+        loop.go()
+        assert loop.join(60.0)
+
+
 def test_under_normal_scheduling_the_loop_thread_asks_for_a_short_slice() -> None:
     """The loop thread's slice is LoopScheduling's (0.1 ms), the calling thread's the default:
     so that under normal scheduling its wake-up preempts a thread on a longer slice."""
-    spec = EpisodeSpec(duration_s=0.01)
-    loop = RealtimeLoop(BatchEpisode(spec, PAPER), wake_ns=_on_time(spec))
-    loop.start()  # (the thread waits in compiled code for go())
-    try:
-        assert loop._thread is not None and loop._thread.native_id is not None
-        got = _slice_ns(loop._thread.native_id)
+    with _waiting_loop_thread() as tid:
+        got = _slice_ns(tid)
         release = tuple(int(v) for v in re.findall(r'\d+', platform.release())[:2])
         if got is None or release < (6, 12):  # (a fair task's own slice came with 6.12)
             pytest.skip(f'kernel {platform.release()}: no slice of its own for a fair task')
         assert got == LoopScheduling().short_slice_ns != _slice_ns(threading.get_native_id())
-        assert loop.warnings == []
-    finally:
-        loop.go()
-        assert loop.join(60.0)
+
+
+def test_under_normal_scheduling_the_loop_thread_sleeps_without_timer_slack() -> None:
+    """The loop thread's timer slack is LoopScheduling's (1 ns), not a normal thread's 50 us,
+    which the kernel would add to every wake-up and so to every sample's latency."""
+    with _waiting_loop_thread() as tid:
+        assert _slack_ns(tid) == LoopScheduling().timer_slack_ns != \
+            _slack_ns(threading.get_native_id())
+
+
+def test_a_loop_refused_sched_fifo_sleeps_as_one_at_normal_scheduling(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A loop thread that the OS refuses SCHED_FIFO runs on at normal priority (with the
+    refusal's warning), so it takes normal scheduling's timer slack too."""
+    def refuse(priority: int) -> None:
+        raise OSError(errno.EPERM, os.strerror(errno.EPERM))
+    monkeypatch.setattr(rt_loop, 'fifo_this_thread', refuse)
+    with _waiting_loop_thread(LoopScheduling(rt_priority=20), warnings=1) as tid:
+        assert _slack_ns(tid) == LoopScheduling().timer_slack_ns

@@ -143,6 +143,19 @@ class _SchedAttr(ctypes.Structure):
                 ('sched_deadline', ctypes.c_uint64), ('sched_period', ctypes.c_uint64)]
 
 
+PR_SET_TIMERSLACK = 29  # <linux/prctl.h>
+
+
+def request_timer_slack(slack_ns: int) -> str | None:
+    """``prctl(PR_SET_TIMERSLACK, slack_ns)`` for the calling thread: how much later [ns] than
+    asked the kernel may end its sleeps, to batch timer wake-ups. A normal thread's default is
+    50 us, which each of the loop's wake-ups would add to its sample's latency (a SCHED_FIFO
+    thread has none). No privilege needed. Or why not."""
+    if _libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) == 0:
+        return None
+    return f'a timer slack of {slack_ns} ns was refused ({os.strerror(ctypes.get_errno())})'
+
+
 def request_short_slice(slice_ns: int) -> str | None:
     """Ask the fair scheduler (EEVDF, Linux >= 6.12) for a slice of ``slice_ns`` [ns] for the
     calling thread under normal scheduling: a thread with a shorter slice than the running one

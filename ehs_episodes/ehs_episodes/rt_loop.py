@@ -51,6 +51,7 @@ from ehs_common.rt_os import (
     futex_wake,
     lock_memory,
     request_short_slice,
+    request_timer_slack,
 )
 from ehs_common.scheduling import fifo_this_thread
 from ehs_controller.backstepping import Gains
@@ -393,6 +394,9 @@ class LoopScheduling:
     # Under normal scheduling: the fair scheduler's slice asked for [ns] (0: the default), so
     # that the loop's wake-up preempts a thread with a longer one (rt_os.request_short_slice).
     short_slice_ns: int = 100_000
+    # Under normal scheduling: the timer slack asked for [ns] (0: the default, 50 us, which
+    # every wake-up would add to its sample's latency; rt_os.request_timer_slack).
+    timer_slack_ns: int = 1
 
 
 class RealtimeLoop:
@@ -667,14 +671,19 @@ def _schedule_this_thread(s: LoopScheduling) -> list[str]:
     """The calling thread's scheduling (Linux: pid 0 is the calling thread); one line per
     refusal (the loop runs on, unprivileged)."""
     warnings = []
-    if s.rt_priority == 0 and s.short_slice_ns and (why := request_short_slice(s.short_slice_ns)):
-        warnings.append(why)
-    if s.rt_priority > 0:
+    fifo = s.rt_priority > 0
+    if fifo:
         try:
             fifo_this_thread(s.rt_priority)
         except OSError as exc:
+            fifo = False
             warnings.append(f'SCHED_FIFO {s.rt_priority} refused ({exc.strerror}): the loop '
                             'runs at normal priority (see docs/live.md: rtprio limits)')
+    if not fifo:  # (SCHED_FIFO needs neither: it preempts, and has no slack)
+        for asked, request in ((s.short_slice_ns, request_short_slice),
+                               (s.timer_slack_ns, request_timer_slack)):
+            if asked and (why := request(asked)):
+                warnings.append(why)
     if s.cpu >= 0:
         try:
             os.sched_setaffinity(0, {s.cpu})

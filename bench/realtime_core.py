@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import re
 import shutil
 import subprocess
 import sys
@@ -25,6 +24,7 @@ import threading
 import time
 from collections.abc import Iterator
 
+import _cyclictest as cyclictest
 import numpy as np
 
 from ehs_common.parameters import replace_validated
@@ -48,28 +48,6 @@ def busy_core(on: bool) -> Iterator[None]:
         if hog is not None:
             hog.kill()
             hog.wait()
-
-
-def cyclictest(periods: int, priority: int) -> tuple[float, float, int] | None:
-    """cyclictest's (p99 [us], max [us], wake-ups over 1 ms), from its histogram; None when
-    rt-tests is not installed."""
-    exe = shutil.which('cyclictest')
-    if exe is None:
-        return None
-    out = subprocess.run([exe, '-m', '-q', '-p', str(priority), '-i', '1000', '-l',
-                          str(periods), '-h', '20000'], capture_output=True, text=True,
-                         check=False).stdout
-    counts = np.zeros(20000)
-    for line in out.splitlines():
-        if m := re.match(r'^(\d+)\s+(\d+)\s*$', line):
-            counts[int(m.group(1))] = int(m.group(2))
-    over = int(re.search(r'Histogram Overflows: (\d+)', out).group(1)) if \
-        'Overflows' in out else 0
-    cum = np.cumsum(counts)
-    total = cum[-1] + over
-    p99 = float(np.searchsorted(cum, 0.99 * total))
-    mx = re.search(r'Max Latencies: (\d+)', out)
-    return p99, float(mx.group(1)) if mx else float('nan'), int(counts[1000:].sum() + over)
 
 
 def loop_run(periods: int, scheduling: LoopScheduling) -> tuple[np.ndarray, np.ndarray, int,
@@ -111,23 +89,19 @@ def loop_run(periods: int, scheduling: LoopScheduling) -> tuple[np.ndarray, np.n
     return wake, valve, int(loop.ctl[Word.DROPS]), loop.warnings
 
 
-def row(loaded: bool, prio: int, ct: tuple[float, float, int] | None, wake: np.ndarray,
+def row(loaded: bool, prio: int, ct: cyclictest.WakeUps | None, wake: np.ndarray,
         valve: np.ndarray, drops: int) -> str:
     """One line of the table, with the target's verdict."""
     misses = float(np.sum(valve > 1000.0)) * 1e4 / len(valve)
     p99 = float(np.percentile(valve, 99))
-    target = ''
-    if prio and ct is not None:
-        ok = p99 <= 2 * ct[0] + 50 and misses <= 5
-        target = f'p99 <= {2 * ct[0] + 50:.0f} us, <= 5 misses: {"met" if ok else "MISSED"}'
-    elif not prio:
-        target = f'p99 <= 1000 us: {"met" if p99 <= 1000 else "MISSED"}'
-    ctp = f'{ct[0]:14.0f} {ct[1]:6.0f} {ct[2]:4d}' if ct else f'{"-":>14} {"":6} {"":4}'
+    ctp = f'{ct.p99_us:14.0f} {ct.max_us:6.0f} {ct.over_1ms:4d}' if ct else \
+        f'{"-":>14} {"":6} {"":4}'
     sched = f'FIFO {prio}' if prio else 'normal'
     return (f'{"core busy" if loaded else "idle":>9} {sched:>7} | '
             f'{np.percentile(wake, 50):8.0f} {np.percentile(wake, 99):6.0f} '
             f'{np.percentile(valve, 50):9.0f} {p99:6.0f} {np.percentile(valve, 99.9):7.0f} '
-            f'{valve.max():7.0f} {misses:8.1f} | {ctp} | {target}'
+            f'{valve.max():7.0f} {misses:8.1f} | {ctp} | '
+            f'{cyclictest.verdict(prio, ct, p99, misses)}'
             + (f' ({drops} rows dropped)' if drops else ''))
 
 
@@ -143,7 +117,7 @@ def main() -> None:
     warm.go()
     warm.join()
     if shutil.which('cyclictest') is None:
-        print('cyclictest not found: apt-get install rt-tests (its column is left out)')
+        print(cyclictest.MISSING)
     print(f'{a.periods} periods of 1 ms; loop latency from each deadline [us]; a GIL-holding '
           'Python thread in the loop\'s process throughout')
     print(f'{"load":>9} {"sched":>7} | {"wake p50":>8} {"p99":>6} {"valve p50":>9} {"p99":>6} '
@@ -154,7 +128,7 @@ def main() -> None:
             for _ in range(a.runs):
                 with busy_core(loaded):
                     time.sleep(0.2)
-                    ct = cyclictest(a.periods, prio)
+                    ct = cyclictest.run(a.periods, prio)
                     wake, valve, drops, warnings = loop_run(
                         a.periods, LoopScheduling(rt_priority=prio, cpu=a.cpu))
                 print(row(loaded, prio, ct, wake, valve, drops))

@@ -8,9 +8,10 @@ taken from each sample's start: the simulator's tick deadline (so a late wake-up
 the device's reading (its delivery over the link included). The rig's watchdogs are set to
 10 s so that stalls are measured rather than ended; the periods whose latency passed the
 default 20-period watchdog are counted too, and for the fused deployment the stage that made
-the most periods late is named.
-Targets (fused): SCHED_FIFO p99 <= 0.5 ms and <= 5 misses per 10 000; normal scheduling
-p99 <= 2 ms and no period past the 20-period watchdog.
+the most periods late is named. Beside each episode, at the same priority and load,
+cyclictest (Debian's rt-tests) measures the machine's own wake-up latency; with a core busy
+each row prints issue 25's target: SCHED_FIFO p99 <= 2 x cyclictest's p99 + 50 us and <= 5
+misses per 10 000; normal scheduling p99 <= 1 ms.
 With --views 0,1 each row is also run with the Foxglove live view serving the graph (in the
 benchmark's process, every message forwarded) to a WebSocket client subscribed to every
 channel: what watching the loop costs it.
@@ -23,6 +24,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -30,6 +32,7 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+import _cyclictest as cyclictest
 import yaml
 
 from ehs_controller.backstepping import Gains
@@ -67,8 +70,9 @@ def watched(namespace: str) -> Iterator[None]:
 
 
 def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
-        tmp: Path, view: bool = False) -> dict[str, str]:
-    """One realtime episode; the rig's diagnostics at its end."""
+        tmp: Path, view: bool = False) -> tuple[dict[str, str], cyclictest.WakeUps | None]:
+    """One realtime episode: the rig's diagnostics at its end, and cyclictest's wake-ups at
+    the same priority, run beside the episode."""
     params = tmp / 'relaxed.yaml'
     params.write_text(yaml.safe_dump(RELAXED))
     name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}_{int(view)}'
@@ -85,14 +89,36 @@ def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
                                tmp / f'{name[1:]}-warmup')
             if loaded:
                 load = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-            res = runner.run_episode(spec, tmp / name[1:], timeout_s=spec.duration_s * 3 + 30)
-        return res.rig
+            beside = cyclictest.start(spec.samples, rt)
+            try:
+                res = runner.run_episode(spec, tmp / name[1:],
+                                         timeout_s=spec.duration_s * 3 + 30)
+            except BaseException:
+                cyclictest.stop(beside)
+                raise
+            return res.rig, cyclictest.result(beside)
     finally:
         if load is not None:
             load.kill()
             load.wait()
         runner.close()
         procs.stop()
+
+
+def result_columns(r: dict[str, str], ct: cyclictest.WakeUps | None, rt: int,
+                   loaded: bool) -> str:
+    """A row's results: the rig's latency, cyclictest's beside it, and (with a core busy)
+    issue 25's verdict."""
+    late = {k[len('late_by_'):]: int(v) for k, v in r.items() if k.startswith('late_by_')}
+    worst = max(late, key=late.__getitem__) if any(late.values()) else ''
+    p99_ms, misses = float(r['deadline_latency_p99_ms']), float(r['deadline_misses_per_10k'])
+    ctp = f'{ct.p99_us:9.0f} {ct.max_us / 1e3:6.2f} {ct.over_1ms:5d}' if ct else \
+        f'{"-":>9} {"":6} {"":5}'
+    return (f'{float(r["deadline_latency_p50_ms"]):7.3f} {p99_ms:7.3f} '
+            f'{float(r["deadline_latency_max_ms"]):7.2f} {misses:9.0f} '
+            f'{r.get("deadline_latency_over_20_periods", "?"):>8s} {ctp}  '
+            f'{f"{worst} ({late[worst]})" if worst else "-":10s}  '
+            f'{cyclictest.verdict(rt, ct, p99_ms * 1e3, misses) if loaded else ""}')
 
 
 def main() -> None:
@@ -107,9 +133,12 @@ def main() -> None:
     init_ros()
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,
                        mode='kalman', reference='sine:1000:300:2')
+    if shutil.which('cyclictest') is None:
+        print(cyclictest.MISSING)
     print(f'{"rig":6s} {"deployment":10s} {"sched":8s} {"load":6s} {"view":4s} {"p50 ms":>7s} '
-          f'{"p99 ms":>7s} {"max ms":>7s} {"miss/10k":>9s} {"> 20 ms":>8s}  late stage',
-          flush=True)
+          f'{"p99 ms":>7s} {"max ms":>7s} {"miss/10k":>9s} {"> 20 ms":>8s} '
+          f'{"ct p99 us":>9s} {"max ms":>6s} {">1 ms":>5s}  {"late stage":10s}  '
+          'target (a core busy)', flush=True)
     with tempfile.TemporaryDirectory(prefix='ehs-bench-rt-') as tmp:
         for rig in a.rigs.split(','):
             for deployment in a.deployments.split(','):
@@ -120,24 +149,17 @@ def main() -> None:
                         row = (f'{rig:6s} {deployment:10s} {sched:8s} '
                                f'{"1 core" if loaded else "none":6s} {"yes" if view else "no":4s}')
                         try:
-                            r = run(rig, deployment, rt, loaded, spec, Path(tmp), view)
+                            r, ct = run(rig, deployment, rt, loaded, spec, Path(tmp), view)
                         except GraphError as exc:
                             print(f'{row} failed: '
                                   f'{str(exc).splitlines()[0]}', flush=True)
                             continue
-                        late = {k[len('late_by_'):]: int(v) for k, v in r.items()
-                                if k.startswith('late_by_')}
-                        worst = max(late, key=late.__getitem__) if any(late.values()) else ''
-                        print(f'{row} {float(r["deadline_latency_p50_ms"]):7.3f} '
-                              f'{float(r["deadline_latency_p99_ms"]):7.3f} '
-                              f'{float(r["deadline_latency_max_ms"]):7.2f} '
-                              f'{float(r["deadline_misses_per_10k"]):9.0f} '
-                              f'{r.get("deadline_latency_over_20_periods", "?"):>8s}  '
-                              f'{f"{worst} ({late[worst]})" if worst else "-"}', flush=True)
+                        print(f'{row} {result_columns(r, ct, rt, loaded)}', flush=True)
     print('Latency from each sample\'s start (the tick\'s deadline; the device\'s reading) to '
           'its command reaching the valve; "> 20 ms" counts the periods that would have '
-          'tripped the default 20-period watchdog; late stage: fused only, the stage that made '
-          'the most late periods late (and how many).')
+          'tripped the default 20-period watchdog; ct: cyclictest at the same priority, run '
+          'beside the episode (the machine\'s own wake-up latency at that load); late stage: '
+          'fused only, the stage that made the most late periods late (and how many).')
 
 
 if __name__ == '__main__':

@@ -115,7 +115,7 @@ def result_columns(r: dict[str, str], ct: cyclictest.WakeUps | None, rt: int,
     ctp = f'{ct.p99_us:9.0f} {ct.max_us / 1e3:6.2f} {ct.over_1ms:5d}' if ct else \
         f'{"-":>9} {"":6} {"":5}'
     return (f'{float(r["deadline_latency_p50_ms"]):7.3f} {p99_ms:7.3f} '
-            f'{float(r["deadline_latency_max_ms"]):7.2f} {misses:9.0f} '
+            f'{float(r["deadline_latency_max_ms"]):7.2f} {misses:9.1f} '
             f'{r.get("deadline_latency_over_20_periods", "?"):>8s} {ctp}  '
             f'{f"{worst} ({late[worst]})" if worst else "-":10s}  '
             f'{cyclictest.verdict(rt, ct, p99_ms * 1e3, misses) if loaded else ""}')

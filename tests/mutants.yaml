@@ -1614,3 +1614,19 @@
   effect: a reference handed over but not taken yet is not topped up, so the loop reads stale rows of it once it takes the set
   tests:
   - tests/test_rt_loop.py::test_a_reference_and_gains_changed_mid_episode_land_whole_at_one_sample
+- name: nice-process-group-left-equal
+  area: scheduling
+  file: ehs_common/ehs_common/scheduling.py
+  before: '            nice_own_autogroup(nice)'
+  after: '            pass'
+  effect: the recorder at EHS_NICE=10 weighs as much as the loop's process (autogroups weigh each session as one)
+  tests:
+  - tests/test_scheduling.py::test_a_nice_process_leading_its_own_session_makes_its_session_group_nice
+- name: nice-shared-session-group
+  area: scheduling
+  file: ehs_common/ehs_common/scheduling.py
+  before: '    if os.getsid(0) != os.getpid() or not AUTOGROUP.exists():'
+  after: '    if not AUTOGROUP.exists():'
+  effect: a nice process started from a terminal makes the whole terminal session's group nice
+  tests:
+  - tests/test_scheduling.py::test_a_nice_process_in_a_shared_session_leaves_the_sessions_group_alone

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import os
 import threading
+from pathlib import Path
+
+AUTOGROUP = Path('/proc/self/autogroup')  # this process's session group: 'nice N'
 
 
 def apply_process_priority() -> str | None:
@@ -10,16 +13,31 @@ def apply_process_priority() -> str | None:
 
     ``EHS_RT_PRIORITY=N`` (1..99): SCHED_FIFO at priority N for this process's threads (the
     realtime loop's processes; needs CAP_SYS_NICE or an rtprio limit). ``EHS_NICE=N``: a
-    lower priority (the recorder, which is not on the loop's critical path).
+    lower priority (the recorder, which is not on the loop's critical path), for the process
+    and for its session's scheduling group (:func:`nice_own_autogroup`).
     """
     try:
         if (prio := int(os.environ.get('EHS_RT_PRIORITY', '0'))) > 0:
             fifo_this_thread(prio)
         if (nice := int(os.environ.get('EHS_NICE', '0'))) != 0:
             os.nice(nice)
+            nice_own_autogroup(nice)
     except (OSError, ValueError) as exc:
         return f'scheduling from EHS_RT_PRIORITY/EHS_NICE refused: {exc}'
     return None
+
+
+def nice_own_autogroup(nice: int) -> bool:
+    """Give this process's session group ``nice`` when the process leads a session of its
+    own (as the graph's processes do); whether it did. With autogroups (Linux's
+    ``kernel.sched_autogroup_enabled``, on by default) the fair scheduler weighs each session
+    as one group against the others, and a thread's nice counts only inside its group: the
+    process's ``os.nice`` alone would leave it the loop's equal. Raising it needs no
+    privilege; the group of a session other processes share is left alone."""
+    if os.getsid(0) != os.getpid() or not AUTOGROUP.exists():
+        return False
+    AUTOGROUP.write_text(f'{nice}\n')
+    return True
 
 
 def fifo_this_thread(priority: int) -> None:

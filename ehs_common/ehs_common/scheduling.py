@@ -33,7 +33,8 @@ def nice_own_autogroup(nice: int) -> bool:
     ``kernel.sched_autogroup_enabled``, on by default) the fair scheduler weighs each session
     as one group against the others, and a thread's nice counts only inside its group: the
     process's ``os.nice`` alone would leave it the loop's equal. Raising it needs no
-    privilege; the group of a session other processes share is left alone."""
+    privilege (but the kernel takes one such change per 0.1 s from an unprivileged user:
+    OSError EAGAIN); the group of a session other processes share is left alone."""
     if os.getsid(0) != os.getpid() or not AUTOGROUP.exists():
         return False
     AUTOGROUP.write_text(f'{nice}\n')

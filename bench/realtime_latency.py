@@ -11,7 +11,9 @@ default 20-period watchdog are counted too, and for the fused deployment the sta
 the most periods late is named. Beside each episode, at the same priority and load,
 cyclictest (Debian's rt-tests) measures the machine's own wake-up latency; with a core busy
 each row prints issue 25's target: SCHED_FIFO p99 <= 2 x cyclictest's p99 + 50 us and <= 5
-misses per 10 000; normal scheduling p99 <= 1 ms.
+misses per 10 000; normal scheduling p99 <= 1 ms. (The fused deployment's own targets:
+SCHED_FIFO p99 <= 0.5 ms and <= 5 misses per 10 000; normal scheduling p99 <= 2 ms and no
+period past the 20-period watchdog.)
 With --views 0,1 each row is also run with the Foxglove live view serving the graph (in the
 benchmark's process, every message forwarded) to a WebSocket client subscribed to every
 channel: what watching the loop costs it.

@@ -1630,3 +1630,11 @@
   effect: a nice process started from a terminal makes the whole terminal session's group nice
   tests:
   - tests/test_scheduling.py::test_a_nice_process_in_a_shared_session_leaves_the_sessions_group_alone
+- name: nice-group-rate-limit-not-retried
+  area: scheduling
+  file: ehs_common/ehs_common/scheduling.py
+  before: '    for attempt in range(AUTOGROUP_TRIES):'
+  after: '    for attempt in range(1):'
+  effect: a recorder started within 0.1 s of another by an unprivileged user keeps its group at nice 0 (EAGAIN)
+  tests:
+  - tests/test_scheduling.py::test_a_group_nice_the_kernels_rate_limit_refuses_is_tried_again

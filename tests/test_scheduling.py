@@ -2,12 +2,15 @@
 its own: what the OS was asked is read back from /proc, not from the code's own records."""
 from __future__ import annotations
 
+import errno
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from ehs_common import scheduling
 
 pytestmark = pytest.mark.pure
 
@@ -45,3 +48,33 @@ def test_a_nice_process_in_a_shared_session_leaves_the_sessions_group_alone() ->
     refusal, nice, group = _probe(10, own_session=False)
     assert (refusal, nice) == ('None', 10)
     assert group == shared == AUTOGROUP.read_text().strip()
+
+
+class _RateLimited:
+    """An autogroup file that refuses its first ``refusals`` writes, as the kernel's one change
+    per 0.1 s for an unprivileged user does (EAGAIN)."""
+
+    def __init__(self, refusals: int) -> None:
+        self.refusals = refusals
+        self.written: list[str] = []
+
+    def exists(self) -> bool:
+        return True
+
+    def write_text(self, text: str) -> None:
+        if self.refusals:
+            self.refusals -= 1
+            raise BlockingIOError(errno.EAGAIN, os.strerror(errno.EAGAIN))
+        self.written.append(text)
+
+
+def test_a_group_nice_the_kernels_rate_limit_refuses_is_tried_again(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Graphs started together (a tuner's workers) each get their recorder's group nice, though
+    the kernel refuses an unprivileged user's changes within 0.1 s of another."""
+    group = _RateLimited(refusals=2)
+    monkeypatch.setattr(scheduling, 'AUTOGROUP', group)
+    monkeypatch.setattr(scheduling, 'AUTOGROUP_WINDOW_S', 0.0)
+    monkeypatch.setattr(scheduling.os, 'getsid', lambda pid: os.getpid())  # a session leader
+    assert scheduling.nice_own_autogroup(10)
+    assert group.written == ['10\n']

@@ -3,9 +3,11 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from pathlib import Path
 
 AUTOGROUP = Path('/proc/self/autogroup')  # this process's session group: 'nice N'
+AUTOGROUP_TRIES, AUTOGROUP_WINDOW_S = 5, 0.1  # the kernel's one change per 0.1 s, unprivileged
 
 
 def apply_process_priority() -> str | None:
@@ -33,12 +35,20 @@ def nice_own_autogroup(nice: int) -> bool:
     ``kernel.sched_autogroup_enabled``, on by default) the fair scheduler weighs each session
     as one group against the others, and a thread's nice counts only inside its group: the
     process's ``os.nice`` alone would leave it the loop's equal. Raising it needs no
-    privilege (but the kernel takes one such change per 0.1 s from an unprivileged user:
-    OSError EAGAIN); the group of a session other processes share is left alone."""
+    privilege, but the kernel takes one such change per 0.1 s from an unprivileged user
+    (EAGAIN: several graphs starting at once), so a refusal is tried again a few times. The
+    group of a session other processes share is left alone."""
     if os.getsid(0) != os.getpid() or not AUTOGROUP.exists():
         return False
-    AUTOGROUP.write_text(f'{nice}\n')
-    return True
+    for attempt in range(AUTOGROUP_TRIES):
+        try:
+            AUTOGROUP.write_text(f'{nice}\n')
+            return True
+        except BlockingIOError:  # (EAGAIN)
+            if attempt == AUTOGROUP_TRIES - 1:
+                raise
+            time.sleep(AUTOGROUP_WINDOW_S)
+    return False
 
 
 def fifo_this_thread(priority: int) -> None:

@@ -45,8 +45,9 @@ def test_a_nice_process_in_a_shared_session_leaves_the_sessions_group_alone() ->
     """A process in its caller's session (a terminal's, here pytest's) is nice by itself: the
     group it shares with every other process of that session keeps its nice."""
     shared = AUTOGROUP.read_text().strip()
-    refusal, nice, group = _probe(10, own_session=False)
-    assert (refusal, nice) == ('None', 10)
+    asked = 11 if shared.endswith(' nice 10') else 10  # (one the shared group does not have)
+    refusal, nice, group = _probe(asked, own_session=False)
+    assert (refusal, nice) == ('None', asked)
     assert group == shared == AUTOGROUP.read_text().strip()
 
 

@@ -84,9 +84,12 @@ def run_mutant(m: Mutant, keep: bool) -> tuple[str, float, str]:
         env['EHS_ROOT'] = str(checkout)
         log = tmp / 'pytest.log'
         with log.open('wb') as out:
+            # In a session of its own: a broken scheduling line that renices "its" session's
+            # scheduling group renices the mutant run's, not the caller's terminal.
             rc = subprocess.run([sys.executable, '-m', 'pytest', '-n', '0', '-x', '-q', '-p',
                                  'no:cacheprovider', *m.tests], cwd=checkout, env=env,
-                                stdout=out, stderr=subprocess.STDOUT).returncode
+                                stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True).returncode
         tail = log.read_text(errors='replace').strip().splitlines()[-1:]
         outcome = {0: 'SURVIVED', 1: 'caught'}.get(rc, 'error')
         return outcome, time.monotonic() - t0, (tail[0] if tail else f'pytest exit {rc}')

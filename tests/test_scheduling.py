@@ -20,14 +20,28 @@ PROBE = ('import os; from ehs_common.scheduling import apply_process_priority; '
          'print(open("/proc/self/autogroup").read().strip())')
 
 
-def _probe(nice: int, own_session: bool) -> tuple[str, int, str]:
-    """A process started with ``EHS_NICE=nice``: (its refusal or 'None', its nice, its
-    autogroup's line)."""
-    out = subprocess.run([sys.executable, '-c', PROBE], env={**os.environ, 'EHS_NICE': str(nice)},
+# A session leader that starts the probe in its own session and reads its session's group
+# before and after: the shared session is a fresh one of the test's making, whatever session
+# pytest runs in (under CI's init, no group of its own: /proc/self/autogroup reads empty).
+SHARED = ('import subprocess, sys; group = lambda: open("/proc/self/autogroup").read().strip(); '
+          'before = group(); out = subprocess.run([sys.executable, "-c", sys.argv[1]], '
+          'capture_output=True, text=True, check=True).stdout; '
+          'print(before); print(out, end=""); print(group())')
+
+
+def _run(code: list[str], nice: int, own_session: bool) -> list[str]:
+    """The lines a process started with ``EHS_NICE=nice`` printed."""
+    out = subprocess.run([sys.executable, '-c', *code], env={**os.environ, 'EHS_NICE': str(nice)},
                          start_new_session=own_session, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
-    refusal, got, group = out.stdout.strip().splitlines()[-3:]
+    return out.stdout.splitlines()
+
+
+def _probe(nice: int, own_session: bool) -> tuple[str, int, str]:
+    """A process started with ``EHS_NICE=nice``: (its refusal or 'None', its nice, its
+    autogroup's line)."""
+    refusal, got, group = _run([PROBE], nice, own_session)[-3:]
     return refusal, int(got), group
 
 
@@ -42,13 +56,12 @@ def test_a_nice_process_leading_its_own_session_makes_its_session_group_nice() -
 
 @pytest.mark.skipif(not AUTOGROUP.exists(), reason='no autogroups in this kernel')
 def test_a_nice_process_in_a_shared_session_leaves_the_sessions_group_alone() -> None:
-    """A process in its caller's session (a terminal's, here pytest's) is nice by itself: the
-    group it shares with every other process of that session keeps its nice."""
-    shared = AUTOGROUP.read_text().strip()
-    asked = 11 if shared.endswith(' nice 10') else 10  # (one the shared group does not have)
-    refusal, nice, group = _probe(asked, own_session=False)
-    assert (refusal, nice) == ('None', asked)
-    assert group == shared == AUTOGROUP.read_text().strip()
+    """A process in its caller's session (a terminal's) is nice by itself: the group it
+    shares with every other process of that session keeps its nice."""
+    before, refusal, nice, group, after = _run([SHARED, PROBE], 10, own_session=True)[-5:]
+    assert (refusal, nice) == ('None', '10')
+    assert before.endswith(' nice 0'), before  # (a new session's group starts at nice 0)
+    assert group == before == after
 
 
 class _RateLimited:

@@ -19,6 +19,7 @@ benchmark's process, every message forwarded) to a WebSocket client subscribed t
 channel: what watching the loop costs it.
 Run: ./ehs bench realtime_latency [--periods 10000] [--rigs sim,bridge]
      [--deployments separate,rig_loop,fused] [--rt-priority 0,20] [--views 0,1]
+     [--device-impl compiled|c|python]
 """
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ from ehs_controller.backstepping import Gains
 from ehs_episodes.episode import EpisodeSpec
 from ehs_episodes.graph import EpisodeRunner, init_ros
 from ehs_episodes.processes import GraphError, GraphProcesses
+from ehs_plant_sim.c_device import IMPLEMENTATIONS as DEVICE_IMPLEMENTATIONS
 
 RELAXED = {'/**': {'ros__parameters': {'safety': {'command_timeout_periods': 10_000,
                                                   'measurement_timeout_periods': 10_000}}}}
@@ -72,14 +74,17 @@ def watched(namespace: str) -> Iterator[None]:
 
 
 def run(rig: str, deployment: str, rt: int, loaded: bool, spec: EpisodeSpec,
-        tmp: Path, view: bool = False) -> tuple[dict[str, str], cyclictest.WakeUps | None]:
+        tmp: Path, view: bool = False, device_impl: str = 'compiled'
+        ) -> tuple[dict[str, str], cyclictest.WakeUps | None]:
     """One realtime episode: the rig's diagnostics at its end, and cyclictest's wake-ups at
-    the same priority, run beside the episode."""
+    the same priority, run beside the episode; the bridge's with the simulated device of
+    ``device_impl`` (sim_device --impl) behind it."""
     params = tmp / 'relaxed.yaml'
     params.write_text(yaml.safe_dump(RELAXED))
     name = f'/rt_{rig}_{deployment}_{rt}_{int(loaded)}_{int(view)}'
     procs = GraphProcesses(namespace=name, rig=rig, clock_mode='realtime', deployment=deployment,
-                           rt_priority=rt, params_file=str(params))
+                           rt_priority=rt, params_file=str(params),
+                           **({'device_impl': device_impl} if rig == 'bridge' else {}))
     procs.start(spec)
     runner = EpisodeRunner(procs, name)
     load = None
@@ -131,6 +136,9 @@ def main() -> None:
     ap.add_argument('--rt-priority', default='0,20',
                     help='SCHED_FIFO priorities to try (0 = normal scheduling)')
     ap.add_argument('--views', default='0', help='without (0) and/or with (1) the live view')
+    ap.add_argument('--device-impl', choices=DEVICE_IMPLEMENTATIONS, default='compiled',
+                    help="the simulated device behind the bridge (sim_device --impl): the one "
+                    "paced by compiled code ticks on time, the Python-paced ones in bursts")
     a = ap.parse_args()
     init_ros()
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,
@@ -151,7 +159,8 @@ def main() -> None:
                         row = (f'{rig:6s} {deployment:10s} {sched:8s} '
                                f'{"1 core" if loaded else "none":6s} {"yes" if view else "no":4s}')
                         try:
-                            r, ct = run(rig, deployment, rt, loaded, spec, Path(tmp), view)
+                            r, ct = run(rig, deployment, rt, loaded, spec, Path(tmp), view,
+                                        a.device_impl)
                         except GraphError as exc:
                             print(f'{row} failed: '
                                   f'{str(exc).splitlines()[0]}', flush=True)

@@ -1638,3 +1638,43 @@
   effect: a recorder started within 0.1 s of another by an unprivileged user keeps its group at nice 0 (EAGAIN)
   tests:
   - tests/test_scheduling.py::test_a_group_nice_the_kernels_rate_limit_refuses_is_tried_again
+- name: paced-noise-row-reread
+  area: simulated device
+  file: ehs_plant_sim/ehs_plant_sim/paced_device.py
+  before: '        w[W.NOISE_AT] += 1'
+  after: '        pass'
+  effect: the compiled device adds the same noise row to every reading
+  tests:
+  - tests/test_paced_device.py::test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_applied
+- name: paced-fault-noise-not-restarted
+  area: simulated device
+  file: ehs_plant_sim/ehs_plant_sim/paced_device.py
+  before: '        w[W.FRESH_NOISE] = 1'
+  after: '        pass'
+  effect: after a plant fault the compiled device's noise goes on where it was, not anew from its seed as the simulator's reset starts it
+  tests:
+  - tests/test_paced_device.py::test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_applied
+- name: paced-tick-before-rest
+  area: simulated device
+  file: ehs_plant_sim/ehs_plant_sim/paced_device.py
+  before: '                return Pause.REST.value  # (this period''s tick follows, after the rest)'
+  after: '                pass'
+  effect: the compiled device acknowledges a RESET with a reading of the rig before it came to rest
+  tests:
+  - tests/test_paced_device.py::test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_applied
+- name: paced-events-dropped
+  area: simulated device
+  file: ehs_plant_sim/ehs_plant_sim/paced_device.py
+  before: '        w[W.EVENTS] |= ehs_device_take_events(dev)'
+  after: '        ehs_device_take_events(dev)'
+  effect: the compiled device's watchdog puts the valve at 0 V without saying so (no on_zero, no log line for the fault drills)
+  tests:
+  - tests/test_paced_device.py::test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_applied
+- name: paced-noise-not-refilled
+  area: simulated device
+  file: ehs_plant_sim/ehs_plant_sim/paced_device.py
+  before: '                self._refill_noise()'
+  after: '                w[W.NOISE_AT] = 0'
+  effect: the compiled device adds its first block of noise rows again and again
+  tests:
+  - tests/test_paced_device.py::test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_applied

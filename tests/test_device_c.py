@@ -289,10 +289,11 @@ def test_the_posix_example_device_refuses_a_key_others_can_read(tmp_path: Path) 
 
 
 @pytest.mark.graph
-def test_a_bridge_episode_runs_against_the_c_device(ros, tmp_path: Path) -> None:
-    """The bridge's episode with the C library on the device's side of the link: every sample
-    recorded, every packet accepted by both ends, and the valve held only the controller's
-    commands."""
+@pytest.mark.parametrize('impl', ['c', 'compiled'])
+def test_a_bridge_episode_runs_against_the_c_device(ros, tmp_path: Path, impl: str) -> None:
+    """The bridge's episode with the C library on the device's side of the link, paced by
+    Python or by compiled code: every sample recorded, every packet accepted by both ends, and
+    the valve held only the controller's commands."""
     from ehs_controller.backstepping import Gains
     from ehs_episodes.episode import EpisodeSpec
     from ehs_episodes.graph import EpisodeRunner
@@ -303,7 +304,7 @@ def test_a_bridge_episode_runs_against_the_c_device(ros, tmp_path: Path) -> None
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=1.0, period_s=2e-3,
                        mode='measured', derivative_cutoff_hz=50.0, reference='step:1000')
     procs = GraphProcesses(namespace='/cdev', rig='bridge', deployment='fused',
-                           params_file=str(params), rt_priority=20, device_impl='c')
+                           params_file=str(params), rt_priority=20, device_impl=impl)
     try:
         procs.start(spec)
         runner = EpisodeRunner(procs, '/cdev')
@@ -312,7 +313,7 @@ def test_a_bridge_episode_runs_against_the_c_device(ros, tmp_path: Path) -> None
             res = runner.run_episode(spec, tmp_path / 'bag')
         finally:
             runner.close()
-        assert 'simulated device (c) on' in procs.log_tail('sim_device', 50)
+        assert f'simulated device ({impl}) on' in procs.log_tail('sim_device', 50)
     finally:
         procs.stop()
     d = res.data

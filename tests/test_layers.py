@@ -118,6 +118,7 @@ ROS_FREE = [
     'ehs_plant_sim.dynamics',
     'ehs_plant_sim.elementary',
     'ehs_plant_sim.options',
+    'ehs_plant_sim.paced_device',
     'ehs_plant_sim.plant_file',
     'ehs_plant_sim.rig_effects',
     'ehs_plant_sim.sim_device',

@@ -13,7 +13,7 @@ import time
 def main() -> None:
     """Run one short episode of each kind (every mode, both plants, batched and not, and one
     in the realtime loop's core), and predict each with identification's segment simulator
-    (it needs >= 100 samples), and load the bridge's loop."""
+    (it needs >= 100 samples), and load the bridge's loop and the compiled device's."""
     t0 = time.monotonic()
     from ehs_episodes.episode import EpisodeSpec
     from ehs_episodes.graph_options import GraphOptions
@@ -55,6 +55,9 @@ def main() -> None:
     # set-up compiled it, some 20 s, 60 s with both cores busy (a test's window ran out on it)
     from ehs_episodes.rt_bridge import warm_up_bridge_loop
     warm_up_bridge_loop(episodes[0])
+    # ... and the simulated device's paced by compiled code (sim_device --impl compiled)
+    from ehs_plant_sim.paced_device import warm_up
+    warm_up()
     print(f'numba cache ready ({time.monotonic() - t0:.1f} s)')
 
 

@@ -15,8 +15,9 @@ import os
 import platform
 from typing import Any
 
+import numpy as np
 from llvmlite import ir
-from numba import types
+from numba import njit, types
 from numba.core import cgutils as _cgutils
 from numba.extending import intrinsic
 
@@ -117,6 +118,22 @@ POLLIN, MSG_DONTWAIT = 1, 0x40
 poll: Any = extern('poll', types.int32, (ADDRESS, types.uint64, types.int32))
 recv: Any = extern('recv', types.int64, (types.int32, ADDRESS, types.uint64, types.int32))
 send: Any = extern('send', types.int64, (types.int32, ADDRESS, types.uint64, types.int32))
+
+
+@njit(cache=True, inline='always')
+def now_ns(ts: np.ndarray) -> int:
+    """CLOCK_MONOTONIC [ns]; also an opaque call: no store moves across it."""
+    clock_gettime(CLOCK_MONOTONIC, ts)
+    return int(ts[0] * NS_PER_S + ts[1])
+
+
+@njit(cache=True, inline='always')
+def sleep_until(ts: np.ndarray, t_ns: int) -> None:
+    """Sleep to the absolute CLOCK_MONOTONIC time ``t_ns`` [ns] (no GIL: compiled code)."""
+    ts[0], ts[1] = t_ns // NS_PER_S, t_ns % NS_PER_S
+    while clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ts) != 0:
+        pass  # EINTR: a signal; sleep on to the same deadline
+
 
 _libc = ctypes.CDLL(ctypes.util.find_library('c') or None, use_errno=True)
 

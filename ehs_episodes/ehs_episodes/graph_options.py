@@ -66,7 +66,8 @@ class GraphOptions:
     device_params_file: str = ''
     # the simulated device's clock runs this many ppm fast (negative: slow) of the host's
     device_clock_ppm: float = 0.0
-    # the simulated device's protocol side: python, or c (the C99 library of ehs_device)
+    # the simulated device's protocol side: python, c (the C99 library of ehs_device), or
+    # compiled (that library paced by compiled code: it ticks on time)
     device_impl: str = DEVICE_IMPLEMENTATIONS[0]
 
     def __post_init__(self) -> None:

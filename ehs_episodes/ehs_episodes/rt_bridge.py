@@ -26,25 +26,31 @@ carry over both ways. The C receiver's counts are added to the driver's. No rclp
 from __future__ import annotations
 
 import ctypes as C
-import functools
 import time
 from enum import IntEnum
 from typing import Any, NamedTuple
 
 import numpy as np
-from llvmlite import binding
 from numba import njit, types
 
-from ehs_common.rt_os import ADDRESS, MSG_DONTWAIT, POLLIN, extern, poll, recv, send
+from ehs_common.rt_os import (
+    ADDRESS,
+    MSG_DONTWAIT,
+    POLLIN,
+    extern,
+    now_ns,
+    poll,
+    recv,
+    send,
+    sleep_until,
+)
 from ehs_episodes.episode import EpisodeData
 from ehs_episodes.rt_loop import (
     TABLE_ROWS,
     RealtimeLoop,
     Word,
     loop_ended,
-    now_ns,
     sample_out,
-    sleep_until,
     table_row,
     take_parameters,
 )
@@ -157,14 +163,6 @@ class Link(NamedTuple):
 def _filter_view(words: np.ndarray) -> Any:
     """The ehs_filter in ``words`` as its ctypes mirror (the same memory)."""
     return cd.Filter.from_buffer(words.data)
-
-
-@functools.cache
-def load_protocol_library() -> None:
-    """The C library's symbols into the process, for the compiled loop's calls (its structs'
-    sizes checked against the mirrors first)."""
-    cd.library()
-    binding.load_library_permanently(str(cd.library_path()))
 
 
 @njit(cache=True, inline='always')
@@ -287,7 +285,7 @@ class BridgeLoop(RealtimeLoop):
                  now: int | None = None, continuous: bool = False,
                  table_rows: int = TABLE_ROWS) -> None:
         super().__init__(episode, ring_rows, continuous=continuous, table_rows=table_rows)
-        load_protocol_library()
+        cd.load_symbols()
         self.driver = driver
         self.link = Link.of(driver.hand_over(), time.monotonic_ns() if now is None else now)
         self._given_back = False
@@ -322,7 +320,7 @@ class BridgeLoop(RealtimeLoop):
 def warm_up_bridge_loop(episode: BatchEpisode) -> None:
     """Load :func:`run_bridge_loop`'s compiled code now, not at an episode's start: an
     episode stopped before its first sample, on no socket (its last 0 V goes nowhere)."""
-    load_protocol_library()
+    cd.load_symbols()
     loop = RealtimeLoop(episode, 4)
     link = Link.of(LinkState(-1, b'\0' * rp.MIN_KEY_BYTES, -1, -1, 0, None, 0),
                    time.monotonic_ns())

@@ -43,15 +43,13 @@ from numba import njit
 
 from ehs_common.parameters import problems
 from ehs_common.rt_os import (
-    CLOCK_MONOTONIC,
     NS_PER_S,
-    TIMER_ABSTIME,
-    clock_gettime,
-    clock_nanosleep,
     futex_wake,
     lock_memory,
+    now_ns,
     request_short_slice,
     request_timer_slack,
+    sleep_until,
 )
 from ehs_common.scheduling import fifo_this_thread
 from ehs_controller.backstepping import Gains
@@ -180,21 +178,6 @@ class LoopParameters:
         kind, limit, need = observer
         return (g.k1, g.k2, g.k3, self.voltage_limit_v, self.command_limit_v, float(ref_slot),
                 float(kind), limit, float(need))
-
-
-@njit(cache=True, inline='always')
-def now_ns(ts: np.ndarray) -> int:
-    """CLOCK_MONOTONIC [ns]; also an opaque call: no store moves across it."""
-    clock_gettime(CLOCK_MONOTONIC, ts)
-    return int(ts[0] * NS_PER_S + ts[1])
-
-
-@njit(cache=True, inline='always')
-def sleep_until(ts: np.ndarray, t_ns: int) -> None:
-    """Sleep to the absolute CLOCK_MONOTONIC time ``t_ns`` [ns] (no GIL: compiled code)."""
-    ts[0], ts[1] = t_ns // NS_PER_S, t_ns % NS_PER_S
-    while clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ts) != 0:
-        pass  # EINTR: a signal; sleep on to the same deadline
 
 
 @njit(cache=True, inline='always')

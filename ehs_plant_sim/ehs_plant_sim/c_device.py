@@ -16,14 +16,17 @@ import math
 import os
 from pathlib import Path
 
+from llvmlite import binding
+
 from ehs_common.parameters import PlantParameters, SimulationSettings
 from ehs_plant_sim.rig_effects import PAPER, RigEffects
 from ehs_plant_sim.sim_device import Impairments, SimulatedDevice
 from ehs_plant_sim.simulator import PlantFault
 from ehs_rig import rig_protocol as rp
 
-# The protocol's device side of sim_device --impl: sim_device.py's, or this module's.
-IMPLEMENTATIONS = ('python', 'c')
+# The protocol's device side of sim_device --impl: sim_device.py's, this module's, or this
+# module's paced by compiled code (paced_device.py).
+IMPLEMENTATIONS = ('python', 'c', 'compiled')
 MAX_KEY_BYTES = 64
 OFFSET_BUCKETS = 8
 # ehs_outcome, in the library's order: the LinkCounters field each one counts in.
@@ -133,6 +136,14 @@ def library() -> C.CDLL:
     return lib
 
 
+@functools.cache
+def load_symbols() -> None:
+    """The C library's symbols into the process, for compiled code's calls to it (numba
+    intrinsics resolve them when the code loads; its structs' sizes are checked first)."""
+    library()
+    binding.load_library_permanently(str(library_path()))
+
+
 def pack(packet: rp.Packet, key: bytes) -> bytes:
     """``packet``'s datagram as the C library packs it (rp.encode's twin)."""
     out = Bytes()
@@ -232,7 +243,10 @@ class CDevice(SimulatedDevice):
             self._events(now_s)
 
     def _events(self, now_s: float) -> None:
-        events = self._lib.ehs_device_take_events(C.byref(self._dev))
+        self._dispatch(self._lib.ehs_device_take_events(C.byref(self._dev)), now_s)
+
+    def _dispatch(self, events: int, now_s: float) -> None:
+        """The library's event bits, reported as the Python device reports them."""
         if events & EVENT_SAFE_HOLD:
             self._zeroed(now_s, 'bridge safe hold')
         if events & EVENT_WATCHDOG_ZERO:

@@ -1,5 +1,6 @@
 """``sim_device``: a simulated rig I/O box on loopback, its protocol side in Python
-(:mod:`ehs_plant_sim.sim_device`) or in the C library (:mod:`ehs_plant_sim.c_device`).
+(:mod:`ehs_plant_sim.sim_device`) or in the C library (:mod:`ehs_plant_sim.c_device`), paced
+by Python or by compiled code (:mod:`ehs_plant_sim.paced_device`).
 
 Run it alone: ``ros2 run ehs_plant_sim sim_device --key-file KEY`` (``--help`` for more).
 """
@@ -37,8 +38,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="the device's clock runs this many ppm fast (negative: slow) of the "
                     "host's, as an I/O box's crystal off its nominal")
     ap.add_argument('--impl', choices=IMPLEMENTATIONS, default=IMPLEMENTATIONS[0],
-                    help="the protocol's device side: python (this module) or c (the C99 "
-                    "library of ehs_device, the plant answering its hooks)")
+                    help="the protocol's device side: python (this module), c (the C99 "
+                    "library of ehs_device, the plant answering its hooks) or compiled (the "
+                    "C library paced by compiled code, off the GIL: ticks on time)")
     ap.add_argument('--reversed-valve', action='store_true',
                     help='a miswired valve: the plant gets the negative of each command (what '
                     '`./ehs rig check` must refuse)')
@@ -51,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         plant = plant_records_from_file(args.params, args.plant)
         key = rp.load_key(args.key_file)
-        kind = CDevice if args.impl == 'c' else SimulatedDevice
+        kind = _device_class(args.impl)
         dev = kind(key, parse_endpoint(args.bind, '--bind'),
                    parse_endpoint(args.bridge, '--bridge'), args.watchdog_ms * 1e-3,
                    params=plant.plant, settings=validated(dataclasses.replace(
@@ -77,6 +79,15 @@ def main(argv: list[str] | None = None) -> None:
         pass
     finally:
         dev.close()
+
+
+def _device_class(impl: str) -> type[SimulatedDevice]:
+    """The device of ``--impl`` (the compiled one imported only when asked: its hooks load
+    from numba's cache at import)."""
+    if impl == 'compiled':
+        from ehs_plant_sim.paced_device import PacedDevice
+        return PacedDevice
+    return CDevice if impl == 'c' else SimulatedDevice
 
 
 if __name__ == '__main__':

@@ -213,6 +213,16 @@ class PlantSimulator:
         return self._noise_pole
 
     @property
+    def plain_sensors(self) -> bool:
+        """Whether a reading is the noise-free output plus noise alone (no ADC, no delay)."""
+        return self._plain_sensors
+
+    def noise_rows(self, n: int) -> np.ndarray:
+        """The noise the next ``n`` readings add, as an (n, 3) array, taken from the sequence
+        (a device whose readings are made in compiled code draws them in blocks)."""
+        return self._noise.rows(n)
+
+    @property
     def time_s(self) -> float:
         """Simulated time of the current sample since the last reset [s]."""
         return self.sample * self.settings.period_s

@@ -149,7 +149,8 @@ def add_graph_options(p: argparse.ArgumentParser) -> None:
     p.add_argument('--device-impl', choices=DEVICE_IMPLEMENTATIONS, default=g.device_impl,
                    help='--rig bridge with the simulated device: its protocol side in python, '
                    'or c (the C99 library an I/O box links, ehs_device/; the plant answers '
-                   'its hooks)')
+                   'its hooks), or compiled (that library paced by compiled code, off the '
+                   'GIL: it ticks on time; plain sensors only)')
 
 
 def graph_options(a: argparse.Namespace) -> GraphOptions:

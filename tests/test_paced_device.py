@@ -89,7 +89,7 @@ def test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_
         bridge.sock.close()
     assert not runner.is_alive()
     faults = _replay(twin, bridge.readings)
-    assert faults == dev.plant_faults == 1
+    assert faults == dev.plant_faults >= 1  # (more, if this process stalled at -10 V)
     # One 0 V event for each time the device's watchdog took the valve (a command held up
     # more than 20 ms, as the silence does; so may a stall of this process).
     flagged = [bool(m.flags & rp.DEVICE_WATCHDOG) for m in bridge.readings]

@@ -138,7 +138,7 @@ def main() -> None:
     ap.add_argument('--views', default='0', help='without (0) and/or with (1) the live view')
     ap.add_argument('--device-impl', choices=DEVICE_IMPLEMENTATIONS, default='compiled',
                     help="the simulated device behind the bridge (sim_device --impl): the one "
-                    "paced by compiled code ticks on time, the Python-paced ones in bursts")
+                    "paced by compiled code runs no Python in its periods")
     a = ap.parse_args()
     init_ros()
     spec = EpisodeSpec(gains=Gains(2681.0, 500.0, 100.0), duration_s=(a.periods - 1) * 1e-3,

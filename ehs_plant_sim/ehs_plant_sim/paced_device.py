@@ -9,9 +9,9 @@ all without the GIL, the way the I/O box's timer interrupt would. The protocol's
 the C library's (one implementation); the library's hooks are numba ``cfunc`` callbacks that
 advance the plant with the simulator's own compiled kernels (:func:`rk4_advance`,
 :func:`sensor_outputs`, :func:`saturate_command`) and add the simulator's own seeded noise
-(:meth:`PlantSimulator.noise_rows`, drawn by Python a block at a time). The Python device on
-``time.sleep`` ticks in bursts on a loaded 2-core machine (docs/live.md); this one is what the
-bridge's latency rows need.
+(:meth:`PlantSimulator.noise_rows`, drawn by Python a block at a time). The devices paced by
+Python run Python in every period, where a collection or an import can delay a tick (the
+bridge's rows of 2026-12-20 in docs/live.md); this one runs none there.
 
 What needs Python returns to it between periods, with the next deadline kept: a RESET (the rig
 put at rest by :meth:`PlantSimulator.reset` before the next period), the library's events (the

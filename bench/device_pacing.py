@@ -34,12 +34,6 @@ PERIOD_S = 1e-3
 SLOT_MISSED_S = 2e-3
 
 
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(('127.0.0.1', 0))
-        return int(s.getsockname()[1])
-
-
 def run(impl: str, periods: int, loaded: bool, rt: int, tmp: Path) -> str:
     """One row: ``periods`` readings of the device ``impl``, each answered at once."""
     key_file = tmp / 'rig.key'
@@ -48,7 +42,7 @@ def run(impl: str, periods: int, loaded: bool, rt: int, tmp: Path) -> str:
     key = rp.load_key(key_file)
     bridge = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     bridge.bind(('127.0.0.1', 0))
-    device = ('127.0.0.1', _port())
+    device = ('127.0.0.1', rp.kernel_udp_port())
     env = {**os.environ, 'EHS_RT_PRIORITY': str(rt)}
     proc = subprocess.Popen([executable('ehs_plant_sim', 'sim_device'), '--key-file',
                              str(key_file), '--bind', '%s:%d' % device, '--bridge',

@@ -17,7 +17,6 @@ import pytest
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from udp_ports import kernel_udp_port
 
 from ehs_episodes.processes import free_udp_port
 from ehs_plant_sim import c_device as cd
@@ -140,7 +139,7 @@ def _devices(bench: _Bench) -> list[SimulatedDevice]:
     device alone (``wrong_source``): every test of the process shares this domain's slice of
     ports (free_udp_port goes round 19 of them), so a sender an earlier test left behind is
     the likely source; the kernel never hands those ports out itself."""
-    devs = [kind(KEY, ('127.0.0.1', kernel_udp_port()), bench.address, WATCHDOG_S)
+    devs = [kind(KEY, ('127.0.0.1', rp.kernel_udp_port()), bench.address, WATCHDOG_S)
             for kind in (SimulatedDevice, cd.CDevice)]
     first = devs[0]._sender.sequence
     devs[1]._dev.sequence = first

@@ -16,7 +16,6 @@ import time
 from collections.abc import Callable
 
 import pytest
-from udp_ports import kernel_udp_port
 
 from ehs_common.parameters import SimulationSettings
 from ehs_plant_sim.paced_device import NOISE_BLOCK, PacedDevice
@@ -66,7 +65,7 @@ class _Bridge:
 
 def test_the_compiled_device_reads_what_the_simulator_reads_for_the_voltages_it_applied() -> None:
     settings = SimulationSettings(seed=3)  # (noise on: the noise rows are checked too)
-    port = kernel_udp_port()
+    port = rp.kernel_udp_port()
     bridge = _Bridge(('127.0.0.1', port))
     dev = PacedDevice(KEY, ('127.0.0.1', port), bridge.address, 0.02, settings=settings)
     dev.sim.reset(0.0)
@@ -119,5 +118,5 @@ def _replay(sim: PlantSimulator, readings: list[rp.Packet]) -> int:
 def test_the_compiled_device_refuses_sensors_it_does_not_model() -> None:
     rig = next(p for p in PROFILES if p != 'paper')
     with pytest.raises(ValueError, match='plain sensors'):
-        PacedDevice(KEY, ('127.0.0.1', kernel_udp_port()), ('127.0.0.1', 9),
+        PacedDevice(KEY, ('127.0.0.1', rp.kernel_udp_port()), ('127.0.0.1', 9),
                     effects=profile_defaults(rig)[1])

@@ -18,7 +18,6 @@ from typing import NamedTuple
 
 import numpy as np
 import pytest
-from udp_ports import kernel_udp_port
 
 from ehs_common.parameters import replace_validated
 from ehs_controller.backstepping import Gains
@@ -50,7 +49,7 @@ def _driver(device: tuple[str, int]) -> tuple[UdpDriver, tuple[str, int]]:
     """A driver on a free loopback port, connected to ``device``, and its address (the port
     found free may be taken before the driver binds it: another one then)."""
     for _ in range(20):
-        port = kernel_udp_port()
+        port = rp.kernel_udp_port()
         try:
             return UdpDriver(KEY, ('127.0.0.1', port), device, max_age_s=math.inf), \
                 ('127.0.0.1', port)

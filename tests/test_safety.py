@@ -7,7 +7,6 @@ import socket
 from pathlib import Path
 
 import pytest
-from udp_ports import kernel_udp_port
 
 from ehs_common.parameters import ParameterError, validated
 from ehs_controller.backstepping import Gains
@@ -231,7 +230,7 @@ def _listener() -> socket.socket:
 
 def test_device_impairments_are_each_detected_by_the_filter() -> None:
     bridge = _listener()
-    dev_addr = ('127.0.0.1', kernel_udp_port())
+    dev_addr = ('127.0.0.1', rp.kernel_udp_port())
     dev = SimulatedDevice(KEY, dev_addr, bridge.getsockname(), impairments=Impairments(
         drop_every=7, duplicate_every=11, swap_every=13, late_every=17))
     f = rp.PacketFilter(KEY, dev_addr, max_age_s=1e-3)
@@ -265,7 +264,7 @@ def test_device_impairments_are_each_detected_by_the_filter() -> None:
 
 def test_device_watchdog_zeroes_the_valve_without_commands() -> None:
     bridge = _listener()
-    dev_addr = ('127.0.0.1', kernel_udp_port())
+    dev_addr = ('127.0.0.1', rp.kernel_udp_port())
     dev = SimulatedDevice(KEY, dev_addr, bridge.getsockname(), watchdog_s=0.02)
     sender = rp.Sender(KEY)
     try:

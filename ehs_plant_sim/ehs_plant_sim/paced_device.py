@@ -25,7 +25,6 @@ import copy
 import ctypes as C
 import math
 import os
-import socket
 import time
 from enum import IntEnum
 from typing import Any
@@ -302,10 +301,8 @@ class PacedDevice(cd.CDevice):
 def warm_up() -> None:
     """Compile the loop and the hooks into numba's cache (``./ehs setup``): two periods on a
     socket nobody listens to."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(('127.0.0.1', 0))  # (a port the kernel has free: the device binds it next)
-        port = probe.getsockname()[1]
-    dev = PacedDevice(os.urandom(32), bind=('127.0.0.1', port), bridge=('127.0.0.1', 9))
+    dev = PacedDevice(os.urandom(32), bind=('127.0.0.1', rp.kernel_udp_port()),
+                      bridge=('127.0.0.1', 9))
     try:
         dev.run(duration_s=0.002)
     finally:

@@ -44,6 +44,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import socket
 import struct
 import time
 from collections import deque
@@ -315,3 +316,12 @@ def check_endpoint(host: str, port: int, what: str) -> tuple[str, int]:
     if not 0 < port < 65536:
         raise ProtocolError(f'{what} port must be 1..65535, got {port}')
     return str(addr), port
+
+
+def kernel_udp_port() -> int:
+    """A UDP port on 127.0.0.1 the kernel picked (an ephemeral one), free a moment ago: for a
+    socket of a test or a warm-up, never one of the ROS domain's slice that the graphs' ports
+    come from (``ehs_episodes.processes.free_udp_port``)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])

@@ -32,7 +32,6 @@ from typing import Any
 import numpy as np
 from numba import carray, cfunc, njit, types
 
-from ehs_common.parameters import PlantParameters, SimulationSettings
 from ehs_common.rt_os import ADDRESS, MSG_DONTWAIT, extern, now_ns, recv, send, sleep_until
 from ehs_plant_sim import c_device as cd
 from ehs_plant_sim.dynamics import (
@@ -42,8 +41,6 @@ from ehs_plant_sim.dynamics import (
     rk4_advance,
     sensor_outputs,
 )
-from ehs_plant_sim.rig_effects import PAPER, RigEffects
-from ehs_plant_sim.sim_device import Impairments
 from ehs_plant_sim.simulator import saturate_command
 from ehs_rig import rig_protocol as rp
 
@@ -209,14 +206,9 @@ def run_paced(dev: np.ndarray, ctx: np.ndarray, fd: int, until_ns: int, period_n
 class PacedDevice(cd.CDevice):
     """:class:`CDevice` whose periods run in compiled code on time (see the module)."""
 
-    def __init__(self, key: bytes, bind: tuple[str, int] = rp.DEVICE_ADDRESS,
-                 bridge: tuple[str, int] = rp.BRIDGE_ADDRESS, watchdog_s: float = 0.02,
-                 params: PlantParameters | None = None,
-                 settings: SimulationSettings | None = None,
-                 impairments: Impairments | None = None,
-                 effects: RigEffects = PAPER, clock_ppm: float = 0.0) -> None:
-        super().__init__(key, bind, bridge, watchdog_s, params, settings, impairments, effects,
-                         clock_ppm)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """:class:`CDevice`'s arguments (its defaults, not a copy of them)."""
+        super().__init__(*args, **kwargs)
         if not self.sim.plain_sensors:
             raise ValueError('the compiled device reads plain sensors: the rig\'s ADC and '
                              'sensor delay are the Python device\'s (--impl c or python)')

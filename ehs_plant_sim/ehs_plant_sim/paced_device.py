@@ -237,6 +237,7 @@ class PacedDevice(cd.CDevice):
         start = time.monotonic_ns()
         until = start + round(duration_s * 1e9) if math.isfinite(duration_s) else 2**62
         period_ns = round(self.period_s * 1e9)
+        self._put_settings()
         self._put_plant()
         w[W.NEXT_NS], w[W.STOP] = start, int(self._stop.is_set())
         while True:
@@ -265,21 +266,26 @@ class PacedDevice(cd.CDevice):
             if w[W.NOISE_AT] >= w[W.NOISE_ROWS]:
                 self._refill_noise()
 
-    def _put_plant(self) -> None:
-        """The simulator's state, settings and a fresh noise block into the context (after
-        the simulator was reset, or before the first period)."""
+    def _put_settings(self) -> None:
+        """The plant's coefficients and integrator, the valve's sign, the clock's rate, and
+        what a fault's reset gives (the rest at 0 N, the restarted noise's first row) into the
+        context, before the first period (none of them changes while the device runs)."""
         w, f, sim = self._w, self._f, self.sim
-        f[X:X + N_STATES] = sim.x
         f[COEFFS:COEFFS + N_COEFFS] = sim.coefficients
         i = integrator_of(sim.params, sim.settings, sim.effects)
         w[W.LAG], w[W.ORIFICE], w[W.STEPS], w[W.FX] = int(i.lag), int(i.orifice), i.steps, \
             i.effects
         f[F.VALVE_SIGN], f[F.LIMIT_V], f[F.DT_S] = self.valve_sign, i.voltage_limit_v, i.dt_s
         f[F.STROKE_M], f[F.CLOCK_PPM] = i.stroke_m, self.clock_ppm
-        rest = copy.deepcopy(sim)  # (what a fault's reset gives: at rest at 0 N, noise anew)
+        rest = copy.deepcopy(sim)
         rest.reset(0.0)
         f[REST0:REST0 + N_STATES] = rest.x
         f[FRESH:FRESH + 3] = rest.noise_rows(1)[0]
+
+    def _put_plant(self) -> None:
+        """The simulator's state and its next noise block into the context (before the first
+        period, and after the simulator was reset)."""
+        self._f[X:X + N_STATES] = self.sim.x
         self._refill_noise()
 
     def _refill_noise(self) -> None:
